@@ -1,0 +1,237 @@
+"""The planar backbone curve and its forward kinematics (2.1)-(2.4).
+
+.. math::
+
+    x_1(s) = \\int_0^s l(σ) \\sin θ(σ)\\, dσ, \\qquad x_2(s) = \\int_0^s l(σ) \\cos θ(σ)\\, dσ
+
+θ is measured clockwise from the x2 axis, so the unit tangent is u = (sin θ, cos θ) and
+the normal n = ∂u/∂θ = (cos θ, −sin θ) points to the right of the direction of travel
+(+x for a straight backbone along +y). The integrals are evaluated with the cumulative
+trapezoid rule on a uniform grid of n segments (n + 1 nodes): second-order accurate.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner._checks import arc_lengths, count, finite_array, positive
+from planner.modes import ModalShape
+from planner.pose import Pose
+
+
+def tangent(theta) -> np.ndarray:
+    """Unit tangent u = (sin θ, cos θ); θ of shape (*,) → (*, 2)."""
+    theta = np.asarray(theta, dtype=float)
+    return np.stack([np.sin(theta), np.cos(theta)], axis=-1)
+
+
+def normal(theta) -> np.ndarray:
+    """Right-hand unit normal n = ∂u/∂θ = (cos θ, −sin θ); θ of shape (*,) → (*, 2)."""
+    theta = np.asarray(theta, dtype=float)
+    return np.stack([np.cos(theta), -np.sin(theta)], axis=-1)
+
+
+def cumulative_trapezoid(f: np.ndarray, h: float) -> np.ndarray:
+    """∫_0^{s_j} f ds at every node of a uniform grid; f of shape (n+1, ...) → (n+1, ...)."""
+    out = np.empty_like(f, dtype=float)
+    out[0] = 0.0
+    np.cumsum(0.5 * h * (f[1:] + f[:-1]), axis=0, out=out[1:])
+    return out
+
+
+@dataclass(frozen=True)
+class Frames:
+    """Points on a backbone with their tangent angles.
+
+    Attributes
+    ----------
+    points : ndarray, shape (k, 2)
+        Positions (m).
+    theta : ndarray, shape (k,)
+        Tangent angles (rad, clockwise from x2).
+    """
+
+    points: np.ndarray
+    theta: np.ndarray
+
+    @property
+    def tangents(self) -> np.ndarray:
+        """Unit tangents, shape (k, 2)."""
+        return tangent(self.theta)
+
+    @property
+    def normals(self) -> np.ndarray:
+        """Right-hand unit normals, shape (k, 2)."""
+        return normal(self.theta)
+
+
+@dataclass(frozen=True)
+class Backbone:
+    """A planar backbone curve sampled at n + 1 nodes.
+
+    Attributes
+    ----------
+    s : ndarray, shape (n+1,)
+        Arc-length parameter of each node (m), increasing from 0 to L. For a curve that has
+        been stretched (PSM) this is the parameter of the reference curve, not the chord length.
+    points : ndarray, shape (n+1, 2)
+        Node positions (x, y) (m); ``points[0]`` is the base.
+    theta : ndarray, shape (n+1,)
+        Tangent angle at each node (rad, clockwise from the x2 axis), unwrapped.
+    stretch : ndarray, shape (n+1,)
+        Local tangent length l(s) = 1 + ε(s) at each node (dimensionless, > 0).
+    """
+
+    s: np.ndarray
+    points: np.ndarray
+    theta: np.ndarray
+    stretch: np.ndarray
+
+    def __post_init__(self):
+        s = finite_array("s", self.s, (None,))
+        n1 = s.size
+        if n1 < 2:
+            raise ValueError(f"Expected `s` to hold at least 2 nodes, got {n1}")
+        if np.any(np.diff(s) <= 0):
+            raise ValueError("Expected `s` to be strictly increasing")
+        pts = finite_array("points", self.points, (n1, 2))
+        th = finite_array("theta", self.theta, (n1,))
+        st = finite_array("stretch", self.stretch, (n1,))
+        if np.any(st <= 0):
+            raise ValueError("Expected `stretch` l(s) = 1 + ε(s) to be > 0 everywhere (2.2)")
+        for name, arr in (("s", s), ("points", pts), ("theta", th), ("stretch", st)):
+            arr = arr.copy()
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    # -- named constructors -------------------------------------------------------------
+    @classmethod
+    def from_shape_functions(
+        cls,
+        theta: Callable[[np.ndarray], np.ndarray],
+        length: float,
+        n: int = 100,
+        stretch: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> Backbone:
+        """Integrate (2.3)-(2.4) for shape functions of arc length.
+
+        Parameters
+        ----------
+        theta : callable
+            θ(s): s of shape (n+1,) in metres → angles (rad) of shape (n+1,).
+        length : float
+            Parameter length L (m); the curve length is ∫ l ds.
+        n : int
+            Number of grid segments (n + 1 nodes).
+        stretch : callable, optional
+            l(s) = 1 + ε(s) > 0; s (m) of shape (n+1,) → (n+1,). Default: inextensible, 1.
+        """
+        length = positive("length", length)
+        n = count("n", n, 1)
+        s = np.linspace(0.0, length, n + 1)
+        th = finite_array("theta(s)", np.broadcast_to(theta(s), s.shape))
+        st = np.ones_like(s) if stretch is None else np.broadcast_to(stretch(s), s.shape)
+        st = finite_array("stretch(s)", st)
+        return cls._integrate(s, th, st)
+
+    @classmethod
+    def from_modes(cls, shape: ModalShape, length: float, n: int = 100) -> Backbone:
+        """Integrate the modal shape (2.5) over a uniform grid of n segments on [0, L]."""
+        length = positive("length", length)
+        n = count("n", n, 1)
+        s = np.linspace(0.0, length, n + 1)
+        sigma = s / length
+        return cls._integrate(s, shape.theta(sigma), shape.stretch(sigma))
+
+    @classmethod
+    def straight(cls, length: float, n: int = 100) -> Backbone:
+        """The straight backbone along +y (θ ≡ 0, l ≡ 1)."""
+        return cls.from_shape_functions(lambda s: np.zeros_like(s), length, n)
+
+    @classmethod
+    def from_points(cls, points, s=None, theta=None) -> Backbone:
+        """A discretised backbone through given nodes (e.g. the PSM's deformed curve).
+
+        Parameters
+        ----------
+        points : array_like, shape (n+1, 2)
+            Node positions (m), base first.
+        s : array_like, shape (n+1,), optional
+            Arc-length parameter of the nodes (m). Default: cumulative chord length
+            (then l ≡ 1). With a reference parameter, l = |Δp| / Δs per segment.
+        theta : array_like, shape (n+1,), optional
+            Node tangent angles (rad). Default: each interior node takes the mean of its two
+            segment directions; the end nodes take their own segment's direction.
+        """
+        pts = finite_array("points", points, (None, 2))
+        if pts.shape[0] < 2:
+            raise ValueError(f"Expected `points` to hold at least 2 nodes, got {pts.shape[0]}")
+        seg = np.diff(pts, axis=0)
+        seg_len = np.hypot(seg[:, 0], seg[:, 1])
+        if np.any(seg_len <= 0):
+            raise ValueError("Expected consecutive `points` to be distinct (zero-length segment)")
+        if s is None:
+            s_arr = np.concatenate([[0.0], np.cumsum(seg_len)])
+        else:
+            s_arr = finite_array("s", s, (pts.shape[0],))
+        seg_l = seg_len / np.diff(s_arr)
+        seg_theta = np.unwrap(np.arctan2(seg[:, 0], seg[:, 1]))
+        if theta is None:
+            th = np.concatenate([[seg_theta[0]], 0.5 * (seg_theta[1:] + seg_theta[:-1])])
+            th = np.append(th, seg_theta[-1])
+        else:
+            th = finite_array("theta", theta, (pts.shape[0],))
+        st = np.concatenate([[seg_l[0]], 0.5 * (seg_l[1:] + seg_l[:-1]), [seg_l[-1]]])
+        return cls(s_arr, pts, th, st)
+
+    @classmethod
+    def _integrate(cls, s: np.ndarray, theta: np.ndarray, stretch: np.ndarray) -> Backbone:
+        integrand = stretch[:, None] * tangent(theta)  # l(s) u(s), (2.1)
+        pts = cumulative_trapezoid(integrand, s[1] - s[0])  # (2.3), (2.4)
+        return cls(s, pts, theta, stretch)
+
+    # -- queries ------------------------------------------------------------------------
+    @property
+    def length(self) -> float:
+        """Parameter length L = s[-1] (m)."""
+        return float(self.s[-1])
+
+    @property
+    def n(self) -> int:
+        """Number of segments (nodes − 1)."""
+        return self.s.size - 1
+
+    @property
+    def tangents(self) -> np.ndarray:
+        """Unit tangents at the nodes, shape (n+1, 2)."""
+        return tangent(self.theta)
+
+    @property
+    def normals(self) -> np.ndarray:
+        """Right-hand unit normals at the nodes, shape (n+1, 2)."""
+        return normal(self.theta)
+
+    @property
+    def end_pose(self) -> Pose:
+        """End-effector pose (x(L), y(L), θ(L))."""
+        return Pose(float(self.points[-1, 0]), float(self.points[-1, 1]), float(self.theta[-1]))
+
+    @property
+    def segment_lengths(self) -> np.ndarray:
+        """Chord length of each segment (m), shape (n,)."""
+        d = np.diff(self.points, axis=0)
+        return np.hypot(d[:, 0], d[:, 1])
+
+    def at(self, s) -> Frames:
+        """Points and tangent angles at arbitrary arc lengths, linearly interpolated.
+
+        ``s`` is array_like of shape (k,) (m) in [0, L]; returns :class:`Frames` of k points.
+        """
+        q = arc_lengths("s", s, self.length)
+        x = np.interp(q, self.s, self.points[:, 0])
+        y = np.interp(q, self.s, self.points[:, 1])
+        th = np.interp(q, self.s, self.theta)
+        return Frames(np.stack([x, y], axis=-1), th)
