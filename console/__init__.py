@@ -1,0 +1,1 @@
+"""Everything that runs: operator server, browser view, client, runtime loops, emulated testbed."""

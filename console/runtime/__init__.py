@@ -1,0 +1,1 @@
+"""Clocks, the dual-rate scheduler, control loops, recording and replay."""

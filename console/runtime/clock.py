@@ -1,0 +1,71 @@
+"""Clocks read by every loop: a deterministic virtual clock and the monotonic wall clock.
+
+Loops never call ``time`` themselves: they ask a :class:`Clock` for ``now()`` and wait with
+``sleep_until()``. Under :class:`VirtualClock` waiting advances time instantly, so the same
+loop code runs faster than real time, single-threaded and deterministically.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Protocol
+
+
+class Clock(Protocol):
+    """A monotonic source of time in seconds."""
+
+    def now(self) -> float:
+        """Current time (s) since the clock's epoch."""
+        ...
+
+    def sleep_until(self, t: float) -> None:
+        """Return once ``now() >= t`` (at once if that is already so)."""
+        ...
+
+
+class VirtualClock:
+    """Simulated time that only moves when told to (tests, scenarios, replay).
+
+    Parameters
+    ----------
+    start : float
+        Initial time (s).
+    """
+
+    def __init__(self, start: float = 0.0):
+        if not start == start or start in (float("inf"), float("-inf")):
+            raise ValueError(f"Expected `start` to be a finite time in s, got {start!r}")
+        self._t = float(start)
+
+    def now(self) -> float:
+        return self._t
+
+    def advance(self, dt: float) -> float:
+        """Move time forward by ``dt`` ≥ 0 seconds; returns the new time."""
+        if not (dt >= 0.0) or dt == float("inf"):
+            raise ValueError(f"Expected `dt` to be a finite duration >= 0 s, got {dt!r}")
+        self._t += dt
+        return self._t
+
+    def sleep_until(self, t: float) -> None:
+        if t > self._t:
+            self._t = float(t)
+
+
+class WallClock:
+    """The monotonic wall clock (``time.perf_counter``), zeroed at construction."""
+
+    def __init__(self):
+        self._t0 = time.perf_counter()
+
+    def now(self) -> float:
+        return time.perf_counter() - self._t0
+
+    def sleep_until(self, t: float, spin_s: float = 2e-4) -> None:
+        """Sleep until ``t``; the last ``spin_s`` seconds are spent spinning for precision."""
+        while True:
+            remaining = t - self.now()
+            if remaining <= 0:
+                return
+            if remaining > spin_s:
+                time.sleep(remaining - spin_s)

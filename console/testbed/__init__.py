@@ -1,0 +1,1 @@
+"""The emulated hardware: sensor bus with interface modules, lead-screw actuators and servo."""
