@@ -1,0 +1,195 @@
+"""The wire schema: every command and reply on REST, websocket and the line socket.
+
+One source for all transports. Each message is a pydantic model with a ``type`` tag;
+numbers are finite and bounded, lists are bounded, unknown fields are refused, so nothing
+malformed gets past parsing and nothing non-finite can reach the control loop.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+
+# Bounds (SI). The arm is ~4.9 m long; anything far outside that is a typo, not a target.
+MAX_COORD_M = 50.0
+MAX_ANGLE_RAD = 50.0
+MAX_VIA_POINTS = 256
+MAX_JOG_SPEED_M_S = 1.0
+MAX_JOG_RATE_RAD_S = 2.0
+MAX_POLYGON_VERTICES = 64
+
+Coord = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_COORD_M, le=MAX_COORD_M)]
+Angle = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_ANGLE_RAD, le=MAX_ANGLE_RAD)]
+Length = Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=MAX_COORD_M)]
+Speed = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_JOG_SPEED_M_S, le=MAX_JOG_SPEED_M_S)]
+Rate = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_JOG_RATE_RAD_S, le=MAX_JOG_RATE_RAD_S)]
+ObstacleId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+CommandId = Annotated[str, Field(max_length=64)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ViaPoint(Strict):
+    """An end-effector via point: position (m) and backbone tip angle θ (rad, clockwise)."""
+
+    x: Coord
+    y: Coord
+    theta: Angle = 0.0
+
+
+class Point(Strict):
+    x: Coord
+    y: Coord
+
+
+class _Command(Strict):
+    id: CommandId | None = Field(default=None, description="echoed in the acknowledgement")
+
+
+class AddViaPoints(_Command):
+    type: Literal["via_points"] = "via_points"
+    points: list[ViaPoint] = Field(min_length=1, max_length=MAX_VIA_POINTS)
+    replace: bool = Field(default=False, description="clear the queue first")
+
+
+class ClearViaPoints(_Command):
+    type: Literal["clear_via_points"] = "clear_via_points"
+
+
+class RemoveViaPoint(_Command):
+    type: Literal["remove_via_point"] = "remove_via_point"
+    index: int = Field(ge=0, lt=MAX_VIA_POINTS)
+
+
+class MoveViaPoint(_Command):
+    type: Literal["move_via_point"] = "move_via_point"
+    index: int = Field(ge=0, lt=MAX_VIA_POINTS)
+    point: ViaPoint
+
+
+class Execute(_Command):
+    type: Literal["execute"] = "execute"
+
+
+class Pause(_Command):
+    type: Literal["pause"] = "pause"
+
+
+class Resume(_Command):
+    type: Literal["resume"] = "resume"
+
+
+class Home(_Command):
+    """Return to the straight backbone."""
+
+    type: Literal["home"] = "home"
+
+
+class Jog(_Command):
+    """Teleoperation: end-effector velocity (m/s, m/s, rad/s); must be re-sent to persist."""
+
+    type: Literal["jog"] = "jog"
+    vx: Speed = 0.0
+    vy: Speed = 0.0
+    omega: Rate = 0.0
+
+
+class EStop(_Command):
+    type: Literal["estop"] = "estop"
+
+
+class Rearm(_Command):
+    type: Literal["rearm"] = "rearm"
+
+
+class ResetFaults(_Command):
+    type: Literal["reset_faults"] = "reset_faults"
+
+
+class PlannerSettings(_Command):
+    """Switch FSM/PSM and tune them; fields left out keep their value."""
+
+    type: Literal["planner_settings"] = "planner_settings"
+    fsm: bool | None = None
+    psm: bool | None = None
+    lsrf: Literal["triangle", "cosine"] | None = None
+    fsm_push_gain: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=100.0)] | None = None
+    psm_push_rate: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=10.0)] | None = None
+    safety_distance: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=3.0)] | None = None
+
+
+class AddCircle(_Command):
+    type: Literal["add_circle"] = "add_circle"
+    obstacle_id: ObstacleId | None = None
+    x: Coord
+    y: Coord
+    radius: Length
+
+
+class AddPolygon(_Command):
+    type: Literal["add_polygon"] = "add_polygon"
+    obstacle_id: ObstacleId | None = None
+    vertices: list[Point] = Field(min_length=3, max_length=MAX_POLYGON_VERTICES)
+
+
+class AddWall(_Command):
+    type: Literal["add_wall"] = "add_wall"
+    obstacle_id: ObstacleId | None = None
+    a: Point
+    b: Point
+
+
+class MoveObstacle(_Command):
+    type: Literal["move_obstacle"] = "move_obstacle"
+    obstacle_id: ObstacleId
+    x: Coord
+    y: Coord
+
+
+class RemoveObstacle(_Command):
+    type: Literal["remove_obstacle"] = "remove_obstacle"
+    obstacle_id: ObstacleId
+
+
+class LoadScenario(_Command):
+    type: Literal["load_scenario"] = "load_scenario"
+    name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+
+
+Command = Annotated[
+    AddViaPoints
+    | ClearViaPoints
+    | RemoveViaPoint
+    | MoveViaPoint
+    | Execute
+    | Pause
+    | Resume
+    | Home
+    | Jog
+    | EStop
+    | Rearm
+    | ResetFaults
+    | PlannerSettings
+    | AddCircle
+    | AddPolygon
+    | AddWall
+    | MoveObstacle
+    | RemoveObstacle
+    | LoadScenario,
+    Field(discriminator="type"),
+]
+COMMAND = TypeAdapter(Command)
+
+
+class Ack(Strict):
+    """Reply to a command: accepted or refused with a message saying why."""
+
+    type: Literal["ack"] = "ack"
+    id: CommandId | None = None
+    command: str
+    ok: bool
+    message: str = ""
+    t: float = Field(description="controller time at which the command was handled (s)")
