@@ -23,7 +23,8 @@ def finite_array(name: str, value, shape: tuple[int | None, ...] | None = None) 
             want is None or want == got for want, got in zip(shape, arr.shape, strict=False)
         )
         if not ok:
-            want = "(" + ", ".join("*" if d is None else str(d) for d in shape) + ")"
+            dims = ["*" if d is None else str(d) for d in shape]
+            want = "(" + ", ".join(dims) + ("," if len(dims) == 1 else "") + ")"
             raise ValueError(f"Expected `{name}` to have shape {want}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"Expected `{name}` to be finite, got non-finite values (NaN or inf)")
@@ -32,6 +33,8 @@ def finite_array(name: str, value, shape: tuple[int | None, ...] | None = None) 
 
 def positive(name: str, value) -> float:
     """Return ``value`` as a float, checking it is finite and > 0."""
+    if isinstance(value, bool):
+        raise ValueError(f"Expected `{name}` to be a positive number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:
@@ -43,6 +46,8 @@ def positive(name: str, value) -> float:
 
 def non_negative(name: str, value) -> float:
     """Return ``value`` as a float, checking it is finite and >= 0."""
+    if isinstance(value, bool):
+        raise ValueError(f"Expected `{name}` to be a number >= 0, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:

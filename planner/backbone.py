@@ -34,6 +34,16 @@ def normal(theta) -> np.ndarray:
     return np.stack([np.cos(theta), -np.sin(theta)], axis=-1)
 
 
+def _sample(name: str, fn, s: np.ndarray) -> np.ndarray:
+    """Evaluate a shape function ``fn`` on the grid ``s`` (n+1,), checking the result."""
+    if not callable(fn):
+        raise ValueError(f"Expected `{name}` to be a callable of s, got {type(fn).__name__}")
+    out = finite_array(f"{name}(s)", fn(s))
+    if out.shape not in ((), s.shape):
+        raise ValueError(f"Expected `{name}(s)` to have shape ({s.size},), got {out.shape}")
+    return np.broadcast_to(out, s.shape)
+
+
 def cumulative_trapezoid(f: np.ndarray, h: float) -> np.ndarray:
     """∫_0^{s_j} f ds at every node of a uniform grid; f of shape (n+1, ...) → (n+1, ...)."""
     out = np.empty_like(f, dtype=float)
@@ -132,14 +142,15 @@ class Backbone:
         length = positive("length", length)
         n = count("n", n, 1)
         s = np.linspace(0.0, length, n + 1)
-        th = finite_array("theta(s)", np.broadcast_to(theta(s), s.shape))
-        st = np.ones_like(s) if stretch is None else np.broadcast_to(stretch(s), s.shape)
-        st = finite_array("stretch(s)", st)
+        th = _sample("theta", theta, s)
+        st = np.ones_like(s) if stretch is None else _sample("stretch", stretch, s)
         return cls._integrate(s, th, st)
 
     @classmethod
     def from_modes(cls, shape: ModalShape, length: float, n: int = 100) -> Backbone:
         """Integrate the modal shape (2.5) over a uniform grid of n segments on [0, L]."""
+        if not isinstance(shape, ModalShape):
+            raise ValueError(f"Expected `shape` to be a ModalShape, got {type(shape).__name__}")
         length = positive("length", length)
         n = count("n", n, 1)
         s = np.linspace(0.0, length, n + 1)
@@ -177,6 +188,8 @@ class Backbone:
             s_arr = np.concatenate([[0.0], np.cumsum(seg_len)])
         else:
             s_arr = finite_array("s", s, (pts.shape[0],))
+            if np.any(np.diff(s_arr) <= 0):
+                raise ValueError("Expected `s` to be strictly increasing")
         seg_l = seg_len / np.diff(s_arr)
         seg_theta = np.unwrap(np.arctan2(seg[:, 0], seg[:, 1]))
         if theta is None:

@@ -153,7 +153,12 @@ class ModalKinematics:
 
     def evaluate(self, a) -> KinematicState:
         """End pose, query-point positions, normals and all their modal Jacobians at a (N,)."""
-        return self._evaluate(self.modes.check_factors(a))
+        a = self.modes.check_factors(a)
+        if self._nl and np.any(self._psi @ a[self._nt :] <= -1.0):
+            raise ValueError(
+                "Expected `a` to keep the stretch l(s) = 1 + ε(s) > 0 everywhere (2.2)"
+            )
+        return self._evaluate(a)
 
     def _evaluate(self, a: np.ndarray) -> KinematicState:
         """:meth:`evaluate` without input checks, for loops that validated ``a`` already.
@@ -202,4 +207,6 @@ class ModalKinematics:
 
 def end_pose(shape: ModalShape, length: float, n: int = 100) -> np.ndarray:
     """End pose (x, y, θ)(L), shape (3,), of a modal shape on an n-segment grid."""
+    if not isinstance(shape, ModalShape):
+        raise ValueError(f"Expected `shape` to be a ModalShape, got {type(shape).__name__}")
     return ModalKinematics(shape.modes, length, n).end_pose(shape.a)

@@ -30,6 +30,14 @@ ModeFunction = Callable[[np.ndarray], np.ndarray]
 TWO_PI = 2.0 * np.pi
 
 
+def _sigma(sigma) -> np.ndarray:
+    """Normalised arc lengths as a finite 1-D float array, shape (k,)."""
+    sigma = np.atleast_1d(finite_array("sigma", sigma))
+    if sigma.ndim != 1:
+        raise ValueError(f"Expected `sigma` to have shape (k,), got {sigma.shape}")
+    return sigma
+
+
 @dataclass(frozen=True)
 class Mode:
     """One mode function Φ(σ) with a human-readable name."""
@@ -39,6 +47,10 @@ class Mode:
 
     def __call__(self, sigma: np.ndarray) -> np.ndarray:
         out = np.asarray(self.fn(np.asarray(sigma, dtype=float)), dtype=float)
+        if out.shape not in ((), np.shape(sigma)):
+            raise ValueError(
+                f"Expected mode `{self.name}` to return shape {np.shape(sigma)}, got {out.shape}"
+            )
         return np.broadcast_to(out, np.shape(sigma)).astype(float, copy=False)
 
 
@@ -159,12 +171,12 @@ class ModeSet:
 
     def theta_matrix(self, sigma) -> np.ndarray:
         """Φ_i(σ_k) of shape (k, N_θ) for σ of shape (k,) (normalised arc length)."""
-        sigma = np.atleast_1d(finite_array("sigma", sigma))
+        sigma = _sigma(sigma)
         return np.stack([m(sigma) for m in self.theta], axis=-1)
 
     def stretch_matrix(self, sigma) -> np.ndarray:
         """Ψ_j(σ_k) of shape (k, N_l) for σ of shape (k,); (k, 0) when inextensible."""
-        sigma = np.atleast_1d(finite_array("sigma", sigma))
+        sigma = _sigma(sigma)
         if not self.stretch:
             return np.zeros((sigma.size, 0))
         return np.stack([m(sigma) for m in self.stretch], axis=-1)
@@ -189,6 +201,8 @@ class ModalShape:
     a: np.ndarray
 
     def __post_init__(self):
+        if not isinstance(self.modes, ModeSet):
+            raise ValueError(f"Expected `modes` to be a ModeSet, got {type(self.modes).__name__}")
         a = self.modes.check_factors(self.a)
         a.setflags(write=False)
         object.__setattr__(self, "a", a)
