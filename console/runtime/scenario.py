@@ -1,0 +1,276 @@
+"""Scenario files: TOML descriptions of a run (world, via points, rates, seed, duration).
+
+A scenario is parsed with :mod:`tomllib` and validated with pydantic models that refuse
+unknown keys, non-finite numbers and out-of-range values. A bad file raises
+:class:`ScenarioError` whose message names the file, the line and the key. Timed operator
+commands (``[[events]]``) use the same wire schema as the API (:mod:`console.protocol`),
+so a scenario is also a recorded session's input. The format is documented in
+``docs/SCENARIOS.md``.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from console.protocol import Command, ViaPoint
+from planner.world import (
+    Circle,
+    ConvexPolygon,
+    Linear,
+    MovingObstacle,
+    Periodic,
+    Static,
+    Wall,
+    Waypoints,
+    World,
+)
+
+SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
+
+Finite = Annotated[float, Field(allow_inf_nan=False, ge=-1e3, le=1e3)]
+PositiveTime = Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1e5)]
+Time = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1e5)]
+Vec2 = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+Ident = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; the message says where and why."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Meta(_Model):
+    name: Ident
+    description: str = ""
+    duration: PositiveTime = 10.0
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+
+
+class Mechanism(_Model):
+    """Overrides of the assumed VGT dimensions (planner.mechanism.VGTSpec.paper())."""
+
+    n_bays: Annotated[int, Field(ge=1, le=100)] = 10
+    plate_width: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=5.0)] = 0.30
+    bay_height: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=5.0)] = 0.488
+    side_stroke: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=5.0)] = 0.10
+    diagonal_stroke: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=5.0)] = 0.10
+    stroke_margin: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)] = 0.005
+
+
+class Sensors(_Model):
+    extra_ir: bool = False
+    ir_threshold: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1.0)] = 0.1016
+
+
+class Rates(_Model):
+    servo_hz: Annotated[float, Field(allow_inf_nan=False, ge=10.0, le=10000.0)] = 1000.0
+    fast_hz: Annotated[float, Field(allow_inf_nan=False, ge=10.0, le=5000.0)] = 500.0
+    sonar_interval_ms: Annotated[float, Field(allow_inf_nan=False, ge=1.0, le=1000.0)] = 16.0
+
+
+class Planner(_Model):
+    fsm: bool = True
+    psm: bool = True
+    lsrf: Literal["triangle", "cosine"] = "triangle"
+    fsm_modes: Annotated[int, Field(ge=3, le=40)] = 9
+    safety_distance: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=3.0)] = 0.30
+
+
+class StaticMotion(_Model):
+    kind: Literal["static"]
+    offset: Vec2 = [0.0, 0.0]
+
+
+class LinearMotion(_Model):
+    kind: Literal["linear"]
+    start: Vec2 = [0.0, 0.0]
+    velocity: Vec2
+    start_time: Time = 0.0
+    stop_time: Time | None = None
+
+
+class WaypointMotion(_Model):
+    kind: Literal["waypoints"]
+    times: Annotated[list[Time], Field(min_length=1, max_length=1000)]
+    positions: Annotated[list[Vec2], Field(min_length=1, max_length=1000)]
+
+
+class PeriodicMotion(_Model):
+    kind: Literal["periodic"]
+    center: Vec2 = [0.0, 0.0]
+    amplitude: Vec2
+    period: PositiveTime
+    phase: Vec2 = [0.0, 0.0]
+
+
+Motion = Annotated[
+    StaticMotion | LinearMotion | WaypointMotion | PeriodicMotion, Field(discriminator="kind")
+]
+
+
+class CircleObstacle(_Model):
+    kind: Literal["circle"]
+    id: Ident
+    center: Vec2
+    radius: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=100.0)]
+    motion: Motion | None = None
+
+
+class PolygonObstacle(_Model):
+    kind: Literal["polygon"]
+    id: Ident
+    vertices: Annotated[list[Vec2], Field(min_length=3, max_length=64)]
+    motion: Motion | None = None
+
+
+class WallObstacle(_Model):
+    kind: Literal["wall"]
+    id: Ident
+    a: Vec2
+    b: Vec2
+    thickness: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=10.0)] = 0.0
+    motion: Motion | None = None
+
+
+Obstacle = Annotated[CircleObstacle | PolygonObstacle | WallObstacle, Field(discriminator="kind")]
+
+
+class Event(_Model):
+    """An operator command issued at time ``t`` (s), in the API's wire schema."""
+
+    t: Time
+    command: Command
+
+
+class ScenarioModel(_Model):
+    scenario: Meta
+    mechanism: Mechanism = Mechanism()
+    sensors: Sensors = Sensors()
+    rates: Rates = Rates()
+    planner: Planner = Planner()
+    obstacles: Annotated[list[Obstacle], Field(max_length=1000)] = []
+    via_points: Annotated[list[ViaPoint], Field(max_length=256)] = []
+    events: Annotated[list[Event], Field(max_length=100000)] = []
+
+
+def _motion(m: Motion | None):
+    if m is None or isinstance(m, StaticMotion):
+        return Static(m.offset if m is not None else (0.0, 0.0))
+    if isinstance(m, LinearMotion):
+        return Linear(m.start, m.velocity, m.start_time, m.stop_time)
+    if isinstance(m, WaypointMotion):
+        return Waypoints(m.times, m.positions)
+    return Periodic(m.center, m.amplitude, m.period, m.phase)
+
+
+def _shape(o: Obstacle):
+    if isinstance(o, CircleObstacle):
+        return Circle(o.id, o.center, o.radius)
+    if isinstance(o, PolygonObstacle):
+        return ConvexPolygon(o.id, o.vertices)
+    return Wall(o.id, o.a, o.b, o.thickness)
+
+
+def build_world(model: ScenarioModel) -> World:
+    """The planner's :class:`World` for a validated scenario."""
+    return World(tuple(MovingObstacle(_shape(o), _motion(o.motion)) for o in model.obstacles))
+
+
+# -- locating errors in the source ----------------------------------------------------------
+_HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-\"' ]+?)\s*\]\]?\s*(#.*)?$")
+_KEY = re.compile(r"^\s*([A-Za-z0-9_\-.\"']+)\s*=")
+
+
+def _line_paths(text: str) -> list[tuple[int, tuple]]:
+    """(line number, key path) for every table header and key line of a TOML text."""
+    out: list[tuple[int, tuple]] = []
+    counters: dict[tuple, int] = {}
+    current: tuple = ()
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        m = _HEADER.match(raw)
+        if m:
+            parts = tuple(p.strip().strip("\"'") for p in m.group(2).split("."))
+            path: tuple = ()
+            for i, part in enumerate(parts):
+                path = (*path, part)
+                key = parts[: i + 1]
+                if m.group(1) == "[[" and i == len(parts) - 1:
+                    counters[key] = counters.get(key, -1) + 1
+                    path = (*path, counters[key])
+                elif key in counters:
+                    path = (*path, counters[key])
+            current = path
+            out.append((lineno, current))
+            continue
+        m = _KEY.match(raw)
+        if m:
+            keys = tuple(k.strip().strip("\"'") for k in m.group(1).split("."))
+            out.append((lineno, (*current, *keys)))
+    return out
+
+
+def locate(text: str, loc: tuple) -> int | None:
+    """The line that best matches a pydantic error location (longest matching key path)."""
+    loc = tuple(x for x in loc if not (isinstance(x, str) and x in _UNION_TAGS))
+    best, best_len = None, -1
+    for lineno, path in _line_paths(text):
+        n = 0
+        while n < min(len(path), len(loc)) and path[n] == loc[n]:
+            n += 1
+        if n == len(path) and n > best_len:
+            best, best_len = lineno, n
+    return best
+
+
+_UNION_TAGS = {
+    "circle",
+    "polygon",
+    "wall",
+    "static",
+    "linear",
+    "waypoints",
+    "periodic",
+}
+
+
+def parse_scenario(text: str, source: str = "<scenario>") -> ScenarioModel:
+    """Parse and validate a scenario's TOML text; raise :class:`ScenarioError` if bad."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    try:
+        model = ScenarioModel.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = tuple(err["loc"])
+        key = ".".join(str(p) for p in loc if not (isinstance(p, str) and p in _UNION_TAGS))
+        line = locate(text, loc)
+        where = f"{source}:{line}" if line else source
+        more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+        raise ScenarioError(f"{where}: key `{key}`: {err['msg']}{more}") from None
+    try:
+        build_world(model)
+    except ValueError as exc:
+        raise ScenarioError(f"{source}: obstacles: {exc}") from None
+    return model
+
+
+def load_scenario(path: str | Path) -> ScenarioModel:
+    """Read and validate a scenario file; a bare name is looked up in ``scenarios/``."""
+    p = Path(path)
+    if not p.exists() and not p.suffix:
+        p = SCENARIO_DIR / f"{p.name}.toml"
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read scenario file: {exc.strerror}") from None
+    return parse_scenario(text, str(p))
