@@ -1,0 +1,44 @@
+"""What the operator server needs from the runtime: the control-service interface.
+
+Transports (REST, websocket, line socket, the browser view) only ever talk to a
+:class:`ControlService`: they read the newest :class:`Snapshot` and submit typed commands
+from :mod:`console.protocol`. The implementation is :class:`console.runtime.live.LiveService`
+(the controller on the wall clock in its own thread); tests can run the same class on a
+virtual clock and step it by hand.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from console.protocol import Ack, Command
+from console.runtime.snapshot import Snapshot
+
+
+class ControlService(Protocol):
+    """The controller seen from the server. Every method is thread-safe and non-blocking."""
+
+    def snapshot(self) -> Snapshot:
+        """The newest snapshot (one per fast cycle); never blocks on the loops."""
+        ...
+
+    def submit(self, command: Command) -> Ack:
+        """Hand a validated command to the controller; the Ack says accepted or why not.
+
+        Domain checks happen here (e.g. an unreachable via point is refused with ``ok``
+        False and a message naming it) so nothing invalid reaches the loops. Commands are
+        applied at the start of the next fast cycle, in submission order.
+        """
+        ...
+
+    def scenario_names(self) -> list[str]:
+        """Scenarios that ``load_scenario`` accepts."""
+        ...
+
+    def start(self) -> None:
+        """Start the loops (idempotent)."""
+        ...
+
+    def stop(self) -> None:
+        """Stop the loops and close the recorder (idempotent)."""
+        ...
