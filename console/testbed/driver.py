@@ -1,0 +1,465 @@
+"""The CPU-side sensor bus driver: polling schedule, transactions, timestamped readings (§4.2).
+
+"The US sensors are activated sequentially (at 16 millisecond intervals) to prevent
+interference between sensors ... the minimum sampling period is 176 milliseconds. The IR
+sensors are sequentially polled in a similar fashion, but at a significantly higher rate
+... the sensor interface module is designed to operate both US and IR sensors
+simultaneously in different intervals."
+
+Two schedules run at once on the one bus (:class:`PollSchedule`):
+
+- sonars, one at a time: sonar k of n fires at t0 + (k + j n) · 16 ms (sweep j), so each
+  sonar is fired every n · 16 ms (11 sonars: 176 ms);
+- binary sensors (IR, then switches), one at a time: sensor k of m is read at
+  t0 + (k + j m) · ``ir_period_s`` / m, so each is read once per ``ir_period_s``
+  (default 1 ms: the fast loop's 1 kHz).
+
+A bus transaction occupies the wires for ``transaction_s``; transactions never overlap.
+When both are due at once the sonar trigger goes first (its timing is what the counter
+measures) and the IR read waits until the bus is free. A sonar's ranging happens off the
+bus: the echo raises IRQ, which latches the CPU's hardware counter, so IR polling goes on
+while a sonar is in flight.
+
+Transactions (see :mod:`console.testbed.modules` for the status protocol):
+
+- IR / switch: address strobe, ``CMD_READ``, sample S0-S3, ``CMD_READ_INVERTED``, sample;
+- sonar: wait for IRQ to be idle (at most ``irq_idle_timeout_s``), address strobe,
+  ``CMD_TRIGGER`` (the counter starts), sample the acknowledgement and its complement;
+  then the first IRQ edge before overflow latches the counter, d = c t / 2.
+
+Outcomes are :class:`Reading` values (time-stamped when the measurement completed: the
+echo edge or the overflow for a sonar, the end of the transaction for IR) or
+:class:`SensorFault` values naming the sensor and the cause. A missing module, a stuck
+status line, a malformed answer or an IRQ line that never goes idle is a fault, never a
+distance. Counter overflow is "no echo" (a valid reading).
+
+Emulation: :meth:`BusDriver.poll` runs every transaction scheduled up to ``now`` at its
+scheduled time and returns what completed by ``now``; time comes in only as arguments
+(from a :class:`console.runtime.clock.Clock` in the loops), so the same code runs on the
+virtual and the wall clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+from types import MappingProxyType
+
+from console.testbed.bus import STATUS_IDLE, SensorBus
+from console.testbed.modules import (
+    ACK_RANGING,
+    CMD_READ,
+    CMD_READ_INVERTED,
+    CMD_TRIGGER,
+    BusConfig,
+    Channel,
+    SensorKind,
+    build_bus,
+)
+from console.testbed.physics import SensorPhysics
+from console.testbed.sonar import HardwareCounter, SonarSpec
+from planner._checks import positive
+
+__all__ = [
+    "BusDriver",
+    "FaultCause",
+    "PollSchedule",
+    "Reading",
+    "ReadingStatus",
+    "SensorFault",
+    "SensorPhysics",
+]
+
+
+class ReadingStatus(StrEnum):
+    """Outcome of a measurement that worked."""
+
+    OK = "ok"
+    NO_ECHO = "no_echo"
+
+
+class FaultCause(StrEnum):
+    """Why a sensor gave no measurement."""
+
+    NO_RESPONSE = "no_response"
+    """No module drove the status lines (module missing or not answering)."""
+    STUCK_STATUS_BIT = "stuck_status_bit"
+    """A status line read the same in the normal and the inverted read."""
+    BAD_STATUS = "bad_status"
+    """A well-formed answer that is not a valid code for the sensor's kind."""
+    TIMEOUT = "timeout"
+    """IRQ did not go idle before a sonar's trigger within the timeout."""
+
+
+@dataclass(frozen=True, slots=True)
+class Reading:
+    """One measurement.
+
+    Attributes
+    ----------
+    sensor_id : int
+        Sensor id (IR 0-19, US 20-30, extra IR 31-54 on the testbed).
+    kind : SensorKind
+        IR, US or switch.
+    t : float
+        Time the measurement completed (s): echo edge or overflow (US), end of the
+        transaction (IR, switch).
+    t_start : float
+        Time it started (s): the trigger strobe (US), the read strobe (IR, switch).
+    status : ReadingStatus
+        ``OK`` or ``NO_ECHO`` (US only).
+    distance : float or None
+        Range (m) from the latched counter, d = c t / 2 (US with an echo), else None.
+    detected : bool or None
+        Obstacle present / switch closed (IR, switch), else None.
+    """
+
+    sensor_id: int
+    kind: SensorKind
+    t: float
+    t_start: float
+    status: ReadingStatus
+    distance: float | None = None
+    detected: bool | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class SensorFault:
+    """A sensor that could not be read: which one, when, why.
+
+    Attributes
+    ----------
+    sensor_id : int
+        The sensor.
+    kind : SensorKind
+        Its kind.
+    t : float
+        Time the fault was detected (s).
+    cause : FaultCause
+        Category.
+    address : int
+        The bus address used.
+    detail : str
+        Human-readable explanation (lines involved, codes read).
+    """
+
+    sensor_id: int
+    kind: SensorKind
+    t: float
+    cause: FaultCause
+    address: int
+    detail: str
+
+    def __str__(self) -> str:
+        return (
+            f"sensor {self.sensor_id} ({self.kind.value} at 0x{self.address:02x}): "
+            f"{self.cause.value}: {self.detail}"
+        )
+
+
+@dataclass(frozen=True)
+class PollSchedule:
+    """Timing of the two polling schedules (defaults: §4.2's 16 ms, IR at 1 kHz).
+
+    Attributes
+    ----------
+    sonar_interval_s : float
+        Spacing of consecutive sonar triggers (s; §4.2: 16 ms).
+    ir_period_s : float
+        Period at which each binary sensor is read (s); the spacing of consecutive reads
+        is this divided by the number of binary sensors.
+    transaction_s : float
+        Time one bus transaction holds the wires (s; assumed 2 µs: a few parallel-port
+        cycles).
+    irq_idle_timeout_s : float
+        How long a sonar trigger waits for IRQ to be idle before giving up (s).
+    sonar_order : tuple of int or None
+        Firing order of the sonars (default: ascending id).
+    binary_order : tuple of int or None
+        Reading order of IR and switches (default: IR then switches, ascending id).
+    """
+
+    sonar_interval_s: float = 0.016
+    ir_period_s: float = 1e-3
+    transaction_s: float = 2e-6
+    irq_idle_timeout_s: float = 1e-4
+    sonar_order: tuple[int, ...] | None = None
+    binary_order: tuple[int, ...] | None = None
+
+    def __post_init__(self):
+        positive("sonar_interval_s", self.sonar_interval_s)
+        positive("ir_period_s", self.ir_period_s)
+        positive("transaction_s", self.transaction_s)
+        positive("irq_idle_timeout_s", self.irq_idle_timeout_s)
+        for attr in ("sonar_order", "binary_order"):
+            value = getattr(self, attr)
+            if value is not None:
+                object.__setattr__(self, attr, tuple(value))
+
+
+def _order(name: str, ids, default, allowed: set[SensorKind], config: BusConfig) -> tuple:
+    ids = default if ids is None else ids
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"Expected `{name}` to list each sensor once, got {ids!r}")
+    chans = []
+    for sid in ids:
+        ch = config.channel(sid)  # unknown id: ValueError naming it
+        if ch.kind not in allowed:
+            kinds = sorted(k.value for k in allowed)
+            raise ValueError(
+                f"Expected `{name}` to hold only {kinds} sensors, "
+                f"got sensor {sid} ({ch.kind.value})"
+            )
+        chans.append(ch)
+    return tuple(chans)
+
+
+class BusDriver:
+    """Polls the sensors on one :class:`SensorBus` on the paper's schedule.
+
+    Parameters
+    ----------
+    bus : SensorBus
+        The wires, with modules attached (see :func:`console.testbed.modules.build_bus`).
+    config : BusConfig
+        The same configuration the bus was built from (sensor id → address).
+    schedule : PollSchedule
+        Timing.
+    sonar : SonarSpec
+        Counter and acoustic constants (must match the modules').
+    start_s : float
+        Time (s) of the first sonar trigger and the first IR read.
+
+    Raises
+    ------
+    ValueError
+        Unknown sensors or wrong kinds in the orders; a counter that overflows after the
+        next sonar trigger; IR reads spaced closer than one bus transaction.
+    """
+
+    def __init__(
+        self,
+        bus: SensorBus,
+        config: BusConfig,
+        schedule: PollSchedule | None = None,
+        sonar: SonarSpec | None = None,
+        *,
+        start_s: float = 0.0,
+    ):
+        schedule = PollSchedule() if schedule is None else schedule
+        sonar = SonarSpec() if sonar is None else sonar
+        if not math.isfinite(start_s):
+            raise ValueError(f"Expected `start_s` to be a finite time in s, got {start_s!r}")
+        self.bus, self.config, self.schedule, self.sonar = bus, config, schedule, sonar
+        us_default = config.sensor_ids(SensorKind.US)
+        bin_default = config.sensor_ids(SensorKind.IR) + config.sensor_ids(SensorKind.SWITCH)
+        self._sonars = _order(
+            "sonar_order", schedule.sonar_order, us_default, {SensorKind.US}, config
+        )
+        self._binary = _order(
+            "binary_order",
+            schedule.binary_order,
+            bin_default,
+            {SensorKind.IR, SensorKind.SWITCH},
+            config,
+        )
+        if self._sonars and sonar.overflow_s > schedule.sonar_interval_s:
+            raise ValueError(
+                f"The counter overflows {sonar.overflow_s * 1e3:.3f} ms after a trigger, later "
+                f"than the next sonar at {schedule.sonar_interval_s * 1e3:.3f} ms: an echo could "
+                "be credited to the wrong sonar; raise `counter_hz` or `sonar_interval_s`"
+            )
+        self._ir_spacing = schedule.ir_period_s / max(len(self._binary), 1)
+        if self._binary and self._ir_spacing < schedule.transaction_s:
+            raise ValueError(
+                f"{len(self._binary)} binary sensors every {schedule.ir_period_s * 1e3:g} ms "
+                f"leave {self._ir_spacing * 1e6:.3g} µs per read, less than one bus transaction "
+                f"({schedule.transaction_s * 1e6:.3g} µs): raise `ir_period_s`"
+            )
+        self._t0 = float(start_s)
+        self._us_k = 0  # index of the next sonar trigger (all sweeps)
+        self._ir_k = 0  # index of the next binary read (all sweeps)
+        self._bus_free = -math.inf
+        self._counter = HardwareCounter(sonar)
+        self._pending: list[Reading | SensorFault] = []
+        self._latest: dict[int, Reading | SensorFault] = {}
+
+    @classmethod
+    def testbed(
+        cls,
+        physics: SensorPhysics,
+        *,
+        extra_ir: bool = False,
+        schedule: PollSchedule | None = None,
+        sonar: SonarSpec | None = None,
+        start_s: float = 0.0,
+        trace: bool = False,
+    ) -> BusDriver:
+        """The paper's 31 (or 55 with ``extra_ir``) sensors on one bus, with a driver."""
+        config = BusConfig.testbed(extra_ir=extra_ir)
+        sonar = SonarSpec() if sonar is None else sonar
+        bus = build_bus(config, physics, sonar, trace=trace)
+        return cls(bus, config, schedule, sonar, start_s=start_s)
+
+    # -- schedule ----------------------------------------------------------------------
+    @property
+    def sonar_sweep_s(self) -> float:
+        """Time between two firings of the same sonar (s): n_sonars x interval."""
+        return len(self._sonars) * self.schedule.sonar_interval_s
+
+    @property
+    def ir_spacing_s(self) -> float:
+        """Time between two consecutive binary-sensor reads (s)."""
+        return self._ir_spacing
+
+    @property
+    def sonar_order(self) -> tuple[int, ...]:
+        return tuple(ch.sensor_id for ch in self._sonars)
+
+    @property
+    def binary_order(self) -> tuple[int, ...]:
+        return tuple(ch.sensor_id for ch in self._binary)
+
+    @property
+    def latest(self) -> MappingProxyType:
+        """Newest outcome per sensor id (read-only view)."""
+        return MappingProxyType(self._latest)
+
+    def poll(self, now: float) -> list[Reading | SensorFault]:
+        """Run every transaction due by ``now`` (s); return what completed by then, by time.
+
+        Calls must not go back in time: items already returned are not returned again.
+        """
+        sonars, binary = self._sonars, self._binary
+        t0, us_dt, ir_dt = self._t0, self.schedule.sonar_interval_s, self._ir_spacing
+        busy = self.schedule.transaction_s
+        inf = math.inf
+        n_us, n_bin = len(sonars), len(binary)
+        t_us = t0 + self._us_k * us_dt if n_us else inf
+        t_ir = t0 + self._ir_k * ir_dt if n_bin else inf
+        while True:
+            sonar_next = t_us <= t_ir
+            due = t_us if sonar_next else t_ir
+            start = due if due > self._bus_free else self._bus_free
+            if start > now:
+                break
+            if sonar_next:
+                self._fire(sonars[self._us_k % n_us], start)
+                self._us_k += 1
+                t_us = t0 + self._us_k * us_dt
+            else:
+                self._read_binary(binary[self._ir_k % n_bin], start)
+                self._ir_k += 1
+                t_ir = t0 + self._ir_k * ir_dt
+            self._bus_free = start + busy
+        pending = self._pending
+        if not pending:
+            return []
+        pending.sort(key=_time_of)
+        k = len(pending)
+        while k and pending[k - 1].t > now:
+            k -= 1
+        done, self._pending = pending[:k], pending[k:]
+        latest = self._latest
+        for item in done:
+            latest[item.sensor_id] = item
+        return done
+
+    # -- transactions --------------------------------------------------------------------
+    def _exchange(self, ch: Channel, command: int, t: float) -> tuple[int, int]:
+        """Address ``ch``, send ``command`` then the inverted read; the two status nibbles."""
+        bus = self.bus
+        bus.write_data(ch.address)
+        bus.strobe(0, t)
+        bus.write_data(command)
+        bus.strobe(1, t)
+        first = bus.read_status()
+        bus.write_data(CMD_READ_INVERTED)
+        bus.strobe(1, t)
+        return first, bus.read_status()
+
+    def _check(self, ch: Channel, first: int, second: int, t: float, valid) -> SensorFault | None:
+        """Fault for a malformed answer, or None when ``first`` is a valid, verified code."""
+        if first == STATUS_IDLE and second == STATUS_IDLE:
+            return SensorFault(
+                ch.sensor_id,
+                ch.kind,
+                t,
+                FaultCause.NO_RESPONSE,
+                ch.address,
+                f"no interface module answered address 0x{ch.address:02x} "
+                f"(module {ch.module!r} missing or not responding)",
+            )
+        same = ~(first ^ second) & 0xF
+        if same:
+            lines = ", ".join(
+                f"S{i} stuck at {(first >> i) & 1}" for i in range(4) if (same >> i) & 1
+            )
+            return SensorFault(
+                ch.sensor_id,
+                ch.kind,
+                t,
+                FaultCause.STUCK_STATUS_BIT,
+                ch.address,
+                f"{lines} (read 0b{first:04b}, inverted read 0b{second:04b})",
+            )
+        if first not in valid:
+            return SensorFault(
+                ch.sensor_id,
+                ch.kind,
+                t,
+                FaultCause.BAD_STATUS,
+                ch.address,
+                f"status 0b{first:04b} is not a valid {ch.kind.value} answer",
+            )
+        return None
+
+    def _read_binary(self, ch: Channel, t: float) -> None:
+        first, second = self._exchange(ch, CMD_READ, t)
+        done = t + self.schedule.transaction_s
+        fault = self._check(ch, first, second, done, (0, 1))
+        if fault is not None:
+            self._pending.append(fault)
+            return
+        self._pending.append(
+            Reading(ch.sensor_id, ch.kind, done, t, ReadingStatus.OK, None, first == 1)
+        )
+
+    def _fire(self, ch: Channel, t: float) -> None:
+        bus = self.bus
+        idle = bus.irq_release_time(t)
+        if idle > t + self.schedule.irq_idle_timeout_s:
+            self._pending.append(
+                SensorFault(
+                    ch.sensor_id,
+                    ch.kind,
+                    t + self.schedule.irq_idle_timeout_s,
+                    FaultCause.TIMEOUT,
+                    ch.address,
+                    f"IRQ line still asserted {self.schedule.irq_idle_timeout_s * 1e6:.3g} µs "
+                    "after the trigger was due (stuck line or a ranging module that never "
+                    "released it); sonar not fired",
+                )
+            )
+            return
+        t = max(t, idle)
+        self._counter.start(t)
+        first, second = self._exchange(ch, CMD_TRIGGER, t)
+        fault = self._check(ch, first, second, t + self.schedule.transaction_s, (ACK_RANGING,))
+        if fault is not None:
+            self._pending.append(fault)
+            return
+        overflow = self._counter.overflow_time
+        edge = bus.irq_rise_after(t, overflow)
+        ticks = None if edge is None else self._counter.latch(edge)
+        if ticks is None:
+            reading = Reading(ch.sensor_id, ch.kind, overflow, t, ReadingStatus.NO_ECHO)
+        else:
+            distance = self.sonar.distance_from_ticks(ticks)  # d = c t / 2
+            reading = Reading(ch.sensor_id, ch.kind, edge, t, ReadingStatus.OK, distance)
+        self._pending.append(reading)
+
+
+def _time_of(item: Reading | SensorFault) -> float:
+    return item.t
