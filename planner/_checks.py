@@ -26,7 +26,7 @@ def finite_array(name: str, value, shape: tuple[int | None, ...] | None = None) 
             dims = ["*" if d is None else str(d) for d in shape]
             want = "(" + ", ".join(dims) + ("," if len(dims) == 1 else "") + ")"
             raise ValueError(f"Expected `{name}` to have shape {want}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"Expected `{name}` to be finite, got non-finite values (NaN or inf)")
     return arr
 

@@ -105,12 +105,12 @@ class Backbone:
         n1 = s.size
         if n1 < 2:
             raise ValueError(f"Expected `s` to hold at least 2 nodes, got {n1}")
-        if np.any(np.diff(s) <= 0):
+        if not (s[1:] > s[:-1]).all():
             raise ValueError("Expected `s` to be strictly increasing")
         pts = finite_array("points", self.points, (n1, 2))
         th = finite_array("theta", self.theta, (n1,))
         st = finite_array("stretch", self.stretch, (n1,))
-        if np.any(st <= 0):
+        if not (st > 0).all():
             raise ValueError("Expected `stretch` l(s) = 1 + ε(s) to be > 0 everywhere (2.2)")
         for name, arr in (("s", s), ("points", pts), ("theta", th), ("stretch", st)):
             arr = arr.copy()

@@ -1,0 +1,841 @@
+"""The dual-rate controller: servo, sensor + PSM (fast) and FSM + task (slow) cycles.
+
+As on the paper's testbed (Fig. 1, §4.1) three activities run at three rates:
+
+* ``servo_tick`` (default 1 kHz): the actuator position servo;
+* ``fast_tick`` (default 500 Hz, the paper's second CPU): commands in, the realised arm
+  from the measured legs, the sensor bus polled, faults checked, the IR push updated, the
+  PSM deformation of the reference backbone (3.4.1)-(3.4.6), fitting to the 30 legs,
+  escalation flags, rate-limited leg commands out, and one :class:`Snapshot`;
+* ``slow_tick`` (every sonar interval, default 16 ms; the paper's workstation): the task
+  planner moves the end-pose target along the via points or the jog velocity, and the
+  FSM (3.3.2)-(3.3.8) updates the reference backbone from the ultrasonic ranges and the
+  escalated IR points.
+
+FSM → PSM: the reference backbone. PSM → FSM: the escalation flags (sensors whose local
+deformation would need legs beyond their strokes become FSM obstacle points, so the FSM
+redistributes the shape over the whole arm). The controller does not know about clocks
+or threads: :mod:`console.runtime.scheduler` calls the ticks with the time.
+
+Safety: an e-stop or any latched fault puts the arm on hold: the leg commands freeze at
+the measured lengths and nothing moves until the operator re-arms / resets. No
+non-finite number is ever sent to an actuator (the axes refuse them too).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from console.protocol import (
+    Ack,
+    AddCircle,
+    AddPolygon,
+    AddViaPoints,
+    AddWall,
+    ClearViaPoints,
+    Command,
+    EStop,
+    Execute,
+    Home,
+    Jog,
+    LoadScenario,
+    MoveObstacle,
+    MoveViaPoint,
+    Pause,
+    PlannerSettings,
+    Rearm,
+    RemoveObstacle,
+    RemoveViaPoint,
+    ResetFaults,
+    Resume,
+)
+from console.runtime.snapshot import (
+    Escalation,
+    Fault,
+    LoopTiming,
+    ObstacleState,
+    SensorState,
+    Snapshot,
+)
+from console.testbed.driver import Reading, SensorFault
+from console.testbed.emulated import Testbed
+from planner.backbone import Backbone
+from planner.fitting import fit_backbone
+from planner.fsm import FSMConfig, FSMState, fsm_step
+from planner.ik import solve_ik
+from planner.kinematics import ModalKinematics
+from planner.mechanism import VGTSpec, chain_forward, stroke_usage
+from planner.modes import ModeSet
+from planner.pose import Pose, wrap_angle
+from planner.psm import IRPushModel, PSMPlanner, PSMState, update_ir_push
+from planner.response import ResponseFunction, default_half_width
+from planner.sensors import SensorArray
+from planner.world import (
+    Circle,
+    ConvexPolygon,
+    MovingObstacle,
+    PlacedWorld,
+    Static,
+    Wall,
+    World,
+)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything that parametrises a controller (SI units).
+
+    Attributes
+    ----------
+    spec : VGTSpec
+        The mechanism.
+    sensors : SensorArray
+        The sensor layout (ids as on the bus).
+    world : World
+        The emulated world at start.
+    servo_hz, fast_hz : float
+        Servo and sensor + PSM loop rates (Hz).
+    sonar_interval_s : float
+        Time between two sonar firings (s); the FSM + task loop runs at this period.
+    ir_period_s : float
+        Time to poll every binary sensor once (s).
+    fsm_modes : int
+        Number of θ modes of the FSM's Fourier set (``ModeSet.fourier``).
+    grid : int
+        FSM backbone grid segments and PSM segments n_d.
+    fsm : FSMConfig
+        FSM gains (push gain, safety distance, damping, spring).
+    fsm_enabled, psm_enabled : bool
+        Planner switches.
+    lsrf : str
+        ``"triangle"`` or ``"cosine"`` (raised cosine).
+    ir_push : IRPushModel
+        Growth / relaxation of the PSM push of a detecting IR sensor.
+    ir_fsm_distance : float
+        Distance (m) reported to the FSM for an escalated (binary) IR sensor that detects.
+    escalation_usage : float
+        A detection whose bays would need a stroke usage above this escalates to the FSM.
+    escalation_hold_s : float
+        An escalated sensor stays an FSM obstacle point this long after its last detection.
+    leg_rate_fraction : float
+        Leg commands move at most this fraction of the actuator speed limit per cycle, all
+        legs scaled together so the arm moves along the planned shapes.
+    task_speed : float
+        Speed (m/s) of the end-pose target between via points.
+    task_rate : float
+        Angular speed (rad/s) of the end-pose target.
+    via_tolerance : float
+        Realised end position within this of a via point counts as reached (m).
+    jog_timeout_s, jog_stop_s : float
+        A jog stream older than ``jog_timeout_s`` ramps to zero velocity by ``jog_stop_s``.
+    sensor_silence_periods : float
+        A sensor without a reading for this many of its periods latches a fault.
+    overrun_limit : int
+        This many consecutive fast-loop overruns latch a fault.
+    seed : int
+        Seed of every random generator (sensor noise, ADC noise).
+    """
+
+    spec: VGTSpec
+    sensors: SensorArray
+    world: World = World()
+    servo_hz: float = 1000.0
+    fast_hz: float = 500.0
+    sonar_interval_s: float = 0.016
+    ir_period_s: float = 0.002
+    fsm_modes: int = 9
+    grid: int = 100
+    fsm: FSMConfig = FSMConfig(push_gain=0.05, safe_distance=0.30, spring=0.02)
+    fsm_enabled: bool = True
+    psm_enabled: bool = True
+    lsrf: str = "triangle"
+    ir_push: IRPushModel = IRPushModel(growth_rate=0.02, cap=0.10, relax_rate=0.01)
+    ir_fsm_distance: float = 0.05
+    escalation_usage: float = 0.9
+    escalation_hold_s: float = 2.0
+    leg_rate_fraction: float = 0.5
+    task_speed: float = 0.05
+    task_rate: float = 0.1
+    via_tolerance: float = 0.002
+    jog_timeout_s: float = 0.1
+    jog_stop_s: float = 0.3
+    sensor_silence_periods: float = 3.0
+    overrun_limit: int = 20
+    seed: int = 0
+    extra_ir: bool = False
+
+    @classmethod
+    def testbed(cls, world: World | None = None, **kwargs) -> ControllerConfig:
+        """The paper's testbed (assumed VGT dimensions, 20 IR + 11 US) in a world."""
+        world = World() if world is None else world
+        spec = kwargs.pop("spec", VGTSpec.paper())
+        extra = kwargs.get("extra_ir", False)
+        sensors = SensorArray.testbed(spec.length, spec.n_bays, extra)
+        return cls(spec=spec, sensors=sensors, world=world, **kwargs)
+
+
+@dataclass
+class _Jog:
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    t: float = -math.inf
+
+
+class Controller:
+    """The controller of one emulated testbed. Ticks are called by a scheduler.
+
+    Thread-safety: :meth:`submit` and :meth:`snapshot` may be called from any thread; the
+    ticks from one thread only. Commands are applied at the start of the next fast tick.
+    """
+
+    def __init__(self, config: ControllerConfig, t0: float = 0.0):
+        self.config = config
+        self.spec = config.spec
+        spec = config.spec
+        self.length = spec.length
+        self._lock = threading.Lock()
+        self._inbox: deque[tuple[Command, float]] = deque()
+        self.world = config.world
+        self.testbed = Testbed.build(
+            spec, config.sensors, extra_ir=config.extra_ir, seed=config.seed, t0=t0,
+            schedule=_schedule(config),
+        )  # fmt: skip
+        sensors = config.sensors
+        self.sensors = sensors
+        self._ir_idx = np.flatnonzero(~sensors.us)
+        self._us_side_idx = np.flatnonzero(sensors.us & ~sensors.front)
+        self._sensor_row = {int(i): k for k, i in enumerate(sensors.ids)}
+        self._ir_ids = sensors.ids[self._ir_idx]
+        self._us_ids = sensors.ids[sensors.us]
+        # FSM: obstacle points at the side sonars, then at every IR sensor (escalations).
+        self.modes = ModeSet.fourier(config.fsm_modes)
+        fsm_s = np.concatenate([sensors.s[self._us_side_idx], sensors.s[self._ir_idx]])
+        self._fsm_sides = np.concatenate(
+            [sensors.side[self._us_side_idx], sensors.side[self._ir_idx]]
+        )
+        self.kin = ModalKinematics(self.modes, self.length, config.grid, fsm_s)
+        self._check_kin = ModalKinematics(self.modes, self.length, config.grid)
+        self.fsm_state = FSMState.at_rest(self.modes.zeros())
+        self.fsm_config = config.fsm
+        self.fsm_enabled = config.fsm_enabled
+        self.psm_enabled = config.psm_enabled
+        self.lsrf = config.lsrf
+        ir_s = sensors.s[self._ir_idx]
+        self._half_width = default_half_width(ir_s, sides=sensors.side[self._ir_idx])
+        self.psm_state = PSMState.zeros(self._ir_idx.size)
+        self.ir_push = config.ir_push
+        self._set_reference(self.kin.backbone(self.fsm_state.a))
+        # Task
+        self.target = Pose(0.0, self.length, 0.0)
+        self.via: list[Pose] = []
+        self.via_index = 0
+        self.task_mode = "idle"  # idle | executing | paused | jogging | homing
+        self._jog = _Jog()
+        # Safety
+        self.estop = False
+        self.faults: dict[tuple[str, str], Fault] = {}
+        self._escalated_until = np.full(self._ir_idx.size, -math.inf)
+        self.escalations: deque[Escalation] = deque(maxlen=16)
+        self._overruns_in_a_row = 0
+        # Loop state
+        self.t = t0
+        self.cycle = 0
+        self._last_fast = t0
+        self._latest: dict[int, Reading] = {}
+        self._last_seen = {int(i): t0 for i in sensors.ids}
+        self._legs_cmd = np.tile(spec.nominal_legs, spec.n_bays)
+        self._legs_goal = self._legs_cmd.copy()
+        self._hold: np.ndarray | None = None
+        self._fit = fit_backbone(self.reference, spec)
+        self._modified = self.reference
+        self._psm_active = np.zeros(self._ir_idx.size, dtype=bool)
+        self._fsm_active = np.zeros(fsm_s.size, dtype=bool)
+        self.timing: tuple[LoopTiming, ...] = ()
+        self._snapshot: tuple[_Frame, Snapshot] | None = None
+        self._publish()
+
+    # -- commands (any thread) ----------------------------------------------------------
+    def submit(self, command: Command, now: float | None = None) -> Ack:
+        """Check a command against the controller's state; queue it if acceptable."""
+        t = self.t if now is None else now
+        ok, message = self._check(command)
+        if ok:
+            with self._lock:
+                self._inbox.append((command, t))
+        return Ack(id=command.id, command=command.type, ok=ok, message=message, t=t)
+
+    def _check(self, cmd: Command) -> tuple[bool, str]:
+        if isinstance(cmd, AddViaPoints | MoveViaPoint):
+            points = cmd.points if isinstance(cmd, AddViaPoints) else [cmd.point]
+            for i, p in enumerate(points):
+                why = self.reachability(Pose(p.x, p.y, p.theta))
+                if why:
+                    return False, f"via point {i} ({p.x:g}, {p.y:g}, {p.theta:g}) {why}"
+        if isinstance(cmd, RemoveViaPoint | MoveViaPoint) and cmd.index >= len(self.via):
+            return False, f"no via point {cmd.index}: {len(self.via)} queued"
+        if isinstance(cmd, MoveObstacle | RemoveObstacle) and cmd.obstacle_id not in self.world.ids:
+            return False, f"no obstacle {cmd.obstacle_id!r}; known: {list(self.world.ids)}"
+        if isinstance(cmd, AddCircle | AddPolygon | AddWall):
+            if cmd.obstacle_id is not None and cmd.obstacle_id in self.world.ids:
+                return False, f"obstacle {cmd.obstacle_id!r} exists already"
+            try:
+                _shape_of(cmd, cmd.obstacle_id or "new")
+            except ValueError as exc:
+                return False, str(exc)
+        if isinstance(cmd, Rearm) and self.faults:
+            return False, "faults are latched: reset them first (reset_faults)"
+        if isinstance(cmd, LoadScenario):
+            return False, "scenarios are loaded by the service, not the controller"
+        return True, ""
+
+    def reachability(self, pose: Pose) -> str:
+        """Why ``pose`` cannot be an end-effector target ('' if it can).
+
+        The modal IK must reach it from the straight backbone and the fitted legs must stay
+        inside their strokes.
+        """
+        result = solve_ik(self._check_kin, pose, tolerance=1e-6)
+        if not result.converged:
+            return f"is not reachable by the arm (residual {result.position_error:.3g} m)"
+        fit = fit_backbone(self._check_kin.backbone(result.a), self.spec)
+        if fit.demand.max() > 1.0:
+            return "needs legs beyond their strokes"
+        return ""
+
+    def _apply(self, cmd: Command, t: float) -> None:
+        if isinstance(cmd, AddViaPoints):
+            if cmd.replace:
+                self.via, self.via_index = [], 0
+            self.via.extend(Pose(p.x, p.y, p.theta) for p in cmd.points)
+        elif isinstance(cmd, ClearViaPoints):
+            self.via, self.via_index = [], 0
+            if self.task_mode in ("executing", "paused"):
+                self.task_mode = "idle"
+        elif isinstance(cmd, RemoveViaPoint):
+            if cmd.index < len(self.via):
+                del self.via[cmd.index]
+                if cmd.index < self.via_index:
+                    self.via_index -= 1
+        elif isinstance(cmd, MoveViaPoint):
+            if cmd.index < len(self.via):
+                self.via[cmd.index] = Pose(cmd.point.x, cmd.point.y, cmd.point.theta)
+        elif isinstance(cmd, Execute):
+            if self.via_index >= len(self.via):
+                self.via_index = 0
+            if self.via:
+                self.task_mode = "executing"
+        elif isinstance(cmd, Pause):
+            if self.task_mode == "executing":
+                self.task_mode = "paused"
+        elif isinstance(cmd, Resume):
+            if self.task_mode == "paused":
+                self.task_mode = "executing"
+        elif isinstance(cmd, Home):
+            self.task_mode = "homing"
+        elif isinstance(cmd, Jog):
+            self._jog = _Jog(np.array([cmd.vx, cmd.vy, cmd.omega]), t)
+            self.task_mode = "jogging"
+        elif isinstance(cmd, EStop):
+            if not self.estop:
+                self.estop = True
+                self._enter_hold()
+        elif isinstance(cmd, Rearm):
+            if not self.faults:
+                self.estop = False
+                self._leave_hold()
+        elif isinstance(cmd, ResetFaults):
+            self.faults.clear()
+            self.testbed.axes.clear_faults()
+            self._overruns_in_a_row = 0
+            if not self.estop:
+                self._leave_hold()
+        elif isinstance(cmd, PlannerSettings):
+            self._settings(cmd)
+        elif isinstance(cmd, AddCircle | AddPolygon | AddWall):
+            oid = cmd.obstacle_id or _fresh_id(self.world.ids)
+            self.world = self.world.with_obstacle(MovingObstacle(_shape_of(cmd, oid), Static()))
+        elif isinstance(cmd, MoveObstacle):
+            if cmd.obstacle_id in self.world.ids:
+                self.world = move_obstacle_to(self.world, cmd.obstacle_id, (cmd.x, cmd.y))
+        elif isinstance(cmd, RemoveObstacle):
+            if cmd.obstacle_id in self.world.ids:
+                self.world = self.world.without(cmd.obstacle_id)
+
+    def _settings(self, cmd: PlannerSettings) -> None:
+        if cmd.fsm is not None:
+            self.fsm_enabled = cmd.fsm
+        if cmd.psm is not None:
+            self.psm_enabled = cmd.psm
+        if cmd.lsrf is not None and cmd.lsrf != self.lsrf:
+            self.lsrf = cmd.lsrf
+            self._set_reference(self.reference)
+        if cmd.fsm_push_gain is not None:
+            self.fsm_config = replace(self.fsm_config, push_gain=cmd.fsm_push_gain)
+        if cmd.safety_distance is not None:
+            self.fsm_config = replace(self.fsm_config, safe_distance=cmd.safety_distance)
+        if cmd.psm_push_rate is not None:
+            self.ir_push = replace(self.ir_push, growth_rate=max(cmd.psm_push_rate, 1e-6))
+
+    # -- safety -------------------------------------------------------------------------
+    @property
+    def holding(self) -> bool:
+        """The arm is held (e-stop or a latched fault)."""
+        return self.estop or bool(self.faults)
+
+    def latch(self, name: str, source: str, message: str, bays: tuple[int, ...] = ()) -> None:
+        """Latch a fault (once per name and source) and hold the arm."""
+        key = (name, source)
+        if key not in self.faults:
+            self.faults[key] = Fault(name, source, message, self.t, bays)
+            self._enter_hold()
+
+    def _enter_hold(self) -> None:
+        if self._hold is None:
+            measured = self.testbed.axes.measured_lengths()
+            self._hold = np.where(np.isfinite(measured), measured, self._legs_cmd)
+            self._legs_cmd = self._hold.copy()
+            self.testbed.axes.command(self._hold)
+            self._jog = _Jog()
+            if self.task_mode == "executing":
+                self.task_mode = "paused"
+            elif self.task_mode in ("jogging", "homing"):
+                self.task_mode = "idle"
+
+    def _leave_hold(self) -> None:
+        if self._hold is not None:
+            self._hold = None
+            # Re-plan from where the arm is: the target becomes the realised end pose.
+            frames = self._chain().frames
+            self.target = Pose(*(float(v) for v in frames[-1]))
+
+    # -- ticks (loop thread) ------------------------------------------------------------
+    def servo_tick(self, t: float) -> None:
+        """Advance the actuators' position servo to time ``t`` (s)."""
+        self.testbed.axes.update(t)
+        for fault in self.testbed.axes.faults:
+            self.latch(
+                f"actuator_{fault.cause.value}", f"axis {fault.axis}", str(fault),
+                (fault.axis // 3,),
+            )  # fmt: skip
+
+    def fast_tick(self, t: float) -> None:
+        """Sensors + PSM + fitting + leg commands, then publish a snapshot."""
+        dt = max(t - self._last_fast, 0.0)
+        self._last_fast = self.t = t
+        self.cycle += 1
+        with self._lock:
+            inbox, self._inbox = list(self._inbox), deque()
+        for cmd, t_cmd in inbox:
+            self._apply(cmd, t_cmd)
+        chain = self._chain()
+        placed = self.world.at(t)
+        self.testbed.physics.update(chain.backbone(), placed)
+        for item in self.testbed.driver.poll(t):
+            if isinstance(item, SensorFault):
+                self.latch(f"sensor_{item.cause.value}", f"sensor {item.sensor_id}", str(item))
+            else:
+                self._latest[item.sensor_id] = item
+                self._last_seen[item.sensor_id] = item.t
+        self._check_silence(t)
+        detected = np.array(
+            [bool(getattr(self._latest.get(int(i)), "detected", False)) for i in self._ir_ids]
+        )
+        if self.psm_enabled and not self.holding:
+            self.psm_state = update_ir_push(self.psm_state, detected, dt, self.ir_push)
+        elif not self.psm_enabled:
+            self.psm_state = PSMState.zeros(self._ir_idx.size)
+        amps = self.psm_state.amplitudes
+        self._psm_active = amps > 0.0
+        if self._psm_active.any():
+            result = self._psm.deform(amps)
+            self._modified = result.backbone
+        else:
+            self._modified = self.reference
+        fit = fit_backbone(self._modified, self.spec)
+        self._fit = fit
+        self._escalate(fit, detected, t)
+        if not self.holding:
+            self._command_legs(fit.legs.reshape(-1), dt)
+        self._publish(chain, placed)
+
+    def slow_tick(self, t: float) -> None:
+        """Task planner + FSM: move the end-pose target, update the reference backbone."""
+        self.t = t
+        if self.holding:
+            return
+        dt = self.config.sonar_interval_s
+        self._task(t, dt)
+        distances = np.full(self._fsm_sides.size, np.inf)
+        n_us = self._us_side_idx.size
+        if self.fsm_enabled:
+            period = self.testbed.driver.sonar_sweep_s
+            for j, row in enumerate(self._us_side_idx):
+                r = self._latest.get(int(self.sensors.ids[row]))
+                if r is not None and r.distance is not None and t - r.t <= 2.0 * period:
+                    distances[j] = r.distance
+            escalated = self._escalated_until >= t
+            distances[n_us:][escalated] = self.config.ir_fsm_distance
+        try:
+            step = fsm_step(
+                self.kin, self.fsm_state, self.target, distances, self._fsm_sides,
+                self.fsm_config,
+            )  # fmt: skip
+        except ValueError as exc:
+            self.latch("solver_error", "fsm", f"FSM step refused its input: {exc}")
+            return
+        if not np.all(np.isfinite(step.state.a)):
+            self.latch("solver_nan", "fsm", "FSM produced a non-finite shape; arm held")
+            return
+        self.fsm_state = step.state
+        self._fsm_active = step.active
+        self._set_reference(self.kin.backbone(self.fsm_state.a))
+
+    # -- pieces -------------------------------------------------------------------------
+    def _chain(self):
+        measured = self.testbed.axes.measured_lengths().reshape(self.spec.n_bays, 3)
+        return chain_forward(measured, self.spec)
+
+    def _set_reference(self, reference: Backbone) -> None:
+        self.reference = reference
+        ir = self._ir_idx
+        response = (
+            ResponseFunction.triangle(self._half_width)
+            if self.lsrf == "triangle"
+            else ResponseFunction.raised_cosine(self._half_width)
+        )
+        self._psm = PSMPlanner(
+            reference, self.sensors.s[ir], self.sensors.side[ir], response, n=self.config.grid
+        )
+
+    def _command_legs(self, goal: np.ndarray, dt: float) -> None:
+        """Move the leg commands toward ``goal`` (30,), all legs scaled together."""
+        if not np.all(np.isfinite(goal)):
+            self.latch("solver_nan", "fitting", "fitting produced non-finite legs; arm held")
+            return
+        step = goal - self._legs_cmd
+        limit = self.config.leg_rate_fraction * self.testbed.axes.spec.v_max * dt
+        largest = np.abs(step).max()
+        if largest > limit > 0.0:
+            step *= limit / largest
+        self._legs_cmd = self._legs_cmd + step
+        self.testbed.axes.command(self._legs_cmd)
+
+    def _escalate(self, fit, detected: np.ndarray, t: float) -> None:
+        """Flag PSM deformations that would need legs beyond their strokes (or singular)."""
+        if not self._psm_active.any():
+            return
+        bay_mid = (np.arange(self.spec.n_bays) + 0.5) * self.spec.bay_height
+        ir_s = self.sensors.s[self._ir_idx]
+        near = np.abs(bay_mid[None, :] - ir_s[:, None]) < self._half_width  # (k, bays)
+        strained = (fit.demand.max(axis=1) > self.config.escalation_usage) | fit.singular
+        need = self._psm_active & detected & (near & strained[None, :]).any(axis=1)
+        if need.any():
+            newly = need & (self._escalated_until < t)
+            self._escalated_until[need] = t + self.config.escalation_hold_s
+            if newly.any():
+                bays = tuple(int(b) for b in np.flatnonzero((near[newly] & strained).any(0)))
+                self.escalations.append(
+                    Escalation(
+                        tuple(int(i) for i in self._ir_ids[newly]), bays,
+                        "PSM deformation needs legs near or beyond their strokes", t,
+                    )
+                )  # fmt: skip
+
+    def _check_silence(self, t: float) -> None:
+        limit = self.config.sensor_silence_periods
+        sweep = self.testbed.driver.sonar_sweep_s
+        ir = self.config.ir_period_s
+        for sid, seen in self._last_seen.items():
+            period = sweep if self.sensors.us[self._sensor_row[sid]] else ir
+            if t - seen > limit * period + 2 * ir:
+                self.latch(
+                    "sensor_silent", f"sensor {sid}",
+                    f"sensor {sid} gave no reading for {t - seen:.3f} s "
+                    f"(> {limit:g} periods of {period * 1e3:g} ms)",
+                )  # fmt: skip
+
+    def _task(self, t: float, dt: float) -> None:
+        """Move the end-pose target (via points, jog with watchdog, homing)."""
+        cfg = self.config
+        if self.task_mode == "executing" and self.via_index < len(self.via):
+            goal = self.via[self.via_index]
+            d = self.target.error_to(goal)
+            step = _limit(d, cfg.task_speed * dt, cfg.task_rate * dt)
+            self.target = Pose.from_array(self.target.as_array() + step)
+            end = self._fit.frames[-1]
+            if np.allclose(step, d) and math.hypot(goal.x - end[0], goal.y - end[1]) < (
+                cfg.via_tolerance
+            ):
+                self.via_index += 1
+                if self.via_index >= len(self.via):
+                    self.task_mode = "idle"
+        elif self.task_mode == "jogging":
+            age = t - self._jog.t
+            ramp = 1.0 - (age - cfg.jog_timeout_s) / (cfg.jog_stop_s - cfg.jog_timeout_s)
+            scale = min(1.0, max(0.0, ramp))
+            v = self._jog.velocity * scale
+            candidate = Pose.from_array(self.target.as_array() + v * dt)
+            if scale == 0.0:
+                self.task_mode = "idle"
+            elif math.hypot(candidate.x, candidate.y) < 0.98 * self.length:
+                self.target = candidate
+        elif self.task_mode == "homing":
+            a_rest = self.fsm_state.a_rest
+            norm = float(np.linalg.norm(a_rest))
+            rate = cfg.task_rate * dt
+            a_new = a_rest * max(0.0, 1.0 - rate / norm) if norm > rate else np.zeros_like(a_rest)
+            self.fsm_state = FSMState.from_parts(a_new, self.fsm_state.offset)
+            self.target = Pose.from_array(self._check_kin.end_pose(a_new))
+            if norm <= rate:
+                self.task_mode = "idle"
+
+    # -- snapshot -----------------------------------------------------------------------
+    def note_timing(self, timing: tuple[LoopTiming, ...], overran: bool) -> None:
+        """Scheduler feedback: loop statistics, and whether the last fast cycle overran."""
+        self.timing = timing
+        self._overruns_in_a_row = self._overruns_in_a_row + 1 if overran else 0
+        if self._overruns_in_a_row >= self.config.overrun_limit:
+            self.latch(
+                "loop_overrun", "fast loop",
+                f"{self._overruns_in_a_row} consecutive fast-loop overruns",
+            )  # fmt: skip
+
+    def snapshot(self) -> Snapshot:
+        """The snapshot of the newest fast cycle (thread-safe).
+
+        Each fast cycle publishes an immutable :class:`_Frame` of references; the full
+        :class:`Snapshot` (sensor states, truss, clearances) is derived from it on first
+        request and cached, so the loop never pays for snapshots nobody reads.
+        """
+        frame = self._frame
+        cached = self._snapshot
+        if cached is not None and cached[0] is frame:
+            return cached[1]
+        snap = _build_snapshot(frame)
+        self._snapshot = (frame, snap)
+        return snap
+
+    def _publish(self, chain=None, placed=None) -> None:
+        chain = self._chain() if chain is None else chain
+        placed = self.world.at(self.t) if placed is None else placed
+        physics = self.testbed.physics
+        self._frame = _Frame(
+            t=self.t,
+            cycle=self.cycle,
+            mode=self._mode(),
+            estop=self.estop,
+            faults=tuple(self.faults.values()),
+            chain=chain,
+            true_legs=self.testbed.axes.true_lengths.copy(),
+            target=self.target.as_array(),
+            reference=self.reference.points,
+            modified=self._modified.points,
+            legs_cmd=self._legs_cmd.reshape(self.spec.n_bays, 3),
+            latest=dict(self._latest),
+            sensors=self.sensors,
+            positions=physics.positions,
+            axes=physics.axes,
+            psm_amplitudes=self.psm_state.amplitudes,
+            psm_active=tuple(int(i) for i in self._ir_ids[self._psm_active]),
+            fsm_active=tuple(int(i) for i in self._fsm_ids()[self._fsm_active]),
+            escalations=tuple(self.escalations),
+            via=tuple(self.via),
+            via_index=self.via_index,
+            world=self.world,
+            placed=placed,
+            timing=self.timing,
+            settings={
+                "fsm": self.fsm_enabled,
+                "psm": self.psm_enabled,
+                "lsrf": self.lsrf,
+                "fsm_push_gain": self.fsm_config.push_gain,
+                "safety_distance": self.fsm_config.safe_distance,
+                "psm_push_rate": self.ir_push.growth_rate,
+            },
+        )
+
+    def _fsm_ids(self) -> np.ndarray:
+        return np.concatenate([self.sensors.ids[self._us_side_idx], self._ir_ids])
+
+    def _mode(self) -> str:
+        if self.estop:
+            return "estop"
+        if self.faults:
+            return "fault"
+        return self.task_mode
+
+
+# -- snapshots --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Frame:
+    """What one fast cycle publishes: references to values no one mutates afterwards."""
+
+    t: float
+    cycle: int
+    mode: str
+    estop: bool
+    faults: tuple
+    chain: object
+    true_legs: np.ndarray
+    target: np.ndarray
+    reference: np.ndarray
+    modified: np.ndarray
+    legs_cmd: np.ndarray
+    latest: dict
+    sensors: SensorArray
+    positions: np.ndarray
+    axes: np.ndarray
+    psm_amplitudes: np.ndarray
+    psm_active: tuple
+    fsm_active: tuple
+    escalations: tuple
+    via: tuple
+    via_index: int
+    world: World
+    placed: object
+    timing: tuple
+    settings: dict
+
+
+def _build_snapshot(f: _Frame) -> Snapshot:
+    chain = f.chain
+    spec = chain.spec
+    end = chain.frames[-1]
+    err = f.target - end
+    err[2] = wrap_angle(err[2])
+    faulted = {fault.source: fault.name for fault in f.faults}
+    sensors = []
+    for k, sp in enumerate(f.sensors.specs):
+        r = f.latest.get(sp.id)
+        sensors.append(
+            SensorState(
+                sp.id, sp.name, sp.kind, sp.s, 0 if sp.side == "front" else int(sp.side),
+                (float(f.positions[k, 0]), float(f.positions[k, 1])),
+                (float(f.axes[k, 0]), float(f.axes[k, 1])),
+                sp.half_angle, sp.max_range,
+                None if r is None else r.distance,
+                None if r is None else r.detected,
+                None if r is None else r.t,
+                None if r is None else f.t - r.t,
+                faulted.get(f"sensor {sp.id}"),
+            )
+        )  # fmt: skip
+    truss = chain.segments()
+    obstacles = []
+    min_clear = math.inf
+    samples = _truss_samples(truss)
+    for shape in f.placed.obstacles:
+        c, _ = PlacedWorld.of(shape).distance(samples)
+        c = float(np.min(c))
+        min_clear = min(min_clear, c)
+        obstacles.append(_obstacle_state(shape, f.world, c))
+    return Snapshot(
+        t=f.t,
+        cycle=f.cycle,
+        mode=f.mode,
+        estop=f.estop,
+        faults=f.faults,
+        end_pose=_ro(end),
+        end_target=_ro(f.target),
+        end_error=_ro(err),
+        reference=_ro(f.reference),
+        modified=_ro(f.modified),
+        frames=_ro(chain.frames),
+        truss=_ro(truss),
+        legs_commanded=_ro(f.legs_cmd),
+        legs_measured=_ro(chain.legs),
+        stroke_usage=_ro(stroke_usage(chain.legs, spec)),
+        sensors=tuple(sensors),
+        psm_amplitudes=_ro(f.psm_amplitudes),
+        psm_active=f.psm_active,
+        fsm_active=f.fsm_active,
+        escalations=f.escalations,
+        via_points=_ro(np.array([v.as_array() for v in f.via]).reshape(-1, 3)),
+        via_index=f.via_index,
+        obstacles=tuple(obstacles),
+        min_clearance=min_clear,
+        timing=f.timing,
+        settings=dict(f.settings),
+    )
+
+
+# -- helpers ----------------------------------------------------------------------------
+def _schedule(config: ControllerConfig):
+    from console.testbed.driver import PollSchedule
+
+    return PollSchedule(sonar_interval_s=config.sonar_interval_s, ir_period_s=config.ir_period_s)
+
+
+def _ro(a) -> np.ndarray:
+    arr = np.array(a, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+def _limit(d: np.ndarray, max_dist: float, max_angle: float) -> np.ndarray:
+    """Scale a pose step (3,) so that |Δxy| ≤ max_dist and |Δθ| ≤ max_angle."""
+    scale = 1.0
+    dist = math.hypot(d[0], d[1])
+    if dist > max_dist:
+        scale = min(scale, max_dist / dist)
+    if abs(d[2]) > max_angle:
+        scale = min(scale, max_angle / abs(d[2]))
+    return d * scale
+
+
+def _truss_samples(truss: np.ndarray, per_segment: int = 4) -> np.ndarray:
+    """Points along every truss segment (m), shape (n_seg·(per_segment+1), 2)."""
+    w = np.linspace(0.0, 1.0, per_segment + 1)[None, :, None]
+    pts = truss[:, None, 0, :] * (1.0 - w) + truss[:, None, 1, :] * w
+    return pts.reshape(-1, 2)
+
+
+def _shape_of(cmd, oid: str):
+    if isinstance(cmd, AddCircle):
+        return Circle(oid, (cmd.x, cmd.y), cmd.radius)
+    if isinstance(cmd, AddPolygon):
+        return ConvexPolygon(oid, [(p.x, p.y) for p in cmd.vertices])
+    return Wall(oid, (cmd.a.x, cmd.a.y), (cmd.b.x, cmd.b.y))
+
+
+def reference_point(shape) -> np.ndarray:
+    """The point an operator drags: circle centre, polygon vertex mean, wall midpoint (2,)."""
+    if isinstance(shape, Circle):
+        return np.asarray(shape.center, dtype=float)
+    if isinstance(shape, ConvexPolygon):
+        return np.asarray(shape.vertices, dtype=float).mean(axis=0)
+    return 0.5 * (np.asarray(shape.a, dtype=float) + np.asarray(shape.b, dtype=float))
+
+
+def move_obstacle_to(world: World, obstacle_id: str, xy) -> World:
+    """The world with ``obstacle_id`` held (static) with its reference point at ``xy`` (m)."""
+    home = world.obstacles[world.index(obstacle_id)].shape
+    return world.with_moved(obstacle_id, np.asarray(xy, dtype=float) - reference_point(home))
+
+
+def _fresh_id(ids) -> str:
+    k = 1
+    while f"obstacle-{k}" in ids:
+        k += 1
+    return f"obstacle-{k}"
+
+
+def _obstacle_state(placed_shape, world: World, clearance: float) -> ObstacleState:
+    moving = not world.obstacles[world.index(placed_shape.id)].motion.is_static
+    if isinstance(placed_shape, Circle):
+        return ObstacleState(
+            placed_shape.id, "circle", _ro([placed_shape.center]), placed_shape.radius, moving,
+            clearance,
+        )  # fmt: skip
+    if isinstance(placed_shape, ConvexPolygon):
+        return ObstacleState(
+            placed_shape.id, "polygon", _ro(placed_shape.vertices), 0.0, moving, clearance
+        )
+    return ObstacleState(
+        placed_shape.id, "wall", _ro([placed_shape.a, placed_shape.b]), placed_shape.thickness,
+        moving, clearance,
+    )  # fmt: skip

@@ -1,0 +1,114 @@
+"""The control service: a controller and its scheduler on a clock, behind a thread-safe API.
+
+On the wall clock the three loops run in one dedicated thread (the paper's real-time
+computer), apart from the server's event loop; the server only reads snapshots and
+submits commands. On a virtual clock nothing runs by itself: :meth:`LiveService.advance`
+steps the loops, deterministically, for tests and headless runs.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+from console.protocol import Ack, Command, LoadScenario
+from console.runtime.clock import Clock, VirtualClock, WallClock
+from console.runtime.controller import Controller, ControllerConfig
+from console.runtime.scenario import SCENARIO_DIR, ScenarioError, load_scenario
+from console.runtime.scenario_build import controller_config
+from console.runtime.scheduler import Scheduler
+from console.runtime.snapshot import Snapshot
+
+
+class LiveService:
+    """Implements :class:`console.runtime.service.ControlService`.
+
+    Parameters
+    ----------
+    config : ControllerConfig, optional
+        Controller configuration; default the testbed in an empty world.
+    clock : Clock, optional
+        Default a :class:`WallClock` (loops in a thread after :meth:`start`).
+    scenario_dir : Path
+        Where ``load_scenario`` looks for ``NAME.toml``.
+    """
+
+    def __init__(
+        self,
+        config: ControllerConfig | None = None,
+        clock: Clock | None = None,
+        *,
+        scenario_dir: Path = SCENARIO_DIR,
+    ):
+        self.clock = WallClock() if clock is None else clock
+        self.scenario_dir = Path(scenario_dir)
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._install(ControllerConfig.testbed() if config is None else config)
+
+    def _install(self, config: ControllerConfig) -> None:
+        controller = Controller(config, t0=self.clock.now())
+        scheduler = Scheduler(
+            controller, self.clock, servo_hz=config.servo_hz, fast_hz=config.fast_hz,
+            slow_period=config.sonar_interval_s,
+        )  # fmt: skip
+        self.controller, self.scheduler = controller, scheduler
+
+    # -- ControlService -----------------------------------------------------------------
+    def snapshot(self) -> Snapshot:
+        return self.controller.snapshot()
+
+    def submit(self, command: Command) -> Ack:
+        if isinstance(command, LoadScenario):
+            return self._load(command)
+        return self.controller.submit(command, now=self.clock.now())
+
+    def scenario_names(self) -> list[str]:
+        return sorted(p.stem for p in self.scenario_dir.glob("*.toml"))
+
+    def start(self) -> None:
+        if isinstance(self.clock, VirtualClock):
+            return
+        with self._lock:
+            if self._thread is None or not self._thread.is_alive():
+                self._thread = threading.Thread(target=self._run, name="control-loops", daemon=True)
+                self._thread.start()
+
+    def stop(self) -> None:
+        with self._lock:
+            thread, self._thread = self._thread, None
+        self.scheduler.stop()
+        if thread is not None:
+            thread.join(timeout=5.0)
+
+    # -- helpers ------------------------------------------------------------------------
+    def advance(self, duration: float) -> Snapshot:
+        """Virtual clock only: run the loops for ``duration`` seconds; the newest snapshot."""
+        if not isinstance(self.clock, VirtualClock):
+            raise RuntimeError("advance() needs a VirtualClock; the wall clock runs by itself")
+        self.scheduler.run_until(self.clock.now() + duration)
+        return self.snapshot()
+
+    def _run(self) -> None:
+        scheduler = self.scheduler
+        while scheduler is self.scheduler and not scheduler._stop:
+            scheduler.run_until()
+
+    def _load(self, command: LoadScenario) -> Ack:
+        t = self.clock.now()
+        path = self.scenario_dir / f"{command.name}.toml"
+        if not path.is_file():
+            known = self.scenario_names()
+            message = f"no scenario {command.name!r}; known: {known}"
+            return Ack(id=command.id, command=command.type, ok=False, t=t, message=message)
+        try:
+            config = controller_config(load_scenario(path))
+        except ScenarioError as exc:
+            return Ack(id=command.id, command=command.type, ok=False, t=t, message=str(exc))
+        running = self._thread is not None
+        self.stop()
+        self._install(config)
+        if running:
+            self.start()
+        return Ack(id=command.id, command=command.type, ok=True, t=t,
+                   message=f"scenario {command.name!r} loaded")  # fmt: skip

@@ -1,0 +1,102 @@
+"""The embedded emulated testbed: world + sensor physics behind the bus, and the actuators.
+
+:class:`EmulatedPhysics` is the :class:`console.testbed.physics.SensorPhysics` the bus
+modules ask: once per fast cycle the controller hands it the realised arm (from the
+measured legs) and the placed world, it reads every sensor in one vectorised sweep
+(planner.sensors: beam cones, US noise, IR false readings), and the bus's per-sensor
+questions in that cycle are answered from that sweep. Sensors sit on the arm's surface:
+side sensors half a plate width out from the backbone along their normal, the front
+sonar on the last plate's centre.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from console.testbed.actuators import ActuatorSpec, LeadScrewAxes
+from console.testbed.driver import BusDriver, PollSchedule
+from planner.backbone import Backbone
+from planner.mechanism import VGTSpec
+from planner.sensors import SensorArray, Sweep
+from planner.world import PlacedWorld
+
+
+class EmulatedPhysics:
+    """Answers the bus from the latest sweep of all sensors (see module docstring).
+
+    Parameters
+    ----------
+    sensors : SensorArray
+        The layout (ids must match the bus configuration).
+    surface_offset : float
+        Distance (m) from the backbone to the arm surface where side sensors sit.
+    seed : int
+        Seed of the sensor-noise generator.
+    """
+
+    def __init__(self, sensors: SensorArray, surface_offset: float, seed: int = 0):
+        self.sensors = sensors
+        self.surface_offset = float(surface_offset)
+        self._rng = np.random.default_rng(seed)
+        self._index = {int(i): k for k, i in enumerate(sensors.ids)}
+        self._offset = np.where(sensors.front, 0.0, sensors.side * self.surface_offset)
+        self.sweep: Sweep | None = None
+        self.positions = np.zeros((len(sensors), 2))
+        self.axes = np.zeros((len(sensors), 2))
+
+    def update(self, backbone: Backbone, world: PlacedWorld) -> Sweep:
+        """Read every sensor on the realised ``backbone`` in ``world``; returns the sweep."""
+        pos, ax = self.sensors.poses(backbone)
+        th = np.interp(self.sensors.s, backbone.s, backbone.theta)
+        normal = np.stack([np.cos(th), -np.sin(th)], axis=-1)
+        pos = pos + self._offset[:, None] * normal
+        self.positions, self.axes = pos, ax
+        self.sweep = self.sensors._measure(world, pos, ax, self._rng)
+        return self.sweep
+
+    def echo_distance(self, sensor_id: int, t: float) -> float | None:
+        if self.sweep is None:
+            return None
+        d = float(self.sweep.distance[self._index[sensor_id]])
+        return d if np.isfinite(d) else None
+
+    def ir_detect(self, sensor_id: int, t: float) -> bool:
+        if self.sweep is None:
+            return False
+        return bool(self.sweep.detected[self._index[sensor_id]])
+
+
+@dataclass
+class Testbed:
+    """The emulated hardware: physics, the sensor bus with its driver, the 30 actuators."""
+
+    physics: EmulatedPhysics
+    driver: BusDriver
+    axes: LeadScrewAxes
+
+    @classmethod
+    def build(
+        cls,
+        spec: VGTSpec,
+        sensors: SensorArray,
+        *,
+        extra_ir: bool = False,
+        schedule: PollSchedule | None = None,
+        actuator_spec: ActuatorSpec | None = None,
+        seed: int = 0,
+        t0: float = 0.0,
+    ) -> Testbed:
+        """Assemble the paper's testbed for a mechanism and sensor layout."""
+        physics = EmulatedPhysics(sensors, 0.5 * spec.plate_width, seed=seed)
+        driver = BusDriver.testbed(physics, extra_ir=extra_ir, schedule=schedule, start_s=t0)
+        if actuator_spec is None:
+            # 16-bit potentiometer ADC (assumed): 3 µm LSB over a 0.2 m stroke, so read-back
+            # quantisation does not dominate the tip error of a 4.9 m, ten-bay chain.
+            actuator_spec = ActuatorSpec.from_leg_limits(
+                spec.leg_min, spec.leg_max, n_axes=3 * spec.n_bays, adc_bits=16
+            )
+        initial = np.tile(spec.nominal_legs, spec.n_bays)
+        axes = LeadScrewAxes(actuator_spec, initial=initial, t0=t0, seed=seed + 1)
+        return cls(physics, driver, axes)
