@@ -1,0 +1,491 @@
+"""Partial shape modification (PSM), paper §3.4, (3.4.1)-(3.4.6).
+
+The reference backbone (from the FSM or any planner) is resampled at n + 1 nodes
+s_i = s_0 + i·Δs, uniform in its arc-length parameter. Each detecting sensor k (arc length
+s_k, side σ_k = ±1, amplitude A_k ≥ 0 in metres) adds a local sensor response function
+(:mod:`planner.response`) to the prescribed node displacement
+
+.. math::
+
+    δp_i = τ_i \\sum_k -σ_k\\, A_k\\, f(s_i - s_k)\\, n(s_k),
+
+along its measurement axis n(s_k), the reference backbone normal *at the sensor point*
+(the sensors are rigidly attached, so the axis is taken where the sensor sits and is the same
+for every node it displaces), pointing away from the obstacle (a sensor on side +1 looks along
++n, so the push is along −n).
+
+End constraints (τ_i)
+---------------------
+The base is fixed, δp_0 = 0 (``base_hold="pose"`` also holds δp_1 = 0, i.e. the base tangent).
+At the tip the paper holds δp_n = 0 (``hold="position"``) or δp_n = δp_{n−1} = 0 (``hold="pose"``,
+position and orientation). The paper just zeroes those entries; when an LSRF overlaps the held
+nodes that leaves a step in δp, i.e. a large stretch of the last free segment. Instead δp is
+multiplied by a taper τ_i = S(min(d_base, d_tip) / T): d is the arc-length distance from node i
+to the last held node at either end, T = ``taper_length`` (default: the LSRF half-width) and
+S(t) = 3t² − 2t³ on t clipped to [0, 1] (C¹, S(0) = 0, S(1) = 1). Held nodes get τ = 0
+exactly. ``taper_length=0`` is the paper's plain zeroing. The taper also shrinks the response of
+sensors within T of an end: a sensor at the held tip cannot move the backbone at all.
+
+Closed form (3.4.4)-(3.4.6)
+---------------------------
+With δl = 0, (3.4.3) reduces to the block lower-triangular system (3.4.4),
+δp_i = Σ_{k≤i} l_k δu_k, whose solution is δu_i = (δp_i − δp_{i−1}) / l_i. In the
+exact-tangent form the new segment vector is v'_i = l_i u'_i = v_i + (δp_i − δp_{i−1}) and the
+new node is p'_i = p_i + δp_i; both are O(n) and never accumulate a sum, so held nodes and
+the held end segment are reproduced bit for bit. Segment lengths change inside the bump:
+the result reports the stretch |v'_i| / |v_i| of every segment.
+
+Amplitude models
+----------------
+* Binary IR: :class:`IRPushModel` with :func:`update_ir_push` — while a sensor detects, its
+  push grows at ``growth_rate`` (m/s) up to ``cap`` (m); when the detection clears it relaxes
+  at ``relax_rate`` (m/s) or exponentially with ``relax_time_constant`` (s). The state is a
+  frozen :class:`PSMState`; the update is a pure function of (state, detections, dt).
+* Ultrasonic ranges: :func:`ultrasonic_amplitude`, A = gain · max(0, d_safe − d), d the range
+  along the measurement axis (the sensor model of §3.2).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from planner._checks import arc_lengths, count, finite_array, non_negative, positive
+from planner.backbone import Backbone
+from planner.response import ResponseFunction
+
+Hold = Literal["position", "pose"]
+HOLDS: tuple[str, ...] = ("position", "pose")
+
+
+def smoothstep(t) -> np.ndarray:
+    """S(t) = 3t² − 2t³ on t clipped to [0, 1]; shape (*,) → (*,)."""
+    t = np.clip(np.asarray(t, dtype=float), 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def end_taper(s, *, hold: Hold = "pose", base_hold: Hold = "position", taper_length: float):
+    """The end-constraint taper τ_i applied to δp (module docstring).
+
+    Parameters
+    ----------
+    s : array_like, shape (n+1,)
+        Node arc lengths (m), strictly increasing, n ≥ 3.
+    hold : {"position", "pose"}
+        Tip constraint: δp_n = 0, or δp_n = δp_{n−1} = 0.
+    base_hold : {"position", "pose"}
+        Base constraint: δp_0 = 0, or δp_0 = δp_1 = 0.
+    taper_length : float
+        T (m, ≥ 0); 0 zeroes only the held nodes.
+
+    Returns
+    -------
+    ndarray, shape (n+1,)
+        τ in [0, 1]; exactly 0 at held nodes.
+    """
+    s = finite_array("s", s, (None,))
+    n = count("n (len(s) - 1)", s.size - 1, 3)
+    _check_hold("hold", hold)
+    _check_hold("base_hold", base_hold)
+    taper_length = non_negative("taper_length", taper_length)
+    i_base = 1 if base_hold == "pose" else 0
+    i_tip = n - 1 if hold == "pose" else n
+    d = np.minimum(s - s[i_base], s[i_tip] - s)
+    tau = (d > 0.0).astype(float) if taper_length == 0.0 else smoothstep(d / taper_length)
+    tau[: i_base + 1] = 0.0
+    tau[i_tip:] = 0.0
+    return tau
+
+
+def _check_hold(name: str, value) -> None:
+    if value not in HOLDS:
+        raise ValueError(f"Expected `{name}` to be one of {HOLDS}, got {value!r}")
+
+
+def _segment_rotation(v: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Signed angle (rad, clockwise like θ) from segment v to w; (n, 2), (n, 2) → (n,).
+
+    Exactly 0 when w == v: the cross term v_y v_x − v_x v_y cancels bit for bit.
+    """
+    cross = v[:, 1] * w[:, 0] - v[:, 0] * w[:, 1]
+    dot = v[:, 0] * w[:, 0] + v[:, 1] * w[:, 1]
+    return np.arctan2(cross, dot)
+
+
+@dataclass(frozen=True, eq=False)
+class PSMResult:
+    """One PSM deformation of the resampled reference backbone.
+
+    Attributes
+    ----------
+    reference : Backbone
+        The resampled reference (n segments, uniform in s).
+    displacement : ndarray, shape (n+1, 2)
+        δp_i (m), (x, y) per node; 0 at held nodes.
+    points : ndarray, shape (n+1, 2)
+        Deformed nodes p'_i = p_i + δp_i (m).
+    segments : ndarray, shape (n, 2)
+        Deformed segment vectors v'_i = v_i + δp_i − δp_{i−1} (m), (3.4.5)-(3.4.6).
+    segment_stretch : ndarray, shape (n,)
+        |v'_i| / |v_i| (dimensionless; 1 = unchanged, > 1 extension, < 1 compression).
+    max_stretch : float
+        max_i |v'_i| / |v_i|.
+    active : ndarray of bool, shape (k,)
+        Sensors with a positive amplitude, in the planner's sensor order.
+    """
+
+    reference: Backbone
+    displacement: np.ndarray
+    points: np.ndarray
+    segments: np.ndarray
+    segment_stretch: np.ndarray
+    max_stretch: float
+    active: np.ndarray
+
+    @property
+    def n(self) -> int:
+        """Number of segments."""
+        return self.segments.shape[0]
+
+    @property
+    def min_stretch(self) -> float:
+        """min_i |v'_i| / |v_i| (dimensionless)."""
+        return float(self.segment_stretch.min())
+
+    @functools.cached_property
+    def segment_rotation(self) -> np.ndarray:
+        """Rotation of each segment from the reference (rad, clockwise), shape (n,)."""
+        return _segment_rotation(np.diff(self.reference.points, axis=0), self.segments)
+
+    @functools.cached_property
+    def theta(self) -> np.ndarray:
+        """Deformed node tangent angles (rad), shape (n+1,).
+
+        θ'_i = θ_i + r_i with r_i the mean rotation of the two segments at node i (the end
+        nodes take their own segment's): the reference's continuous θ is kept where the curve
+        is not deformed, and a held end segment leaves θ(L) unchanged exactly.
+        """
+        rot = self.segment_rotation
+        r = np.empty(rot.size + 1)
+        r[0], r[-1] = rot[0], rot[-1]
+        r[1:-1] = 0.5 * (rot[1:] + rot[:-1])
+        return self.reference.theta + r
+
+    @functools.cached_property
+    def backbone(self) -> Backbone:
+        """The deformed backbone on the reference parameter s (built on first access).
+
+        Its ``stretch`` is |Δp'| / Δs per segment (relative to the parameter, as everywhere in
+        :class:`Backbone`); ``segment_stretch`` is relative to the reference chords instead.
+        """
+        return Backbone.from_points(self.points, s=self.reference.s, theta=self.theta)
+
+    def segments_outside(self, min_stretch: float, max_stretch: float) -> np.ndarray:
+        """Indices (0-based, segment i joins nodes i and i+1) whose stretch leaves the limits.
+
+        Parameters
+        ----------
+        min_stretch, max_stretch : float
+            Allowed stretch range (dimensionless), e.g. from the mechanism's leg strokes.
+
+        Returns
+        -------
+        ndarray of int, shape (m,)
+        """
+        lo, hi = positive("min_stretch", min_stretch), positive("max_stretch", max_stretch)
+        if lo > hi:
+            raise ValueError(f"Expected `min_stretch` <= `max_stretch`, got {lo} > {hi}")
+        st = self.segment_stretch
+        return np.flatnonzero((st < lo) | (st > hi))
+
+
+class PSMPlanner:
+    """Precomputed PSM for one reference backbone and one set of sensors.
+
+    Everything that does not depend on the amplitudes — the resampled reference, the response
+    weights f(s_i − s_k) τ_i and the push directions −σ_k n(s_k) — is built once, so
+    :meth:`deform` is one (n+1, k) × (k, 2) product and a few O(n) vector operations. The
+    weights are stored dense: (n+1)·k·8 bytes, 25 MB for n = 100 000 and 31 sensors.
+
+    Parameters
+    ----------
+    reference : Backbone
+        Any reference backbone (FSM output, arbitrary curve); resampled uniformly in s.
+    sensor_s : array_like, shape (k,)
+        Sensor arc lengths s_k (m) in [s_0, L], k ≥ 1.
+    sensor_side : array_like, shape (k,)
+        +1 for a sensor looking along the right-hand normal n, −1 along −n.
+    response : ResponseFunction
+        The LSRF (shape and half-width) used by every sensor.
+    n : int
+        Number of PSM segments n_d (default 100, ≥ 3).
+    hold : {"position", "pose"}
+        Tip constraint (default "pose": position and orientation held).
+    base_hold : {"position", "pose"}
+        Base constraint (default "position": δp_0 = 0 as in the paper).
+    taper_length : float, optional
+        End taper length T (m, ≥ 0); default the response half-width; 0 = paper zeroing.
+    """
+
+    def __init__(
+        self,
+        reference: Backbone,
+        sensor_s,
+        sensor_side,
+        response: ResponseFunction,
+        *,
+        n: int = 100,
+        hold: Hold = "pose",
+        base_hold: Hold = "position",
+        taper_length: float | None = None,
+    ):
+        if not isinstance(reference, Backbone):
+            raise ValueError(
+                f"Expected `reference` to be a Backbone, got {type(reference).__name__}"
+            )
+        if not isinstance(response, ResponseFunction):
+            raise ValueError(
+                f"Expected `response` to be a ResponseFunction, got {type(response).__name__}"
+            )
+        n = count("n", n, 3)
+        length = reference.length
+        s_k = arc_lengths("sensor_s", sensor_s, length)
+        if s_k.size < 1:
+            raise ValueError("Expected `sensor_s` to hold at least 1 sensor, got 0")
+        side = finite_array("sensor_side", sensor_side, (s_k.size,)).copy()
+        if not np.all(np.abs(side) == 1.0):
+            raise ValueError(f"Expected `sensor_side` to hold only +1 or -1, got {side}")
+        taper = response.half_width if taper_length is None else taper_length
+        taper = non_negative("taper_length", taper)
+
+        s = np.linspace(float(reference.s[0]), length, n + 1)
+        frames = reference.at(s)
+        stretch = np.interp(s, reference.s, reference.stretch)
+        self.reference = Backbone(s, frames.points, frames.theta, stretch)
+        self.sensor_s = s_k
+        self.sensor_side = side
+        self.response = response
+        self.hold = hold
+        self.base_hold = base_hold
+        self.taper_length = taper
+
+        tau = end_taper(s, hold=hold, base_hold=base_hold, taper_length=taper)
+        self._weights = np.ascontiguousarray(response(s[:, None] - s_k[None, :]) * tau[:, None])
+        self._directions = -side[:, None] * reference.at(s_k).normals
+        self._p = self.reference.points
+        self._v = np.diff(self._p, axis=0)
+        seg_len = np.hypot(self._v[:, 0], self._v[:, 1])
+        if np.any(seg_len <= 0.0):
+            raise ValueError("Expected `reference` to have no zero-length segments when resampled")
+        self._inv_len = 1.0 / seg_len
+        for arr in (self.sensor_s, self.sensor_side, self._weights, self._directions):
+            arr.flags.writeable = False
+
+    @property
+    def n(self) -> int:
+        """Number of PSM segments n_d."""
+        return self._v.shape[0]
+
+    @property
+    def k(self) -> int:
+        """Number of sensors."""
+        return self.sensor_s.size
+
+    @property
+    def weights(self) -> np.ndarray:
+        """f(s_i − s_k) τ_i, shape (n+1, k) (dimensionless; a copy)."""
+        return self._weights.copy()
+
+    @property
+    def directions(self) -> np.ndarray:
+        """Push directions −σ_k n(s_k), shape (k, 2) (unit vectors, (x, y); a copy)."""
+        return self._directions.copy()
+
+    def displacement(self, amplitudes) -> np.ndarray:
+        """δp for the given amplitudes, shape (n+1, 2) (m); see :meth:`deform`."""
+        return self.deform(amplitudes).displacement
+
+    def deform(self, amplitudes) -> PSMResult:
+        """Deform the reference away from the detecting sensors.
+
+        Parameters
+        ----------
+        amplitudes : array_like, shape (k,)
+            A_k ≥ 0 (m): the peak push of each sensor's LSRF; 0 = no detection.
+
+        Returns
+        -------
+        PSMResult
+        """
+        try:
+            a = np.asarray(amplitudes, dtype=float)
+        except (TypeError, ValueError):
+            self._raise_bad_amplitudes(amplitudes)
+        if a.shape != self.sensor_s.shape or not (a.min() >= 0.0 and a.max() < np.inf):
+            self._raise_bad_amplitudes(amplitudes)  # (NaN fails both comparisons)
+        dp = self._weights @ (a[:, None] * self._directions)  # LSRF sum along n(s_k)
+        pts = self._p + dp  # p' = p + δp, (3.4.1)
+        seg = self._v + (dp[1:] - dp[:-1])  # v'_i = v_i + δp_i − δp_{i−1}, (3.4.5)-(3.4.6)
+        stretch = np.hypot(seg[:, 0], seg[:, 1]) * self._inv_len
+        max_stretch = stretch.max()
+        active = a > 0.0
+        for arr in (dp, pts, seg, stretch, active):
+            arr.flags.writeable = False
+        return PSMResult(self.reference, dp, pts, seg, stretch, float(max_stretch), active)
+
+    def _raise_bad_amplitudes(self, amplitudes):
+        a = finite_array("amplitudes", amplitudes, self.sensor_s.shape)
+        if np.any(a < 0.0):
+            raise ValueError(f"Expected `amplitudes` to be >= 0 m, got min {a.min():g}")
+        raise AssertionError("unreachable: amplitudes passed every check")  # pragma: no cover
+
+
+# -- amplitude models ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class PSMState:
+    """Per-sensor PSM amplitudes carried between fast-loop cycles.
+
+    Attributes
+    ----------
+    amplitudes : ndarray, shape (k,)
+        Current push A_k (m), ≥ 0.
+    """
+
+    amplitudes: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self):
+        a = finite_array("amplitudes", self.amplitudes, (None,)).copy()
+        if np.any(a < 0.0):
+            raise ValueError(f"Expected `amplitudes` to be >= 0 m, got min {a.min():g}")
+        a.setflags(write=False)
+        object.__setattr__(self, "amplitudes", a)
+
+    @classmethod
+    def zeros(cls, k: int) -> PSMState:
+        """No push on any of k sensors."""
+        return cls(np.zeros(count("k", k, 0)))
+
+
+@dataclass(frozen=True)
+class IRPushModel:
+    """Push of a binary (detect / clear) IR sensor. Default values are assumed, not the paper's.
+
+    Attributes
+    ----------
+    growth_rate : float
+        dA/dt while detecting (m/s, > 0). Default 0.2 m/s: the cap is reached in 0.5 s.
+    cap : float
+        Largest push (m, > 0). Default 0.10 m, the paper's "unacceptably close" ~10 cm.
+    relax_rate : float or None
+        −dA/dt after the detection clears (m/s, > 0); default 0.1 m/s. Exactly one of
+        ``relax_rate`` and ``relax_time_constant`` is set.
+    relax_time_constant : float or None
+        Exponential relaxation dA/dt = −A/τ (s, > 0), integrated exactly: A ← A e^{−dt/τ}.
+    release_below : float
+        Amplitudes below this (m, ≥ 0) are set to 0 while relaxing, so an exponential decay
+        ends and the sensor reports inactive. Default 1e-4 m.
+    """
+
+    growth_rate: float = 0.2
+    cap: float = 0.10
+    relax_rate: float | None = 0.1
+    relax_time_constant: float | None = None
+    release_below: float = 1e-4
+
+    def __post_init__(self):
+        positive("growth_rate", self.growth_rate)
+        positive("cap", self.cap)
+        non_negative("release_below", self.release_below)
+        if (self.relax_rate is None) == (self.relax_time_constant is None):
+            raise ValueError(
+                "Expected exactly one of `relax_rate` and `relax_time_constant`, got "
+                f"{self.relax_rate!r} and {self.relax_time_constant!r}"
+            )
+        if self.relax_rate is not None:
+            positive("relax_rate", self.relax_rate)
+        else:
+            positive("relax_time_constant", self.relax_time_constant)
+
+    @classmethod
+    def exponential(
+        cls, time_constant: float, growth_rate: float = 0.2, cap: float = 0.10
+    ) -> IRPushModel:
+        """A push that relaxes exponentially with the given time constant (s)."""
+        return cls(growth_rate, cap, relax_rate=None, relax_time_constant=time_constant)
+
+
+def update_ir_push(
+    state: PSMState, detected, dt: float, model: IRPushModel | None = None
+) -> PSMState:
+    """Advance the binary-IR push by one fast-loop step.
+
+    Parameters
+    ----------
+    state : PSMState
+        Amplitudes A (m), shape (k,).
+    detected : array_like of bool, shape (k,)
+        True where the sensor currently detects an obstacle.
+    dt : float
+        Time step (s, ≥ 0).
+    model : IRPushModel, optional
+        Rates and cap; default ``IRPushModel()``.
+
+    Returns
+    -------
+    PSMState
+        Detecting: A ← min(cap, A + growth_rate·dt). Clear: A ← max(0, A − relax_rate·dt) or
+        A ← A e^{−dt/τ}, then A ← 0 where A < release_below.
+    """
+    model = IRPushModel() if model is None else model
+    if not isinstance(state, PSMState):
+        raise ValueError(f"Expected `state` to be a PSMState, got {type(state).__name__}")
+    dt = non_negative("dt", dt)
+    det = np.asarray(detected)
+    if det.shape != state.amplitudes.shape or det.dtype != bool:
+        raise ValueError(
+            f"Expected `detected` to be a bool array of shape {state.amplitudes.shape}, "
+            f"got {det.dtype} {det.shape}"
+        )
+    a = state.amplitudes
+    grown = np.minimum(model.cap, a + model.growth_rate * dt)
+    if model.relax_rate is not None:
+        relaxed = np.maximum(0.0, a - model.relax_rate * dt)
+    else:
+        relaxed = a * np.exp(-dt / model.relax_time_constant)
+    relaxed = np.where(relaxed < model.release_below, 0.0, relaxed)
+    return PSMState(np.where(det, grown, relaxed))
+
+
+def ultrasonic_amplitude(distance, safety_distance: float, gain: float = 1.0, cap=None):
+    """Push proportional to the intrusion into a safety distance: A = gain·max(0, d_safe − d).
+
+    Parameters
+    ----------
+    distance : array_like, shape (k,)
+        Measured ranges d (m, ≥ 0); +inf means no echo (no push). NaN is rejected.
+    safety_distance : float
+        d_safe (m, > 0).
+    gain : float
+        Push per metre of intrusion (dimensionless, ≥ 0; default 1).
+    cap : float, optional
+        Largest push (m, > 0); default unbounded (at most gain·d_safe anyway).
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        A (m).
+    """
+    d = np.atleast_1d(np.asarray(distance, dtype=float))
+    if d.ndim != 1:
+        raise ValueError(f"Expected `distance` to have shape (k,), got {d.shape}")
+    if np.any(np.isnan(d)) or np.any(d < 0.0):
+        raise ValueError("Expected `distance` to be >= 0 m or +inf (no echo), got NaN or < 0")
+    d_safe = positive("safety_distance", safety_distance)
+    gain = non_negative("gain", gain)
+    out = gain * np.maximum(0.0, d_safe - d)
+    if cap is not None:
+        out = np.minimum(out, positive("cap", cap))
+    return out
