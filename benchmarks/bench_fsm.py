@@ -1,0 +1,116 @@
+"""Benchmark: one full-shape-modification cycle vs a Maciejewski–Klein step on a 30-joint chain.
+
+Modal FSM (planner.fsm): ModeSet.paper_five(), L = 4.88 m, n = 100 grid segments, three
+sensor points at L/4, L/2, 3L/4, all three active (readings inside the safety distance),
+steady state (rest shape positioned, non-zero avoidance offset). One cycle = kinematics of
+the end point and the three points, end-pose feedback, damped null-space term, pseudo-spring.
+Issue 2's targets: ≤ 30 µs median, and ≥ 3x faster than the baseline.
+
+Baseline (same run): the planar chain of 30 revolute joints and 30 links of length L/30,
+link k along (sin φ_k, cos φ_k), φ_k = q_1 + … + q_k, obstacle points at the joints nearest
+L/4, L/2, 3L/4. The step is what a user would write in numpy: positions by cumulative sums,
+geometric Jacobians of the end (3 x 30) and of the three points (2 x 30 each), J_e⁺ by
+np.linalg.pinv, P = I − J_e⁺ J_e, the null-space term by np.linalg.pinv of J_o P (6 x 30,
+the paper's 2 x 3 stacking), q ← q + J_e⁺ δx + [J_o P]⁺ (Ȯ − J_o J_e⁺ δx).
+
+Run: ``python benchmarks/bench_fsm.py`` (single-threaded BLAS: OPENBLAS_NUM_THREADS=1).
+"""
+
+import math
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+os.environ["OPENBLAS_NUM_THREADS"] = "1"
+
+import numpy as np
+from _timing import format_ratio, format_time, median_time, print_table
+
+from planner.fsm import FSMConfig, FSMState, _fsm_step, fsm_step
+from planner.kinematics import ModalKinematics
+from planner.modes import ModeSet
+from planner.paper_cases import fig3_case, local_ik
+
+LENGTH = 4.88  # m
+GRID = 100
+N_JOINTS = 30
+REPEAT = 31
+
+
+def chain_mk_step(q, x_des, distances, sides, idx, link, cfg):
+    """One Maciejewski–Klein step on the revolute chain (straightforward numpy)."""
+    phi = np.cumsum(q)
+    u = np.stack([np.sin(phi), np.cos(phi)], axis=-1) * link
+    pts = np.vstack([np.zeros(2), np.cumsum(u, axis=0)])  # joints 0..30, (31, 2)
+    x = np.array([pts[-1, 0], pts[-1, 1], phi[-1]])
+
+    def point_jac(m):
+        d = pts[m] - pts[:m]  # from each joint before the point
+        j = np.zeros((2, q.size))
+        j[0, :m] = d[:, 1]
+        j[1, :m] = -d[:, 0]
+        return j
+
+    je = np.vstack([point_jac(N_JOINTS), np.ones((1, q.size))])
+    jo = np.vstack([point_jac(m) for m in idx])  # (6, 30)
+    ph = phi[np.asarray(idx) - 1]
+    normals = np.stack([np.cos(ph), -np.sin(ph)], axis=-1)
+    speed = cfg.push_gain * np.maximum(cfg.safe_distance - distances, 0.0)
+    o_dot = ((-sides * speed)[:, None] * normals).ravel()
+    dx = x_des - x
+    dx[2] = (dx[2] + math.pi) % (2 * math.pi) - math.pi
+    jp = np.linalg.pinv(je)
+    p = np.eye(q.size) - jp @ je
+    z = np.linalg.pinv(jo @ p) @ (o_dot - jo @ jp @ dx)
+    return q + jp @ dx + z
+
+
+def main():
+    case = fig3_case(LENGTH)
+    modes = ModeSet.paper_five()
+    kin = ModalKinematics(modes, LENGTH, GRID, list(case.sensor_s))
+    cfg = FSMConfig().scaled(LENGTH)
+    sides = np.array([1.0, 1.0, -1.0])
+    d = np.array([0.2, 0.1, 0.05]) * cfg.safe_distance  # all three active
+    a_ik = local_ik(kin, case.target, modes.zeros())
+    xd = case.target.as_array()
+    state = FSMState.at_rest(a_ik)
+    for _ in range(5):  # a steady-state cycle: rest pose cached, offset non-zero
+        state = _fsm_step(kin, state, xd, d, sides, cfg).state
+    step = _fsm_step(kin, state, xd, d, sides, cfg)
+    assert state.rest_pose is not None and step.active.all() and np.any(state.offset)
+
+    t_kin = median_time(lambda: kin._evaluate(state.a), repeat=REPEAT)
+    t_fsm = median_time(lambda: _fsm_step(kin, state, xd, d, sides, cfg), repeat=REPEAT)
+    t_pub = median_time(lambda: fsm_step(kin, state, case.target, d, sides, cfg), repeat=REPEAT)
+
+    link = LENGTH / N_JOINTS
+    idx = [round(N_JOINTS * f) for f in (0.25, 0.5, 0.75)]  # joints nearest L/4, L/2, 3L/4
+    q = np.full(N_JOINTS, 0.02)
+    q_next = chain_mk_step(q, xd, d, sides, idx, link, cfg)
+    assert np.all(np.isfinite(q_next))
+    t_chain = median_time(lambda: chain_mk_step(q, xd, d, sides, idx, link, cfg), repeat=REPEAT)
+
+    rows = [
+        ["modal kinematics alone (end + 3 points)", format_time(t_kin), ""],
+        ["FSM cycle, unchecked (_fsm_step)", format_time(t_fsm), format_ratio(t_chain / t_fsm)],
+        ["FSM cycle, public (fsm_step, checks)", format_time(t_pub), format_ratio(t_chain / t_pub)],
+        ["30-joint chain MK step (pinv)", format_time(t_chain), "1x"],
+    ]
+    print_table(
+        ["step (paper_five, 3 active points, n = 100)", "median", "speed-up vs chain"],
+        rows,
+        title="FSM cycle benchmark (OPENBLAS_NUM_THREADS=1)",
+    )
+    print(
+        f"FSM cycle / kinematics alone: {t_fsm / t_kin:.2f} (load-independent view of the "
+        f"algebra's cost: {format_time(t_fsm - t_kin)} on top of the kinematics)"
+    )
+    ok_abs = t_fsm <= 30e-6
+    ok_rel = t_chain / t_fsm >= 3.0
+    print(f"target ≤ 30 µs: {'met' if ok_abs else 'NOT met'} ({format_time(t_fsm)})")
+    print(f"target ≥ 3x vs chain: {'met' if ok_rel else 'NOT met'} ({t_chain / t_fsm:.2f}x)")
+
+
+if __name__ == "__main__":
+    main()

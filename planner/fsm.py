@@ -1,0 +1,762 @@
+"""Full shape modification (FSM), paper §3.3, (3.3.1)-(3.3.8), with a pseudo-spring.
+
+One cycle moves the modal participation factors a (N,) so that the end effector goes to
+(or stays at) a target pose while obstacle points — the query (sensor) points s_k of a
+:class:`~planner.kinematics.ModalKinematics` — move away from what their sensors see.
+
+Maciejewski–Klein form (the printed (3.3.5)-(3.3.6) read with pseudo-inverses, see the
+architecture's math notes):
+
+.. math::
+
+    δa = J_e^+ δx + [J_o (I - J_e^+ J_e)]^+_μ\\,(\\dot O - J_o J_e^+ δx)
+
+* J_e^+ = J_e^T (J_e J_e^T)^{-1} with a closed-form 3x3 inverse (3.3.2); positioning may be
+  damped (``end_damping``) but the null-space projector P = I − J_e^+ J_e always uses the
+  exact inverse, so the avoidance term moves in the null space of the end task (first order).
+* The null-space term is a *damped* pseudo-inverse. With A = J_o P over the active rows,
+
+  .. math:: z = A^T (A A^T + μ^2 I)^{-1} (\\dot O - J_o J_e^+ δx),
+
+  the minimiser of ‖A z − r‖² + μ²‖z‖². With five modes the null space is two-dimensional
+  while three sensors ask for o ≥ 3 motions, so A A^T is singular and μ > 0 is required:
+  avoidance holds in the least-squares sense the paper describes (§3.3.9).
+
+Obstacle-point velocity (3.3.4): the sensor on side σ_k = ±1 looks along σ_k n_k, with
+n = (cos θ, −sin θ) the right-hand normal, and measures d_k (m, ``inf`` = nothing seen).
+The point is pushed away along the measurement axis,
+
+.. math:: \\dot O_k = -σ_k n_k\\, g \\max(0, d_s - d_k)
+
+(g = ``push_gain`` per cycle, d_s = ``safe_distance``). Only points with d_k < d_s are
+*active*; inactive points contribute no rows, so with nothing in range the avoidance term is
+exactly zero. ``axis_only=True`` (default) stacks one row per point, the component along n_k
+(o = K); ``axis_only=False`` stacks the 2-D velocity of each point (o = 2K, the paper's
+2 x 3 = 6), which also asks for zero tangential motion. On the paper cases
+(:mod:`planner.paper_cases`, default gains) axis-only rows clear the obstacles slightly
+better (Fig. 3: 0.0148 L vs 0.0147 L; Fig. 4: 0.0130 L vs 0.0128 L): they leave the
+tangential motion free and cost a 3x3 instead of a 6x6 solve, hence the default.
+
+Pseudo-spring (3.3.7)-(3.3.8), read as in the math notes. The state holds a rest shape
+a_rest and an avoidance offset d, with a = a_rest + d:
+
+.. math::
+
+    a_{rest} \\leftarrow a_{rest} + J_e^+(a_{rest})\\, k_e (x_d - x(a_{rest}))
+    \\qquad (3.3.7)
+
+    d \\leftarrow d - k_s P d + J_e^+ δx + K z, \\quad δx = k_e (x(a_{rest}) - x(a))
+    \\qquad (3.3.8)
+
+with J_e, P, z evaluated at a. The rest shape integrates positioning only: it is the modal
+IK of the target, one resolved-rate step per cycle, and once x(a_rest) is within
+``rest_tol`` of the target its end pose is cached in the state and the rest shape is neither
+evaluated nor changed again until the target moves. The offset carries the avoidance: the
+avoidance term enters through K, the spring pulls it back within the null space (P d), and
+the end-pose error of the curve against its rest shape is fed back every cycle (J_e^+ δx),
+so the null-space motion cannot drift the end pose. With a constant push the offset
+settles where K z = k_s P d with δx = 0 (end pose held exactly). When the obstacles go
+(z = 0), to first order d ← (1 − k_s) P d: the row-space part is removed in one cycle and
+the rest decays geometrically, so the curve is back on its rest shape — the original one,
+since a_rest has not moved — to 1e-6 after about ⌈ln(1e-6 / ‖d‖) / ln(1 − k_s)⌉ cycles
+(:func:`steps_to_rest`; 132 cycles from ‖d‖ = 1 at the default k_s = 0.1; curvature adds
+at most a few cycles, see the tests).
+
+Singular end Jacobian (e.g. the straight inextensible backbone, which cannot move axially):
+when det(J_e J_e^T) ≤ ``singular_tol`` · (tr(J_e J_e^T)/3)³ the projector is undefined.
+Positioning then uses the damped inverse with ``singular_damping``; the avoidance term is
+skipped and the spring acts unprojected for that cycle (``FSMStep.singular`` is True).
+
+Precision: the small algebra uses the Gram matrix of E = [J_e; J_o] and a Schur complement
+(see :func:`_fsm_step`); z agrees with a dense pseudo-inverse evaluation to ~1e-9 relative,
+and J_e z is zero to rounding ε |y| ‖J_o‖ cond(J_e J_eᵀ) (y = (S + μ² I)⁻¹ r, so
+|y| ≤ |r| / μ²): below 1e-9 L per cycle with the defaults, removed by the end-pose feedback
+the next cycle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from planner._checks import finite_array, non_negative, positive
+from planner.kinematics import ModalKinematics
+from planner.pose import Pose
+
+_TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class FSMConfig:
+    """Gains, damping, safety distance, spring and caps of one FSM cycle.
+
+    Attributes
+    ----------
+    end_gain : float
+        k_e in (0, 1]: fraction of the end-pose errors (rest shape to target, curve to rest
+        shape) fed back per cycle. Default 1.
+    end_damping : float
+        λ_e ≥ 0 (task units: m for position rows, rad for the angle row) damping the
+        positioning inverse J_e^T (J_e J_e^T + λ_e² I)^{-1}. Default 0 (exact).
+    push_gain : float
+        g > 0 (1/cycle): obstacle-point speed per metre of intrusion into the safety zone.
+        Default 0.2 (K g / k_s = 2: an achievable push settles a point about 2/3 of the way
+        out of the safety zone; much larger per-cycle pushes against a reading stuck at 0
+        end in a limit cycle on the paper's modes, see the tests).
+    safe_distance : float
+        d_s > 0 (m): readings below it make a point active. Default 0.05.
+    damping : float
+        μ > 0 (m): damping of the null-space pseudo-inverse. Default 0.005 (the paper's modes
+        move a sensor point only ~0.005-0.02 m per unit participation factor in the null
+        space, so μ must be of that order or below).
+    avoid_gain : float
+        K > 0 (dimensionless, scalar pseudo-spring constant of (3.3.8)). Default 1.
+    spring : float
+        k_s in (0, 1]: fraction of the avoidance offset released per cycle. Default 0.1.
+    max_position_step : float
+        Cap (m) on ‖δx[:2]‖ per cycle; δx is scaled down as a whole. Default inf.
+    max_angle_step : float
+        Cap (rad) on |δx[2]| per cycle; δx is scaled down as a whole. Default inf.
+    max_offset_step : float
+        Cap on ‖K z‖ (participation-factor units, rad) per cycle. Default 1.
+    axis_only : bool
+        True: one row per obstacle point (motion along the measurement axis, o = K).
+        False: the 2-D point velocity (o = 2K). Default True (clears more, see module doc).
+    singular_tol : float
+        Relative determinant of J_e J_e^T below which J_e counts as singular. Default 1e-10.
+    singular_damping : float
+        λ (task units) used for positioning in the singular branch. Default 1e-3.
+    rest_tol : float
+        ‖x_d − x(a_rest)‖ (task units) below which the rest shape counts as positioned and
+        is no longer evaluated each cycle. Default 1e-12.
+    """
+
+    end_gain: float = 1.0
+    end_damping: float = 0.0
+    push_gain: float = 0.2
+    safe_distance: float = 0.05
+    damping: float = 0.005
+    avoid_gain: float = 1.0
+    spring: float = 0.1
+    max_position_step: float = math.inf
+    max_angle_step: float = math.inf
+    max_offset_step: float = 1.0
+    axis_only: bool = True
+    singular_tol: float = 1e-10
+    singular_damping: float = 1e-3
+    rest_tol: float = 1e-12
+
+    def __post_init__(self):
+        for name in ("end_gain", "spring"):
+            v = positive(name, getattr(self, name))
+            if v > 1.0:
+                raise ValueError(f"Expected `{name}` to lie in (0, 1], got {v!r}")
+        for name in (
+            "push_gain",
+            "safe_distance",
+            "damping",
+            "avoid_gain",
+            "singular_damping",
+            "rest_tol",
+        ):
+            positive(name, getattr(self, name))
+        for name in ("end_damping", "singular_tol"):
+            non_negative(name, getattr(self, name))
+        for name in ("max_position_step", "max_angle_step", "max_offset_step"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and v > 0.0) or math.isnan(v):
+                raise ValueError(f"Expected `{name}` to be a number > 0 (inf allowed), got {v!r}")
+        if not isinstance(self.axis_only, bool):
+            raise ValueError(f"Expected `axis_only` to be a bool, got {self.axis_only!r}")
+
+    def scaled(self, length: float) -> FSMConfig:
+        """This config with every metre-valued field multiplied by ``length`` (m per unit L).
+
+        Scales ``safe_distance``, ``damping``, ``max_position_step`` and ``rest_tol``; the
+        push gain is per metre of intrusion, so ``push_gain`` is unchanged.
+        """
+        length = positive("length", length)
+        return FSMConfig(
+            **{
+                **self.__dict__,
+                "safe_distance": self.safe_distance * length,
+                "damping": self.damping * length,
+                "max_position_step": self.max_position_step * length,
+                "rest_tol": self.rest_tol * length,
+            }
+        )
+
+
+class FSMState(NamedTuple):
+    """FSM state: rest shape, avoidance offset, the shape a = a_rest + offset.
+
+    Attributes
+    ----------
+    a_rest : ndarray, shape (N,)
+        Rest shape: integrates positioning steps only (3.3.7).
+    offset : ndarray, shape (N,)
+        Avoidance offset d held by the pseudo-spring (3.3.8).
+    a : ndarray, shape (N,)
+        Participation factors of the commanded shape, a_rest + offset.
+    rest_pose : ndarray, shape (3,), or None
+        Cached x(a_rest) (m, m, rad) once the rest shape is positioned; None while unknown.
+    """
+
+    a_rest: np.ndarray
+    offset: np.ndarray
+    a: np.ndarray
+    rest_pose: np.ndarray | None = None
+
+    @classmethod
+    def at_rest(cls, a) -> FSMState:
+        """State resting on shape ``a`` (N,) with zero avoidance offset."""
+        a = finite_array("a", a, (None,)).copy()
+        if a.size == 0:
+            raise ValueError(f"Expected `a` to have shape (N,) with N ≥ 1, got {a.shape}")
+        return cls(a, np.zeros_like(a), a.copy())
+
+    @classmethod
+    def from_parts(cls, a_rest, offset) -> FSMState:
+        """State from a rest shape (N,) and an offset (N,); a = a_rest + offset."""
+        a_rest = finite_array("a_rest", a_rest, (None,)).copy()
+        offset = finite_array("offset", offset, a_rest.shape).copy()
+        return cls(a_rest, offset, a_rest + offset)
+
+
+class FSMStep(NamedTuple):
+    """Result of one FSM cycle: the new state and diagnostics.
+
+    K is the number of obstacle points, N the number of modes. Derived diagnostics are
+    properties computed on access, so a cycle in a loop pays only for what it uses.
+
+    Attributes
+    ----------
+    state : FSMState
+        The state after the cycle.
+    previous_a : ndarray, shape (N,)
+        The shape a(t) the cycle started from.
+    end_error : ndarray, shape (3,)
+        x_d − x(a(t)) (m, m, rad, angle wrapped) measured at the *input* shape this cycle.
+    rest_step : ndarray, shape (N,)
+        The positioning step added to the rest shape (3.3.7); zeros once it is positioned.
+    coefficients : tuple of two lists of float
+        Coefficients c_u, c_z (each of length 3 + o) with J_e^+ δx = Eᵀ c_u and
+        K z = Eᵀ c_z (uncapped), E = ``stacked_jacobian``; see :attr:`positioning`,
+        :attr:`avoidance`.
+    stacked_jacobian : ndarray, shape (3 + o, N)
+        E = [J_e; rows of the active obstacle points] at the input shape.
+    distances : ndarray, shape (K,)
+        The readings used (m, ``inf`` = nothing in range).
+    sides : ndarray, shape (K,)
+        Sensor sides (±1).
+    point_jacobians : ndarray, shape (K, 2, N)
+        J_o at the input shape.
+    normals : ndarray, shape (K, 2)
+        Measurement-axis normals n_k at the input shape.
+    gram_rows : list of list of float
+        A A^T (o x o) of the null-space term A = J_o (I − J_e^+ J_e) over the rows of the
+        active points only (o = number of active points, or twice that without
+        ``axis_only``); empty when nothing was active or J_e was singular. See :attr:`gram`.
+    singular : bool
+        True when J_e J_e^T was singular and the avoidance term was skipped.
+    config : FSMConfig
+        The settings of the cycle.
+    """
+
+    state: FSMState
+    previous_a: np.ndarray
+    end_error: np.ndarray
+    rest_step: np.ndarray
+    coefficients: tuple
+    stacked_jacobian: np.ndarray
+    distances: np.ndarray
+    sides: np.ndarray
+    point_jacobians: np.ndarray
+    normals: np.ndarray
+    gram_rows: list
+    singular: bool
+    config: FSMConfig
+
+    @property
+    def active(self) -> np.ndarray:
+        """Points whose reading is below the safety distance, bool (K,)."""
+        return self.distances < self.config.safe_distance
+
+    @property
+    def commanded(self) -> np.ndarray:
+        """Commanded obstacle-point velocities Ȯ_k (m per cycle), shape (K, 2) (3.3.4)."""
+        speed = self.config.push_gain * np.maximum(self.config.safe_distance - self.distances, 0)
+        return (-self.sides * speed)[:, None] * self.normals
+
+    @property
+    def delta_a(self) -> np.ndarray:
+        """The total step a(t+1) − a(t), shape (N,): positioning, K z and the spring."""
+        return self.state.a - self.previous_a
+
+    @property
+    def positioning(self) -> np.ndarray:
+        """J_e^+ δx (N,): end-pose feedback of the curve against its rest shape (offset)."""
+        return np.dot(self.coefficients[0], self.stacked_jacobian)
+
+    @property
+    def avoidance(self) -> np.ndarray:
+        """K z (N,): the damped null-space term of (3.3.6) times K, before the cap."""
+        return np.dot(self.coefficients[1], self.stacked_jacobian)
+
+    @property
+    def gram(self) -> np.ndarray:
+        """A A^T over the active rows, shape (o, o); (0, 0) when nothing was active."""
+        return np.array(self.gram_rows, dtype=float).reshape(len(self.gram_rows), -1)
+
+    @property
+    def delta_mk(self) -> np.ndarray:
+        """The Maciejewski–Klein step J_e^+ δx + K z of (3.3.6), shape (N,)."""
+        return self.positioning + self.avoidance
+
+    @property
+    def achieved(self) -> np.ndarray:
+        """First-order obstacle-point motion J_o δa of the whole step, shape (K, 2) (m)."""
+        return self.point_jacobians @ self.delta_a
+
+    @property
+    def residual(self) -> np.ndarray:
+        """Least-squares residual Ȯ − J_o δa_MK of the Maciejewski–Klein step, (K, 2) (m).
+
+        With ``axis_only`` only the component along n_k was asked for, so the residual is
+        that component times n_k; tangential motion is free. Zero rows for inactive points.
+        """
+        moved = self.point_jacobians @ self.delta_mk  # (K, 2)
+        cmd = self.commanded
+        act = self.active
+        if self.config.axis_only:
+            along = np.einsum("kj,kj->k", self.normals, cmd - moved)
+            return (along * act)[:, None] * self.normals
+        return (cmd - moved) * act[:, None]
+
+    def singular_values(self) -> np.ndarray:
+        """Singular values of A over the active rows, descending, shape (o,).
+
+        A = J_o (I − J_e^+ J_e) has rank ≤ N − 3, so at most N − 3 of them are nonzero.
+        """
+        if not self.gram_rows:
+            return np.zeros(0)
+        ev = np.linalg.eigvalsh(self.gram)
+        return np.sqrt(np.clip(ev, 0.0, None))[::-1]
+
+    def condition(self) -> float:
+        """σ_max / σ_min of A over its structurally nonzero singular values (≤ N − 3 of them).
+
+        ``inf`` when that σ_min is 0; ``nan`` when nothing was active.
+        """
+        sv = self.singular_values()
+        r = min(sv.size, self.previous_a.size - 3)
+        if r <= 0:
+            return math.nan
+        return math.inf if sv[r - 1] == 0.0 else float(sv[0] / sv[r - 1])
+
+
+def steps_to_rest(offset_norm: float, spring: float, tol: float = 1e-6) -> int:
+    """Cycles until ‖d‖ = (1 − k_s)^t ‖d(0)‖ falls to ``tol`` with no obstacle active.
+
+    Parameters
+    ----------
+    offset_norm : float
+        ‖d(0)‖, the avoidance offset when the obstacles leave.
+    spring : float
+        k_s in (0, 1].
+    tol : float
+        Target ‖d(t)‖. Default 1e-6.
+    """
+    offset_norm = non_negative("offset_norm", offset_norm)
+    spring = positive("spring", spring)
+    tol = positive("tol", tol)
+    if offset_norm <= tol:
+        return 0
+    if spring >= 1.0:
+        return 1
+    return math.ceil(math.log(tol / offset_norm) / math.log1p(-spring))
+
+
+def push_speed(distances, config: FSMConfig) -> np.ndarray:
+    """Obstacle-point speed g · max(0, d_s − d) (m per cycle) for distances (K,) (m)."""
+    d = _check_distances(distances, None)
+    return config.push_gain * np.maximum(config.safe_distance - d, 0.0)
+
+
+def fsm_step(
+    kin: ModalKinematics,
+    state: FSMState,
+    target: Pose,
+    distances,
+    sides,
+    config: FSMConfig = FSMConfig(),
+) -> FSMStep:
+    """One FSM cycle (3.3.2)-(3.3.8) with input checks.
+
+    Parameters
+    ----------
+    kin : ModalKinematics
+        Kinematics whose query points are the obstacle (sensor) points, K = kin.query_s.size.
+    state : FSMState
+        Current state; arrays of shape (N,), N = kin.size. ``state.a`` is recomputed as
+        a_rest + offset. A ``rest_pose`` must be x(a_rest) (it is trusted, not re-checked).
+    target : Pose
+        Desired end pose (x m, y m, θ rad).
+    distances : array_like, shape (K,)
+        Readings d_k ≥ 0 (m) along each measurement axis; ``inf`` = nothing in range.
+    sides : array_like, shape (K,)
+        +1 if sensor k looks along +n_k, −1 along −n_k. A point seen from both sides is two
+        query points at the same s with sides +1 and −1.
+    config : FSMConfig
+        Gains, damping and caps.
+
+    Returns
+    -------
+    FSMStep
+        New state and diagnostics.
+    """
+    if not isinstance(kin, ModalKinematics):
+        raise ValueError(f"Expected `kin` to be a ModalKinematics, got {type(kin).__name__}")
+    if not isinstance(state, FSMState):
+        raise ValueError(f"Expected `state` to be an FSMState, got {type(state).__name__}")
+    if not isinstance(target, Pose):
+        raise ValueError(f"Expected `target` to be a Pose, got {type(target).__name__}")
+    if not isinstance(config, FSMConfig):
+        raise ValueError(f"Expected `config` to be an FSMConfig, got {type(config).__name__}")
+    n = kin.size
+    a_rest = finite_array("state.a_rest", state.a_rest, (n,))
+    offset = finite_array("state.offset", state.offset, (n,))
+    rest_pose = state.rest_pose
+    if rest_pose is not None:
+        rest_pose = finite_array("state.rest_pose", rest_pose, (3,)).copy()
+    k = kin.query_s.size
+    d = _check_distances(distances, k).copy()
+    sd = check_sides(sides, k)
+    st = FSMState(a_rest.copy(), offset.copy(), a_rest + offset, rest_pose)
+    return _fsm_step(kin, st, target.as_array(), d, sd, config)
+
+
+def check_sides(sides, k: int) -> np.ndarray:
+    """Validate sensor sides: shape (k,), every entry +1 or −1. Returns a float array."""
+    s = finite_array("sides", sides, (k,))
+    if not np.all(np.abs(s) == 1.0):
+        raise ValueError(f"Expected `sides` to hold only +1 or -1, got {s.tolist()}")
+    return s
+
+
+def _check_distances(distances, k: int | None) -> np.ndarray:
+    try:
+        d = np.asarray(distances, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            f"Expected `distances` to be numeric, got {type(distances).__name__}"
+        ) from exc
+    if d.ndim != 1 or (k is not None and d.shape[0] != k):
+        want = "(K,)" if k is None else f"({k},)"
+        raise ValueError(f"Expected `distances` to have shape {want}, got {d.shape}")
+    if np.any(np.isnan(d)):
+        raise ValueError("Expected `distances` to hold no NaN (use inf for no reading)")
+    if np.any(d < 0.0):
+        raise ValueError(f"Expected `distances` to be >= 0 m, got min {d.min():g}")
+    return d
+
+
+def _fsm_step(
+    kin: ModalKinematics,
+    state: FSMState,
+    x_des: np.ndarray,
+    distances: np.ndarray,
+    sides: np.ndarray,
+    cfg: FSMConfig,
+) -> FSMStep:
+    """:func:`fsm_step` without input checks (validated arrays, x_des (3,) as an array).
+
+    Small-matrix algebra runs on Python floats through the Gram matrix of the stacked
+    Jacobian E = [J_e; J_o] (one matrix product). With M = J_e J_eᵀ, C = J_o J_eᵀ,
+    R = J_o J_oᵀ and W = C M⁻¹ = J_o J_e^+:
+
+        A Aᵀ = R − W Cᵀ   (Schur complement),   r = Ȯ − W δx,
+        J_e^+ v = J_eᵀ M⁻¹ v,   z = Aᵀ y = J_oᵀ y − J_eᵀ Wᵀ y,
+
+    so the whole offset update of (3.3.8) is Eᵀ times one coefficient vector (one more
+    matrix product); J_e^+ δx and K z are kept as coefficients for the diagnostics.
+    """
+    a_rest, offset, a, rest_pose = state
+    n = a.shape[0]
+    xd = x_des.tolist()
+    ks = None
+    rest_step = None
+    new_rest_pose = rest_pose
+    if rest_pose is None or _pose_dist(xd, rest_pose.tolist()) > cfg.rest_tol:
+        ks_r = kin._evaluate(a_rest)
+        rp = ks_r.end_pose.tolist()  # x(a_rest)
+        err_r = _pose_err(xd, rp)
+        if math.sqrt(err_r[0] ** 2 + err_r[1] ** 2 + err_r[2] ** 2) <= cfg.rest_tol:
+            new_rest_pose = ks_r.end_pose
+        else:
+            new_rest_pose = None
+            rest_step = _positioning_step(ks_r.end_jacobian, _feedback(err_r, cfg), cfg)  # (3.3.7)
+        if not offset.any():
+            ks = ks_r  # a == a_rest exactly
+    else:
+        rp = rest_pose.tolist()
+    if ks is None:
+        ks = kin._evaluate(a)
+    je = ks.end_jacobian  # (3, N), J_e of (3.3.3)
+    pose = ks.end_pose.tolist()
+    end_error = np.array(_pose_err(xd, pose))
+    dx0, dx1, dx2 = _feedback(_pose_err(rp, pose), cfg)  # δx: curve against its rest shape
+
+    d_safe = cfg.safe_distance
+    dl = distances.tolist()
+    act = [i for i, di in enumerate(dl) if di < d_safe]
+    jo = ks.point_jacobians  # (K, 2, N), J_o of (3.3.4)
+    normals = ks.normals
+    o = len(act)
+    if o:
+        if o < len(dl):
+            jo_a, nrm = jo[act], normals[act]
+        else:
+            jo_a, nrm = jo, normals
+        if cfg.axis_only:
+            rows = np.matmul(nrm[:, None, :], jo_a)[:, 0, :]  # n_kᵀ J_o,k, (o, N)
+            g = cfg.push_gain
+            sl = sides.tolist()
+            o_dot = [-sl[i] * g * (d_safe - dl[i]) for i in act]  # (3.3.4) Ȯ along n_k
+        else:
+            rows = jo_a.reshape(2 * o, -1)  # (2o, N)
+            sp = cfg.push_gain * (d_safe - distances[act]) * -sides[act]
+            o_dot = (sp[:, None] * nrm).ravel().tolist()  # (3.3.4) Ȯ_k = −σ_k n_k g(d_s − d_k)
+            o = 2 * o
+        e_mat = np.concatenate((je, rows))  # E = [J_e; J_o], (3 + o, N)
+    else:
+        e_mat = je
+    nr = 3 + o
+    gm = np.dot(e_mat, e_mat.T).ravel().tolist()  # Gram of E (row-major): M, C, R blocks
+    m00, m01, m02 = gm[0:3]
+    m11, m12 = gm[nr + 1 : nr + 3]
+    m22 = gm[2 * nr + 2]
+    c00 = m11 * m22 - m12 * m12
+    c01 = m02 * m12 - m01 * m22
+    c02 = m01 * m12 - m02 * m11
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    singular = det <= cfg.singular_tol * ((m00 + m11 + m22) / 3.0) ** 3
+    ksp = cfg.spring
+    q0, q1, q2 = np.dot(je, offset).tolist()  # J_e d, for the projected spring P d
+    lam2 = max(cfg.end_damping, cfg.singular_damping) ** 2 if singular else cfg.end_damping**2
+    if lam2 > 0.0:  # damped positioning inverse (J_e J_eᵀ + λ² I)⁻¹ δx
+        w0, w1, w2 = _solve3_sym(m00 + lam2, m01, m02, m11 + lam2, m12, m22 + lam2, dx0, dx1, dx2)
+    gram_rows = []
+    if singular:
+        o = 0
+        e_mat = je
+        p0 = p1 = p2 = 0.0  # unprojected spring
+        coef_z = [0.0, 0.0, 0.0]
+        scale_z = 0.0
+    else:
+        inv_det = 1.0 / det  # M⁻¹ by cofactors (symmetric)
+        i00, i01, i02 = c00 * inv_det, c01 * inv_det, c02 * inv_det
+        i11 = (m00 * m22 - m02 * m02) * inv_det
+        i12 = (m01 * m02 - m00 * m12) * inv_det
+        i22 = (m00 * m11 - m01 * m01) * inv_det
+        if lam2 == 0.0:  # M⁻¹ δx
+            w0 = i00 * dx0 + i01 * dx1 + i02 * dx2
+            w1 = i01 * dx0 + i11 * dx1 + i12 * dx2
+            w2 = i02 * dx0 + i12 * dx1 + i22 * dx2
+        p0 = i00 * q0 + i01 * q1 + i02 * q2  # M⁻¹ J_e d: J_e^+ J_e d = (I − P) d
+        p1 = i01 * q0 + i11 * q1 + i12 * q2
+        p2 = i02 * q0 + i12 * q1 + i22 * q2
+        if o:
+            inv = (i00, i01, i02, i11, i12, i22)
+            coef_z, gram_rows, zz = _null_space_coefficients(
+                gm, nr, o, inv, (dx0, dx1, dx2), o_dot, cfg.damping**2
+            )
+            kk = cfg.avoid_gain
+            scale_z = (
+                kk
+                if kk * math.sqrt(max(zz, 0.0)) <= cfg.max_offset_step
+                else (cfg.max_offset_step / math.sqrt(zz))
+            )
+        else:
+            coef_z = [0.0, 0.0, 0.0]
+            scale_z = 0.0
+    # d ← (1 − k_s) d + k_s (I − P) d + J_e^+ δx + K z  (3.3.8), as one combination of E's rows
+    if o:
+        sz = scale_z
+        z0, z1, z2 = coef_z[:3]
+        total = [w0 + ksp * p0 + sz * z0, w1 + ksp * p1 + sz * z1, w2 + ksp * p2 + sz * z2]
+        total += [sz * c for c in coef_z[3:]]
+        coef_u = [w0, w1, w2, *([0.0] * o)]
+        kk = cfg.avoid_gain
+        coef_kz = [kk * c for c in coef_z] if kk != 1.0 else coef_z  # K z, uncapped
+    else:
+        total = [w0 + ksp * p0, w1 + ksp * p1, w2 + ksp * p2]
+        coef_u = [w0, w1, w2]
+        coef_kz = [0.0, 0.0, 0.0]
+    new_offset = (1.0 - ksp) * offset + np.dot(total, e_mat)
+    new_rest = a_rest if rest_step is None else a_rest + rest_step  # (3.3.7)
+    return FSMStep(
+        FSMState(new_rest, new_offset, new_rest + new_offset, new_rest_pose),
+        a,
+        end_error,
+        _zeros(n) if rest_step is None else rest_step,
+        (coef_u, coef_kz),
+        e_mat,
+        distances,
+        sides,
+        jo,
+        normals,
+        gram_rows,
+        singular,
+        cfg,
+    )
+
+
+def _null_space_coefficients(gm, nr, o, inv, dx, o_dot, mu2):
+    """Damped null-space term from the Gram of E: coefficients c (3 + o) with z = Eᵀ c.
+
+    W = C M⁻¹ = J_o J_e^+ (o, 3); S = A Aᵀ = R − W Cᵀ (Schur complement); r = Ȯ − W δx;
+    y = (S + μ² I)⁻¹ r; z = Aᵀ y = J_oᵀ y − J_eᵀ Wᵀ y  (3.3.5)-(3.3.6). Also returns S as
+    rows and ‖z‖² ≈ yᵀ S y (for the step cap).
+    """
+    i00, i01, i02, i11, i12, i22 = inv
+    dx0, dx1, dx2 = dx
+    if o == 3:  # unrolled: the paper's three sensors, axis-only
+        b = nr
+        ca0, ca1, ca2 = gm[3 * b : 3 * b + 3]
+        cb0, cb1, cb2 = gm[4 * b : 4 * b + 3]
+        cc0, cc1, cc2 = gm[5 * b : 5 * b + 3]
+        wa0 = ca0 * i00 + ca1 * i01 + ca2 * i02
+        wa1 = ca0 * i01 + ca1 * i11 + ca2 * i12
+        wa2 = ca0 * i02 + ca1 * i12 + ca2 * i22
+        wb0 = cb0 * i00 + cb1 * i01 + cb2 * i02
+        wb1 = cb0 * i01 + cb1 * i11 + cb2 * i12
+        wb2 = cb0 * i02 + cb1 * i12 + cb2 * i22
+        wc0 = cc0 * i00 + cc1 * i01 + cc2 * i02
+        wc1 = cc0 * i01 + cc1 * i11 + cc2 * i12
+        wc2 = cc0 * i02 + cc1 * i12 + cc2 * i22
+        s00 = gm[3 * b + 3] - (wa0 * ca0 + wa1 * ca1 + wa2 * ca2)
+        s01 = gm[3 * b + 4] - (wa0 * cb0 + wa1 * cb1 + wa2 * cb2)
+        s02 = gm[3 * b + 5] - (wa0 * cc0 + wa1 * cc1 + wa2 * cc2)
+        s11 = gm[4 * b + 4] - (wb0 * cb0 + wb1 * cb1 + wb2 * cb2)
+        s12 = gm[4 * b + 5] - (wb0 * cc0 + wb1 * cc1 + wb2 * cc2)
+        s22 = gm[5 * b + 5] - (wc0 * cc0 + wc1 * cc1 + wc2 * cc2)
+        r0 = o_dot[0] - (wa0 * dx0 + wa1 * dx1 + wa2 * dx2)  # (3.3.6) Ȯ − J_o J_e^+ δx
+        r1 = o_dot[1] - (wb0 * dx0 + wb1 * dx1 + wb2 * dx2)
+        r2 = o_dot[2] - (wc0 * dx0 + wc1 * dx1 + wc2 * dx2)
+        y0, y1, y2 = _solve3_sym(s00 + mu2, s01, s02, s11 + mu2, s12, s22 + mu2, r0, r1, r2)
+        coef = [
+            -(y0 * wa0 + y1 * wb0 + y2 * wc0),
+            -(y0 * wa1 + y1 * wb1 + y2 * wc1),
+            -(y0 * wa2 + y1 * wb2 + y2 * wc2),
+            y0,
+            y1,
+            y2,
+        ]
+        zz = (
+            y0 * (s00 * y0 + 2.0 * (s01 * y1 + s02 * y2))
+            + y1 * (s11 * y1 + 2.0 * s12 * y2)
+            + s22 * y2 * y2
+        )
+        return coef, [[s00, s01, s02], [s01, s11, s12], [s02, s12, s22]], zz
+    wr = []
+    for i in range(o):
+        c0, c1, c2 = gm[(3 + i) * nr : (3 + i) * nr + 3]
+        wr.append(
+            (
+                c0 * i00 + c1 * i01 + c2 * i02,
+                c0 * i01 + c1 * i11 + c2 * i12,
+                c0 * i02 + c1 * i12 + c2 * i22,
+            )
+        )
+    s_mat = []
+    for i, (v0, v1, v2) in enumerate(wr):
+        base = (3 + i) * nr
+        s_mat.append(
+            [
+                gm[base + 3 + j] - (v0 * gm[3 + j] + v1 * gm[nr + 3 + j] + v2 * gm[2 * nr + 3 + j])
+                for j in range(o)
+            ]
+        )
+    r = [o_dot[i] - (v[0] * dx0 + v[1] * dx1 + v[2] * dx2) for i, v in enumerate(wr)]
+    if o == 1:
+        y = [r[0] / (s_mat[0][0] + mu2)]
+    else:
+        y = np.linalg.solve(np.array(s_mat) + mu2 * np.eye(o), np.array(r)).tolist()
+    coef = [-sum(y[i] * wr[i][c] for i in range(o)) for c in range(3)] + list(y)
+    zz = sum(y[i] * s_mat[i][j] * y[j] for i in range(o) for j in range(o))
+    return coef, s_mat, zz
+
+
+def _zeros(n: int) -> np.ndarray:
+    """A read-only zero vector of length n (shared)."""
+    z = _ZEROS.get(n)
+    if z is None:
+        z = np.zeros(n)
+        z.setflags(write=False)
+        _ZEROS[n] = z
+    return z
+
+
+_ZEROS: dict[int, np.ndarray] = {}
+
+
+def _pose_err(target: list[float], pose: list[float]) -> list[float]:
+    """target − pose for (x, y, θ) lists, angle wrapped to [−π, π)."""
+    return [
+        target[0] - pose[0],
+        target[1] - pose[1],
+        (target[2] - pose[2] + math.pi) % _TWO_PI - math.pi,
+    ]
+
+
+def _pose_dist(target: list[float], pose: list[float]) -> float:
+    e = _pose_err(target, pose)
+    return math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+
+
+def _feedback(err: list[float], cfg: FSMConfig) -> tuple[float, float, float]:
+    """k_e · err, scaled down as a whole to respect the position and angle step caps."""
+    scale = cfg.end_gain
+    dpos = math.hypot(err[0], err[1]) * scale
+    if dpos > cfg.max_position_step:
+        scale *= cfg.max_position_step / dpos
+    if abs(err[2]) * scale > cfg.max_angle_step:
+        scale = cfg.max_angle_step / abs(err[2])
+    return err[0] * scale, err[1] * scale, err[2] * scale
+
+
+def _positioning_step(je: np.ndarray, dx, cfg: FSMConfig) -> np.ndarray:
+    """J_e^+ δx (N,) with the closed-form 3x3 inverse; damped if configured or singular."""
+    m = np.dot(je, je.T).ravel().tolist()
+    m00, m01, m02, _, m11, m12, _, _, m22 = m
+    det = (
+        m00 * (m11 * m22 - m12 * m12)
+        - m01 * (m01 * m22 - m12 * m02)
+        + m02 * (m01 * m12 - m11 * m02)
+    )
+    lam = cfg.end_damping
+    if det <= cfg.singular_tol * ((m00 + m11 + m22) / 3.0) ** 3:
+        lam = max(lam, cfg.singular_damping)
+    lam2 = lam * lam
+    w = _solve3_sym(m00 + lam2, m01, m02, m11 + lam2, m12, m22 + lam2, *dx)
+    return np.dot(np.array(w), je)
+
+
+def _solve3_sym(s00, s01, s02, s11, s12, s22, r0, r1, r2):
+    """Solve a symmetric 3x3 system by cofactors (Python floats)."""
+    c00 = s11 * s22 - s12 * s12
+    c01 = s02 * s12 - s01 * s22
+    c02 = s01 * s12 - s02 * s11
+    inv_det = 1.0 / (s00 * c00 + s01 * c01 + s02 * c02)
+    c11 = s00 * s22 - s02 * s02
+    c12 = s01 * s02 - s00 * s12
+    c22 = s00 * s11 - s01 * s01
+    return (
+        (c00 * r0 + c01 * r1 + c02 * r2) * inv_det,
+        (c01 * r0 + c11 * r1 + c12 * r2) * inv_det,
+        (c02 * r0 + c12 * r1 + c22 * r2) * inv_det,
+    )
