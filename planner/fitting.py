@@ -1,0 +1,219 @@
+"""Fitting a backbone curve to the VGT arm: curve → 30 leg commands → realised shape.
+
+The paper turns a continuous (FSM) or discretised (PSM) backbone into actuator
+displacements by a "fitting" process (§2, §3.4, after (3.4.6)). For a VGT arm whose
+plate centres sit on the backbone at the stations s_i = i L / n_bays:
+
+1. the target plate frames are the backbone's points and tangent angles at s_i (linear
+   interpolation between nodes, as :meth:`Backbone.at`; a PSM-stretched backbone is read
+   at its own parameter s);
+2. each bay's three legs are the distances between the nodes of consecutive target
+   plates: the bay inverse kinematics of their relative frame, computed in world axes
+   (a bay has 3 DOF, so any nearby relative frame is met exactly);
+3. the legs are clamped to [min + margin, max − margin];
+4. the forward kinematics of the clamped legs, chained from the base, gives the realised
+   plate frames and end pose, and the fit error per station.
+
+Without an active clamp the realised frames equal the targets to rounding (~1e-12).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from planner._checks import finite_array, positive
+from planner.backbone import Backbone
+from planner.mechanism import (
+    ChainState,
+    VGTSpec,
+    _bay_forward,
+    _bay_quality,
+    _compose,
+    _cview,
+    _world_legs,
+)
+from planner.pose import Pose, wrap_angle
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """A backbone fitted to the arm. n = ``spec.n_bays``; legs are (left, right, diagonal).
+
+    The fit computes the fields; the reports (``clamped``, ``usage``, ``demand``,
+    ``quality``, ``singular``, ``realisable``, ``position_error``, ``angle_error``) are
+    derived from them on first access and cached, so a fast loop that only needs the
+    commands and the realised shape does not pay for them.
+
+    Attributes
+    ----------
+    spec : VGTSpec
+        The mechanism.
+    target : ndarray, shape (n+1, 3)
+        Plate frames read off the backbone at the stations (x m, y m, θ rad).
+    legs_ideal : ndarray, shape (n, 3)
+        Leg lengths that meet the targets exactly, before clamping (m).
+    legs : ndarray, shape (n, 3)
+        Leg commands after clamping to [min + margin, max − margin] (m).
+    relative : ndarray, shape (n, 3)
+        Realised relative bay frames (dx m, dy m, dθ rad).
+    frames : ndarray, shape (n+1, 3)
+        Realised plate frames by forward kinematics of the commands (x m, y m, θ rad).
+    """
+
+    spec: VGTSpec
+    target: np.ndarray
+    legs_ideal: np.ndarray
+    legs: np.ndarray
+    relative: np.ndarray
+    frames: np.ndarray
+
+    def __post_init__(self):
+        for arr in (self.target, self.legs_ideal, self.legs, self.relative, self.frames):
+            arr.setflags(write=False)
+
+    @cached_property
+    def _quality(self) -> tuple[np.ndarray, np.ndarray]:
+        return _bay_quality(self.legs, self.spec.plate_width)
+
+    @property
+    def quality(self) -> np.ndarray:
+        """Triangle quality of each realised bay, (n,) (see :mod:`planner.mechanism`)."""
+        return self._quality[0]
+
+    @property
+    def realisable(self) -> np.ndarray:
+        """False for bays whose commands admit no assembly, bool (n,).
+
+        Impossible when ``spec.regular_within_strokes``.
+        """
+        return self._quality[1]
+
+    @cached_property
+    def clamped(self) -> np.ndarray:
+        """Legs whose ideal length lay outside the command range, bool (n, 3)."""
+        return self.legs != self.legs_ideal
+
+    @cached_property
+    def usage(self) -> np.ndarray:
+        """Stroke usage of the commands |leg − mid| / half_stroke, (n, 3): 0 mid, 1 a limit."""
+        return np.abs(self.legs - self.spec.leg_mid) / self.spec.half_stroke
+
+    @cached_property
+    def demand(self) -> np.ndarray:
+        """Stroke usage the ideal legs would need, (n, 3) (> 1: beyond a limit)."""
+        return np.abs(self.legs_ideal - self.spec.leg_mid) / self.spec.half_stroke
+
+    @cached_property
+    def singular(self) -> np.ndarray:
+        """Realised bays with quality below ``spec.singular_quality``, bool (n,)."""
+        return self.quality < self.spec.singular_quality
+
+    @cached_property
+    def position_error(self) -> np.ndarray:
+        """|realised − target| plate position per station, (n+1,) (m)."""
+        d = self.frames[:, :2] - self.target[:, :2]
+        return np.hypot(d[:, 0], d[:, 1])
+
+    @cached_property
+    def angle_error(self) -> np.ndarray:
+        """|realised − target| plate angle per station, wrapped to [0, π], (n+1,) (rad)."""
+        return np.abs(wrap_angle(self.frames[:, 2] - self.target[:, 2]))
+
+    @property
+    def end_pose(self) -> Pose:
+        """Realised end pose (x, y, θ) of the last plate."""
+        return Pose(*(float(v) for v in self.frames[-1]))
+
+    @property
+    def end_error(self) -> np.ndarray:
+        """target − realised end pose, shape (3,) (m, m, rad; angle wrapped)."""
+        return Pose(*(float(v) for v in self.frames[-1])).error_to(
+            Pose(*(float(v) for v in self.target[-1]))
+        )
+
+    @property
+    def max_position_error(self) -> float:
+        """Largest station position error (m)."""
+        return float(self.position_error.max())
+
+    @property
+    def max_angle_error(self) -> float:
+        """Largest station angle error (rad)."""
+        return float(self.angle_error.max())
+
+    @property
+    def any_clamped(self) -> bool:
+        """True when at least one leg command was clamped."""
+        return bool(self.clamped.any())
+
+    @property
+    def clamped_bays(self) -> np.ndarray:
+        """Indices of bays with at least one clamped leg, shape (k,)."""
+        return np.flatnonzero(self.clamped.any(axis=1))
+
+    def chain(self) -> ChainState:
+        """The realised arm as a :class:`ChainState` (nodes, truss segments, backbone)."""
+        return ChainState(self.spec, self.legs, self.relative, self.frames)
+
+
+def fit_backbone(
+    backbone: Backbone, spec: VGTSpec, *, base=None, length_rtol: float = 1e-9
+) -> FitResult:
+    """Fit a backbone curve to the arm and report the realised shape.
+
+    Parameters
+    ----------
+    backbone : Backbone
+        The curve to fit, continuous-sampled or discretised (e.g. PSM output); its
+        parameter length must equal ``spec.length``.
+    spec : VGTSpec
+        The mechanism.
+    base : array_like, shape (3,), optional
+        World frame (x m, y m, θ rad) of the fixed base plate. Default: the backbone's
+        own frame at s = 0, so station 0 is met exactly.
+    length_rtol : float
+        Relative tolerance on |backbone.length − spec.length| (default 1e-9).
+
+    Returns
+    -------
+    FitResult
+    """
+    if not isinstance(backbone, Backbone):
+        raise ValueError(f"Expected `backbone` to be a Backbone, got {type(backbone).__name__}")
+    if not isinstance(spec, VGTSpec):
+        raise ValueError(f"Expected `spec` to be a VGTSpec, got {type(spec).__name__}")
+    rtol = positive("length_rtol", length_rtol)
+    if abs(backbone.length - spec.length) > rtol * spec.length:
+        raise ValueError(
+            f"Expected `backbone` to have parameter length spec.length = {spec.length:g} m, "
+            f"got {backbone.length:g} m"
+        )
+    b = None if base is None else finite_array("base", base, (3,))
+    return _fit(backbone, spec, b)
+
+
+def _fit(backbone: Backbone, spec: VGTSpec, base: np.ndarray | None) -> FitResult:
+    """The unchecked hot path of :func:`fit_backbone`."""
+    bs = backbone.s
+    s = spec.stations
+    target = np.empty((s.shape[0], 3))
+    pts = backbone.points  # (n+1, 2), C-contiguous as Backbone stores it
+    if not pts.flags.c_contiguous:
+        pts = np.ascontiguousarray(pts)
+    pts = pts.view(complex)[:, 0]
+    _cview(target)[:] = np.interp(s, bs, pts)  # linear, as Backbone.at
+    target[:, 2] = np.interp(s, bs, backbone.theta)
+    w = spec.plate_width
+    if base is None:
+        base = target[0]
+        ideal = _world_legs(target, w)
+    else:
+        start = target.copy()
+        start[0] = base
+        ideal = _world_legs(start, w)
+    legs = np.minimum(np.maximum(ideal, spec.command_min), spec.command_max)
+    real = _bay_forward(legs, w)
+    return FitResult(spec, target, ideal, legs, real, _compose(base, real))
