@@ -1,0 +1,224 @@
+"""Sensor sweeps: beam-cone queries and measurement models on a world of obstacles.
+
+Target (issue 4): one IR sweep (20 sensors) on a world of 50 obstacles in <= 200 µs
+(median), so the fast loop can run at >= 1 kHz. Also: the ultrasonic sweep (11), the full
+31, scaling with obstacles (10, 100, 1000) and sensors (31, 300), and a baseline measured
+in the same run: a naive per-sensor, per-obstacle Python loop doing the same exact math.
+
+Run: ``python benchmarks/bench_sensors.py``
+"""
+
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+os.environ["OPENBLAS_NUM_THREADS"] = "1"
+
+import math
+import statistics
+import time
+
+import numpy as np
+from _timing import format_ratio, format_time, median_time, print_table
+
+from planner.backbone import Backbone
+from planner.sensors import SensorArray, SensorSpec
+from planner.world import (
+    Circle,
+    ConvexPolygon,
+    Linear,
+    Periodic,
+    Wall,
+    World,
+)
+
+L = 4.88
+BACKBONE = Backbone.from_shape_functions(lambda s: 0.25 * np.sin(2 * np.pi * s / L), L)
+
+
+def random_world(n: int, seed: int = 0, moving: bool = False) -> World:
+    """n obstacles (circles, convex polygons, walls in turn) around the arm's workspace."""
+    rng = np.random.default_rng(seed)
+    items = []
+    for i in range(n):
+        c = rng.uniform([-1.5, 0.0], [1.5, 5.5])
+        if i % 3 == 0:
+            shape = Circle(f"c{i}", c, rng.uniform(0.03, 0.2))
+        elif i % 3 == 1:
+            k = int(rng.integers(3, 7))
+            ang = np.linspace(0, 2 * np.pi, k, endpoint=False) + rng.uniform(0, 1)
+            shape = ConvexPolygon(
+                f"p{i}", c + rng.uniform(0.03, 0.2) * np.c_[np.cos(ang), np.sin(ang)]
+            )
+        else:
+            shape = Wall(f"w{i}", c, c + rng.uniform(-0.6, 0.6, 2), thickness=0.02 * (i % 2))
+        motion = None
+        if moving and i % 4 == 0:
+            motion = Periodic((0, 0), (0.1, 0.05), 2.0) if i % 8 else Linear((0, 0), (0.02, 0))
+        items.append(shape if motion is None else (shape, motion))
+    return World.of(*items)
+
+
+def crowded_world(n: int) -> World:
+    """Two walls 8 cm either side of the arm (every IR sensor in range) plus n − 2 others."""
+    walls = [Wall("left", (-0.08, -1.0), (-0.08, 6.0)), Wall("right", (0.08, -1.0), (0.08, 6.0))]
+    shapes = [o.shape for o in random_world(n - 2, seed=1).obstacles]
+    return World.static(*walls, *shapes)
+
+
+def sensors_300() -> SensorArray:
+    """150 IR and 150 US sensors spread along the arm (beyond the bus's 256: a stress test)."""
+    s = np.linspace(0.0, L, 150)
+    ir = [SensorSpec.infrared(i, x, 1 if i % 2 else -1) for i, x in enumerate(s)]
+    us = [SensorSpec.ultrasonic(150 + i, x, 1 if i % 2 else -1) for i, x in enumerate(s)]
+    return SensorArray.from_specs(ir + us, L, max_sensors=300)
+
+
+def cpu_median(fn, *, repeat: int = 21, number: int = 200) -> float:
+    """Median thread CPU seconds per call: robust to other processes sharing the cores."""
+    fn()
+    runs = []
+    for _ in range(repeat):
+        t0 = time.thread_time()
+        for _ in range(number):
+            fn()
+        runs.append((time.thread_time() - t0) / number)
+    return statistics.median(runs)
+
+
+# -- the naive baseline: the same candidates, one sensor and one obstacle at a time --------
+
+
+def naive_cone(obstacles, apex, axis, half_angle, max_range, tol=1e-9):
+    """Nearest obstacle point in one cone: Python loops over obstacles and edges."""
+    ax_, ay_ = apex
+    ux, uy = axis
+    ca, sa = math.cos(half_angle), math.sin(half_angle)
+    rays = ((ux * ca - uy * sa, ux * sa + uy * ca), (ux * ca + uy * sa, -ux * sa + uy * ca))
+    best, best_id = math.inf, None
+    for o in obstacles:
+        if isinstance(o, Circle):
+            wx, wy = o.center[0] - ax_, o.center[1] - ay_
+            w = math.hypot(wx, wy)
+            cc = w * w - o.radius**2
+            cands = [0.0] if cc <= 0 else []
+            if cc > 0 and wx * ux + wy * uy >= w * (ca - tol):
+                cands.append(w - o.radius)
+            for vx, vy in rays:
+                b = vx * wx + vy * wy
+                disc = b * b - cc
+                if disc >= 0 and b > 0 and cc >= 0:
+                    cands.append(cc / (b + math.sqrt(disc)))
+        else:
+            if isinstance(o, Wall):
+                verts, solid = o.outline(), o.thickness > 0
+            else:
+                verts, solid = o.vertices, True
+            n = len(verts) if solid else 1
+            cands, inside = [], solid
+            for e in range(n):
+                p0, p1 = verts[e], verts[(e + 1) % len(verts)]
+                dx, dy = p1[0] - p0[0], p1[1] - p0[1]
+                wx, wy = p0[0] - ax_, p0[1] - ay_
+                t = min(max(-(wx * dx + wy * dy) / (dx * dx + dy * dy), 0.0), 1.0)
+                qx, qy = wx + t * dx, wy + t * dy
+                q = math.hypot(qx, qy)
+                if qx * ux + qy * uy >= q * (ca - tol):
+                    cands.append(q)
+                cwd = wx * dy - wy * dx
+                inside = inside and cwd >= 0
+                for vx, vy in rays:
+                    den = vx * dy - vy * dx
+                    if den != 0:
+                        s, te = cwd / den, (wx * vy - wy * vx) / den
+                        if -tol <= te <= 1 + tol and s >= 0:
+                            cands.append(s)
+            if inside:
+                cands.append(0.0)
+        if cands and min(cands) < best:
+            best, best_id = min(cands), o.id
+    return (best, best_id) if best <= max_range else (math.inf, None)
+
+
+def naive_sweep(placed, specs, pos, ax):
+    return [
+        naive_cone(placed.obstacles, pos[i], ax[i], sp.half_angle, sp.max_range)
+        for i, sp in enumerate(specs)
+    ]
+
+
+def check_agreement(placed, arr, pos, ax):
+    hits = placed.cone_query(pos, ax, [s.half_angle for s in arr.specs], arr.max_range)
+    ref = naive_sweep(placed, arr.specs, pos, ax)
+    for i, (d, oid) in enumerate(ref):
+        assert hits.obstacle_ids[i] == oid, (i, hits.obstacle_ids[i], oid)
+        assert (math.isinf(d) and math.isinf(hits.distance[i])) or abs(d - hits.distance[i]) < 1e-9
+
+
+def main():
+    rng = np.random.default_rng(0)
+    full = SensorArray.testbed()
+    ir, us = full.select("ir"), full.select("us")
+    rows = []
+    for label, world in (("random 50", random_world(50)), ("crowded 50", crowded_world(50))):
+        placed = world.at(0.0)
+        for name, arr in (("IR sweep (20)", ir), ("US sweep (11)", us), ("all (31)", full)):
+            pos, ax = arr.poses(BACKBONE)
+            check_agreement(placed, arr, pos, ax)
+
+            def fast(a=arr, w=placed, p=pos, x=ax):
+                return a.measure(w, p, x, rng)
+
+            def posed(a=arr, w=placed):
+                return a.sweep(w, BACKBONE, rng)
+
+            def naive(a=arr, w=placed, p=pos, x=ax):
+                return naive_sweep(w, a.specs, p, x)
+
+            t_fast, t_pose = median_time(fast), median_time(posed)
+            t_naive = median_time(naive, repeat=5)
+            hits = int(np.count_nonzero(fast().obstacle >= 0))
+            rows.append([
+                label, name, hits, format_time(t_fast), format_time(cpu_median(fast)),
+                format_time(t_pose), format_time(t_naive), format_ratio(t_naive / t_fast),
+            ])  # fmt: skip
+    print_table(
+        ["world", "sweep", "hits", "measure", "(cpu)", "poses+measure", "naive loop", "speed-up"],
+        rows,
+        title="Sensor sweeps on 50 obstacles (target: IR measure <= 200 µs median)",
+    )
+
+    rows = []
+    big = sensors_300()
+    for n in (10, 100, 1000):
+        placed = random_world(n).at(0.0)
+        for arr in (full, big):
+            pos, ax = arr.poses(BACKBONE)
+
+            def fast(a=arr, w=placed, p=pos, x=ax):
+                return a.measure(w, p, x, rng)
+
+            def naive(a=arr, w=placed, p=pos, x=ax):
+                return naive_sweep(w, a.specs, p, x)
+
+            t = median_time(fast, repeat=11)
+            t_naive = median_time(naive, repeat=3, number=1)
+            rows.append([
+                n, len(arr), format_time(t), format_time(cpu_median(fast, repeat=11, number=20)),
+                format_time(t_naive), format_ratio(t_naive / t),
+            ])  # fmt: skip
+    print_table(
+        ["obstacles", "sensors", "measure", "(cpu)", "naive loop", "speed-up"],
+        rows,
+        title="Scaling (random worlds)",
+    )
+
+    rows = []
+    for n in (10, 50, 1000):
+        world = random_world(n, moving=True)
+        rows.append([n, format_time(median_time(lambda w=world: w.at(1.234)))])
+    print_table(["obstacles", "World.at(t)"], rows, title="Placing a world (1/4 moving)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,972 @@
+"""The world model: obstacles, their motion, and distance / beam-cone queries (paper §3.2).
+
+Obstacles are solid convex sets in the plane (``x`` lateral, ``y`` forward, metres):
+:class:`Circle`, :class:`ConvexPolygon` and :class:`Wall` (a segment; with a thickness it is
+the solid rectangle around the segment). Each has a stable string ``id``. A
+:class:`MovingObstacle` pairs a shape (its *home* geometry) with a motion law that gives
+the translation offset (2,) at time t: :class:`Static`, :class:`Linear`, :class:`Waypoints`,
+:class:`Periodic`. The :class:`World` is an immutable value; the operator moves an obstacle
+with :meth:`World.with_moved`, which returns a new world holding it at that offset.
+
+:meth:`World.at` gives a :class:`PlacedWorld` snapshot (geometry packed into flat arrays)
+that answers:
+
+* :meth:`PlacedWorld.distance`: signed distance (negative inside) to the nearest obstacle.
+* :meth:`PlacedWorld.cone_query` / :meth:`PlacedWorld.nearest_in_cone`: the nearest
+  obstacle point inside a sensor's beam cone — the quantity a real range sensor measures
+  (§3.2: "the nearest point of the obstacle lying within beam pattern cone"), which is in
+  general *not* the obstacle point nearest to the sensor.
+
+Cone query, derivation
+----------------------
+The cone with apex a, unit axis u and half-angle α < π/2 is
+C = {p : (p − a)·u ≥ |p − a| cos α}, a convex set. For a convex obstacle O we want
+min |p − a| over O ∩ C (then compared with the range limit). f(p) = |p − a| is convex, so
+the constrained minimiser p* is unique in distance and is one of:
+
+1. the unconstrained nearest point of O, if it lies in C (if p* were interior to C it would
+   be a local, hence global, minimiser of f over O);
+2. otherwise a point of ∂C, i.e. of one of the two boundary rays r±(t) = a + t v±,
+   v± = u rotated by ±α; O ∩ r± is a segment, whose nearest point is its entry point,
+   on ∂O.
+
+Polygons and walls are handled edge by edge (every candidate below is a true point of
+O ∩ C, and p* is among them): for each edge, (1) its nearest point to a if inside C and
+(2) its crossings with r±; plus distance 0 when a lies inside a solid polygon. Vertices
+need no separate candidate: a vertex that is the constrained minimiser of an edge ∩ C is
+either that edge's unconstrained nearest point or lies on a boundary ray. A ray crossing
+exactly at a vertex is kept by an edge-parameter slack ``tol``. Circles use (1) with the
+centre direction and (2) with the ray–circle entry root t = c / (b + sqrt(b² − c)),
+b = v·(centre − a), c = |centre − a|² − r² (the stable form of b − sqrt(b² − c)).
+
+A broad phase over all (sensor, obstacle) pairs drops those whose bounding circle is out
+of range or outside the cone's half-planes; the candidates of the surviving pairs are then
+evaluated at once as flat numpy arrays (see ``_cone_kernel``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+from typing import NamedTuple
+
+import numpy as np
+
+from planner._checks import finite_array, non_negative, positive
+
+# -- helpers ------------------------------------------------------------------------------
+
+
+def _readonly(arr: np.ndarray) -> np.ndarray:
+    arr = np.array(arr, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+def _check_id(owner: str, value) -> str:
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"Expected {owner} `id` to be a non-empty string, got {value!r}")
+    return value
+
+
+def _time(name: str, t) -> float:
+    try:
+        v = float(t)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"Expected `{name}` to be a number (s), got {t!r}") from exc
+    if not math.isfinite(v):
+        raise ValueError(f"Expected `{name}` to be finite (s), got {t!r}")
+    return v
+
+
+# -- obstacle shapes ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Circle:
+    """A solid disc.
+
+    Attributes
+    ----------
+    id : str
+        Stable obstacle identifier.
+    center : ndarray, shape (2,)
+        Centre (x, y) in m (home position; the motion law's offset is added).
+    radius : float
+        Radius (m), > 0.
+    """
+
+    id: str
+    center: np.ndarray
+    radius: float
+
+    def __post_init__(self):
+        _check_id("Circle", self.id)
+        c = finite_array(f"{self.id}.center", self.center, (2,))
+        object.__setattr__(self, "center", _readonly(c))
+        object.__setattr__(self, "radius", positive(f"{self.id}.radius", self.radius))
+
+    def translated(self, offset) -> Circle:
+        """This circle moved by ``offset`` (2,) m."""
+        return Circle(self.id, self.center + np.asarray(offset, dtype=float), self.radius)
+
+
+@dataclass(frozen=True, eq=False)
+class ConvexPolygon:
+    """A solid convex polygon.
+
+    Attributes
+    ----------
+    id : str
+        Stable obstacle identifier.
+    vertices : ndarray, shape (k, 2)
+        Vertices (x, y) in m, k >= 3, stored counter-clockwise (either order is accepted
+        and clockwise input is reversed). The polygon must be simple, convex and of
+        non-zero area; exactly collinear vertices are allowed, consecutive duplicates not.
+    """
+
+    id: str
+    vertices: np.ndarray
+
+    def __post_init__(self):
+        _check_id("ConvexPolygon", self.id)
+        name = f"{self.id}.vertices"
+        v = finite_array(name, self.vertices, (None, 2))
+        if v.shape[0] < 3:
+            raise ValueError(f"Expected `{name}` to hold at least 3 vertices, got {v.shape[0]}")
+        e = np.roll(v, -1, axis=0) - v
+        if np.any(np.hypot(e[:, 0], e[:, 1]) == 0.0):
+            raise ValueError(f"Expected polygon {self.id!r} to have no repeated vertices")
+        area2 = float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
+        if area2 == 0.0:
+            raise ValueError(f"Expected polygon {self.id!r} to have non-zero area")
+        if area2 < 0.0:  # clockwise: reverse to counter-clockwise
+            v = v[::-1].copy()
+            e = np.roll(v, -1, axis=0) - v
+        en = np.roll(e, -1, axis=0)
+        turn_cross = e[:, 0] * en[:, 1] - e[:, 1] * en[:, 0]
+        turn = np.arctan2(turn_cross, np.sum(e * en, axis=1))
+        # Convex and simple ⇔ every turn is left (or straight) and the turns sum to one
+        # full revolution (a star polygon winds 2, 3, ... times).
+        if np.any(turn_cross < 0.0) or round(float(np.sum(turn)) / (2.0 * np.pi)) != 1:
+            raise ValueError(
+                f"Expected polygon {self.id!r} to be convex and simple, got a non-convex "
+                "or self-intersecting vertex list"
+            )
+        object.__setattr__(self, "vertices", _readonly(v))
+
+    def translated(self, offset) -> ConvexPolygon:
+        """This polygon moved by ``offset`` (2,) m."""
+        return ConvexPolygon(self.id, self.vertices + np.asarray(offset, dtype=float))
+
+
+@dataclass(frozen=True, eq=False)
+class Wall:
+    """A wall: the segment a–b, or with ``thickness`` > 0 the solid rectangle around it.
+
+    Attributes
+    ----------
+    id : str
+        Stable obstacle identifier.
+    a, b : ndarray, shape (2,)
+        End points (x, y) in m, distinct.
+    thickness : float
+        Full thickness (m), >= 0; the rectangle extends thickness/2 to either side of a–b
+        (not beyond the end points). 0 is a zero-width segment (no inside).
+    """
+
+    id: str
+    a: np.ndarray
+    b: np.ndarray
+    thickness: float = 0.0
+
+    def __post_init__(self):
+        _check_id("Wall", self.id)
+        a = finite_array(f"{self.id}.a", self.a, (2,))
+        b = finite_array(f"{self.id}.b", self.b, (2,))
+        if np.array_equal(a, b):
+            raise ValueError(f"Expected wall {self.id!r} to have distinct end points, got {a}")
+        th = non_negative(f"{self.id}.thickness", self.thickness)
+        object.__setattr__(self, "a", _readonly(a))
+        object.__setattr__(self, "b", _readonly(b))
+        object.__setattr__(self, "thickness", th)
+
+    def translated(self, offset) -> Wall:
+        """This wall moved by ``offset`` (2,) m."""
+        off = np.asarray(offset, dtype=float)
+        return Wall(self.id, self.a + off, self.b + off, self.thickness)
+
+    def outline(self) -> np.ndarray:
+        """Boundary vertices (k, 2) m: (a, b) for a segment, the CCW rectangle otherwise."""
+        if self.thickness == 0.0:
+            return np.stack([self.a, self.b])
+        d = self.b - self.a
+        n = np.array([-d[1], d[0]]) / np.hypot(d[0], d[1]) * (0.5 * self.thickness)
+        return np.stack([self.a - n, self.b - n, self.b + n, self.a + n])
+
+
+Obstacle = Circle | ConvexPolygon | Wall
+
+
+# -- motion laws --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Static:
+    """No motion: the obstacle sits at a constant ``offset`` (2,) m from its home geometry."""
+
+    offset: np.ndarray = (0.0, 0.0)  # type: ignore[assignment]
+
+    def __post_init__(self):
+        object.__setattr__(self, "offset", _readonly(finite_array("offset", self.offset, (2,))))
+
+    def at(self, t: float) -> np.ndarray:
+        """Offset (2,) m at time ``t`` (s)."""
+        _time("t", t)
+        return self.offset
+
+    @property
+    def is_static(self) -> bool:
+        return True
+
+
+@dataclass(frozen=True, eq=False)
+class Linear:
+    """Straight-line motion at constant velocity between a start and an optional stop time.
+
+    offset(t) = start + velocity · (clip(t, start_time, stop_time) − start_time): the
+    obstacle waits at ``start`` before ``start_time`` and holds still after ``stop_time``.
+
+    Attributes
+    ----------
+    start : ndarray, shape (2,)
+        Offset at ``start_time`` (m).
+    velocity : ndarray, shape (2,)
+        Velocity (m/s).
+    start_time : float
+        Time the motion begins (s).
+    stop_time : float or None
+        Time it ends (s), >= start_time; None: never stops.
+    """
+
+    start: np.ndarray
+    velocity: np.ndarray
+    start_time: float = 0.0
+    stop_time: float | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "start", _readonly(finite_array("start", self.start, (2,))))
+        v = finite_array("velocity", self.velocity, (2,))
+        object.__setattr__(self, "velocity", _readonly(v))
+        t0 = _time("start_time", self.start_time)
+        object.__setattr__(self, "start_time", t0)
+        if self.stop_time is not None:
+            t1 = _time("stop_time", self.stop_time)
+            if t1 < t0:
+                raise ValueError(
+                    f"Expected `stop_time` >= `start_time` = {t0:g} s, got {self.stop_time!r}"
+                )
+            object.__setattr__(self, "stop_time", t1)
+
+    def at(self, t: float) -> np.ndarray:
+        """Offset (2,) m at time ``t`` (s)."""
+        t = _time("t", t)
+        t_end = math.inf if self.stop_time is None else self.stop_time
+        return self.start + self.velocity * (min(max(t, self.start_time), t_end) - self.start_time)
+
+    @property
+    def is_static(self) -> bool:
+        return False
+
+
+@dataclass(frozen=True, eq=False)
+class Waypoints:
+    """Piecewise-linear motion through timed waypoints, holding at the first and last.
+
+    Attributes
+    ----------
+    times : ndarray, shape (k,)
+        Waypoint times (s), strictly increasing, k >= 1.
+    positions : ndarray, shape (k, 2)
+        Offsets (m) at those times.
+    """
+
+    times: np.ndarray
+    positions: np.ndarray
+
+    def __post_init__(self):
+        t = finite_array("times", self.times, (None,))
+        if t.size < 1:
+            raise ValueError("Expected `times` to hold at least 1 waypoint, got 0")
+        if np.any(np.diff(t) <= 0.0):
+            raise ValueError("Expected `times` to be strictly increasing")
+        p = finite_array("positions", self.positions, (t.size, 2))
+        object.__setattr__(self, "times", _readonly(t))
+        object.__setattr__(self, "positions", _readonly(p))
+
+    def at(self, t: float) -> np.ndarray:
+        """Offset (2,) m at time ``t`` (s): linear interpolation, constant outside."""
+        t = _time("t", t)
+        return np.array(
+            [
+                np.interp(t, self.times, self.positions[:, 0]),
+                np.interp(t, self.times, self.positions[:, 1]),
+            ]
+        )
+
+    @property
+    def is_static(self) -> bool:
+        return False
+
+
+@dataclass(frozen=True, eq=False)
+class Periodic:
+    """Harmonic motion: offset(t) = center + amplitude ⊙ sin(2π t / period + phase).
+
+    Equal amplitudes with phases (π/2, 0) trace a circle; phase (0, 0) a line.
+
+    Attributes
+    ----------
+    center : ndarray, shape (2,)
+        Mean offset (m).
+    amplitude : ndarray, shape (2,)
+        Amplitude per axis (m).
+    period : float
+        Period (s), > 0.
+    phase : ndarray, shape (2,)
+        Phase per axis (rad); a scalar is used for both axes.
+    """
+
+    center: np.ndarray
+    amplitude: np.ndarray
+    period: float
+    phase: np.ndarray = (0.0, 0.0)  # type: ignore[assignment]
+
+    def __post_init__(self):
+        object.__setattr__(self, "center", _readonly(finite_array("center", self.center, (2,))))
+        a = finite_array("amplitude", self.amplitude, (2,))
+        object.__setattr__(self, "amplitude", _readonly(a))
+        object.__setattr__(self, "period", positive("period", self.period))
+        ph = finite_array("phase", np.broadcast_to(np.asarray(self.phase, dtype=float), (2,)))
+        object.__setattr__(self, "phase", _readonly(ph))
+
+    def at(self, t: float) -> np.ndarray:
+        """Offset (2,) m at time ``t`` (s)."""
+        t = _time("t", t)
+        return self.center + self.amplitude * np.sin(2.0 * np.pi * t / self.period + self.phase)
+
+    @property
+    def is_static(self) -> bool:
+        return False
+
+
+MotionLaw = Static | Linear | Waypoints | Periodic
+
+
+@dataclass(frozen=True, eq=False)
+class MovingObstacle:
+    """An obstacle shape (home geometry) and the motion law that translates it."""
+
+    shape: Obstacle
+    motion: MotionLaw = Static()
+
+    def __post_init__(self):
+        if not isinstance(self.shape, Circle | ConvexPolygon | Wall):
+            raise ValueError(
+                f"Expected `shape` to be a Circle, ConvexPolygon or Wall, got "
+                f"{type(self.shape).__name__}"
+            )
+        if not isinstance(self.motion, Static | Linear | Waypoints | Periodic):
+            raise ValueError(
+                f"Expected `motion` to be Static, Linear, Waypoints or Periodic, got "
+                f"{type(self.motion).__name__}"
+            )
+
+    @property
+    def id(self) -> str:
+        return self.shape.id
+
+
+# -- packed geometry ----------------------------------------------------------------------
+
+
+class _Geometry(NamedTuple):
+    """All obstacles as flat arrays (obstacle index = position in the world's list).
+
+    Edge groups: one group per polygon / wall, its edges stored contiguously, CCW for
+    polygons; groups appear in obstacle order.
+    """
+
+    circ_c: np.ndarray  # (nc, 2) centres
+    circ_r: np.ndarray  # (nc,) radii
+    circ_owner: np.ndarray  # (nc,) obstacle index
+    edge_p0: np.ndarray  # (ne, 2) edge start points
+    edge_d: np.ndarray  # (ne, 2) edge vectors p1 − p0
+    edge_inv_len2: np.ndarray  # (ne,) 1 / |d|²
+    edge_owner: np.ndarray  # (ne,) obstacle index
+    grp_owner: np.ndarray  # (ng,) obstacle index
+    grp_count: np.ndarray  # (ng,) edges per group
+    grp_solid: np.ndarray  # (ng,) bool: has an inside (polygon, thick wall)
+    obs_circle: np.ndarray  # (n,) circle index, −1 for polygons / walls
+    obs_edge_start: np.ndarray  # (n,) first edge index (0 for circles)
+    obs_edge_count: np.ndarray  # (n,) number of edges (0 for circles)
+    obs_solid: np.ndarray  # (n,) bool: polygon or thick wall
+    bound_c: np.ndarray  # (n, 2) bounding-circle centres
+    bound_r: np.ndarray  # (n,) bounding-circle radii
+    bound_rows: np.ndarray  # (2, 2n): [[x..., −y...], [y..., x...]] of the centres
+
+    def translated(self, offsets: np.ndarray) -> _Geometry:
+        """Every obstacle j moved by offsets[j] (n, 2)."""
+        bc = self.bound_c + offsets
+        return self._replace(
+            circ_c=self.circ_c + offsets[self.circ_owner],
+            edge_p0=self.edge_p0 + offsets[self.edge_owner],
+            bound_c=bc,
+            bound_rows=_bound_rows(bc),
+        )
+
+
+def _bound_rows(bc: np.ndarray) -> np.ndarray:
+    """u @ rows = [b·u for each centre b, b·u⊥ for each b] with u⊥ = (u_y, −u_x)."""
+    return np.block([[bc[:, 0], -bc[:, 1]], [bc[:, 1], bc[:, 0]]])
+
+
+def _pack(shapes: tuple[Obstacle, ...]) -> _Geometry:
+    n = len(shapes)
+    cc, cr, co = [], [], []
+    p0, dd, eo = [], [], []
+    go, gn, gs = [], [], []
+    obs_circle = np.full(n, -1, dtype=np.intp)
+    obs_start = np.zeros(n, dtype=np.intp)
+    obs_count = np.zeros(n, dtype=np.intp)
+    obs_solid = np.zeros(n, dtype=bool)
+    bc = np.zeros((n, 2))
+    br = np.zeros(n)
+    n_edges = 0
+    for j, sh in enumerate(shapes):
+        if isinstance(sh, Circle):
+            obs_circle[j] = len(cc)
+            cc.append(sh.center)
+            cr.append(sh.radius)
+            co.append(j)
+            bc[j], br[j] = sh.center, sh.radius
+            continue
+        if isinstance(sh, Wall):
+            verts, solid = sh.outline(), sh.thickness > 0.0
+        else:
+            verts, solid = sh.vertices, True
+        if solid:  # closed CCW boundary
+            starts, vecs = verts, np.roll(verts, -1, axis=0) - verts
+        else:  # a zero-thickness wall: the single edge a → b
+            starts, vecs = verts[:1], verts[1:] - verts[:1]
+        p0.append(starts)
+        dd.append(vecs)
+        eo.extend([j] * len(starts))
+        go.append(j)
+        gn.append(len(starts))
+        gs.append(solid)
+        obs_start[j], obs_count[j], obs_solid[j] = n_edges, len(starts), solid
+        n_edges += len(starts)
+        mid = 0.5 * (verts.min(axis=0) + verts.max(axis=0))
+        bc[j], br[j] = mid, float(np.max(np.hypot(*(verts - mid).T)))
+    e2 = np.zeros((0, 2))
+    edge_d = np.concatenate(dd) if dd else e2
+    return _Geometry(
+        circ_c=np.array(cc, dtype=float).reshape(-1, 2),
+        circ_r=np.array(cr, dtype=float),
+        circ_owner=np.array(co, dtype=np.intp),
+        edge_p0=np.concatenate(p0) if p0 else e2,
+        edge_d=edge_d,
+        edge_inv_len2=1.0 / np.sum(edge_d * edge_d, axis=1),
+        edge_owner=np.array(eo, dtype=np.intp),
+        grp_owner=np.array(go, dtype=np.intp),
+        grp_count=np.array(gn, dtype=np.intp),
+        grp_solid=np.array(gs, dtype=bool),
+        obs_circle=obs_circle,
+        obs_edge_start=obs_start,
+        obs_edge_count=obs_count,
+        obs_solid=obs_solid,
+        bound_c=bc,
+        bound_r=br,
+        bound_rows=_bound_rows(bc),
+    )
+
+
+# -- query results ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ConeHit:
+    """The nearest obstacle point inside one beam cone.
+
+    Attributes
+    ----------
+    distance : float
+        |point − apex| (m), >= 0 (0 when the apex is inside an obstacle).
+    point : tuple[float, float]
+        The obstacle point (x, y) (m).
+    obstacle_id : str
+        Which obstacle it belongs to.
+    """
+
+    distance: float
+    point: tuple[float, float]
+    obstacle_id: str
+
+
+@dataclass(frozen=True, eq=False)
+class ConeHits:
+    """Cone-query results for k cones (misses have distance inf, point NaN, obstacle −1).
+
+    Attributes
+    ----------
+    distance : ndarray, shape (k,)
+        Distance from each apex to the nearest obstacle point in its cone (m), inf if none
+        within ``max_range``.
+    point : ndarray, shape (k, 2)
+        That point (x, y) (m); NaN for misses.
+    obstacle : ndarray, shape (k,)
+        Index into ``ids`` of the obstacle hit, −1 for misses.
+    ids : tuple[str, ...]
+        Obstacle ids of the placed world, in index order.
+    """
+
+    distance: np.ndarray
+    point: np.ndarray
+    obstacle: np.ndarray
+    ids: tuple[str, ...]
+
+    @property
+    def hit(self) -> np.ndarray:
+        """Boolean mask (k,) of cones that see an obstacle within range."""
+        return self.obstacle >= 0
+
+    @property
+    def obstacle_ids(self) -> tuple[str | None, ...]:
+        """Obstacle id per cone (k,), None for misses."""
+        return tuple(self.ids[j] if j >= 0 else None for j in self.obstacle.tolist())
+
+    def __len__(self) -> int:
+        return self.distance.shape[0]
+
+    def __getitem__(self, i: int) -> ConeHit | None:
+        j = int(self.obstacle[i])
+        if j < 0:
+            return None
+        p = self.point[i]
+        return ConeHit(float(self.distance[i]), (float(p[0]), float(p[1])), self.ids[j])
+
+
+# -- the kernels --------------------------------------------------------------------------
+
+
+# Candidate kinds of the cone kernel (for recovering the winning point).
+_C_NEAR, _E_NEAR, _RAY_P, _RAY_M, _INSIDE = 0, 1, 2, 3, 4
+_SIGN = np.array([[1.0], [-1.0]])  # rows: the boundary rays v+ and v−
+
+
+def _cone_kernel(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
+    """Nearest obstacle point in k cones; see the module docstring for the derivation.
+
+    apex, axis : (k, 2) (axis unit); cos_a, sin_a, max_range : (k,). Returns distance (k,)
+    (inf where none in range), obstacle index (k,) (−1) and point (k, 2) (NaN).
+
+    Each sensor's frame has the axis u and the right-hand perpendicular u⊥ = (u_y, −u_x);
+    the boundary rays are v± = u cos α ± u⊥ sin α. Broad phase over (sensor, obstacle)
+    pairs with each obstacle's bounding circle (centre b, radius r; for a circle, itself),
+    in that frame (along = (b − a)·u, lat = (b − a)·u⊥): a pair can hit only if
+    |b − a| <= R + r (range), along >= −r (C lies ahead of the apex) and
+    |lat| cos α − along sin α <= r (C lies between the boundary rays' lines). Circles are
+    then finished from the same along / lat; polygon and wall edges are evaluated for the
+    surviving pairs only, as flat arrays with the two boundary rays stacked as rows.
+    """
+    k = apex.shape[0]
+    dist = np.full(k, np.inf)
+    owner = np.full(k, -1, dtype=np.intp)
+    point = np.full((k, 2), np.nan)
+    n = g.bound_r.shape[0]
+    if k == 0 or n == 0:
+        return dist, owner, point
+    ux, uy = axis[:, 0], axis[:, 1]
+    ax_, ay_ = apex[:, 0], apex[:, 1]
+    proj = axis @ g.bound_rows  # (k, 2n): b·u, then b·u⊥
+    along = proj[:, :n] - (ux * ax_ + uy * ay_)[:, None]  # (b − a)·u, (k, n)
+    lat = proj[:, n:] - (uy * ax_ - ux * ay_)[:, None]  # (b − a)·u⊥
+    d2 = along * along + lat * lat
+    r = g.bound_r
+    reach = max_range[:, None] + r
+    keep = d2 <= reach * reach
+    keep &= along >= -r
+    keep &= np.abs(lat) * cos_a[:, None] - along * sin_a[:, None] <= r
+    si, oj = np.nonzero(keep)
+    if si.size == 0:
+        return dist, owner, point
+
+    cos_tol = cos_a - tol
+    inf = np.inf
+    # The boundary rays' directions, rows v+ and v− (2, k).
+    vx = ux * cos_a + _SIGN * (uy * sin_a)
+    vy = uy * cos_a - _SIGN * (ux * sin_a)
+    d_parts, s_parts, o_parts, elem_parts = [], [], [], []
+    block_kind, block_end = [], []  # candidate kind of each block and its end offset
+    n_cand = 0
+    circ = g.obs_circle[oj]
+    is_c = circ >= 0
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if is_c.any():  # -- circles, from the broad-phase frame quantities ----------------
+            cs, co = si[is_c], oj[is_c]
+            al, la, w2 = along[cs, co], lat[cs, co], d2[cs, co]
+            rad = r[co]
+            w = np.sqrt(w2)
+            cc = w2 - rad * rad  # < 0: apex inside
+            d_parts.append(np.where(cc <= 0.0, 0.0, np.where(al >= w * cos_tol[cs], w - rad, inf)))
+            b = (al * cos_a[cs]) + _SIGN * (la * sin_a[cs])  # v± · (centre − apex), (2, m)
+            disc = b * b - cc
+            ok = (disc >= 0.0) & (b > 0.0) & (cc >= 0.0)
+            t = np.where(ok, cc / (b + np.sqrt(np.abs(disc))), inf)  # entry root, stable form
+            d_parts.append(t.ravel())
+            s_parts += [cs, cs, cs]
+            o_parts += [co, co, co]
+            m = cs.size
+            block_kind += [_C_NEAR, _RAY_P, _RAY_M]
+            block_end += [n_cand + m, n_cand + 2 * m, n_cand + 3 * m]
+            n_cand += 3 * m
+            ci = circ[is_c]
+            elem_parts += [ci, ci, ci]
+
+        if not is_c.all():  # -- polygon / wall edges: one candidate per (sensor, edge) ----
+            pe, oe = si[~is_c], oj[~is_c]
+            cnt = g.obs_edge_count[oe]
+            first = np.cumsum(cnt) - cnt  # where each pair's edges start in the flat list
+            pair = np.repeat(np.arange(pe.size), cnt)
+            ei = g.obs_edge_start[oe][pair] + (np.arange(pair.size) - first[pair])
+            es, eo = pe[pair], oe[pair]
+            dx, dy = g.edge_d[ei].T
+            p0x, p0y = g.edge_p0[ei].T
+            eux, euy = ux[es], uy[es]
+            wx = p0x - ax_[es]  # edge start − apex
+            wy = p0y - ay_[es]
+            t = np.minimum(np.maximum(-(wx * dx + wy * dy) * g.edge_inv_len2[ei], 0.0), 1.0)
+            qx, qy = wx + t * dx, wy + t * dy  # nearest edge point − apex
+            q = np.sqrt(qx * qx + qy * qy)
+            d_parts.append(np.where(qx * eux + qy * euy >= q * cos_tol[es], q, inf))
+            cwd = wx * dy - wy * dx  # cross(w, d) >= 0 ⇔ apex left of (inside) a CCW edge
+            rvx, rvy = vx[:, es], vy[:, es]  # (2, me)
+            den = rvx * dy - rvy * dx  # cross(v, d); 0 when parallel (then te is inf/NaN)
+            s = cwd / den  # apex + s v = p0 + te d
+            te = (wx * rvy - wy * rvx) / den
+            s = np.where((te >= -tol) & (te <= 1.0 + tol) & (s >= 0.0), s, inf)
+            d_parts.append(s.ravel())
+            s_parts += [es, es, es]
+            o_parts += [eo, eo, eo]
+            m = es.size
+            block_kind += [_E_NEAR, _RAY_P, _RAY_M]
+            block_end += [n_cand + m, n_cand + 2 * m, n_cand + 3 * m]
+            n_cand += 3 * m
+            elem_parts += [ei, ei, ei]
+            solid = g.obs_solid[oe]
+            if solid.any():  # apex inside a solid polygon: all its edges have it on the left
+                inside = (np.minimum.reduceat(cwd, first) >= 0.0) & solid
+                d_parts.append(np.where(inside, 0.0, inf))
+                s_parts.append(pe)
+                o_parts.append(oe)
+                block_kind.append(_INSIDE)
+                block_end.append(n_cand + pe.size)
+                elem_parts.append(oe)
+
+    # -- per-sensor minimum: sort by (sensor, distance), take each sensor's first ---------
+    d_all = np.concatenate(d_parts)
+    s_all = np.concatenate(s_parts)
+    order = np.lexsort((d_all, s_all))
+    ss = s_all[order]
+    lead = np.empty(ss.size, dtype=bool)
+    lead[0] = True
+    np.not_equal(ss[1:], ss[:-1], out=lead[1:])
+    win, sens = order[lead], ss[lead]
+    best = d_all[win]
+    ok = best <= max_range[sens]
+    if not ok.any():
+        return dist, owner, point
+    win, sens, best = win[ok], sens[ok], best[ok]
+    dist[sens] = best
+    owner[sens] = np.concatenate(o_parts)[win]
+    # -- the winning points: apex + distance · (unit direction of the candidate) -----------
+    kind = np.array(block_kind)[np.searchsorted(block_end, win, side="right")]
+    elem = np.concatenate(elem_parts)[win]
+    a = apex[sens]
+    row = (kind == _RAY_M).astype(np.intp)
+    direction = np.empty((sens.size, 2))
+    direction[:, 0] = vx[row, sens]  # rays: v±
+    direction[:, 1] = vy[row, sens]
+    near_c, near_e = kind == _C_NEAR, kind == _E_NEAR
+    if near_c.any():  # towards the circle's centre
+        direction[near_c] = g.circ_c[elem[near_c]] - a[near_c]
+    if near_e.any():  # towards the edge's nearest point
+        e = elem[near_e]
+        w = g.edge_p0[e] - a[near_e]
+        t = np.clip(-np.sum(w * g.edge_d[e], axis=1) * g.edge_inv_len2[e], 0.0, 1.0)
+        direction[near_e] = w + t[:, None] * g.edge_d[e]
+    norm = np.hypot(direction[:, 0], direction[:, 1])
+    norm[norm == 0.0] = 1.0  # zero distance: the point is the apex whatever the direction
+    point[sens] = a + (best / norm)[:, None] * direction
+    return dist, owner, point
+
+
+def _distance_kernel(g: _Geometry, pts: np.ndarray):
+    """Signed distance (k,) (m, negative inside) and owner (k,) (−1 for an empty world)."""
+    k = pts.shape[0]
+    cols, owners = [], []
+    if g.circ_r.size:
+        dx = pts[:, 0:1] - g.circ_c[None, :, 0]
+        dy = pts[:, 1:2] - g.circ_c[None, :, 1]
+        cols.append(np.hypot(dx, dy) - g.circ_r[None, :])
+        owners.append(g.circ_owner)
+    if g.grp_owner.size:
+        dx, dy = g.edge_d[None, :, 0], g.edge_d[None, :, 1]
+        wx = g.edge_p0[None, :, 0] - pts[:, 0:1]
+        wy = g.edge_p0[None, :, 1] - pts[:, 1:2]
+        t = np.clip(-(wx * dx + wy * dy) * g.edge_inv_len2, 0.0, 1.0)
+        de = np.hypot(wx + t * dx, wy + t * dy)
+        starts = np.cumsum(g.grp_count) - g.grp_count
+        dg = np.minimum.reduceat(de, starts, axis=1)
+        inside = (np.minimum.reduceat(wx * dy - wy * dx, starts, axis=1) >= 0.0) & g.grp_solid
+        cols.append(np.where(inside, -dg, dg))
+        owners.append(g.grp_owner)
+    if not cols:
+        return np.full(k, np.inf), np.full(k, -1, dtype=np.intp)
+    cand = np.concatenate(cols, axis=1)
+    j = np.argmin(cand, axis=1)
+    return cand[np.arange(k), j], np.concatenate(owners)[j]
+
+
+# -- the world and its snapshots ----------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class PlacedWorld:
+    """Immutable snapshot of every obstacle placed at one time, with geometric queries.
+
+    Build it with :meth:`World.at` (or :meth:`PlacedWorld.of` for fixed shapes).
+
+    Attributes
+    ----------
+    t : float
+        The time of the snapshot (s).
+    home : tuple of Circle | ConvexPolygon | Wall
+        The obstacles' home shapes, in world order.
+    offsets : ndarray, shape (n, 2)
+        Translation of each obstacle from its home shape (m).
+    """
+
+    t: float
+    home: tuple[Obstacle, ...]
+    offsets: np.ndarray
+    _geometry: _Geometry
+
+    @classmethod
+    def of(cls, *shapes: Obstacle, t: float = 0.0) -> PlacedWorld:
+        """A snapshot of the given shapes as they are (no motion)."""
+        return World.static(*shapes).at(t)
+
+    @cached_property
+    def obstacles(self) -> tuple[Obstacle, ...]:
+        """The placed (translated) shapes, in world order."""
+        return tuple(
+            sh.translated(off) if off.any() else sh
+            for sh, off in zip(self.home, self.offsets, strict=True)
+        )
+
+    @cached_property
+    def ids(self) -> tuple[str, ...]:
+        """Obstacle ids in index order."""
+        return tuple(o.id for o in self.home)
+
+    def distance(self, point):
+        """Signed distance to the nearest obstacle (negative inside a solid obstacle).
+
+        Parameters
+        ----------
+        point : array_like, shape (2,) or (k, 2)
+            Query point(s) (x, y) in m.
+
+        Returns
+        -------
+        (float, str | None) for one point, or (ndarray (k,), tuple of k ids) for k points.
+        The distance is inf and the id None when the world is empty. A zero-thickness wall
+        has no inside: its distance is never negative.
+        """
+        p = finite_array("point", point)
+        single = p.shape == (2,)
+        if not single and (p.ndim != 2 or p.shape[1] != 2):
+            raise ValueError(f"Expected `point` to have shape (2,) or (k, 2), got {p.shape}")
+        d, j = _distance_kernel(self._geometry, p.reshape(-1, 2))
+        ids = tuple(self.ids[i] if i >= 0 else None for i in j.tolist())
+        return (float(d[0]), ids[0]) if single else (d, ids)
+
+    def cone_query(self, apex, axis, half_angle, max_range, *, tol: float = 1e-9) -> ConeHits:
+        """Nearest obstacle point inside each of k beam cones (exact; see module docstring).
+
+        Parameters
+        ----------
+        apex : array_like, shape (k, 2)
+            Cone apexes (sensor positions) (x, y) in m.
+        axis : array_like, shape (k, 2)
+            Cone axes (measurement directions); normalised here, must be non-zero.
+        half_angle : float or array_like, shape (k,)
+            Half-angles α (rad), 0 <= α < π/2.
+        max_range : float or array_like, shape (k,)
+            Range limits (m), > 0: points farther than this are not reported.
+        tol : float
+            Slack (dimensionless) on cos α for the in-cone test of nearest points, and on
+            the edge parameter of ray–edge crossings, so that points exactly on the cone
+            boundary or rays through a vertex are not lost to rounding. Default 1e-9.
+
+        Returns
+        -------
+        ConeHits
+        """
+        a = finite_array("apex", apex, (None, 2))
+        k = a.shape[0]
+        u = _unit_axes(finite_array("axis", axis, (k, 2)))
+        ha = finite_array("half_angle", np.broadcast_to(np.asarray(half_angle, float), (k,)))
+        if np.any(ha < 0.0) or np.any(ha >= 0.5 * np.pi):
+            raise ValueError(f"Expected `half_angle` in [0, π/2) rad, got {half_angle!r}")
+        r = finite_array("max_range", np.broadcast_to(np.asarray(max_range, float), (k,)))
+        if np.any(r <= 0.0):
+            raise ValueError(f"Expected `max_range` to be > 0 m, got {max_range!r}")
+        tol = non_negative("tol", tol)
+        return self._cone_query(a, u, np.cos(ha), np.sin(ha), r, tol)
+
+    def _cone_query(self, apex, axis, cos_a, sin_a, max_range, tol=1e-9) -> ConeHits:
+        """:meth:`cone_query` without input checks (unit axes, cos/sin of α precomputed)."""
+        d, j, p = _cone_kernel(self._geometry, apex, axis, cos_a, sin_a, max_range, tol)
+        return ConeHits(d, p, j, self.ids)
+
+    def nearest_in_cone(
+        self, apex, axis, half_angle: float, max_range: float, *, tol: float = 1e-9
+    ) -> ConeHit | None:
+        """The nearest obstacle point in one cone (see :meth:`cone_query`), or None.
+
+        ``apex`` and ``axis`` have shape (2,) (m; axis normalised here).
+        """
+        a = finite_array("apex", apex, (2,))
+        u = finite_array("axis", axis, (2,))
+        return self.cone_query(a[None], u[None], half_angle, max_range, tol=tol)[0]
+
+
+def _unit_axes(u: np.ndarray) -> np.ndarray:
+    n = np.hypot(u[:, 0], u[:, 1])
+    if np.any(n == 0.0):
+        raise ValueError("Expected `axis` to be non-zero vectors, got a zero vector")
+    return u / n[:, None]
+
+
+@dataclass(frozen=True, eq=False)
+class World:
+    """Obstacles and their motion (an immutable value).
+
+    Attributes
+    ----------
+    obstacles : tuple[MovingObstacle, ...]
+        Shapes with their motion laws; ids must be unique.
+    """
+
+    obstacles: tuple[MovingObstacle, ...] = ()
+
+    def __post_init__(self):
+        items = tuple(self.obstacles)
+        for o in items:
+            if not isinstance(o, MovingObstacle):
+                raise ValueError(
+                    f"Expected `obstacles` to hold MovingObstacle values, got {type(o).__name__}"
+                )
+        ids = [o.id for o in items]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise ValueError(f"Expected unique obstacle ids, got duplicates {dup}")
+        object.__setattr__(self, "obstacles", items)
+
+    @classmethod
+    def static(cls, *shapes: Obstacle) -> World:
+        """A world of motionless shapes."""
+        return cls(tuple(MovingObstacle(s) for s in shapes))
+
+    @classmethod
+    def of(cls, *items: Obstacle | MovingObstacle | tuple[Obstacle, MotionLaw]) -> World:
+        """A world from shapes (static), MovingObstacle values or (shape, motion) pairs."""
+        out = []
+        for it in items:
+            if isinstance(it, MovingObstacle):
+                out.append(it)
+            elif isinstance(it, tuple):
+                out.append(MovingObstacle(*it))
+            else:
+                out.append(MovingObstacle(it))
+        return cls(tuple(out))
+
+    @cached_property
+    def ids(self) -> tuple[str, ...]:
+        """Obstacle ids in world order."""
+        return tuple(o.id for o in self.obstacles)
+
+    @cached_property
+    def _home(self) -> _Geometry:
+        return _pack(tuple(o.shape for o in self.obstacles))
+
+    @cached_property
+    def _static_offsets(self) -> np.ndarray:
+        off = np.zeros((len(self.obstacles), 2))
+        for i, o in enumerate(self.obstacles):
+            if o.motion.is_static:
+                off[i] = o.motion.offset
+        return off
+
+    @cached_property
+    def _moving(self) -> tuple[tuple[int, MotionLaw], ...]:
+        return tuple((i, o.motion) for i, o in enumerate(self.obstacles) if not o.motion.is_static)
+
+    def offsets(self, t: float) -> np.ndarray:
+        """Offsets (n, 2) m of every obstacle at time ``t`` (s), in world order."""
+        t = _time("t", t)
+        off = self._static_offsets.copy()
+        for i, motion in self._moving:
+            off[i] = motion.at(t)
+        return off
+
+    def at(self, t: float) -> PlacedWorld:
+        """The snapshot of every obstacle placed by its motion law at time ``t`` (s)."""
+        off = self.offsets(t)
+        off.setflags(write=False)
+        home = tuple(o.shape for o in self.obstacles)
+        return PlacedWorld(float(t), home, off, self._home.translated(off))
+
+    def index(self, obstacle_id: str) -> int:
+        """Position of obstacle ``obstacle_id`` in world order (ValueError if unknown)."""
+        try:
+            return self.ids.index(obstacle_id)
+        except ValueError:
+            raise ValueError(
+                f"Expected `obstacle_id` to be one of {list(self.ids)}, got {obstacle_id!r}"
+            ) from None
+
+    def with_moved(self, obstacle_id: str, offset) -> World:
+        """A new world in which the operator holds ``obstacle_id`` at ``offset`` (2,) m.
+
+        The obstacle's scripted motion is replaced by :class:`Static` at that offset from
+        its home geometry (for a circle at the origin, the offset is its centre).
+        """
+        i = self.index(obstacle_id)
+        moved = MovingObstacle(self.obstacles[i].shape, Static(offset))
+        return World((*self.obstacles[:i], moved, *self.obstacles[i + 1 :]))
+
+    def with_obstacle(self, item: Obstacle | MovingObstacle) -> World:
+        """A new world with one more obstacle (static if a bare shape is given)."""
+        item = item if isinstance(item, MovingObstacle) else MovingObstacle(item)
+        return World((*self.obstacles, item))
+
+    def without(self, obstacle_id: str) -> World:
+        """A new world without obstacle ``obstacle_id``."""
+        i = self.index(obstacle_id)
+        return World(self.obstacles[:i] + self.obstacles[i + 1 :])
