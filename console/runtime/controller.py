@@ -116,6 +116,8 @@ class ControllerConfig:
         ``"triangle"`` or ``"cosine"`` (raised cosine).
     ir_push : IRPushModel
         Growth / relaxation of the PSM push of a detecting IR sensor.
+    ir_hold_s : float
+        After an IR detection clears, its push is held this long before it relaxes (s).
     ir_fsm_distance : float
         Distance (m) reported to the FSM for an escalated (binary) IR sensor that detects.
     escalation_usage : float
@@ -154,11 +156,12 @@ class ControllerConfig:
     fsm_enabled: bool = True
     psm_enabled: bool = True
     lsrf: str = "triangle"
-    ir_push: IRPushModel = IRPushModel(growth_rate=0.02, cap=0.10, relax_rate=0.01)
+    ir_push: IRPushModel = IRPushModel(growth_rate=0.01, cap=0.10, relax_rate=0.005)
+    ir_hold_s: float = 1.0
     ir_fsm_distance: float = 0.05
     escalation_usage: float = 0.9
     escalation_hold_s: float = 2.0
-    leg_rate_fraction: float = 0.5
+    leg_rate_fraction: float = 0.25
     task_speed: float = 0.05
     task_rate: float = 0.1
     via_tolerance: float = 0.002
@@ -227,6 +230,7 @@ class Controller:
         ir_s = sensors.s[self._ir_idx]
         self._half_width = default_half_width(ir_s, sides=sensors.side[self._ir_idx])
         self.psm_state = PSMState.zeros(self._ir_idx.size)
+        self._ir_last_detect = np.full(self._ir_idx.size, -math.inf)
         self.ir_push = config.ir_push
         self._set_reference(self.kin.backbone(self.fsm_state.a))
         # Task
@@ -251,10 +255,12 @@ class Controller:
         self._legs_goal = self._legs_cmd.copy()
         self._hold: np.ndarray | None = None
         self._fit = fit_backbone(self.reference, spec)
+        self._curve_cmd: Backbone | None = self.reference
         self._modified = self.reference
         self._psm_active = np.zeros(self._ir_idx.size, dtype=bool)
         self._fsm_active = np.zeros(fsm_s.size, dtype=bool)
         self.timing: tuple[LoopTiming, ...] = ()
+        self.on_cycle = None  # optional callable run after every fast cycle (recorder)
         self._snapshot: tuple[_Frame, Snapshot] | None = None
         self._publish()
 
@@ -411,6 +417,7 @@ class Controller:
             # Re-plan from where the arm is: the target becomes the realised end pose.
             frames = self._chain().frames
             self.target = Pose(*(float(v) for v in frames[-1]))
+            self._curve_cmd = None
 
     # -- ticks (loop thread) ------------------------------------------------------------
     def servo_tick(self, t: float) -> None:
@@ -445,7 +452,7 @@ class Controller:
             [bool(getattr(self._latest.get(int(i)), "detected", False)) for i in self._ir_ids]
         )
         if self.psm_enabled and not self.holding:
-            self.psm_state = update_ir_push(self.psm_state, detected, dt, self.ir_push)
+            self.psm_state = self._ir_push_step(detected, dt, t)
         elif not self.psm_enabled:
             self.psm_state = PSMState.zeros(self._ir_idx.size)
         amps = self.psm_state.amplitudes
@@ -459,8 +466,10 @@ class Controller:
         self._fit = fit
         self._escalate(fit, detected, t)
         if not self.holding:
-            self._command_legs(fit.legs.reshape(-1), dt)
+            self._command_shape(self._modified, fit, dt)
         self._publish(chain, placed)
+        if self.on_cycle is not None:
+            self.on_cycle()
 
     def slow_tick(self, t: float) -> None:
         """Task planner + FSM: move the end-pose target, update the reference backbone."""
@@ -511,18 +520,54 @@ class Controller:
             reference, self.sensors.s[ir], self.sensors.side[ir], response, n=self.config.grid
         )
 
-    def _command_legs(self, goal: np.ndarray, dt: float) -> None:
-        """Move the leg commands toward ``goal`` (30,), all legs scaled together."""
-        if not np.all(np.isfinite(goal)):
+    def _ir_push_step(self, detected: np.ndarray, dt: float, t: float) -> PSMState:
+        """Grow the push of detecting IR sensors, hold it for ``ir_hold_s`` after a detection
+        clears, then relax it. Without the hold, a binary sensor at the edge of its range
+        chatters: the push clears the detection, relaxes, detects again, and the arm keeps
+        moving (and the end effector with it, through the servo's following error).
+        """
+        self._ir_last_detect[detected] = t
+        grown = update_ir_push(self.psm_state, np.ones_like(detected), dt, self.ir_push)
+        relaxed = update_ir_push(self.psm_state, np.zeros_like(detected), dt, self.ir_push)
+        holding = ~detected & (t - self._ir_last_detect < self.config.ir_hold_s)
+        amps = np.where(
+            detected, grown.amplitudes,
+            np.where(holding, self.psm_state.amplitudes, relaxed.amplitudes),
+        )  # fmt: skip
+        return PSMState(amps)
+
+    def _command_shape(self, goal: Backbone, fit, dt: float) -> None:
+        """Move the commanded shape toward ``goal`` and send its fitted legs.
+
+        The legs may move at most ``leg_rate_fraction`` of the actuator speed per cycle.
+        When the goal is farther than that, the commanded *curve* moves part of the way:
+        points and angles are blended between the last commanded curve and the goal. Both
+        hold the end pose, and so does every blend, so the arm stays on end-holding shapes
+        while it moves (a straight line in leg space would not).
+        """
+        goal_legs = fit.legs.reshape(-1)
+        if not np.all(np.isfinite(goal_legs)):
             self.latch("solver_nan", "fitting", "fitting produced non-finite legs; arm held")
             return
-        step = goal - self._legs_cmd
         limit = self.config.leg_rate_fraction * self.testbed.axes.spec.v_max * dt
-        largest = np.abs(step).max()
-        if largest > limit > 0.0:
-            step *= limit / largest
-        self._legs_cmd = self._legs_cmd + step
-        self.testbed.axes.command(self._legs_cmd)
+        largest = float(np.abs(goal_legs - self._legs_cmd).max())
+        if largest <= limit or self._curve_cmd is None:
+            self._curve_cmd, legs = goal, goal_legs
+        else:
+            alpha = limit / largest
+            prev = self._curve_cmd
+            pts = prev.points + alpha * (goal.points - prev.points)
+            th = prev.theta + alpha * (goal.theta - prev.theta)
+            st = prev.stretch + alpha * (goal.stretch - prev.stretch)
+            self._curve_cmd = Backbone(goal.s, pts, th, st)
+            legs = fit_backbone(self._curve_cmd, self.spec).legs.reshape(-1)
+            # The blend is nonlinear in the legs: never exceed the rate limit.
+            step = legs - self._legs_cmd
+            over = float(np.abs(step).max())
+            if over > limit:
+                legs = self._legs_cmd + step * (limit / over)
+        self._legs_cmd = legs
+        self.testbed.axes.command(legs)
 
     def _escalate(self, fit, detected: np.ndarray, t: float) -> None:
         """Flag PSM deformations that would need legs beyond their strokes (or singular)."""

@@ -100,6 +100,12 @@ class ActuatorSpec:
         How long the bound must be exceeded before a stall latches (s).
     max_step_s : float
         Longest integration sub-step (s); the servo runs at >= 1 kHz.
+    feedforward_s : float
+        Velocity feed-forward window (s): the reference generator adds the commanded
+        velocity, estimated from the last two commands, for this long after a command
+        (0 disables). Without it a target that moves steadily is followed with a lag that
+        grows with the square of the speed (the braking law), different on every axis, so
+        the arm would leave the planned shape while it moves.
     """
 
     n_axes: int = N_AXES
@@ -115,12 +121,14 @@ class ActuatorSpec:
     stall_error_m: float = 0.005
     stall_time_s: float = 0.1
     max_step_s: float = 1e-3
+    feedforward_s: float = 5e-3
 
     def __post_init__(self):
         count("n_axes", self.n_axes)
         for name in ("v_max", "a_max", "tau_s", "kp", "stall_error_m", "stall_time_s"):
             positive(name, getattr(self, name))
         positive("max_step_s", self.max_step_s)
+        non_negative("feedforward_s", self.feedforward_s)
         count("adc_bits", self.adc_bits, minimum=2)
         non_negative("adc_noise_lsb", self.adc_noise_lsb)
         non_negative("deadband_lsb", self.deadband_lsb)
@@ -222,6 +230,8 @@ class LeadScrewAxes:
         self._r = x.copy()  # reference (m)
         self._vr = np.zeros(n)  # reference velocity (m/s)
         self._target = x.copy()  # commanded leg lengths (m)
+        self._t_cmd = float(t0)  # time of the last command (s)
+        self._vff = np.zeros(n)  # commanded velocity estimate for feed-forward (m/s)
         self._over = np.zeros(n)  # time the following error has been over the bound (s)
         self._blocked = np.zeros(n, dtype=bool)
         self._faulted = np.zeros(n, dtype=bool)
@@ -258,7 +268,12 @@ class LeadScrewAxes:
                     f"non-finite target {arr[axis]!r} rejected; axis holds",
                 )
             return False
-        self._target = np.where(self._faulted, self._target, arr)
+        new = np.where(self._faulted, self._target, arr)
+        if self._t > self._t_cmd:
+            vff = (new - self._target) / (self._t - self._t_cmd)
+            self._vff = np.clip(vff, -self.spec.v_max, self.spec.v_max)
+        self._t_cmd = self._t
+        self._target = new
         return True
 
     def block(self, axis: int, blocked: bool = True) -> None:
@@ -293,6 +308,8 @@ class LeadScrewAxes:
         e = self._target - self._r
         abs_e = np.abs(e)
         v_des = np.copysign(mn(np.sqrt(2.0 * s.a_max * abs_e), vmax), e)
+        if t_end - self._t_cmd <= s.feedforward_s:
+            v_des = mx(mn(v_des + self._vff, vmax), -vmax)
         dvr = v_des - self._vr
         vr = self._vr + mx(mn(dvr, dv, out=dvr), -dv, out=dvr)
         r = self._r + vr * h

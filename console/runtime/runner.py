@@ -1,0 +1,208 @@
+"""Headless runs: a scenario on the virtual clock, with a summary, recording and plots."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from console.protocol import AddViaPoints, Execute
+from console.runtime.clock import VirtualClock
+from console.runtime.live import LiveService
+from console.runtime.recorder import FORMAT, Recorder, cycle_record
+from console.runtime.scenario import Event, ScenarioModel, parse_scenario
+from console.runtime.scenario_build import controller_config
+from planner.mechanism import chain_forward
+from planner.world import PlacedWorld
+
+
+@dataclass
+class RunSummary:
+    """What a headless run measured (SI units). Clearances are to the realised truss."""
+
+    scenario: str
+    duration: float
+    wall_time: float
+    speed: float
+    fast_cycles: int
+    max_end_displacement: float
+    max_end_error: float
+    final_end_pose: list[float]
+    min_clearance: dict[str, float]
+    psm_active_fraction: float
+    psm_max_push: float
+    fsm_active_fraction: float
+    escalations: int
+    faults: list[str]
+    max_stroke_usage: float
+    mode: str
+    samples: dict = field(default_factory=dict, repr=False)
+
+    def text(self) -> str:
+        """A human-readable report."""
+        lines = [
+            f"scenario {self.scenario}: {self.duration:g} s simulated in {self.wall_time:.2f} s "
+            f"({self.speed:.1f}x real time, {self.fast_cycles} fast cycles)",
+            f"  end effector: max displacement {self.max_end_displacement * 1e3:.3f} mm, "
+            f"max error to target {self.max_end_error * 1e3:.3f} mm, final "
+            f"({self.final_end_pose[0]:.4f}, {self.final_end_pose[1]:.4f}, "
+            f"{self.final_end_pose[2]:.4f})",
+        ]
+        for oid, c in self.min_clearance.items():
+            lines.append(f"  min clearance {oid}: {c * 1e3:.1f} mm")
+        lines += [
+            f"  PSM active {self.psm_active_fraction:.0%} of cycles, max push "
+            f"{self.psm_max_push * 1e3:.1f} mm; FSM active {self.fsm_active_fraction:.0%}",
+            f"  escalations {self.escalations}; faults {self.faults or 'none'}; "
+            f"max stroke usage {self.max_stroke_usage:.2f}; final mode {self.mode}",
+        ]
+        return "\n".join(lines)
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d.pop("samples")
+        return d
+
+
+def run_scenario(
+    text: str,
+    *,
+    source: str = "<scenario>",
+    duration: float | None = None,
+    record: str | Path | None = None,
+    progress: bool = False,
+    sample_every: int = 10,
+) -> RunSummary:
+    """Run a scenario's TOML text on the virtual clock; return what it measured.
+
+    Parameters
+    ----------
+    text : str
+        The scenario file's text.
+    duration : float, optional
+        Simulated seconds (default: the scenario's).
+    record : path, optional
+        Write a JSON-lines recording there.
+    progress : bool
+        Print progress to stderr on long runs.
+    sample_every : int
+        Fast cycles between two samples of the true end pose and clearances.
+    """
+    model: ScenarioModel = parse_scenario(text, source)
+    config = controller_config(model)
+    clock = VirtualClock()
+    service = LiveService(config, clock)
+    ctl = service.controller
+    t_end = model.scenario.duration if duration is None else float(duration)
+    recorder = Recorder(record) if record is not None else None
+    events = sorted(model.events, key=lambda e: e.t)
+    if model.via_points:  # the scenario's via points are queued and executed at t = 0
+        queue = AddViaPoints(points=list(model.via_points))
+        events = [Event(t=0.0, command=queue), Event(t=0.0, command=Execute()), *events]
+    start_pose = chain_forward(ctl.testbed.axes.true_lengths.reshape(-1, 3), ctl.spec).frames[-1]
+    samples = {"t": [], "end": [], "target": [], "clearance": [], "psm": [], "modified": []}
+    state = {"psm": 0, "fsm": 0, "slow": 0, "usage": 0.0}
+
+    def on_cycle():
+        if recorder is not None:
+            recorder.write(cycle_record(ctl))
+        f = ctl._frame
+        state["psm"] += bool(f.psm_active)
+        state["usage"] = max(state["usage"], float(np.abs(ctl._fit.usage).max()))
+        if f.cycle % sample_every == 0:
+            chain = chain_forward(f.true_legs.reshape(-1, 3), ctl.spec)
+            samples["t"].append(f.t)
+            samples["end"].append(chain.frames[-1].copy())
+            samples["target"].append(f.target.copy())
+            samples["psm"].append(float(f.psm_amplitudes.max(initial=0.0)))
+            pts = _truss_points(chain.segments())
+            samples["clearance"].append(
+                {
+                    s.id: float(np.min(PlacedWorld.of(s).distance(pts)[0]))
+                    for s in f.placed.obstacles
+                }  # fmt: skip
+            )
+            if f.cycle % (sample_every * 50) == 0:
+                samples["modified"].append((f.t, f.modified.copy(), f.reference.copy()))
+
+    ctl.on_cycle = on_cycle
+    slow_tick = ctl.slow_tick
+
+    def counted_slow(t):
+        slow_tick(t)
+        state["slow"] += 1
+        state["fsm"] += bool(ctl._fsm_active.any())
+
+    ctl.slow_tick = counted_slow
+    service.scheduler.loops[2].tick = counted_slow
+    if recorder is not None:
+        recorder.write({"type": "header", "format": FORMAT, "scenario": text, "source": source,
+                        "duration": t_end, "seed": model.scenario.seed})  # fmt: skip
+    wall0 = time.perf_counter()
+    last_progress = wall0
+    try:
+        k = 0
+        step = min(0.5, t_end)
+        t = 0.0
+        while t < t_end - 1e-12:
+            nxt = min(t + step, t_end)
+            while k < len(events) and events[k].t <= nxt:
+                service.scheduler.run_until(events[k].t)
+                ack = service.submit(events[k].command)
+                if recorder is not None:
+                    recorder.write({"type": "input", "t": clock.now(), "ok": ack.ok,
+                                    "command": events[k].command.model_dump()})  # fmt: skip
+                k += 1
+            service.scheduler.run_until(nxt)
+            t = nxt
+            if progress and time.perf_counter() - last_progress > 2.0:
+                last_progress = time.perf_counter()
+                print(f"  t = {t:6.2f} / {t_end:g} s", file=sys.stderr, flush=True)
+        wall = time.perf_counter() - wall0
+        summary = _summarise(model, ctl, samples, state, start_pose, t_end, wall)
+        if recorder is not None:
+            recorder.write({"type": "summary", **summary.as_dict()})
+    finally:
+        if recorder is not None:
+            recorder.close()
+    return summary
+
+
+def _truss_points(truss: np.ndarray, per_segment: int = 4) -> np.ndarray:
+    w = np.linspace(0.0, 1.0, per_segment + 1)[None, :, None]
+    return (truss[:, None, 0, :] * (1.0 - w) + truss[:, None, 1, :] * w).reshape(-1, 2)
+
+
+def _summarise(model, ctl, samples, state, start_pose, t_end, wall) -> RunSummary:
+    end = np.array(samples["end"]).reshape(-1, 3)
+    target = np.array(samples["target"]).reshape(-1, 3)
+    disp = np.hypot(end[:, 0] - start_pose[0], end[:, 1] - start_pose[1]) if end.size else [0.0]
+    err = np.hypot(end[:, 0] - target[:, 0], end[:, 1] - target[:, 1]) if end.size else [0.0]
+    clear: dict[str, float] = {}
+    for row in samples["clearance"]:
+        for oid, c in row.items():
+            clear[oid] = min(clear.get(oid, math.inf), c)
+    snap = ctl.snapshot()
+    return RunSummary(
+        scenario=model.scenario.name,
+        duration=t_end,
+        wall_time=wall,
+        speed=t_end / wall if wall > 0 else math.inf,
+        fast_cycles=ctl.cycle,
+        max_end_displacement=float(np.max(disp)),
+        max_end_error=float(np.max(err)),
+        final_end_pose=[float(v) for v in (end[-1] if end.size else start_pose)],
+        min_clearance=clear,
+        psm_active_fraction=state["psm"] / max(ctl.cycle, 1),
+        psm_max_push=max(samples["psm"], default=0.0),
+        fsm_active_fraction=state["fsm"] / max(state["slow"], 1),
+        escalations=len(ctl.escalations),
+        faults=[f"{f.name} ({f.source})" for f in snap.faults],
+        max_stroke_usage=state["usage"],
+        mode=snap.mode,
+        samples=samples,
+    )
