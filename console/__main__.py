@@ -1,6 +1,8 @@
-"""Command line: ``python -m console [figures]``.
+"""Command line: ``python -m console [run SCENARIO | replay FILE | figures]``.
 
 Subcommands:
+  run       run a scenario headless on the virtual clock and print a summary
+  replay    re-run a recording and check it reproduces bit for bit
   figures   write the PNG figures that reproduce the paper (docs/figures by default)
 """
 
@@ -19,12 +21,73 @@ def _figures(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run(args: argparse.Namespace) -> int:
+    from console.runtime.runner import run_scenario
+    from console.runtime.scenario import SCENARIO_DIR, ScenarioError
+
+    path = Path(args.scenario)
+    if not path.exists() and not path.suffix:
+        path = SCENARIO_DIR / f"{args.scenario}.toml"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        print(f"error: cannot read scenario {args.scenario}: {exc.strerror}", file=sys.stderr)
+        return 2
+    try:
+        summary = run_scenario(
+            text, source=str(path), duration=args.duration, record=args.record, progress=True
+        )
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(summary.text())
+    if args.record:
+        print(f"recording written to {args.record}")
+    if args.plot:
+        from console.figures.run_plots import write_run_plots
+
+        for p in write_run_plots(summary, Path(args.plot)):
+            print(p)
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from console.runtime.runner import replay
+
+    try:
+        result = replay(args.recording)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(result.message)
+    return 0 if result.identical else 1
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (v > 0 and v < 1e6):
+        raise argparse.ArgumentTypeError(f"expected a duration in (0, 1e6) s, got {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m console",
         description="Hyper-redundant manipulator console, planner and emulated testbed.",
     )
     sub = parser.add_subparsers(dest="command")
+    run = sub.add_parser("run", help="run a scenario headless on the virtual clock")
+    run.add_argument("scenario", help="a scenario file, or a name in scenarios/")
+    run.add_argument("--duration", type=_positive_float, help="simulated seconds")
+    run.add_argument("--record", metavar="FILE", help="write a JSON-lines recording")
+    run.add_argument("--plot", metavar="DIR", help="write PNG plots of the run into DIR")
+    run.set_defaults(func=_run)
+    rep = sub.add_parser("replay", help="re-run a recording and check it is reproduced")
+    rep.add_argument("recording", help="a recording written by `run --record`")
+    rep.set_defaults(func=_replay)
     fig = sub.add_parser("figures", help="write the figures that reproduce the paper")
     fig.add_argument("--out", default="docs/figures", help="output folder (default docs/figures)")
     fig.set_defaults(func=_figures)

@@ -16,6 +16,7 @@ matplotlib.use("Agg")
 GROUPS = (
     ("console.figures.fsm_figures", "write_fsm_figures"),
     ("console.figures.psm_figures", "write_psm_figures"),
+    ("console.figures.vgt_figures", "write_vgt_figures"),
 )
 
 

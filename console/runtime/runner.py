@@ -76,6 +76,8 @@ def run_scenario(
     record: str | Path | None = None,
     progress: bool = False,
     sample_every: int = 10,
+    inputs: list[Event] | None = None,
+    cycle_sink=None,
 ) -> RunSummary:
     """Run a scenario's TOML text on the virtual clock; return what it measured.
 
@@ -91,6 +93,10 @@ def run_scenario(
         Print progress to stderr on long runs.
     sample_every : int
         Fast cycles between two samples of the true end pose and clearances.
+    inputs : list of Event, optional
+        Operator commands to issue instead of the scenario's via points and events (replay).
+    cycle_sink : callable, optional
+        Called with every ``cycle`` record (replay comparison).
     """
     model: ScenarioModel = parse_scenario(text, source)
     config = controller_config(model)
@@ -103,13 +109,19 @@ def run_scenario(
     if model.via_points:  # the scenario's via points are queued and executed at t = 0
         queue = AddViaPoints(points=list(model.via_points))
         events = [Event(t=0.0, command=queue), Event(t=0.0, command=Execute()), *events]
+    if inputs is not None:
+        events = list(inputs)
     start_pose = chain_forward(ctl.testbed.axes.true_lengths.reshape(-1, 3), ctl.spec).frames[-1]
     samples = {"t": [], "end": [], "target": [], "clearance": [], "psm": [], "modified": []}
     state = {"psm": 0, "fsm": 0, "slow": 0, "usage": 0.0}
 
     def on_cycle():
-        if recorder is not None:
-            recorder.write(cycle_record(ctl))
+        if recorder is not None or cycle_sink is not None:
+            rec = cycle_record(ctl)
+            if recorder is not None:
+                recorder.write(rec)
+            if cycle_sink is not None:
+                cycle_sink(rec)
         f = ctl._frame
         state["psm"] += bool(f.psm_active)
         state["usage"] = max(state["usage"], float(np.abs(ctl._fit.usage).max()))
@@ -124,7 +136,7 @@ def run_scenario(
                 {
                     s.id: float(np.min(PlacedWorld.of(s).distance(pts)[0]))
                     for s in f.placed.obstacles
-                }  # fmt: skip
+                }
             )
             if f.cycle % (sample_every * 50) == 0:
                 samples["modified"].append((f.t, f.modified.copy(), f.reference.copy()))
@@ -206,3 +218,45 @@ def _summarise(model, ctl, samples, state, start_pose, t_end, wall) -> RunSummar
         mode=snap.mode,
         samples=samples,
     )
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """Outcome of re-running a recording."""
+
+    cycles: int
+    identical: bool
+    first_mismatch: int | None
+    message: str
+
+
+def replay(path: str | Path) -> ReplayResult:
+    """Re-run a recording's scenario with its recorded inputs and compare every cycle."""
+    from console.protocol import COMMAND
+    from console.runtime.recorder import read_recording
+
+    rec = read_recording(path)
+    inputs = [Event(t=i["t"], command=COMMAND.validate_python(i["command"])) for i in rec.inputs]
+    recorded = rec.cycles
+    state = {"k": 0, "mismatch": None}
+
+    def compare(cycle: dict) -> None:
+        k = state["k"]
+        if state["mismatch"] is None and (k >= len(recorded) or recorded[k] != cycle):
+            state["mismatch"] = k
+        state["k"] = k + 1
+
+    run_scenario(
+        rec.header["scenario"], source=rec.header.get("source", str(path)),
+        duration=rec.header["duration"], inputs=inputs, cycle_sink=compare,
+    )  # fmt: skip
+    n = state["k"]
+    if state["mismatch"] is None and n != len(recorded):
+        state["mismatch"] = min(n, len(recorded))
+    ok = state["mismatch"] is None
+    msg = (
+        f"replayed {n} cycles: identical to the recording"
+        if ok
+        else f"replay diverges from the recording at cycle {state['mismatch']} of {len(recorded)}"
+    )
+    return ReplayResult(n, ok, state["mismatch"], msg)
