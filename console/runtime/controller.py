@@ -156,7 +156,7 @@ class ControllerConfig:
     fsm_enabled: bool = True
     psm_enabled: bool = True
     lsrf: str = "triangle"
-    ir_push: IRPushModel = IRPushModel(growth_rate=0.01, cap=0.10, relax_rate=0.005)
+    ir_push: IRPushModel = IRPushModel(growth_rate=0.005, cap=0.10, relax_rate=0.0025)
     ir_hold_s: float = 1.0
     ir_fsm_distance: float = 0.05
     escalation_usage: float = 0.9

@@ -27,7 +27,8 @@ class Loop:
     name: str
     period: float
     tick: Callable[[float], None]
-    next_t: float = 0.0
+    t0: float = 0.0
+    k: int = 0  # index of the next due cycle: due at t0 + k·period (no drift)
     cycles: int = 0
     overruns: int = 0
     skipped: int = 0
@@ -92,8 +93,8 @@ class Scheduler:
         clock = self.clock
         fast = self.loops[1]
         while not self._stop:
-            loop = min(self.loops, key=lambda lp: lp.next_t)  # stable: servo, fast, slow
-            due = loop.next_t
+            loop = min(self.loops, key=lambda lp: lp.t0 + lp.k * lp.period)  # ties: list order
+            due = loop.t0 + loop.k * loop.period
             if due > t_end:
                 return
             clock.sleep_until(due)
@@ -103,14 +104,13 @@ class Scheduler:
             loop.cycles += 1
             loop.window_cycles += 1
             loop.lateness.append(max(start - due, 0.0))
-            nxt = due + loop.period
-            loop.last_overran = end > nxt
+            loop.last_overran = end > due + loop.period
+            step = 1
             if loop.last_overran:
                 loop.overruns += 1
-                missed = math.floor((end - due) / loop.period)
-                loop.skipped += missed - 1
-                nxt = due + missed * loop.period
-            loop.next_t = nxt
+                step = math.floor((end - due) / loop.period)
+                loop.skipped += step - 1
+            loop.k += step
             if end - loop.window_start >= 1.0:
                 loop.rate_hz = loop.window_cycles / (end - loop.window_start)
                 loop.window_start, loop.window_cycles = end, 0

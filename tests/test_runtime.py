@@ -1,0 +1,225 @@
+"""The dual-rate controller on the virtual clock: rates, determinism, faults, safety."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from console.protocol import AddCircle, AddViaPoints, EStop, Execute, Rearm, ResetFaults, ViaPoint
+from console.runtime.clock import VirtualClock
+from console.runtime.controller import Controller, ControllerConfig
+from console.runtime.live import LiveService
+from console.runtime.runner import replay, run_scenario
+from planner.world import Circle, Linear, MovingObstacle, World
+
+SHORT = """
+[scenario]
+name = "short"
+duration = 1.5
+seed = 3
+
+[[obstacles]]
+kind = "circle"
+id = "c"
+center = [0.6, 2.0]
+radius = 0.1
+[obstacles.motion]
+kind = "linear"
+velocity = [-0.2, 0.0]
+start_time = 0.2
+stop_time = 1.4
+"""
+
+
+def service(world: World | None = None, **kw) -> LiveService:
+    return LiveService(ControllerConfig.testbed(world, **kw), VirtualClock())
+
+
+def counting(svc: LiveService) -> dict:
+    """Wrap the scheduler's ticks to count them."""
+    counts = {"servo": 0, "fast": 0, "slow": 0}
+    for loop in svc.scheduler.loops:
+        tick = loop.tick
+
+        def counted(t, _tick=tick, _name=loop.name):
+            counts[_name] += 1
+            _tick(t)
+
+        loop.tick = counted
+    return counts
+
+
+def test_loops_run_at_their_configured_rates():
+    svc = service(servo_hz=800.0, fast_hz=400.0, sonar_interval_s=0.02)
+    counts = counting(svc)
+    svc.advance(2.0)
+    # Each loop runs at t0, t0 + T, ... up to and including t = 2 s.
+    assert counts == {"servo": 1601, "fast": 801, "slow": 101}
+
+
+def test_each_sonar_is_fired_once_per_sweep_of_eleven_16_ms_slots():
+    svc = service()
+    svc.advance(0.176 * 3 + 0.001)
+    latest = svc.controller._latest
+    us = [int(i) for i in svc.controller.sensors.ids[svc.controller.sensors.us]]
+    assert len(us) == 11
+    times = sorted(latest[i].t_start for i in us)
+    gaps = np.diff(times)
+    assert np.allclose(gaps, 0.016, atol=1e-9)
+
+
+def test_virtual_clock_runs_are_bit_identical(tmp_path):
+    a, b = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
+    run_scenario(SHORT, record=a)
+    run_scenario(SHORT, record=b)
+    lines_a, lines_b = a.read_text().splitlines(), b.read_text().splitlines()
+    assert lines_a[-1].startswith('{"type":"summary"')  # holds wall time: differs
+    assert lines_a[:-1] == lines_b[:-1]
+    assert len(lines_a) > 750
+    result = replay(a)
+    assert result.identical, result.message
+    assert result.cycles == 751
+
+
+def test_replay_detects_a_tampered_recording(tmp_path):
+    path = tmp_path / "r.jsonl"
+    run_scenario(SHORT, record=path)
+    lines = path.read_text().splitlines()
+    k = next(i for i, line in enumerate(lines) if '"cycle":400,' in line)
+    lines[k] = lines[k].replace('"legs_commanded":[0.', '"legs_commanded":[1.', 1)
+    path.write_text("\n".join(lines) + "\n")
+    result = replay(path)
+    assert not result.identical
+    assert result.first_mismatch == 399  # cycles are counted from 1; records from 0
+
+
+def test_via_point_is_reached_and_end_effector_held():
+    svc = service()
+    pts = [ViaPoint(x=0.4, y=4.75, theta=0.15)]
+    assert svc.submit(AddViaPoints(points=pts)).ok
+    assert svc.submit(Execute()).ok
+    snap = svc.advance(20.0)
+    assert snap.mode == "idle"
+    assert snap.via_index == 1
+    assert math.hypot(snap.end_pose[0] - 0.4, snap.end_pose[1] - 4.75) < 2e-3
+    assert abs(snap.end_pose[2] - 0.15) < 2e-3
+
+
+def test_unreachable_via_point_is_refused_and_never_queued():
+    svc = service()
+    ack = svc.submit(AddViaPoints(points=[ViaPoint(x=6.0, y=0.5)]))
+    assert not ack.ok
+    assert "via point 0" in ack.message and "not reachable" in ack.message
+    snap = svc.advance(0.1)
+    assert snap.via_points.shape == (0, 3)
+
+
+def test_fast_obstacle_is_answered_within_two_fast_cycles_of_the_ir_detection():
+    # An obstacle dashes in toward bay 4's right IR sensor (id 8) at 0.5 m/s.
+    s = 4.5 * 0.488
+    world = World.of(
+        MovingObstacle(Circle("fast", (0.9, s), 0.05), Linear((0.0, 0.0), (-0.5, 0.0), 0.1, 1.3))
+    )
+    svc = service(world)
+    ctl = svc.controller
+    seen = responded = None
+    while svc.clock.now() < 2.0 and responded is None:
+        svc.advance(ctl.config.ir_period_s)
+        r = ctl._latest.get(8)
+        if seen is None and r is not None and r.detected:
+            seen = ctl.cycle
+        if seen is not None and 8 in ctl.snapshot().psm_active:
+            responded = ctl.cycle
+    assert seen is not None, "the IR sensor never saw the obstacle"
+    assert responded is not None and responded - seen <= 2
+
+
+def test_estop_latches_holds_and_needs_rearm():
+    svc = service()
+    svc.submit(AddViaPoints(points=[ViaPoint(x=0.4, y=4.75, theta=0.1)]))
+    svc.submit(Execute())
+    svc.advance(2.0)
+    svc.submit(EStop())
+    snap = svc.advance(0.01)
+    held = snap.legs_commanded.copy()
+    snap = svc.advance(2.0)
+    assert snap.estop and snap.mode == "estop"
+    assert np.array_equal(snap.legs_commanded, held)
+    assert np.abs(snap.legs_measured - held).max() < 1e-3
+    assert svc.submit(Rearm()).ok
+    snap = svc.advance(0.01)
+    assert not snap.estop
+
+
+def test_removed_interface_module_latches_a_sensor_fault_and_holds():
+    svc = service()
+    svc.advance(0.5)
+    svc.controller.testbed.driver.bus.remove("bay3")
+    snap = svc.advance(0.4)
+    names = {f.name for f in snap.faults}
+    assert "sensor_no_response" in names
+    assert snap.mode == "fault"
+    held = snap.legs_commanded.copy()
+    svc.submit(AddCircle(x=0.3, y=1.0, radius=0.1))  # anything that would move the arm
+    snap = svc.advance(1.0)
+    assert np.array_equal(snap.legs_commanded, held)
+    assert not svc.submit(Rearm()).ok  # faults first
+
+
+def test_stalled_actuator_latches_and_halts():
+    svc = service()
+    svc.submit(AddViaPoints(points=[ViaPoint(x=0.5, y=4.7, theta=0.2)]))
+    svc.submit(Execute())
+    svc.controller.testbed.axes.block(4)
+    snap = svc.advance(6.0)
+    assert any(f.name == "actuator_stall" and f.source == "axis 4" for f in snap.faults)
+    assert 1 in snap.faults[0].bays or any(1 in f.bays for f in snap.faults)
+    assert snap.mode == "fault"
+
+
+def test_nan_from_the_solver_latches_and_never_reaches_an_actuator(monkeypatch):
+    import console.runtime.controller as controller_module
+
+    svc = service()
+    svc.advance(0.2)
+    real = controller_module.fsm_step
+
+    def broken(*args, **kwargs):
+        step = real(*args, **kwargs)
+        bad = step.state._replace(a=np.full_like(step.state.a, np.nan))
+        return step._replace(state=bad)
+
+    monkeypatch.setattr(controller_module, "fsm_step", broken)
+    sent = []
+    axes = svc.controller.testbed.axes
+    original = axes.command
+    monkeypatch.setattr(axes, "command", lambda x: sent.append(np.array(x)) or original(x))
+    snap = svc.advance(0.5)
+    assert any(f.name == "solver_nan" for f in snap.faults)
+    assert all(np.all(np.isfinite(x)) for x in sent)
+    assert snap.mode == "fault"
+    assert svc.submit(ResetFaults()).ok
+
+
+def test_silent_sensor_latches_after_three_periods():
+    svc = service()
+    svc.advance(0.3)
+    ctl = svc.controller
+    # The sonar 25 stops answering: its module still answers other sensors' polls, so the
+    # bus sees nothing wrong; only the missing readings reveal it.
+    poll = ctl.testbed.driver.poll
+    ctl.testbed.driver.poll = lambda now: [r for r in poll(now) if r.sensor_id != 25]
+    svc.advance(3 * 0.176 - 0.05)
+    assert not any(f.source == "sensor 25" for f in ctl.snapshot().faults)
+    snap = svc.advance(0.2)
+    assert any(f.name == "sensor_silent" and f.source == "sensor 25" for f in snap.faults)
+
+
+@pytest.mark.parametrize("overruns", [19, 20])
+def test_twenty_consecutive_overruns_latch_a_fault(overruns):
+    ctl = Controller(ControllerConfig.testbed())
+    for _ in range(overruns):
+        ctl.note_timing((), True)
+    assert (("loop_overrun", "fast loop") in ctl.faults) == (overruns >= 20)
