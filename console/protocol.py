@@ -7,7 +7,7 @@ malformed gets past parsing and nothing non-finite can reach the control loop.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 
@@ -193,3 +193,86 @@ class Ack(Strict):
     ok: bool
     message: str = ""
     t: float = Field(description="controller time at which the command was handled (s)")
+
+
+# --- Session messages (sockets only) and replies ---------------------------------------
+
+MAX_TOKEN_CHARS = 256
+MIN_STREAM_HZ = 0.01
+MAX_STREAM_HZ = 1000.0
+
+
+class Auth(_Command):
+    """First message on a socket that did not send the token on connect."""
+
+    type: Literal["auth"] = "auth"
+    token: str = Field(min_length=1, max_length=MAX_TOKEN_CHARS)
+
+
+class LeaseAcquire(_Command):
+    """Take the operator lease for this connection (409 while someone else holds it)."""
+
+    type: Literal["lease_acquire"] = "lease_acquire"
+
+
+class LeaseHeartbeat(_Command):
+    """Keep the lease fresh; any accepted command from the holder also counts."""
+
+    type: Literal["lease_heartbeat"] = "lease_heartbeat"
+
+
+class LeaseRelease(_Command):
+    type: Literal["lease_release"] = "lease_release"
+
+
+class Subscribe(Strict):
+    """Change the rate or detail of a ``/ws/state`` stream."""
+
+    type: Literal["subscribe"] = "subscribe"
+    hz: Annotated[float, Field(allow_inf_nan=False, ge=MIN_STREAM_HZ, le=MAX_STREAM_HZ)] | None = (
+        None
+    )
+    detail: bool | None = None
+
+
+SESSION_TYPES = ("auth", "lease_acquire", "lease_heartbeat", "lease_release")
+_COMMAND_UNION = get_args(Command)[0]
+ControlMessage = Annotated[
+    _COMMAND_UNION | Auth | LeaseAcquire | LeaseHeartbeat | LeaseRelease,
+    Field(discriminator="type"),
+]
+CONTROL_MESSAGE = TypeAdapter(ControlMessage)
+#: Every ``type`` tag accepted on the control websocket and the line socket.
+COMMAND_TYPES: tuple[str, ...] = tuple(
+    sorted(m.model_fields["type"].default for m in get_args(_COMMAND_UNION))
+)
+CONTROL_TYPES: tuple[str, ...] = COMMAND_TYPES + SESSION_TYPES
+
+
+class AuthOk(Strict):
+    """The socket is authenticated; ``lease_timeout_s`` is how often to heartbeat at least."""
+
+    type: Literal["auth_ok"] = "auth_ok"
+    id: CommandId | None = None
+    lease_timeout_s: float
+
+
+class LeaseInfo(Strict):
+    """Lease state: ``lease_id`` is only ever sent to its holder."""
+
+    type: Literal["lease"] = "lease"
+    id: CommandId | None = None
+    held: bool
+    lease_id: str | None = None
+    timeout_s: float
+    expires_in: float | None = Field(default=None, description="seconds until stale")
+
+
+class Error(Strict):
+    """A message the server could not take: ``code`` follows HTTP (400, 401, 409, 413, 422, 429)."""
+
+    type: Literal["error"] = "error"
+    id: CommandId | None = None
+    code: int
+    error: str = Field(description="short machine-readable name, e.g. no_lease")
+    message: str

@@ -1,0 +1,102 @@
+"""``create_app(service, settings)``: the FastAPI app over one ControlService."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import anyio.to_thread
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+
+from console.api import (
+    routes_lease,
+    routes_motion,
+    routes_safety,
+    routes_settings,
+    routes_state,
+    routes_world,
+    ws,
+)
+from console.api.context import ConsoleContext
+from console.api.limits import BodySizeLimit
+from console.api.line_server import LineServer
+from console.runtime.service import ControlService
+from console.settings import ConsoleSettings
+
+DESCRIPTION = """\
+Operator console of the emulated snake-arm testbed.
+
+Reading needs nothing. Changing anything needs the operator token
+(`Authorization: Bearer <token>`) and, except for e-stop, the operator lease
+(`POST /api/lease`, then `X-Lease-Id: <lease_id>` on every request, heartbeat
+more often than `timeout_s`). Websockets: `/ws/state` (telemetry) and `/ws/control`
+(commands). See docs/API.md.
+"""
+
+
+async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """422 listing where and what, without echoing the input (it may hold NaN, or be huge)."""
+    detail = [
+        {"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg")), "type": e.get("type")}
+        for e in exc.errors()
+    ]
+    return JSONResponse(status_code=422, content={"detail": detail})
+
+
+def create_app(service: ControlService, settings: ConsoleSettings | None = None) -> FastAPI:
+    """Build the app. Its lifespan starts the service and the line socket, and stops both.
+
+    Parameters
+    ----------
+    service : ControlService
+        The controller (``LiveService`` in production, a test double in transport tests).
+    settings : ConsoleSettings, optional
+        Defaults to ``ConsoleSettings()`` (environment ``CONSOLE_*``).
+
+    Returns
+    -------
+    FastAPI
+        ``app.state.console`` is the shared :class:`~console.api.context.ConsoleContext`;
+        its ``line_port`` is the bound line-socket port once the app has started.
+    """
+    settings = settings if settings is not None else ConsoleSettings()
+    ctx = ConsoleContext.from_settings(service, settings)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        await anyio.to_thread.run_sync(service.start)
+        line: LineServer | None = None
+        try:
+            if settings.line_enabled:
+                line = LineServer(ctx)
+                ctx.line_port = await line.start(settings.host, settings.line_port)
+            yield
+        finally:
+            if line is not None:
+                await line.stop()
+            await anyio.to_thread.run_sync(service.stop)
+
+    app = FastAPI(
+        title="Snake-arm operator console",
+        version="0.1.0",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        docs_url="/docs",
+        openapi_url="/openapi.json",
+    )
+    app.state.console = ctx
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.http_max_body_bytes)
+    for module in (
+        routes_state,
+        routes_motion,
+        routes_world,
+        routes_settings,
+        routes_safety,
+        routes_lease,
+        ws,
+    ):
+        app.include_router(module.router)
+    return app

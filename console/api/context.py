@@ -1,0 +1,233 @@
+"""What every handler shares: the service, settings, lease, limits, counters, encoder."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import threading
+import time
+from collections import Counter, OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import anyio.to_thread
+
+from console.api.lease import LeaseManager
+from console.api.ratelimit import RateLimiter
+from console.protocol import Ack, Command
+from console.runtime.service import ControlService
+from console.runtime.snapshot import Snapshot
+from console.settings import ConsoleSettings
+
+
+def _finite(obj):
+    """Replace non-finite floats by None, recursively (JSON has no NaN or inf)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def encode_public(snapshot: Snapshot, *, detail: bool) -> str:
+    """``snapshot.to_public(detail=...)`` as compact JSON text (non-finite numbers as null)."""
+    public = snapshot.to_public(detail=detail)
+    try:
+        return json.dumps(public, separators=(",", ":"), allow_nan=False)
+    except ValueError:
+        return json.dumps(_finite(public), separators=(",", ":"), allow_nan=False)
+
+
+class StateEncoder:
+    """Encodes snapshots once per detail level however many clients read them.
+
+    Viewers pass the stream tick they are serving (``tick``): every viewer of the same rate
+    and detail on the same tick shares one encoding, whichever snapshot is newest when the
+    last of them gets there. Without a tick (REST), a cached encoding younger than
+    ``max_age_s`` is served as is.
+
+    Parameters
+    ----------
+    max_age_s : float
+        Longest a cached encoding is reused for untagged reads (s), >= 0.
+    max_ticks : int
+        Tick encodings remembered (one per rate/detail group in use), >= 1.
+    clock : callable, optional
+        Monotonic clock (s).
+    """
+
+    def __init__(
+        self,
+        max_age_s: float = 0.005,
+        *,
+        max_ticks: int = 16,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not max_age_s >= 0.0:
+            raise ValueError(f"expected max_age_s >= 0, got {max_age_s!r}")
+        if max_ticks < 1:
+            raise ValueError(f"expected max_ticks >= 1, got {max_ticks!r}")
+        self.max_age_s = float(max_age_s)
+        self.max_ticks = int(max_ticks)
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._latest: dict[bool, tuple[Snapshot, str, float]] = {}
+        self._ticks: OrderedDict[tuple, str] = OrderedDict()
+        self.encodings = 0
+
+    def newest(self, service: ControlService, *, detail: bool, tick: tuple | None = None) -> str:
+        """The newest state as JSON text, shared with readers of the same ``tick``."""
+        now = self._clock()
+        with self._lock:
+            if tick is not None and (hit := self._ticks.get((detail, *tick))) is not None:
+                return hit
+            latest = self._latest.get(detail)
+        if tick is None and latest is not None and now - latest[2] < self.max_age_s:
+            return latest[1]
+        text = self.encode(service.snapshot(), detail=detail, now=now)
+        if tick is not None:
+            with self._lock:
+                self._ticks[(detail, *tick)] = text
+                while len(self._ticks) > self.max_ticks:
+                    self._ticks.popitem(last=False)
+        return text
+
+    def encode(self, snapshot: Snapshot, *, detail: bool, now: float | None = None) -> str:
+        """``snapshot`` as JSON text (cached while it is the newest one encoded)."""
+        with self._lock:
+            hit = self._latest.get(detail)
+            if hit is not None and hit[0] is snapshot:
+                return hit[1]
+        text = encode_public(snapshot, detail=detail)
+        with self._lock:
+            self._latest[detail] = (snapshot, text, self._clock() if now is None else now)
+            self.encodings += 1
+        return text
+
+
+@dataclass
+class ClientStats:
+    """One open connection (state stream, control websocket or line socket).
+
+    ``send_started`` is the monotonic time the frame being sent started waiting for room in
+    the connection's write buffer (None when no send is pending).
+    """
+
+    id: int
+    kind: str
+    peer: str
+    connected_at: float
+    hz: float | None = None
+    detail: bool | None = None
+    frames_sent: int = 0
+    bytes_sent: int = 0
+    ticks_skipped: int = 0
+    messages_received: int = 0
+    send_started: float | None = None
+
+    def public(self, now: float) -> dict:
+        return {
+            "id": self.id,
+            "kind": self.kind,
+            "connected_for_s": now - self.connected_at,
+            "hz": self.hz,
+            "detail": self.detail,
+            "frames_sent": self.frames_sent,
+            "bytes_sent": self.bytes_sent,
+            "ticks_skipped": self.ticks_skipped,
+            "messages_received": self.messages_received,
+            "send_waiting_s": 0.0 if self.send_started is None else now - self.send_started,
+        }
+
+
+class ClientRegistry:
+    """Open connections per kind, with caps; stats are updated in place by their owner."""
+
+    def __init__(self, caps: dict[str, int]) -> None:
+        self._caps = dict(caps)
+        self._lock = threading.Lock()
+        self._ids = itertools.count(1)
+        self._open: dict[int, ClientStats] = {}
+        self.totals: Counter[str] = Counter()
+
+    def open(self, kind: str, peer: str) -> ClientStats | None:
+        """Register a connection, or None when ``kind`` is at its cap."""
+        with self._lock:
+            if sum(1 for c in self._open.values() if c.kind == kind) >= self._caps[kind]:
+                return None
+            stats = ClientStats(next(self._ids), kind, peer, time.monotonic())
+            self._open[stats.id] = stats
+            return stats
+
+    def close(self, stats: ClientStats) -> None:
+        with self._lock:
+            if self._open.pop(stats.id, None) is not None:
+                self.totals[f"{stats.kind}.frames_sent"] += stats.frames_sent
+                self.totals[f"{stats.kind}.bytes_sent"] += stats.bytes_sent
+                self.totals[f"{stats.kind}.ticks_skipped"] += stats.ticks_skipped
+
+    def snapshot(self) -> list[ClientStats]:
+        with self._lock:
+            return list(self._open.values())
+
+    def count(self, kind: str) -> int:
+        with self._lock:
+            return sum(1 for c in self._open.values() if c.kind == kind)
+
+    def sum(self, kind: str, attr: str) -> int:
+        with self._lock:
+            live = sum(getattr(c, attr) for c in self._open.values() if c.kind == kind)
+            return live + self.totals[f"{kind}.{attr}"]
+
+
+@dataclass
+class ConsoleContext:
+    """Everything the transports share; one per app (``app.state.console``)."""
+
+    service: ControlService
+    settings: ConsoleSettings
+    lease: LeaseManager
+    limiter: RateLimiter
+    clients: ClientRegistry
+    encoder: StateEncoder
+    commands: Counter[tuple[str, str]] = field(default_factory=Counter)
+    started_at: float = field(default_factory=time.monotonic)
+    line_port: int | None = None
+
+    @classmethod
+    def from_settings(cls, service: ControlService, settings: ConsoleSettings) -> ConsoleContext:
+        return cls(
+            service=service,
+            settings=settings,
+            lease=LeaseManager(settings.lease_timeout_s),
+            limiter=RateLimiter(
+                settings.rate_limit_hz,
+                settings.rate_limit_burst,
+                max_keys=settings.rate_limit_clients,
+            ),
+            encoder=StateEncoder(settings.stream_coalesce_s),
+            clients=ClientRegistry(
+                {
+                    "state": settings.max_state_clients,
+                    "control": settings.max_control_clients,
+                    "line": settings.max_line_clients,
+                }
+            ),
+        )
+
+    def count(self, transport: str, result: str) -> None:
+        self.commands[(transport, result)] += 1
+
+    async def submit(self, command: Command, transport: str) -> Ack:
+        """Hand a validated command to the service off the event loop; count the outcome.
+
+        ``submit`` may run domain checks (inverse kinematics for a via point), so it runs in
+        a worker thread and never stalls the streams. Callers await it, so commands from
+        one connection reach the service in the order they were sent.
+        """
+        ack = await anyio.to_thread.run_sync(self.service.submit, command)
+        self.count(transport, "ok" if ack.ok else "refused")
+        return ack

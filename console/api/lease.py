@@ -1,0 +1,140 @@
+"""The operator lease: one holder commands at a time, everyone else watches.
+
+A lease is granted to one owner and goes stale ``timeout_s`` after its last heartbeat; a
+stale lease counts as released, so a crashed operator never locks the arm out. Any accepted
+command from the holder refreshes it. E-stop does not need the lease (the transports enforce
+that); everything else that changes the arm does.
+"""
+
+from __future__ import annotations
+
+import secrets
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+#: Bytes of randomness in a lease id.
+LEASE_ID_BYTES = 16
+
+
+class LeaseError(Exception):
+    """The caller does not hold the lease (HTTP 409); ``reason`` is a short machine name."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+        self.message = message
+
+
+@dataclass(frozen=True, slots=True)
+class LeaseGrant:
+    """A granted lease: ``expires_at`` is on the manager's clock (s)."""
+
+    lease_id: str
+    owner: str
+    timeout_s: float
+    expires_at: float
+
+
+@dataclass(frozen=True, slots=True)
+class LeaseStatus:
+    """What anyone may know about the lease: whether it is held, by what kind of client."""
+
+    held: bool
+    owner: str | None
+    expires_in: float | None
+    timeout_s: float
+
+
+class LeaseManager:
+    """At most one live lease; thread-safe (REST handlers and sockets share it).
+
+    Parameters
+    ----------
+    timeout_s : float
+        Stale after this long without heartbeat (s), > 0.
+    clock : callable, optional
+        Monotonic clock in seconds (``time.monotonic``); tests pass a fake one.
+    """
+
+    def __init__(self, timeout_s: float, *, clock: Callable[[], float] = time.monotonic) -> None:
+        if not timeout_s > 0.0:
+            raise ValueError(f"expected timeout_s > 0, got {timeout_s!r}")
+        self.timeout_s = float(timeout_s)
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._grant: LeaseGrant | None = None
+
+    def _live(self, now: float) -> LeaseGrant | None:
+        if self._grant is not None and now >= self._grant.expires_at:
+            self._grant = None
+        return self._grant
+
+    def _refresh(self, grant: LeaseGrant, now: float) -> LeaseGrant:
+        self._grant = LeaseGrant(grant.lease_id, grant.owner, grant.timeout_s, now + self.timeout_s)
+        return self._grant
+
+    def acquire(self, owner: str, lease_id: str | None = None) -> LeaseGrant:
+        """Grant the lease to ``owner``; the current holder (same ``lease_id``) just refreshes.
+
+        Raises
+        ------
+        LeaseError
+            Someone else holds a live lease.
+        """
+        with self._lock:
+            now = self._clock()
+            live = self._live(now)
+            if live is not None:
+                if lease_id is not None and secrets.compare_digest(live.lease_id, lease_id):
+                    return self._refresh(live, now)
+                raise LeaseError(
+                    "lease_busy",
+                    f"the operator lease is held by another client ({live.owner}); "
+                    f"it goes stale {live.expires_at - now:.2f} s after its last heartbeat",
+                )
+            new = LeaseGrant(secrets.token_urlsafe(LEASE_ID_BYTES), owner, self.timeout_s, 0.0)
+            return self._refresh(new, now)
+
+    def check(self, lease_id: str | None) -> LeaseGrant:
+        """Confirm ``lease_id`` is the live lease and refresh it (a heartbeat).
+
+        Raises
+        ------
+        LeaseError
+            No lease given, or it is not (or no longer) the live one.
+        """
+        with self._lock:
+            now = self._clock()
+            live = self._live(now)
+            if lease_id is None:
+                raise LeaseError("no_lease", "this command needs the operator lease; acquire it")
+            if live is None or not secrets.compare_digest(live.lease_id, lease_id):
+                raise LeaseError(
+                    "lease_lost",
+                    "the lease given is not the live one (released, stale or never granted); "
+                    "acquire it again",
+                )
+            return self._refresh(live, now)
+
+    heartbeat = check
+
+    def release(self, lease_id: str | None) -> bool:
+        """Release the lease if ``lease_id`` holds it; True if it did."""
+        with self._lock:
+            live = self._live(self._clock())
+            if live is None or lease_id is None:
+                return False
+            if not secrets.compare_digest(live.lease_id, lease_id):
+                return False
+            self._grant = None
+            return True
+
+    def status(self) -> LeaseStatus:
+        with self._lock:
+            now = self._clock()
+            live = self._live(now)
+            if live is None:
+                return LeaseStatus(False, None, None, self.timeout_s)
+            return LeaseStatus(True, live.owner, live.expires_at - now, self.timeout_s)

@@ -1,0 +1,126 @@
+"""The JSON-lines TCP socket: one JSON object per line each way, for C, MATLAB and shells.
+
+The first line must be ``{"type": "auth", "token": "..."}``; after ``auth_ok`` the messages
+and replies are those of the control websocket (:mod:`console.api.session`). A malformed
+line, an unknown type or a line longer than ``line_max_bytes`` gets an ``error`` line and
+the connection stays usable. Replies are written in order and flushed before the next line
+is read, so a client that never reads its replies only stalls itself.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+
+from console.api.context import ConsoleContext
+from console.api.session import ControlSession
+from console.protocol import Error
+
+
+async def _discard_line(reader: asyncio.StreamReader) -> bool:
+    """Drop the rest of an over-long line; False if the peer closed first."""
+    while True:
+        try:
+            await reader.readuntil(b"\n")
+            return True
+        except asyncio.LimitOverrunError as e:
+            await reader.readexactly(e.consumed)
+        except asyncio.IncompleteReadError:
+            return False
+
+
+class LineServer:
+    """Serves :class:`ControlSession` over newline-delimited JSON on a TCP port."""
+
+    def __init__(self, ctx: ConsoleContext) -> None:
+        self.ctx = ctx
+        self._server: asyncio.Server | None = None
+        self._tasks: set[asyncio.Task] = set()
+
+    async def start(self, host: str, port: int) -> int:
+        """Listen on (host, port); returns the bound port (useful with port 0)."""
+        self._server = await asyncio.start_server(
+            self._on_connect, host, port, limit=self.ctx.settings.line_max_bytes + 1
+        )
+        return self._server.sockets[0].getsockname()[1]
+
+    async def stop(self) -> None:
+        """Stop listening and end open connections."""
+        if self._server is not None:
+            self._server.close()
+        for task in list(self._tasks):
+            task.cancel()
+        for task in list(self._tasks):
+            with contextlib.suppress(BaseException):
+                await task
+        if self._server is not None:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self._server.wait_closed(), 1.0)
+
+    async def _on_connect(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        task = asyncio.current_task()
+        assert task is not None
+        self._tasks.add(task)
+        try:
+            await self._serve(reader, writer)
+        except (ConnectionError, asyncio.IncompleteReadError):
+            pass
+        finally:
+            self._tasks.discard(task)
+            writer.close()
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(writer.wait_closed(), 1.0)
+
+    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        ctx, settings = self.ctx, self.ctx.settings
+        peername = writer.get_extra_info("peername")
+        peer = f"{peername[0]}:{peername[1]}" if peername else "?"
+
+        async def send(reply) -> None:
+            writer.write(reply.model_dump_json().encode() + b"\n")
+            await writer.drain()
+
+        stats = ctx.clients.open("line", peer)
+        if stats is None:
+            await send(Error(code=503, error="busy", message="too many line-socket clients"))
+            return
+        session = ControlSession(
+            ctx,
+            transport="line",
+            peer=peer,
+            authenticated=False,
+            max_bytes=settings.line_max_bytes,
+        )
+        try:
+            while True:
+                timeout = None if session.authenticated else settings.auth_timeout_s
+                try:
+                    line = await asyncio.wait_for(reader.readuntil(b"\n"), timeout)
+                except TimeoutError:
+                    await send(Error(code=401, error="unauthorized", message="auth timeout"))
+                    return
+                except asyncio.IncompleteReadError as e:
+                    if not e.partial.strip():
+                        return
+                    line = e.partial  # a last line without newline, then EOF
+                except asyncio.LimitOverrunError:
+                    limit = settings.line_max_bytes
+                    ctx.count("line", "too_large")
+                    await send(
+                        Error(code=413, error="too_large", message=f"line longer than {limit} B")
+                    )
+                    if not await _discard_line(reader):
+                        return
+                    continue
+                stats.messages_received += 1
+                line = line.strip()
+                if not line:
+                    continue
+                reply, close = await session.handle(line)
+                await send(reply)
+                stats.frames_sent += 1
+                if close:
+                    return
+        finally:
+            session.close()
+            ctx.clients.close(stats)

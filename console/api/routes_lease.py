@@ -1,0 +1,56 @@
+"""The operator lease over REST: acquire, heartbeat, release, status.
+
+The lease id goes in the ``X-Lease-Id`` header of every mutating request.
+"""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, HTTPException, Request, status
+
+from console.api.deps import Authenticated, Ctx, LeaseHeader, Limited, enforce_lease
+from console.api.lease import LeaseError
+from console.protocol import LeaseInfo
+
+router = APIRouter(prefix="/api", tags=["lease"])
+
+
+@router.get("/lease")
+async def lease_status(ctx: Ctx) -> LeaseInfo:
+    """Whether the lease is held (never its id)."""
+    st = ctx.lease.status()
+    return LeaseInfo(held=st.held, timeout_s=st.timeout_s, expires_in=st.expires_in)
+
+
+@router.post(
+    "/lease",
+    responses={401: {"description": "no token"}, 409: {"description": "held by another client"}},
+)
+async def acquire_lease(
+    ctx: Ctx, request: Request, _: Limited, lease_id: LeaseHeader = None
+) -> LeaseInfo:
+    """Take the operator lease; heartbeat more often than ``timeout_s`` to keep it."""
+    peer = request.client.host if request.client is not None else "?"
+    try:
+        grant = ctx.lease.acquire(f"rest {peer}", lease_id)
+    except LeaseError as e:
+        ctx.count("rest", "lease_busy")
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=e.message) from None
+    return LeaseInfo(
+        held=True, lease_id=grant.lease_id, timeout_s=grant.timeout_s, expires_in=grant.timeout_s
+    )
+
+
+@router.post("/lease/heartbeat", responses={409: {"description": "not the live lease"}})
+async def heartbeat(ctx: Ctx, _: Limited, lease_id: LeaseHeader = None) -> LeaseInfo:
+    grant = enforce_lease(ctx, lease_id)
+    return LeaseInfo(
+        held=True, lease_id=grant.lease_id, timeout_s=grant.timeout_s, expires_in=grant.timeout_s
+    )
+
+
+@router.delete("/lease")
+async def release_lease(ctx: Ctx, _: Authenticated, lease_id: LeaseHeader = None) -> LeaseInfo:
+    """Give the lease back (a no-op if the id given is not the live lease)."""
+    ctx.lease.release(lease_id)
+    st = ctx.lease.status()
+    return LeaseInfo(held=st.held, timeout_s=st.timeout_s, expires_in=st.expires_in)

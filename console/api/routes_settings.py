@@ -1,0 +1,23 @@
+"""Planner settings: FSM/PSM on or off, gains, LSRF shape."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from console.api.commands import COMMAND_ERRORS, run_command
+from console.api.deps import Ctx, Operator
+from console.protocol import Ack, PlannerSettings
+
+router = APIRouter(prefix="/api", tags=["planner"], responses=COMMAND_ERRORS)
+
+
+@router.get("/planner-settings", responses={})
+async def get_planner_settings(ctx: Ctx) -> dict:
+    """The settings in force."""
+    return dict(ctx.service.snapshot().settings)
+
+
+@router.put("/planner-settings")
+async def put_planner_settings(ctx: Ctx, _: Operator, body: PlannerSettings) -> Ack:
+    """Change some settings; fields left out keep their value."""
+    return await run_command(ctx, body)

@@ -1,0 +1,68 @@
+"""Read-only routes: state, sensors, health, metrics, clients. No token needed."""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+from fastapi.responses import PlainTextResponse, Response
+
+from console.api.deps import Ctx
+from console.api.metrics import render_metrics
+
+router = APIRouter(prefix="/api", tags=["state"])
+
+
+@router.get(
+    "/state",
+    response_class=Response,
+    responses={200: {"content": {"application/json": {}}, "description": "the newest snapshot"}},
+)
+async def get_state(
+    ctx: Ctx, detail: Annotated[bool, Query(description="include backbones and truss")] = True
+) -> Response:
+    """The newest snapshot (``Snapshot.to_public``): pose, backbone, legs, sensors, mode…"""
+    text = ctx.encoder.newest(ctx.service, detail=detail)
+    return Response(content=text, media_type="application/json")
+
+
+@router.get("/sensors")
+async def get_sensors(ctx: Ctx) -> dict:
+    """Every sensor with its pose on the arm and its latest reading."""
+    snap = ctx.service.snapshot()
+    return {"t": snap.t, "sensors": snap.to_public(detail=False)["sensors"]}
+
+
+@router.get("/health")
+async def get_health(ctx: Ctx) -> dict:
+    """Liveness and a one-line summary: mode, e-stop, fault count, loop rates, clients."""
+    snap = ctx.service.snapshot()
+    lease = ctx.lease.status()
+    return {
+        "status": "ok",
+        "t": snap.t,
+        "cycle": snap.cycle,
+        "mode": snap.mode,
+        "estop": snap.estop,
+        "faults": len(snap.faults),
+        "uptime_s": time.monotonic() - ctx.started_at,
+        "loops": {lt.name: lt.rate_hz for lt in snap.timing},
+        "clients": {k: ctx.clients.count(k) for k in ("state", "control", "line")},
+        "lease_held": lease.held,
+    }
+
+
+@router.get("/clients")
+async def get_clients(ctx: Ctx) -> dict:
+    """Open connections with their send statistics (no addresses, no tokens)."""
+    now = time.monotonic()
+    return {"clients": [c.public(now) for c in ctx.clients.snapshot()]}
+
+
+@router.get("/metrics", response_class=PlainTextResponse)
+async def get_metrics(ctx: Ctx) -> PlainTextResponse:
+    """Loop rates and lateness, clients, commands and faults in Prometheus text format."""
+    return PlainTextResponse(
+        render_metrics(ctx), media_type="text/plain; version=0.0.4; charset=utf-8"
+    )

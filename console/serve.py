@@ -1,0 +1,141 @@
+"""``serve(settings)``: run the operator server with uvicorn until Ctrl-C.
+
+Prints the URLs and the operator token once the sockets are bound. Refuses to bind a
+non-loopback address unless the token was configured (``CONSOLE_TOKEN``), so a server on
+the network never runs with a token nobody chose. Ctrl-C (SIGINT) or SIGTERM stops
+uvicorn gracefully; the app's lifespan then closes the line socket and stops the loops
+(which closes the recorder).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+from pathlib import Path
+from typing import TextIO
+
+import uvicorn
+
+from console.api.app import create_app
+from console.api.security import is_loopback
+from console.runtime.service import ControlService
+from console.settings import MIN_PUBLIC_TOKEN_LENGTH, ConsoleSettings
+
+#: Seconds uvicorn waits for open connections on shutdown before closing them.
+GRACEFUL_SHUTDOWN_S = 3.0
+
+
+def check_bind(settings: ConsoleSettings) -> None:
+    """Raise ValueError if ``settings`` would expose the server without a chosen token."""
+    if is_loopback(settings.host):
+        return
+    if not settings.token_configured:
+        raise ValueError(
+            f"refusing to bind non-loopback host {settings.host!r} without a configured token: "
+            "set CONSOLE_TOKEN (or bind 127.0.0.1)"
+        )
+    if len(settings.token) < MIN_PUBLIC_TOKEN_LENGTH:
+        raise ValueError(
+            f"refusing to bind non-loopback host {settings.host!r} with a token shorter than "
+            f"{MIN_PUBLIC_TOKEN_LENGTH} characters, got {len(settings.token)}"
+        )
+
+
+def build_service(settings: ConsoleSettings) -> ControlService:
+    """The live service on the wall clock, on ``settings.scenario`` (name or TOML path)."""
+    from console.runtime.live import LiveService
+    from console.runtime.scenario import SCENARIO_DIR, load_scenario
+    from console.runtime.scenario_build import controller_config
+
+    if settings.scenario is None:
+        return LiveService()
+    path = Path(settings.scenario)
+    if not path.is_file():
+        path = SCENARIO_DIR / f"{settings.scenario}.toml"
+    return LiveService(controller_config(load_scenario(path)))
+
+
+def _url_host(host: str) -> str:
+    return f"[{host}]" if ":" in host else host
+
+
+def banner(settings: ConsoleSettings, http_port: int, line_port: int | None) -> str:
+    """The start-up text: URLs and the token (a configured token is not echoed)."""
+    h = _url_host(settings.host)
+    base = f"http://{h}:{http_port}"
+    lines = [
+        f"console     {base}/",
+        f"API docs    {base}/docs",
+        f"state       ws://{h}:{http_port}/ws/state",
+        f"control     ws://{h}:{http_port}/ws/control",
+    ]
+    if line_port is not None:
+        lines.append(f"line socket tcp://{h}:{line_port}")
+    if settings.token_configured:
+        lines.append("token       (from CONSOLE_TOKEN)")
+    else:
+        lines.append(f"token       {settings.token}")
+    return "\n".join(lines)
+
+
+def serve(
+    settings: ConsoleSettings | None = None,
+    *,
+    service: ControlService | None = None,
+    out: TextIO | None = None,
+) -> int:
+    """Run the server until interrupted; returns the process exit code.
+
+    Parameters
+    ----------
+    settings : ConsoleSettings, optional
+        Bind addresses, token, limits (default: from the environment).
+    service : ControlService, optional
+        Default :func:`build_service` (the live emulated testbed).
+    out : text stream, optional
+        Where the banner goes (stdout).
+
+    Returns
+    -------
+    int
+        0 after a clean shutdown, 2 if the settings were refused.
+    """
+    settings = settings if settings is not None else ConsoleSettings()
+    out = out if out is not None else sys.stdout
+    try:
+        check_bind(settings)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if service is None:
+        service = build_service(settings)
+    app = create_app(service, settings)
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        ws_max_size=settings.ws_max_message_bytes,
+        access_log=settings.access_log,
+        log_level="warning",
+        lifespan="on",
+        timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
+    )
+    server = uvicorn.Server(config)
+
+    async def main() -> None:
+        task = asyncio.create_task(server.serve())
+        while not server.started and not task.done():
+            await asyncio.sleep(0.02)
+        if server.started:
+            port = server.servers[0].sockets[0].getsockname()[1]
+            print(banner(settings, port, app.state.console.line_port), file=out, flush=True)
+        await task
+
+    try:
+        asyncio.run(main())
+    except KeyboardInterrupt:
+        pass
+    finally:
+        service.stop()
+    print("console stopped", file=out, flush=True)
+    return 0 if server.started else 1

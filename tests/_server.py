@@ -1,0 +1,108 @@
+"""Start the operator server in a subprocess on free loopback ports, for end-to-end tests.
+
+``ServerProcess`` runs ``console.serve.serve`` in a fresh interpreter (``python -c``) with
+port 0 for HTTP and the line socket, reads the bound ports from the banner, and terminates
+the process (SIGINT, then SIGKILL) when closed. ``service="fake"`` uses the test double of
+``_fake_service``; ``"live"`` the real wall-clock service.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+TESTS = Path(__file__).resolve().parent
+START_TIMEOUT_S = 30.0
+STOP_TIMEOUT_S = 10.0
+
+SCRIPT = """
+import sys
+sys.path.insert(0, {tests!r})
+from console.serve import serve
+from console.settings import ConsoleSettings
+service = None
+if {service!r} == "fake":
+    from _fake_service import FakeService
+    service = FakeService()
+sys.exit(serve(ConsoleSettings(port=0, line_port=0, **{overrides!r}), service=service))
+"""
+
+
+class ServerProcess:
+    def __init__(self, *, service: str = "live", token: str = "test-token-0123456789", **overrides):
+        self.token = token
+        env = dict(os.environ, CONSOLE_TOKEN=token, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        script = SCRIPT.format(tests=str(TESTS), service=service, overrides=overrides)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", script],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+        )
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.output: list[str] = []
+        threading.Thread(target=self._pump, daemon=True).start()
+        self.port, self.line_port = self._wait_ports()
+        self.base_url = f"http://127.0.0.1:{self.port}"
+        self.ws_url = f"ws://127.0.0.1:{self.port}"
+
+    def _pump(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.output.append(line)
+            self.lines.put(line)
+
+    def _wait_ports(self) -> tuple[int, int]:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        port = line_port = None
+        while time.monotonic() < deadline and (port is None or line_port is None):
+            try:
+                line = self.lines.get(timeout=0.2)
+            except queue.Empty:
+                if self.proc.poll() is not None:
+                    break
+                continue
+            if m := re.match(r"API docs\s+http://127\.0\.0\.1:(\d+)/docs", line):
+                port = int(m.group(1))
+            if m := re.match(r"line socket\s+tcp://127\.0\.0\.1:(\d+)", line):
+                line_port = int(m.group(1))
+        if port is None or line_port is None:
+            self.close()
+            raise RuntimeError("server did not start:\n" + "".join(self.output))
+        return port, line_port
+
+    def rss_bytes(self) -> int:
+        """Resident memory of the server process (from /proc)."""
+        with open(f"/proc/{self.proc.pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+        raise RuntimeError("no VmRSS")
+
+    def cpu_seconds(self) -> float:
+        """User + system CPU time of the server process so far (from /proc/<pid>/stat)."""
+        with open(f"/proc/{self.proc.pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def interrupt(self) -> int:
+        """Ctrl-C the server; returns its exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=STOP_TIMEOUT_S)
+        return self.proc.returncode
+
+    def close(self) -> None:
+        self.interrupt()
