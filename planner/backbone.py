@@ -117,6 +117,15 @@ class Backbone:
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
 
+    @classmethod
+    def _trusted(cls, s, points, theta, stretch) -> Backbone:
+        """Construct without validation or copies, for hot loops whose arrays are known good
+        (float64, right shapes, finite, s increasing, stretch > 0) and never mutated later."""
+        obj = object.__new__(cls)
+        for name, arr in (("s", s), ("points", points), ("theta", theta), ("stretch", stretch)):
+            object.__setattr__(obj, name, arr)
+        return obj
+
     # -- named constructors -------------------------------------------------------------
     @classmethod
     def from_shape_functions(
@@ -199,6 +208,20 @@ class Backbone:
             th = finite_array("theta", theta, (pts.shape[0],))
         st = np.concatenate([[seg_l[0]], 0.5 * (seg_l[1:] + seg_l[:-1]), [seg_l[-1]]])
         return cls(s_arr, pts, th, st)
+
+    @classmethod
+    def _through(cls, points: np.ndarray, s: np.ndarray, theta: np.ndarray) -> Backbone:
+        """:meth:`from_points` with ``s`` and ``theta`` given, without checks (hot loops).
+
+        ``points`` (n+1, 2), ``s`` (n+1,) increasing, ``theta`` (n+1,): all finite float64,
+        consecutive points distinct; none of them mutated afterwards.
+        """
+        seg = points[1:] - points[:-1]
+        seg_l = np.hypot(seg[:, 0], seg[:, 1]) / (s[1:] - s[:-1])
+        st = np.empty(s.size)
+        st[0], st[-1] = seg_l[0], seg_l[-1]
+        st[1:-1] = 0.5 * (seg_l[1:] + seg_l[:-1])
+        return cls._trusted(s, points, theta, st)
 
     @classmethod
     def _integrate(cls, s: np.ndarray, theta: np.ndarray, stretch: np.ndarray) -> Backbone:

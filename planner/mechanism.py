@@ -653,9 +653,8 @@ class ChainState:
 
         Node angles are the plate angles; the stretch is chord / station spacing.
         """
-        return Backbone.from_points(
-            self.frames[:, :2], s=self.spec.stations, theta=self.frames[:, 2]
-        )
+        f = self.frames
+        return Backbone._through(np.ascontiguousarray(f[:, :2]), self.spec.stations, f[:, 2].copy())
 
 
 def _chain(spec: VGTSpec, legs: np.ndarray, base: np.ndarray) -> ChainState:

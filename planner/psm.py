@@ -181,7 +181,7 @@ class PSMResult:
         Its ``stretch`` is |Δp'| / Δs per segment (relative to the parameter, as everywhere in
         :class:`Backbone`); ``segment_stretch`` is relative to the reference chords instead.
         """
-        return Backbone.from_points(self.points, s=self.reference.s, theta=self.theta)
+        return Backbone._through(self.points, self.reference.s, self.theta)
 
     def segments_outside(self, min_stretch: float, max_stretch: float) -> np.ndarray:
         """Indices (0-based, segment i joins nodes i and i+1) whose stretch leaves the limits.

@@ -570,4 +570,6 @@ class SensorArray:
             world.t, self.ids, self.kinds, distance, detected, too_close, d, hits.point,
             hits.obstacle, hits.ids,
         )  # fmt: skip
+
+
 testbed_layout.__test__ = False  # its name starts with "test"; keep pytest from collecting it

@@ -72,7 +72,7 @@ from planner.kinematics import ModalKinematics
 from planner.mechanism import VGTSpec, chain_forward, stroke_usage
 from planner.modes import ModeSet
 from planner.pose import Pose, wrap_angle
-from planner.psm import IRPushModel, PSMPlanner, PSMState, update_ir_push
+from planner.psm import IRPushModel, PSMPlanner, PSMState
 from planner.response import ResponseFunction, default_half_width
 from planner.sensors import SensorArray
 from planner.world import (
@@ -213,6 +213,8 @@ class Controller:
         self._us_side_idx = np.flatnonzero(sensors.us & ~sensors.front)
         self._sensor_row = {int(i): k for k, i in enumerate(sensors.ids)}
         self._ir_ids = sensors.ids[self._ir_idx]
+        self._ir_id_list = [int(i) for i in self._ir_ids]
+        self._silence_every = max(1, round(config.fast_hz * config.sonar_interval_s))
         self._us_ids = sensors.ids[sensors.us]
         # FSM: obstacle points at the side sonars, then at every IR sensor (escalations).
         self.modes = ModeSet.fourier(config.fsm_modes)
@@ -249,6 +251,7 @@ class Controller:
         self.t = t0
         self.cycle = 0
         self._last_fast = t0
+        self._last_sonar_slot = -1
         self._latest: dict[int, Reading] = {}
         self._last_seen = {int(i): t0 for i in sensors.ids}
         self._legs_cmd = np.tile(spec.nominal_legs, spec.n_bays)
@@ -440,17 +443,22 @@ class Controller:
             self._apply(cmd, t_cmd)
         chain = self._chain()
         placed = self.world.at(t)
-        self.testbed.physics.update(chain.backbone(), placed)
+        sonar_slot = int(t / self.config.sonar_interval_s)
+        self.testbed.physics.update(
+            chain.backbone(), placed, ultrasonic=sonar_slot != self._last_sonar_slot
+        )
+        self._last_sonar_slot = sonar_slot
         for item in self.testbed.driver.poll(t):
             if isinstance(item, SensorFault):
                 self.latch(f"sensor_{item.cause.value}", f"sensor {item.sensor_id}", str(item))
             else:
                 self._latest[item.sensor_id] = item
                 self._last_seen[item.sensor_id] = item.t
-        self._check_silence(t)
-        detected = np.array(
-            [bool(getattr(self._latest.get(int(i)), "detected", False)) for i in self._ir_ids]
-        )
+        if self.cycle % self._silence_every == 0:
+            self._check_silence(t)
+        latest = self._latest
+        detected = np.array([bool(r.detected) if (r := latest.get(i)) else False
+                             for i in self._ir_id_list])  # fmt: skip
         if self.psm_enabled and not self.holding:
             self.psm_state = self._ir_push_step(detected, dt, t)
         elif not self.psm_enabled:
@@ -527,13 +535,16 @@ class Controller:
         moving (and the end effector with it, through the servo's following error).
         """
         self._ir_last_detect[detected] = t
-        grown = update_ir_push(self.psm_state, np.ones_like(detected), dt, self.ir_push)
-        relaxed = update_ir_push(self.psm_state, np.zeros_like(detected), dt, self.ir_push)
+        m = self.ir_push
+        a = self.psm_state.amplitudes
+        grown = np.minimum(m.cap, a + m.growth_rate * dt)
+        if m.relax_rate is not None:
+            relaxed = np.maximum(0.0, a - m.relax_rate * dt)
+        else:
+            relaxed = a * math.exp(-dt / m.relax_time_constant)
+        relaxed[relaxed < m.release_below] = 0.0
         holding = ~detected & (t - self._ir_last_detect < self.config.ir_hold_s)
-        amps = np.where(
-            detected, grown.amplitudes,
-            np.where(holding, self.psm_state.amplitudes, relaxed.amplitudes),
-        )  # fmt: skip
+        amps = np.where(detected, grown, np.where(holding, a, relaxed))
         return PSMState(amps)
 
     def _command_shape(self, goal: Backbone, fit, dt: float) -> None:

@@ -19,7 +19,7 @@ from console.testbed.actuators import ActuatorSpec, LeadScrewAxes
 from console.testbed.driver import BusDriver, PollSchedule
 from planner.backbone import Backbone
 from planner.mechanism import VGTSpec
-from planner.sensors import SensorArray, Sweep
+from planner.sensors import SensorArray
 from planner.world import PlacedWorld
 
 
@@ -42,30 +42,45 @@ class EmulatedPhysics:
         self._rng = np.random.default_rng(seed)
         self._index = {int(i): k for k, i in enumerate(sensors.ids)}
         self._offset = np.where(sensors.front, 0.0, sensors.side * self.surface_offset)
-        self.sweep: Sweep | None = None
-        self.positions = np.zeros((len(sensors), 2))
-        self.axes = np.zeros((len(sensors), 2))
+        self._groups = []
+        for kind in ("ir", "us"):
+            rows = np.flatnonzero(np.array(sensors.kinds) == kind)
+            if rows.size:
+                self._groups.append(
+                    (kind, rows, SensorArray(tuple(sensors.specs[r] for r in rows)))
+                )
+        k = len(sensors)
+        self.positions = np.zeros((k, 2))
+        self.axes = np.zeros((k, 2))
+        self.distance = np.full(k, np.inf)
+        self.detected = np.zeros(k, dtype=bool)
 
-    def update(self, backbone: Backbone, world: PlacedWorld) -> Sweep:
-        """Read every sensor on the realised ``backbone`` in ``world``; returns the sweep."""
-        pos, ax = self.sensors.poses(backbone)
-        th = np.interp(self.sensors.s, backbone.s, backbone.theta)
-        normal = np.stack([np.cos(th), -np.sin(th)], axis=-1)
-        pos = pos + self._offset[:, None] * normal
-        self.positions, self.axes = pos, ax
-        self.sweep = self.sensors._measure(world, pos, ax, self._rng)
-        return self.sweep
+    def update(self, backbone: Backbone, world: PlacedWorld, *, ultrasonic: bool = True) -> None:
+        """Read the sensors on the realised ``backbone`` in ``world``.
+
+        Infrared sensors are read on every call; ultrasonic ones only with ``ultrasonic``
+        (the controller asks once per sonar slot: a sonar is fired every 16 ms at most).
+        """
+        positions, axes = self.positions.copy(), self.axes.copy()
+        distance, detected = self.distance.copy(), self.detected.copy()
+        for kind, rows, array in self._groups:
+            if kind == "us" and not ultrasonic:
+                continue
+            pos, ax = array.poses(backbone)
+            th = np.interp(array.s, backbone.s, backbone.theta)
+            pos = pos + self._offset[rows, None] * np.stack([np.cos(th), -np.sin(th)], axis=-1)
+            sweep = array._measure(world, pos, ax, self._rng)
+            positions[rows], axes[rows] = pos, ax
+            distance[rows], detected[rows] = sweep.distance, sweep.detected
+        self.positions, self.axes = positions, axes
+        self.distance, self.detected = distance, detected
 
     def echo_distance(self, sensor_id: int, t: float) -> float | None:
-        if self.sweep is None:
-            return None
-        d = float(self.sweep.distance[self._index[sensor_id]])
+        d = float(self.distance[self._index[sensor_id]])
         return d if np.isfinite(d) else None
 
     def ir_detect(self, sensor_id: int, t: float) -> bool:
-        if self.sweep is None:
-            return False
-        return bool(self.sweep.detected[self._index[sensor_id]])
+        return bool(self.detected[self._index[sensor_id]])
 
 
 @dataclass

@@ -1,0 +1,436 @@
+"""``ConsoleView``: the browser operator console, a viser server over one ControlService.
+
+The view is a client of the service like any transport: it reads snapshots and submits
+typed commands from :mod:`console.protocol`. A redraw thread draws the newest snapshot at
+the stream rate (only what changed is sent). Each browser gets its own panel; the console
+as a whole holds at most the one operator lease of the shared
+:class:`~console.api.lease.LeaseManager` (pass the API's, ``app.state.console.lease``, so
+REST, websocket, line socket and browser all compete for the same lease). A browser
+takes it with "Take control"; while it is connected the redraw thread heartbeats it;
+closing the tab or "Release control" gives it back. Without the lease a browser only
+watches: its controls are disabled and any command it still sends is refused here —
+except E-STOP, which never needs the lease.
+
+Mouse: a click on the plane places a via point (or an obstacle, per the panel's "Click
+places"); obstacles are dragged to move them (``MoveObstacle``); via points are dragged
+(``MoveViaPoint``) or shift-clicked to remove them (``RemoveViaPoint``).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+import secrets
+import statistics
+import sys
+import threading
+import time
+from collections import deque
+from typing import Any, TextIO
+
+from console.api.lease import LeaseError, LeaseManager
+from console.protocol import (
+    Ack,
+    AddCircle,
+    AddViaPoints,
+    Command,
+    EStop,
+    MoveObstacle,
+    MoveViaPoint,
+    RemoveViaPoint,
+    ViaPoint,
+)
+from console.runtime.service import ControlService
+from console.runtime.snapshot import Snapshot
+from console.view.geometry import plane_hit
+from console.view.panel import Panel, PanelSpec
+from console.view.scene import SceneStyle, SceneView
+
+#: Drag updates of an obstacle are sent at most this often (Hz); the end is always sent.
+DRAG_SEND_HZ = 10.0
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class ConsoleView:
+    """The viser console: a scene, one panel per browser, a redraw thread.
+
+    Parameters
+    ----------
+    service : ControlService
+    host, port : str, int
+        Bind address of viser's own HTTP/websocket server (loopback by default; port 0
+        picks a free one). A non-loopback host needs ``token``.
+    rate_hz : float
+        Redraw rate (the stream rate), > 0.
+    lease : LeaseManager, optional
+        The shared operator lease; default a private one with ``lease_timeout_s``.
+    lease_timeout_s : float
+        Timeout of the private lease (s).
+    token : str, optional
+        Operator token a browser must type to take control (None: no token, loopback).
+    status_hz : float
+        Rate of status text and plot updates (≤ ``rate_hz``).
+    style : SceneStyle, optional
+    panel : PanelSpec, optional
+    api_url : str, optional
+        Shown in the panel (where the REST API and the landing page are).
+    out : text stream, optional
+        Where :meth:`start` prints the URL (stdout).
+    """
+
+    def __init__(
+        self,
+        service: ControlService,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        rate_hz: float = 30.0,
+        lease: LeaseManager | None = None,
+        lease_timeout_s: float = 1.0,
+        token: str | None = None,
+        status_hz: float = 5.0,
+        style: SceneStyle | None = None,
+        panel: PanelSpec | None = None,
+        api_url: str | None = None,
+        out: TextIO | None = None,
+    ) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+            raise ValueError(f"Expected `rate_hz` > 0, got {rate_hz!r}")
+        if not (math.isfinite(status_hz) and 0.0 < status_hz <= rate_hz):
+            raise ValueError(f"Expected 0 < `status_hz` <= rate_hz = {rate_hz}, got {status_hz!r}")
+        if not _is_loopback(host) and not token:
+            raise ValueError(
+                f"refusing to bind the console on non-loopback host {host!r} without a token"
+            )
+        self.service = service
+        self.host, self._want_port = host, int(port)
+        self.rate_hz, self.status_hz = float(rate_hz), float(status_hz)
+        self.lease = lease if lease is not None else LeaseManager(lease_timeout_s)
+        self.token = token
+        self.style = style if style is not None else SceneStyle()
+        self.panel_spec = panel if panel is not None else PanelSpec(need_token=bool(token))
+        self.api_url = api_url
+        self.out = out if out is not None else sys.stdout
+        self.server: Any = None
+        self.scene: SceneView | None = None
+        self._panels: dict[int, Panel] = {}
+        self._grant: tuple[int, str] | None = None  # (client id, lease id)
+        self._lock = threading.RLock()  # panels and grant
+        self._draw = threading.RLock()  # scene and panel updates
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._last: Snapshot | None = None
+        self._seen_faults: set[tuple] = set()
+        self._seen_escalations: set[tuple] = set()
+        self._drag_sent: dict[str, float] = {}
+        self._next_status = 0.0
+        #: Server time of recent whole-scene updates (s) and their wall-clock stamps.
+        self.update_times: deque[float] = deque(maxlen=2000)
+        self.update_stamps: deque[float] = deque(maxlen=2000)
+
+    # -- life cycle -----------------------------------------------------------------------
+    @property
+    def port(self) -> int:
+        return self.server.get_port() if self.server is not None else self._want_port
+
+    @property
+    def url(self) -> str:
+        h = f"[{self.host}]" if ":" in self.host else self.host
+        return f"http://{h}:{self.port}/"
+
+    def start(self) -> str:
+        """Start viser and the redraw thread (idempotent); prints and returns the URL."""
+        import viser
+
+        with self._lock:
+            if self.server is not None:
+                return self.url
+            server = viser.ViserServer(host=self.host, port=self._want_port, verbose=False)
+            server.gui.configure_theme(
+                control_layout="fixed",
+                control_width="medium",
+                show_logo=False,
+                show_share_button=False,
+            )
+            server.scene.set_up_direction("+y")
+            self._place_camera(server)
+            server.scene.add_grid(
+                "/grid", width=8.0, height=8.0, plane="xy", position=(0.0, 2.5, -0.01),
+                cell_size=0.5, section_size=1.0,
+            )  # fmt: skip
+            self.server = server
+            self.scene = SceneView(
+                server.scene, self.style, on_obstacle_drag=self._obstacle_drag,
+                on_via_drag=self._via_drag, on_via_click=self._via_click, atomic=server.atomic,
+            )  # fmt: skip
+            server.scene.on_click()(self._plane_click)
+            server.on_client_connect(self._connect)
+            server.on_client_disconnect(self._disconnect)
+            self._stop.clear()
+            self.redraw()
+            self._thread = threading.Thread(target=self._run, name="console-view", daemon=True)
+            self._thread.start()
+        print(f"operator console (viser) {self.url}", file=self.out, flush=True)
+        return self.url
+
+    def stop(self) -> None:
+        """Stop the redraw thread, release the lease and stop viser (idempotent)."""
+        self._stop.set()
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.join(timeout=5.0)
+        with self._lock:
+            if self._grant is not None:
+                self.lease.release(self._grant[1])
+                self._grant = None
+            server, self.server = self.server, None
+        if server is not None:
+            server.stop()
+
+    def _place_camera(self, server) -> None:
+        fov = math.radians(40.0)
+        cam = server.initial_camera
+        cam.fov = fov
+        cam.look_at = (0.0, 2.45, 0.0)
+        cam.up = (0.0, 1.0, 0.0)
+        cam.position = (0.0, 2.45, 3.3 / math.tan(fov / 2.0))
+
+    # -- redraw ---------------------------------------------------------------------------
+    def redraw(self, *, force_status: bool = False) -> bool:
+        """Draw the newest snapshot now; False if nothing new. Called by the redraw thread."""
+        with self._draw:
+            return self._redraw(force_status)
+
+    def _redraw(self, force_status: bool) -> bool:
+        snap = self.service.snapshot()
+        assert self.scene is not None
+        now = time.monotonic()
+        new = snap is not self._last
+        if new:
+            t0 = time.perf_counter()
+            self.scene.update(snap)
+            self.update_times.append(time.perf_counter() - t0)
+            self.update_stamps.append(now)
+            self._last = snap
+            self._notify(snap)
+        self._heartbeat()
+        if force_status or now >= self._next_status:
+            self._next_status = now + 1.0 / self.status_hz
+            self._refresh_panels(snap, plots=new)
+        return new
+
+    def _run(self) -> None:
+        period = 1.0 / self.rate_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                self.redraw()
+            except Exception as exc:  # keep drawing; a bad frame must not kill the view
+                print(f"console view: redraw failed: {exc!r}", file=sys.stderr)
+            next_t = max(next_t + period, time.monotonic())
+            self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+    def stats(self) -> dict:
+        """Median server time per scene update (ms) and the achieved update rate (Hz)."""
+        times, stamps = list(self.update_times), list(self.update_stamps)
+        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 2 else 0.0
+        med = 1000.0 * statistics.median(times) if times else float("nan")
+        return {"update_ms_median": med, "updates": len(times), "rate_hz": rate}
+
+    def _refresh_panels(self, snap: Snapshot, *, plots: bool) -> None:
+        with self._draw:
+            self._refresh_panels_locked(snap, plots)
+
+    def _refresh_control(self) -> None:
+        with self._lock:
+            panels = list(self._panels.items())
+            holder = self._grant[0] if self._grant is not None else None
+        with self._draw:
+            for cid, panel in panels:
+                panel.set_control(holder == cid)
+
+    def _refresh_panels_locked(self, snap: Snapshot, plots: bool) -> None:
+        with self._lock:
+            panels = list(self._panels.items())
+            holder = self._grant[0] if self._grant is not None else None
+        status = self.lease.status()
+        for cid, panel in panels:
+            if holder == cid:
+                text = "**you have control**"
+            elif status.held:
+                text = f"watching (control: {status.owner})"
+            else:
+                text = "watching (nobody has control)"
+            try:
+                panel.set_control(holder == cid)
+                panel.update(snap, text, plots=plots)
+            except Exception as exc:  # a closing browser; its panel goes on disconnect
+                print(f"console view: panel {cid} update failed: {exc!r}", file=sys.stderr)
+
+    def _notify(self, snap: Snapshot) -> None:
+        fresh = []
+        for f in snap.faults:
+            key = (f.name, f.source, f.t)
+            if key not in self._seen_faults:
+                self._seen_faults.add(key)
+                bays = f" (bays {', '.join(map(str, f.bays))})" if f.bays else ""
+                fresh.append((f"Fault: {f.name}", f"{f.source}: {f.message}{bays}", "red"))
+        for e in snap.escalations:
+            key = (e.sensor_ids, e.bays, e.t)
+            if key not in self._seen_escalations:
+                self._seen_escalations.add(key)
+                body = f"sensors {list(e.sensor_ids)}, bays {list(e.bays)}: {e.reason}"
+                fresh.append(("PSM escalated to FSM", body, "orange"))
+        if not fresh:
+            return
+        with self._lock:
+            panels = list(self._panels.values())
+        for title, body, color in fresh:
+            for p in panels:
+                p.notify(title, body, color)
+
+    # -- lease ----------------------------------------------------------------------------
+    def holds_lease(self, client_id: int) -> bool:
+        """Whether browser ``client_id`` holds the live operator lease (a heartbeat too)."""
+        with self._lock:
+            grant = self._grant
+        if grant is None or grant[0] != client_id:
+            return False
+        try:
+            self.lease.check(grant[1])
+        except LeaseError:
+            with self._lock:
+                if self._grant == grant:
+                    self._grant = None
+            return False
+        return True
+
+    def take_control(self, client, token: str = "") -> str:
+        """Acquire the lease for ``client``; returns "" on success, else the reason."""
+        if self.token and not secrets.compare_digest(token.encode(), self.token.encode()):
+            return "wrong operator token"
+        cid = client.client_id
+        with self._lock:
+            mine = self._grant[1] if self._grant is not None else None
+            try:
+                grant = self.lease.acquire(f"browser {cid}", mine)
+            except LeaseError as exc:
+                return exc.message
+            self._grant = (cid, grant.lease_id)
+        self._refresh_control()
+        return ""
+
+    def release_control(self, client) -> None:
+        with self._lock:
+            grant = self._grant
+            if grant is None or grant[0] != client.client_id:
+                return
+            self.lease.release(grant[1])
+            self._grant = None
+        self._refresh_control()
+
+    def _heartbeat(self) -> None:
+        with self._lock:
+            grant = self._grant
+        if grant is not None and not self.holds_lease(grant[0]):
+            with self._lock:
+                panel = self._panels.get(grant[0])
+            if panel is not None:
+                panel.notify("Control lost", "the operator lease went stale", "yellow")
+
+    # -- commands -------------------------------------------------------------------------
+    def command(self, client, cmd: Command) -> Ack:
+        """Submit ``cmd`` for browser ``client``: needs the lease unless it is E-STOP."""
+        t = self.service.snapshot().t
+        if client is None:
+            return Ack(command=cmd.type, ok=False, t=t, message="no browser")
+        if not isinstance(cmd, EStop) and not self.holds_lease(client.client_id):
+            ack = Ack(
+                command=cmd.type, ok=False, t=t,
+                message="this browser does not hold the operator lease: take control first",
+            )  # fmt: skip
+        else:
+            ack = self.service.submit(cmd)
+        if not ack.ok:
+            try:
+                client.add_notification(
+                    f"{cmd.type} refused", ack.message, color="yellow", auto_close_seconds=6.0
+                )
+            except Exception:  # the browser went away
+                pass
+        return ack
+
+    def _plane_click(self, event) -> None:
+        xy = plane_hit(event.ray_origin, event.ray_direction, 0.0)
+        assert self.scene is not None
+        if xy is None or self.scene.hit(xy) is not None:
+            return
+        panel = self._panels.get(event.client_id)
+        mode = panel.click_mode.value if panel is not None else "via point"
+        x, y = (max(-49.0, min(49.0, v)) for v in xy)
+        if mode == "obstacle":
+            radius = panel.ob_r.value if panel is not None else self.panel_spec.default_radius
+            self.command(event.client, AddCircle(x=x, y=y, radius=radius))
+            return
+        theta = math.radians(panel.via_theta.value) if panel is not None else 0.0
+        snap = self.service.snapshot()
+        ack = self.command(event.client, AddViaPoints(points=[ViaPoint(x=x, y=y, theta=theta)]))
+        if ack.ok:
+            self.scene.add_pending_via(snap.cycle, x, y, theta)
+            self.redraw()
+
+    def _obstacle_drag(self, client, obstacle_id: str, xy, phase: str) -> None:
+        now = time.monotonic()
+        if phase == "update" and now - self._drag_sent.get(obstacle_id, 0.0) < 1.0 / DRAG_SEND_HZ:
+            return
+        self._drag_sent[obstacle_id] = now
+        x, y = (max(-49.0, min(49.0, v)) for v in xy)
+        self.command(client, MoveObstacle(obstacle_id=obstacle_id, x=x, y=y))
+
+    def _via_drag(self, client, index: int, xy, phase: str) -> None:
+        if phase != "end":
+            return
+        snap = self.service.snapshot()
+        theta = float(snap.via_points[index, 2]) if index < snap.via_points.shape[0] else 0.0
+        x, y = (max(-49.0, min(49.0, v)) for v in xy)
+        self.command(client, MoveViaPoint(index=index, point=ViaPoint(x=x, y=y, theta=theta)))
+
+    def _via_click(self, client, index: int, modifier) -> None:
+        self.command(client, RemoveViaPoint(index=index))
+
+    # -- browsers -------------------------------------------------------------------------
+    def _connect(self, client) -> None:
+        assert self.scene is not None
+        panel = Panel(
+            client,
+            command=self.command,
+            take=self.take_control,
+            release=self.release_control,
+            set_layer=self.scene.set_layer,
+            scenarios=self.service.scenario_names(),
+            spec=self.panel_spec,
+            layers=self.scene.visible,
+        )
+        if self.api_url:
+            client.gui.add_markdown(
+                f"[API docs]({self.api_url.rstrip('/')}/docs) · [home]({self.api_url})"
+            )
+        with self._lock:
+            self._panels[client.client_id] = panel
+        self._refresh_panels(self.service.snapshot(), plots=False)
+
+    def _disconnect(self, client) -> None:
+        with self._lock:
+            self._panels.pop(client.client_id, None)
+            grant = self._grant
+            if grant is not None and grant[0] == client.client_id:
+                self.lease.release(grant[1])
+                self._grant = None

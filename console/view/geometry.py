@@ -1,0 +1,426 @@
+"""Pure numpy builders for the console's drawing: fans, arcs, dashes, outlines, colours.
+
+Nothing here imports viser: every function maps snapshot arrays (m, rad, in the paper's
+plane, see docs/CONVENTIONS.md) to vertex, face, segment or colour arrays that the scene
+hands to viser as they are. Angles in the plane are measured the usual mathematical way
+(counter-clockwise from +x) *only* inside the rotation helpers; headings of end poses and
+via points use the paper's θ, clockwise from +y.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Colour stops of the stroke-usage gradient (0 = mid-stroke, 0.5, 1 = at a limit), RGB.
+USAGE_STOPS = ((40, 180, 80), (235, 190, 40), (220, 40, 40))
+
+
+def _as_points(name: str, value, *, ndim: int = 2) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim != ndim or arr.shape[-1] != 2:
+        want = "(k, 2)" if ndim == 2 else "(k, 2, 2)" if ndim == 3 else "(2,)"
+        raise ValueError(f"Expected `{name}` to have shape {want}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"Expected `{name}` to be finite, got non-finite values")
+    return arr
+
+
+def usage_colors(usage, stops=USAGE_STOPS) -> np.ndarray:
+    """Stroke usage to RGB: piecewise-linear green → amber → red.
+
+    Parameters
+    ----------
+    usage : array_like, shape (...)
+        Leg stroke usage, 0 at mid-stroke and 1 at a limit; clipped to [0, 1]. NaN maps to
+        the limit colour (an unknown leg is shown as a bad one).
+    stops : sequence of 3 RGB triples
+        Colours at usage 0, 0.5 and 1.
+
+    Returns
+    -------
+    ndarray, shape (..., 3), uint8
+    """
+    u = np.asarray(usage, dtype=float)
+    u = np.where(np.isfinite(u), np.clip(u, 0.0, 1.0), 1.0)
+    c = np.asarray(stops, dtype=float)
+    if c.shape != (3, 3):
+        raise ValueError(f"Expected `stops` to have shape (3, 3), got {c.shape}")
+    lo = u < 0.5
+    w = np.where(lo, u / 0.5, (u - 0.5) / 0.5)[..., None]
+    a = np.where(lo[..., None], c[0], c[1])
+    b = np.where(lo[..., None], c[1], c[2])
+    return np.rint(a + w * (b - a)).astype(np.uint8)
+
+
+def truss_colors(n_plates: int, usage, plate_color=(110, 120, 135)) -> np.ndarray:
+    """Per-vertex colours of the truss segments: plates in ``plate_color``, legs by usage.
+
+    Parameters
+    ----------
+    n_plates : int
+        Number of plate segments at the start of the truss array (n_bays + 1).
+    usage : array_like, shape (n_bays, 3)
+        Stroke usage of the legs (left, right, diagonal), bay-major like the truss.
+    plate_color : RGB triple
+
+    Returns
+    -------
+    ndarray, shape (n_plates + 3 n_bays, 2, 3), uint8
+        Both ends of a segment get the same colour.
+    """
+    u = np.asarray(usage, dtype=float)
+    if u.ndim != 2 or u.shape[1] != 3:
+        raise ValueError(f"Expected `usage` to have shape (n_bays, 3), got {u.shape}")
+    plates = np.broadcast_to(np.asarray(plate_color, dtype=np.uint8), (n_plates, 3))
+    legs = usage_colors(u.reshape(-1))
+    per_segment = np.concatenate([plates, legs], axis=0)
+    return np.repeat(per_segment[:, None, :], 2, axis=1)
+
+
+def rotate(vectors, angles) -> np.ndarray:
+    """Rotate 2-vectors counter-clockwise by ``angles`` (rad).
+
+    Parameters
+    ----------
+    vectors : array_like, shape (..., 2)
+    angles : array_like, broadcastable to vectors.shape[:-1]
+
+    Returns
+    -------
+    ndarray, shape broadcast(...) + (2,)
+    """
+    v = np.asarray(vectors, dtype=float)
+    a = np.asarray(angles, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
+
+
+def arc_points(centers, axes, radii, half_angles, n_arc: int) -> np.ndarray:
+    """Points on circular arcs: centre + r · R(φ) · axis, φ from −half to +half angle.
+
+    Parameters
+    ----------
+    centers : array_like, shape (k, 2)
+        Arc centres (the sensor positions), m.
+    axes : array_like, shape (k, 2)
+        Unit boresight directions (x, y); normalised here.
+    radii : array_like, shape (k,)
+        Arc radii, m (≥ 0; 0 collapses the arc onto its centre).
+    half_angles : array_like, shape (k,)
+        Half-opening angles, rad.
+    n_arc : int
+        Points per arc, ≥ 2.
+
+    Returns
+    -------
+    ndarray, shape (k, n_arc, 2)
+        Ordered from −half_angle (clockwise side) to +half_angle.
+    """
+    c = _as_points("centers", centers)
+    ax = _as_points("axes", axes)
+    r = np.asarray(radii, dtype=float).reshape(-1)
+    h = np.asarray(half_angles, dtype=float).reshape(-1)
+    k = c.shape[0]
+    if ax.shape[0] != k or r.shape[0] != k or h.shape[0] != k:
+        raise ValueError(
+            f"Expected `axes`, `radii`, `half_angles` to have {k} rows like `centers`, got "
+            f"{ax.shape[0]}, {r.shape[0]}, {h.shape[0]}"
+        )
+    if n_arc < 2:
+        raise ValueError(f"Expected `n_arc` >= 2, got {n_arc}")
+    norm = np.linalg.norm(ax, axis=1, keepdims=True)
+    unit = ax / np.where(norm > 0.0, norm, 1.0)
+    phi = h[:, None] * np.linspace(-1.0, 1.0, n_arc)[None, :]  # (k, n_arc)
+    directions = rotate(unit[:, None, :], phi)  # (k, n_arc, 2)
+    return c[:, None, :] + r[:, None, None] * directions
+
+
+def fan_mesh(centers, axes, radii, half_angles, n_arc: int) -> tuple[np.ndarray, np.ndarray]:
+    """Filled circular sectors (sonar cones) as one triangle mesh with a fixed topology.
+
+    Each sector is the apex (its centre) and ``n_arc`` points on its distal arc; a sector
+    of radius 0 collapses onto its apex (zero-area triangles, drawn as nothing), so the
+    face array is the same for any set of readings and only the vertices change.
+
+    Parameters
+    ----------
+    centers, axes, radii, half_angles, n_arc
+        As in :func:`arc_points`.
+
+    Returns
+    -------
+    vertices : ndarray, shape (k (n_arc + 1), 2)
+        Apex first, then the arc, per sector.
+    faces : ndarray, shape (k (n_arc − 1), 3), uint32
+        Counter-clockwise triangles (apex, arc j, arc j+1).
+    """
+    arcs = arc_points(centers, axes, radii, half_angles, n_arc)
+    k = arcs.shape[0]
+    apex = np.asarray(centers, dtype=float)[:, None, :]
+    vertices = np.concatenate([apex, arcs], axis=1).reshape(-1, 2)
+    return vertices, fan_faces(k, n_arc)
+
+
+def fan_faces(k: int, n_arc: int) -> np.ndarray:
+    """The face array of :func:`fan_mesh` for ``k`` sectors of ``n_arc`` arc points."""
+    j = np.arange(n_arc - 1)
+    base = (np.arange(k) * (n_arc + 1))[:, None]
+    faces = np.stack([np.broadcast_to(base, (k, n_arc - 1)), base + 1 + j, base + 2 + j], -1)
+    return faces.reshape(-1, 3).astype(np.uint32)
+
+
+def polyline_segments(points) -> np.ndarray:
+    """Consecutive point pairs of a polyline.
+
+    Parameters
+    ----------
+    points : array_like, shape (p, 2)
+
+    Returns
+    -------
+    ndarray, shape (p − 1, 2, 2)
+    """
+    p = _as_points("points", points)
+    return np.stack([p[:-1], p[1:]], axis=1)
+
+
+def arc_segments(arcs, *, dashed: bool = False) -> np.ndarray:
+    """Line segments along arcs; ``dashed`` keeps every other one (even-indexed).
+
+    Parameters
+    ----------
+    arcs : array_like, shape (k, n_arc, 2)
+        From :func:`arc_points`.
+
+    Returns
+    -------
+    ndarray, shape (k m, 2, 2)
+        ``m = n_arc − 1`` solid, ``ceil((n_arc − 1) / 2)`` dashed.
+    """
+    a = np.asarray(arcs, dtype=float)
+    if a.ndim != 3 or a.shape[-1] != 2:
+        raise ValueError(f"Expected `arcs` to have shape (k, n_arc, 2), got {a.shape}")
+    seg = np.stack([a[:, :-1], a[:, 1:]], axis=2)  # (k, n_arc-1, 2, 2)
+    if dashed:
+        seg = seg[:, ::2]
+    return seg.reshape(-1, 2, 2)
+
+
+def dashed_polyline(points, dash: float, gap: float) -> np.ndarray:
+    """Dashes along a polyline: the segments whose midpoint's arc length falls in a dash.
+
+    Parameters
+    ----------
+    points : array_like, shape (p, 2)
+        Polyline vertices (m); the dash pattern starts at the first one.
+    dash, gap : float
+        Dash and gap lengths along the line (m), > 0.
+
+    Returns
+    -------
+    ndarray, shape (q, 2, 2)
+        The kept segments (q ≤ p − 1). With fine sampling the dashes approach length
+        ``dash`` and the period ``dash + gap``.
+    """
+    if not (dash > 0.0 and gap > 0.0):
+        raise ValueError(f"Expected `dash` and `gap` > 0, got {dash!r}, {gap!r}")
+    seg = polyline_segments(points)
+    lengths = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
+    mid = np.cumsum(lengths) - 0.5 * lengths
+    return seg[np.mod(mid, dash + gap) < dash]
+
+
+def disk_mesh(radius: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A filled disk about the origin: centre then ``n`` rim points, ``n`` triangles.
+
+    Returns
+    -------
+    vertices : ndarray, shape (n + 1, 2)
+    faces : ndarray, shape (n, 3), uint32
+    """
+    if not radius > 0.0 or n < 3:
+        raise ValueError(f"Expected `radius` > 0 and `n` >= 3, got {radius!r}, {n!r}")
+    phi = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    rim = radius * np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    vertices = np.concatenate([np.zeros((1, 2)), rim], axis=0)
+    j = np.arange(n)
+    faces = np.stack([np.zeros(n, dtype=int), 1 + j, 1 + (j + 1) % n], axis=1)
+    return vertices, faces.astype(np.uint32)
+
+
+def convex_mesh(vertices) -> tuple[np.ndarray, np.ndarray]:
+    """Fan triangulation of a convex polygon (either orientation).
+
+    Returns
+    -------
+    vertices : ndarray, shape (k, 2)
+        Counter-clockwise.
+    faces : ndarray, shape (k − 2, 3), uint32
+    """
+    v = ccw(_as_points("vertices", vertices))
+    k = v.shape[0]
+    if k < 3:
+        raise ValueError(f"Expected `vertices` to have at least 3 rows, got {k}")
+    j = np.arange(1, k - 1)
+    faces = np.stack([np.zeros(k - 2, dtype=int), j, j + 1], axis=1)
+    return v, faces.astype(np.uint32)
+
+
+def ccw(vertices) -> np.ndarray:
+    """The polygon's vertices in counter-clockwise order (shoelace sign), shape (k, 2)."""
+    v = np.asarray(vertices, dtype=float)
+    x, y = v[:, 0], v[:, 1]
+    area2 = np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)
+    return v if area2 >= 0.0 else v[::-1]
+
+
+def wall_polygon(a, b, thickness: float) -> np.ndarray:
+    """The rectangle of a wall: segment a–b widened by ``thickness`` (m), CCW (4, 2)."""
+    a = np.asarray(a, dtype=float).reshape(2)
+    b = np.asarray(b, dtype=float).reshape(2)
+    d = b - a
+    length = float(np.hypot(*d))
+    if length == 0.0:
+        raise ValueError("Expected wall end points `a` and `b` to differ, got equal points")
+    n = np.array([-d[1], d[0]]) / length * (0.5 * thickness)
+    return ccw(np.array([a - n, b - n, b + n, a + n]))
+
+
+def offset_outline(vertices, distance: float, n_corner: int) -> np.ndarray:
+    """Boundary of the set within ``distance`` of a convex polygon (rounded offset).
+
+    Each edge is pushed out along its outward normal and consecutive edges are joined by
+    circular arcs of radius ``distance`` about the shared vertex (the Minkowski sum of the
+    polygon with a disk).
+
+    Parameters
+    ----------
+    vertices : array_like, shape (k, 2)
+        Convex polygon, either orientation.
+    distance : float
+        Offset (m), > 0.
+    n_corner : int
+        Points per corner arc, ≥ 2.
+
+    Returns
+    -------
+    ndarray, shape (k n_corner + 1, 2)
+        Closed polyline (last point equals the first), counter-clockwise.
+    """
+    v = ccw(_as_points("vertices", vertices))
+    if not distance > 0.0 or n_corner < 2:
+        raise ValueError(f"Expected `distance` > 0 and `n_corner` >= 2, got {distance}, {n_corner}")
+    edges = np.roll(v, -1, axis=0) - v
+    # outward normal of a CCW polygon edge (dx, dy) is (dy, -dx)
+    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    start = np.arctan2(np.roll(normals, 1, axis=0)[:, 1], np.roll(normals, 1, axis=0)[:, 0])
+    end = np.arctan2(normals[:, 1], normals[:, 0])
+    sweep = np.mod(end - start, 2.0 * np.pi)
+    t = np.linspace(0.0, 1.0, n_corner)
+    phi = start[:, None] + sweep[:, None] * t[None, :]
+    pts = v[:, None, :] + distance * np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+    pts = pts.reshape(-1, 2)
+    return np.concatenate([pts, pts[:1]], axis=0)
+
+
+def circle_outline(center, radius: float, n: int) -> np.ndarray:
+    """A closed circle polyline, shape (n + 1, 2) (last point equals the first)."""
+    c = np.asarray(center, dtype=float).reshape(2)
+    phi = np.linspace(0.0, 2.0 * np.pi, n + 1)
+    phi[-1] = 0.0
+    return c + radius * np.stack([np.cos(phi), np.sin(phi)], axis=1)
+
+
+def bay_quads(truss, n_plates: int, bays) -> tuple[np.ndarray, np.ndarray]:
+    """Filled quadrilaterals of bays: plate ``b`` to plate ``b + 1``, fixed topology.
+
+    Parameters
+    ----------
+    truss : array_like, shape (n_segments, 2, 2)
+        Plates first (left end, right end), then legs.
+    n_plates : int
+        Number of plates (n_bays + 1).
+    bays : iterable of int
+        Bays to fill; the others collapse onto a point (zero area).
+
+    Returns
+    -------
+    vertices : ndarray, shape (4 n_bays, 2)
+    faces : ndarray, shape (2 n_bays, 3), uint32
+    """
+    t = _as_points("truss", truss, ndim=3)
+    n_bays = n_plates - 1
+    lower, upper = t[:n_bays], t[1:n_plates]
+    quads = np.stack([lower[:, 0], lower[:, 1], upper[:, 1], upper[:, 0]], axis=1)
+    keep = np.zeros(n_bays, dtype=bool)
+    for b in bays:
+        if 0 <= int(b) < n_bays:
+            keep[int(b)] = True
+    quads[~keep] = quads[~keep, :1]
+    base = 4 * np.arange(n_bays)[:, None]
+    tri = np.array([0, 1, 2, 0, 2, 3])
+    faces = (base + tri).reshape(-1, 3)
+    return quads.reshape(-1, 2), faces.astype(np.uint32)
+
+
+def heading_arrow(length: float, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """An arrow head pointing along +y from the origin (local frame), one triangle.
+
+    Returns
+    -------
+    vertices : ndarray, shape (3, 2)
+    faces : ndarray, shape (1, 3), uint32
+    """
+    v = np.array([[0.0, length], [-0.5 * width, 0.0], [0.5 * width, 0.0]])
+    return ccw(v), np.array([[0, 1, 2]], dtype=np.uint32)
+
+
+def heading_quat(theta: float) -> np.ndarray:
+    """Quaternion (w, x, y, z) turning local +y to the heading θ (clockwise from +y).
+
+    The paper's tangent is u = (sin θ, cos θ); that is +y rotated counter-clockwise about
+    +z by −θ.
+    """
+    half = -0.5 * float(theta)
+    return np.array([np.cos(half), 0.0, 0.0, np.sin(half)])
+
+
+def lift(points, z: float = 0.0) -> np.ndarray:
+    """Append a constant z to 2-D points: shape (..., 2) → (..., 3), float32."""
+    p = np.asarray(points, dtype=np.float32)
+    out = np.empty((*p.shape[:-1], 3), dtype=np.float32)
+    out[..., :2] = p
+    out[..., 2] = z
+    return out
+
+
+def quantize(values, quantum: float) -> np.ndarray:
+    """Round to a multiple of ``quantum`` (display resolution, m), float32.
+
+    Sensor noise below the quantum then yields bit-identical arrays, so unchanged geometry
+    is recognised and not re-sent.
+    """
+    return (np.rint(np.asarray(values, dtype=float) / quantum) * quantum).astype(np.float32)
+
+
+def plane_hit(ray_origin, ray_direction, z: float = 0.0) -> tuple[float, float] | None:
+    """Where a ray meets the plane ``z`` (m): (x, y), or None if parallel or behind."""
+    o = np.asarray(ray_origin, dtype=float).reshape(3)
+    d = np.asarray(ray_direction, dtype=float).reshape(3)
+    if not (np.all(np.isfinite(o)) and np.all(np.isfinite(d))) or abs(d[2]) < 1e-12:
+        return None
+    t = (z - o[2]) / d[2]
+    if t < 0.0:
+        return None
+    p = o + t * d
+    return float(p[0]), float(p[1])
+
+
+def point_in_convex(point, vertices) -> bool:
+    """Whether ``point`` (2,) lies inside or on a convex polygon (k, 2)."""
+    v = ccw(_as_points("vertices", vertices))
+    p = np.asarray(point, dtype=float).reshape(2)
+    e = np.roll(v, -1, axis=0) - v
+    w = p - v
+    return bool(np.all(e[:, 0] * w[:, 1] - e[:, 1] * w[:, 0] >= 0.0))
