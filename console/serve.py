@@ -42,17 +42,21 @@ def check_bind(settings: ConsoleSettings) -> None:
 
 
 def build_service(settings: ConsoleSettings) -> ControlService:
-    """The live service on the wall clock, on ``settings.scenario`` (name or TOML path)."""
-    from console.runtime.live import LiveService
+    """The live service on the wall clock, on ``settings.scenario`` (name or TOML path).
+
+    The control loops run in their own process (:class:`ProcessService`) so that the
+    server's work never delays them through the interpreter lock.
+    """
+    from console.runtime.process import ProcessService
     from console.runtime.scenario import SCENARIO_DIR, load_scenario
     from console.runtime.scenario_build import controller_config
 
     if settings.scenario is None:
-        return LiveService()
+        return ProcessService()
     path = Path(settings.scenario)
     if not path.is_file():
         path = SCENARIO_DIR / f"{settings.scenario}.toml"
-    return LiveService(controller_config(load_scenario(path)))
+    return ProcessService(controller_config(load_scenario(path)))
 
 
 def _url_host(host: str) -> str:

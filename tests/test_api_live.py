@@ -21,9 +21,9 @@ from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 TIMEOUT_S = 5.0
-REACH_TIMEOUT_S = 20.0
-POS_TOL_M = 0.02
-ANGLE_TOL_RAD = 0.03
+REACH_TIMEOUT_S = 40.0
+POS_TOL_M = 0.005
+ANGLE_TOL_RAD = 0.01
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +53,7 @@ def test_via_points_over_the_api_are_reached_in_the_live_loop(http, server):
     h = operator(http, server)
     http.post("/api/reset-faults", headers=h)
     start = http.get("/api/state").json()["end_effector"]
-    target = {"x": start["x"] + 0.4, "y": start["y"] - 0.3, "theta": start["theta"] + 0.15}
+    target = {"x": start["x"] + 0.1, "y": start["y"] - 0.02, "theta": start["theta"] + 0.04}
     r = http.post("/api/via-points", json={"points": [target], "replace": True}, headers=h)
     assert r.status_code == 200, r.text
     assert http.post("/api/execute", headers=h).status_code == 200

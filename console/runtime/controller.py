@@ -127,6 +127,8 @@ class ControllerConfig:
     leg_rate_fraction : float
         Leg commands move at most this fraction of the actuator speed limit per cycle, all
         legs scaled together so the arm moves along the planned shapes.
+    ik_iterations : int
+        Iteration cap of the modal IK that places the rest shape on the target each cycle.
     task_speed : float
         Speed (m/s) of the end-pose target between via points.
     task_rate : float
@@ -162,6 +164,7 @@ class ControllerConfig:
     escalation_usage: float = 0.9
     escalation_hold_s: float = 2.0
     leg_rate_fraction: float = 0.25
+    ik_iterations: int = 20
     task_speed: float = 0.05
     task_rate: float = 0.1
     via_tolerance: float = 0.002
@@ -259,6 +262,7 @@ class Controller:
         self._hold: np.ndarray | None = None
         self._fit = fit_backbone(self.reference, spec)
         self._curve_cmd: Backbone | None = self.reference
+        self._rate_limited = False
         self._modified = self.reference
         self._psm_active = np.zeros(self._ir_idx.size, dtype=bool)
         self._fsm_active = np.zeros(fsm_s.size, dtype=bool)
@@ -486,6 +490,7 @@ class Controller:
             return
         dt = self.config.sonar_interval_s
         self._task(t, dt)
+        self._position_rest_shape()
         distances = np.full(self._fsm_sides.size, np.inf)
         n_us = self._us_side_idx.size
         if self.fsm_enabled:
@@ -512,6 +517,25 @@ class Controller:
         self._set_reference(self.kin.backbone(self.fsm_state.a))
 
     # -- pieces -------------------------------------------------------------------------
+    def _position_rest_shape(self) -> None:
+        """Place the FSM's rest shape on the end-pose target with the modal IK (2.8).
+
+        As in the paper's FSM example, the end-point is placed first (IK, (3.3.1)) and the
+        FSM then modifies the curve for the obstacles (3.3.7)-(3.3.8). The IK's step and
+        shape-change limits keep large target moves well-behaved (the FSM's own one-step
+        positioning is meant for the small corrections in between).
+        """
+        state = self.fsm_state
+        target = self.target.as_array()
+        if state.rest_pose is not None and np.allclose(state.rest_pose, target, atol=1e-9):
+            return
+        result = solve_ik(
+            self._check_kin, self.target, state.a_rest, tolerance=1e-9,
+            max_iterations=self.config.ik_iterations,
+        )  # fmt: skip
+        rest_pose = result.end_pose if result.converged else None
+        self.fsm_state = FSMState(result.a, state.offset, result.a + state.offset, rest_pose)
+
     def _chain(self):
         measured = self.testbed.axes.measured_lengths().reshape(self.spec.n_bays, 3)
         return chain_forward(measured, self.spec)
@@ -562,6 +586,7 @@ class Controller:
             return
         limit = self.config.leg_rate_fraction * self.testbed.axes.spec.v_max * dt
         largest = float(np.abs(goal_legs - self._legs_cmd).max())
+        self._rate_limited = largest > limit
         if largest <= limit or self._curve_cmd is None:
             self._curve_cmd, legs = goal, goal_legs
         else:
@@ -620,9 +645,13 @@ class Controller:
         if self.task_mode == "executing" and self.via_index < len(self.via):
             goal = self.via[self.via_index]
             d = self.target.error_to(goal)
-            step = _limit(d, cfg.task_speed * dt, cfg.task_rate * dt)
+            # The target waits while the legs are still catching up with the last shape, so
+            # the path is paced by what the actuators can do.
+            step = np.zeros(3) if self._rate_limited else _limit(
+                d, cfg.task_speed * dt, cfg.task_rate * dt
+            )
             self.target = Pose.from_array(self.target.as_array() + step)
-            end = self._fit.frames[-1]
+            end = self._frame.chain.frames[-1]  # realised (measured legs)
             if np.allclose(step, d) and math.hypot(goal.x - end[0], goal.y - end[1]) < (
                 cfg.via_tolerance
             ):

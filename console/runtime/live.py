@@ -91,6 +91,7 @@ class LiveService:
 
     def _run(self) -> None:
         scheduler = self.scheduler
+        scheduler.rebase(self.clock.now())
         while scheduler is self.scheduler and not scheduler._stop:
             scheduler.run_until()
 

@@ -84,6 +84,15 @@ class Scheduler:
         self.timing_every = timing_every
         self._stop = False
 
+    def rebase(self, t0: float) -> None:
+        """Restart every loop's due times from ``t0`` (s), e.g. when a wall-clock thread
+        starts some time after the scheduler was built; otherwise the first cycles would
+        all count as late and overrun."""
+        for loop in self.loops:
+            if loop.t0 + loop.k * loop.period < t0:
+                loop.t0, loop.k = t0, 0
+                loop.window_start = t0
+
     def stop(self) -> None:
         """Ask :meth:`run_until` to return after the current cycle."""
         self._stop = True
@@ -106,9 +115,9 @@ class Scheduler:
             loop.lateness.append(max(start - due, 0.0))
             loop.last_overran = end > due + loop.period
             step = 1
-            if loop.last_overran:
+            if loop.last_overran:  # skip the cycles it missed: the next one is due after `end`
                 loop.overruns += 1
-                step = math.floor((end - due) / loop.period)
+                step = math.floor((end - due) / loop.period) + 1
                 loop.skipped += step - 1
             loop.k += step
             if end - loop.window_start >= 1.0:
