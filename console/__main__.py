@@ -1,4 +1,8 @@
-"""Command line: ``python -m console [run SCENARIO | replay FILE | figures]``.
+"""Command line: ``python -m console [--host H] [--port P] [--line-port Q] [--scenario FILE]``.
+
+Without a subcommand: start the live console on the embedded emulated testbed (REST and
+websockets on --port, the JSON-lines socket on --line-port, the browser view), print the
+URLs and the operator token, and run until Ctrl-C.
 
 Subcommands:
   run       run a scenario headless on the virtual clock and print a summary
@@ -19,6 +23,23 @@ def _figures(args: argparse.Namespace) -> int:
     for path in write_all(Path(args.out)):
         print(path)
     return 0
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from console.serve import serve
+    from console.settings import ConsoleSettings
+
+    given = {"host": args.host, "port": args.port, "line_port": args.line_port,
+             "scenario": args.scenario}  # fmt: skip
+    try:
+        settings = ConsoleSettings(**{k: v for k, v in given.items() if v is not None})
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        print(f"error: {'.'.join(map(str, err['loc']))}: {err['msg']}", file=sys.stderr)
+        return 2
+    return serve(settings)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -78,6 +99,11 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m console",
         description="Hyper-redundant manipulator console, planner and emulated testbed.",
     )
+    parser.add_argument("--host", help="bind address (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, help="HTTP/websocket port (default 8000)")
+    parser.add_argument("--line-port", type=int, help="JSON-lines TCP port (default 8001)")
+    parser.add_argument("--scenario", help="scenario name in scenarios/ or a TOML file")
+    parser.set_defaults(func=_serve)
     sub = parser.add_subparsers(dest="command")
     run = sub.add_parser("run", help="run a scenario headless on the virtual clock")
     run.add_argument("scenario", help="a scenario file, or a name in scenarios/")
@@ -97,9 +123,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command is None:
-        parser.print_help()
-        return 2
     return args.func(args)
 
 

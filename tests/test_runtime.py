@@ -220,6 +220,14 @@ def test_silent_sensor_latches_after_three_periods():
 @pytest.mark.parametrize("overruns", [19, 20])
 def test_twenty_consecutive_overruns_latch_a_fault(overruns):
     ctl = Controller(ControllerConfig.testbed())
+    ctl.t = 2.0  # past the start-up grace period
     for _ in range(overruns):
         ctl.note_timing((), True)
     assert (("loop_overrun", "fast loop") in ctl.faults) == (overruns >= 20)
+
+
+def test_overruns_during_start_up_never_latch():
+    ctl = Controller(ControllerConfig.testbed())
+    for _ in range(50):
+        ctl.note_timing((), True)
+    assert not ctl.faults

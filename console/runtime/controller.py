@@ -141,6 +141,8 @@ class ControllerConfig:
         A sensor without a reading for this many of its periods latches a fault.
     overrun_limit : int
         This many consecutive fast-loop overruns latch a fault.
+    overrun_grace_s : float
+        Overruns in the first this-many seconds after start are counted but never latch.
     seed : int
         Seed of every random generator (sensor noise, ADC noise).
     """
@@ -172,6 +174,7 @@ class ControllerConfig:
     jog_stop_s: float = 0.3
     sensor_silence_periods: float = 3.0
     overrun_limit: int = 20
+    overrun_grace_s: float = 1.0
     seed: int = 0
     extra_ir: bool = False
 
@@ -254,6 +257,7 @@ class Controller:
         self.t = t0
         self.cycle = 0
         self._last_fast = t0
+        self._t_start = t0
         self._last_sonar_slot = -1
         self._latest: dict[int, Reading] = {}
         self._last_seen = {int(i): t0 for i in sensors.ids}
@@ -682,6 +686,8 @@ class Controller:
     def note_timing(self, timing: tuple[LoopTiming, ...], overran: bool) -> None:
         """Scheduler feedback: loop statistics, and whether the last fast cycle overran."""
         self.timing = timing
+        if self.t - self._t_start < self.config.overrun_grace_s:
+            return  # start-up: caches warm, the first cycles are slow by nature
         self._overruns_in_a_row = self._overruns_in_a_row + 1 if overran else 0
         if self._overruns_in_a_row >= self.config.overrun_limit:
             self.latch(
