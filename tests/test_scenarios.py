@@ -54,7 +54,7 @@ def test_unknown_key_is_refused():
 
 
 def test_invalid_toml_names_the_line():
-    with pytest.raises(ScenarioError, match="not valid TOML.*line 2"):
+    with pytest.raises(ScenarioError, match=r"not valid TOML.*line 2"):
         parse_scenario("[scenario]\nname = \n", "x.toml")
 
 

@@ -155,11 +155,9 @@ class ConsoleView:
                 return self.url
             server = viser.ViserServer(host=self.host, port=self._want_port, verbose=False)
             server.gui.configure_theme(
-                control_layout="fixed",
-                control_width="medium",
-                show_logo=False,
-                show_share_button=False,
+                control_width="medium", show_logo=False, show_share_button=False
             )
+            server.gui.main_panel.dock_right()
             server.scene.set_up_direction("+y")
             self._place_camera(server)
             server.scene.add_grid(
@@ -214,7 +212,7 @@ class ConsoleView:
         assert self.scene is not None
         now = time.monotonic()
         new = snap is not self._last
-        if new:
+        if new or self.scene.dirty:
             t0 = time.perf_counter()
             self.scene.update(snap)
             self.update_times.append(time.perf_counter() - t0)
@@ -319,7 +317,10 @@ class ConsoleView:
             return "wrong operator token"
         cid = client.client_id
         with self._lock:
-            mine = self._grant[1] if self._grant is not None else None
+            grant = self._grant
+            if grant is not None and grant[0] != cid and self.holds_lease(grant[0]):
+                return f"the operator lease is held by another browser (browser {grant[0]})"
+            mine = grant[1] if grant is not None and grant[0] == cid else None
             try:
                 grant = self.lease.acquire(f"browser {cid}", mine)
             except LeaseError as exc:

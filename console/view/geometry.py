@@ -77,6 +77,26 @@ def truss_colors(n_plates: int, usage, plate_color=(110, 120, 135)) -> np.ndarra
     return np.repeat(per_segment[:, None, :], 2, axis=1)
 
 
+def srgb_to_linear(rgb) -> np.ndarray:
+    """sRGB colours (0–255) to linear-light values (0–255), the IEC 61966-2-1 transfer.
+
+    The browser treats per-vertex colours as linear and encodes them to sRGB on output,
+    while single colours are taken as sRGB; converting per-vertex colours first makes a
+    leg drawn with (40, 180, 80) look like a line drawn with that single colour.
+
+    Parameters
+    ----------
+    rgb : array_like, shape (..., 3), 0–255
+
+    Returns
+    -------
+    ndarray, shape (..., 3), uint8
+    """
+    c = np.asarray(rgb, dtype=float) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return np.rint(255.0 * lin).astype(np.uint8)
+
+
 def rotate(vectors, angles) -> np.ndarray:
     """Rotate 2-vectors counter-clockwise by ``angles`` (rad).
 

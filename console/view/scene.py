@@ -77,7 +77,7 @@ class SceneStyle:
     ir: RGB = (245, 150, 20)
     ir_push: RGB = (225, 30, 120)
     obstacle: RGB = (120, 120, 120)
-    obstacle_near: RGB = (205, 60, 60)
+    obstacle_near: RGB = (235, 130, 130)
     halo: RGB = (185, 185, 185)
     halo_near: RGB = (230, 90, 90)
     via: RGB = (140, 60, 200)
@@ -94,6 +94,7 @@ class SceneStyle:
     truss_thickness: float = 0.03
     backbone_thickness: float = 0.02
     arc_thickness: float = 0.025
+    ir_thickness: float = 0.04
     thin: float = 0.01
     via_radius: float = 0.07
     pose_size: float = 0.18
@@ -193,11 +194,15 @@ class SceneView:
         self._atomic = atomic
         self.updates = 0
         self.skipped_layers = 0
+        #: Something changed besides the snapshot (a pending via point): redraw even if the
+        #: snapshot is the same object as last time.
+        self.dirty = False
 
     # -- public -------------------------------------------------------------------------
     def update(self, snap: Snapshot) -> None:
         """Redraw from ``snap``: only changed properties are sent."""
         s = self.style
+        self.dirty = False
         if self._atomic is None:
             self._update(snap, s)
         else:
@@ -231,6 +236,7 @@ class SceneView:
     def add_pending_via(self, cycle: int, x: float, y: float, theta: float) -> None:
         """Show an accepted via point at once, until a snapshot newer than ``cycle``."""
         self._pending.append((int(cycle), float(x), float(y), float(theta)))
+        self.dirty = True
 
     def hit(self, xy: tuple[float, float]) -> tuple[str, Any] | None:
         """What is drawn at plane point ``xy``: ("via", index), ("obstacle", id) or None."""
@@ -314,7 +320,7 @@ class SceneView:
         n_plates = snap.frames.shape[0]
         usage = g.quantize(snap.stroke_usage, s.usage_quantum)
         if not self._unchanged("truss", truss, usage):
-            colors = g.truss_colors(n_plates, usage, s.plate)
+            colors = g.srgb_to_linear(g.truss_colors(n_plates, usage, s.plate))
             pts = g.lift(truss, s.z["truss"])
             h = self._h.get("/arm/truss")
             if h is None or h.points.shape != pts.shape:
@@ -416,7 +422,7 @@ class SceneView:
             ("/sensors/ir_push", pushing, s.ir_push),
         ):
             segs = g.quantize(g.arc_segments(arcs[sel], dashed=True), s.quantum)
-            self._lines(name, "ir_arcs", segs, color, s.arc_thickness, s.z["ir"])
+            self._lines(name, "ir_arcs", segs, color, s.ir_thickness, s.z["ir"])
 
     def _fan_faces(self, k: int, n_arc: int) -> np.ndarray:
         cached = self._faces.get((k, n_arc))
