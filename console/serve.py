@@ -10,6 +10,7 @@ uvicorn gracefully; the app's lifespan then closes the line socket and stops the
 from __future__ import annotations
 
 import asyncio
+import io
 import sys
 from pathlib import Path
 from typing import TextIO
@@ -57,6 +58,28 @@ def build_service(settings: ConsoleSettings) -> ControlService:
     if not path.is_file():
         path = SCENARIO_DIR / f"{settings.scenario}.toml"
     return ProcessService(controller_config(load_scenario(path)))
+
+
+def _base_url(settings: ConsoleSettings, port: int) -> str:
+    return f"http://{_url_host(settings.host)}:{port}"
+
+
+def _start_view(service, settings: ConsoleSettings, app, port: int):
+    """Start the viser browser console on its own port, sharing the API's operator lease."""
+    from console.view.app import ConsoleView
+
+    view = ConsoleView(
+        service,
+        host=settings.host,
+        port=settings.view_port,
+        lease=app.state.console.lease,
+        token=settings.token if settings.token_configured else None,
+        api_url=_base_url(settings, port),
+        out=io.StringIO(),
+    )
+    view.start()
+    app.state.view_url = view.url
+    return view
 
 
 def _url_host(host: str) -> str:
@@ -126,13 +149,20 @@ def serve(
     )
     server = uvicorn.Server(config)
 
+    views = []
+
     async def main() -> None:
         task = asyncio.create_task(server.serve())
         while not server.started and not task.done():
             await asyncio.sleep(0.02)
         if server.started:
             port = server.servers[0].sockets[0].getsockname()[1]
+            if settings.view_enabled:
+                views.append(_start_view(service, settings, app, port))
             print(banner(settings, port, app.state.console.line_port), file=out, flush=True)
+            if views:
+                print(f"browser     {views[0].url}  (also {_base_url(settings, port)}/console)",
+                      file=out, flush=True)  # fmt: skip
         await task
 
     try:
@@ -140,6 +170,8 @@ def serve(
     except KeyboardInterrupt:
         pass
     finally:
+        for view in views:
+            view.stop()
         service.stop()
     print("console stopped", file=out, flush=True)
     return 0 if server.started else 1

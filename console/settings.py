@@ -39,6 +39,10 @@ class ConsoleSettings(BaseSettings):
         HTTP/websocket bind address (127.0.0.1:8000). Port 0 picks a free port.
     line_port : int
         JSON-lines TCP socket port (8001); 0 picks a free port.
+    view_port : int
+        The browser console's own (viser) port (8080); 0 picks a free port.
+    view_enabled : bool
+        Start the browser console with ``serve`` (default True).
     line_enabled : bool
         Serve the line socket at all.
     token : str
@@ -80,6 +84,8 @@ class ConsoleSettings(BaseSettings):
     port: Port = 8000
     line_port: Port = 8001
     line_enabled: bool = True
+    view_port: Port = 8080
+    view_enabled: bool = True
     token: str = Field(default_factory=_generate_token, min_length=1, max_length=256)
     scenario: str | None = None
     lease_timeout_s: PositiveSeconds = 1.0

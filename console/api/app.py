@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from html import escape
+from pathlib import Path
 
 import anyio.to_thread
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
+from fastapi.staticfiles import StaticFiles
 
 from console.api import (
     routes_lease,
@@ -43,6 +46,31 @@ async def _validation_error(request: Request, exc: RequestValidationError) -> JS
         for e in exc.errors()
     ]
     return JSONResponse(status_code=422, content={"detail": detail})
+
+
+STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
+
+
+def _landing(app: FastAPI) -> None:
+    """The landing page at ``/``, its assets under ``/static``, ``/console`` → the viser view."""
+    if not STATIC_DIR.is_dir():
+        return
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+
+    @app.get("/", include_in_schema=False)
+    def landing() -> HTMLResponse:
+        html = (STATIC_DIR / "index.html").read_text(encoding="utf-8")
+        url = getattr(app.state, "view_url", None) or ""
+        html = html.replace('<meta name="console-url" content="">',
+                            f'<meta name="console-url" content="{escape(url)}">')  # fmt: skip
+        return HTMLResponse(html)
+
+    @app.get("/console", include_in_schema=False)
+    def console() -> Response:
+        url = getattr(app.state, "view_url", None)
+        if not url:
+            return JSONResponse({"detail": "the browser console is not running"}, 404)
+        return RedirectResponse(url)
 
 
 def create_app(service: ControlService, settings: ConsoleSettings | None = None) -> FastAPI:
@@ -89,6 +117,7 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
     app.state.console = ctx
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_middleware(BodySizeLimit, max_bytes=settings.http_max_body_bytes)
+    _landing(app)
     for module in (
         routes_state,
         routes_motion,

@@ -1,0 +1,314 @@
+"""The viser operator console in a real headless Chromium (Playwright, SwiftShader WebGL).
+
+One browser for the module. The service runs on a virtual clock that the tests advance,
+so what the controller has done is known exactly; the REST app shares the service and the
+operator lease with the console and is read in-process (``GET /api/state``). Screen
+positions of world points come from the browser's own camera (reported to the server):
+a pinhole projection with the camera's position, look-at point, up vector and field of
+view. Screenshots land in ``artifacts/``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = os.environ.get("CHROMIUM", "/usr/bin/chromium")
+IN_CI = os.environ.get("CI") == "true"
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = ROOT / "artifacts"
+DOCS_SHOT = ROOT / "docs" / "console.png"
+TOKEN = "browser-test-token-0123456789"
+ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+]  # fmt: skip
+WAIT_S = 20.0
+
+try:
+    from playwright.sync_api import sync_playwright
+except ImportError:  # pragma: no cover - depends on the machine
+    sync_playwright = None
+
+if (sync_playwright is None or not Path(CHROMIUM).exists()) and not IN_CI:
+    pytest.skip(
+        "needs playwright and Debian's chromium (/usr/bin/chromium)", allow_module_level=True
+    )
+
+
+def wait_until(predicate, what: str, timeout: float = WAIT_S):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+class Console:
+    """Service + REST app + viser console + one browser, shared by the module."""
+
+    def __init__(self, pw, tmp: str):
+        from fastapi.testclient import TestClient
+
+        from console.api.app import create_app
+        from console.protocol import LoadScenario
+        from console.runtime.clock import VirtualClock
+        from console.runtime.live import LiveService
+        from console.settings import ConsoleSettings
+        from console.view.app import ConsoleView
+
+        self.service = LiveService(clock=VirtualClock())
+        assert self.service.submit(LoadScenario(name="section5")).ok
+        self.service.advance(0.1)
+        app = create_app(self.service, ConsoleSettings(token=TOKEN, line_enabled=False))
+        self.api = TestClient(app)
+        self.view = ConsoleView(self.service, port=0, lease=app.state.console.lease)
+        self.view.start()
+        self.context = pw.chromium.launch_persistent_context(
+            tmp, executable_path=CHROMIUM, args=ARGS, headless=True,
+            viewport={"width": 1280, "height": 800},
+        )  # fmt: skip
+        self.page, self.operator = self.open_page()
+        self.page.get_by_role("button", name="Take control").click()
+        wait_until(lambda: self.view.holds_lease(self.operator.client_id), "the lease")
+
+    def open_page(self):
+        before = set(self.view.server.get_clients())
+        page = self.context.new_page()
+        page.goto(self.view.url)
+        page.get_by_role("button", name="E-STOP").wait_for(timeout=WAIT_S * 1000)
+        close = page.locator('[class*="Notification"] button')  # the "software WebGL" notice
+        try:
+            close.first.click(timeout=3000)
+        except Exception:  # no notice shown: nothing to close
+            pass
+        client = wait_until(
+            lambda: [c for k, c in self.view.server.get_clients().items() if k not in before],
+            "the browser's connection",
+        )[0]
+        wait_until(lambda: client.camera.image_width > 0, "the camera report")
+        return page, client
+
+    def close(self):
+        self.context.close()
+        self.view.stop()
+        self.service.stop()
+
+    # -- helpers --------------------------------------------------------------------------
+    def state(self) -> dict:
+        r = self.api.get("/api/state")
+        assert r.status_code == 200
+        return r.json()
+
+    def advance(self, seconds: float):
+        snap = self.service.advance(seconds)
+        self.view.redraw(force_status=True)
+        return snap
+
+    def to_screen(self, client, page, x: float, y: float) -> tuple[float, float]:
+        cam = client.camera
+        p, look, up = (np.asarray(v, dtype=float) for v in (cam.position, cam.look_at,
+                                                             cam.up_direction))  # fmt: skip
+        fwd = (look - p) / np.linalg.norm(look - p)
+        right = np.cross(fwd, up)
+        right /= np.linalg.norm(right)
+        true_up = np.cross(right, fwd)
+        d = np.array([x, y, 0.0]) - p
+        w, h = cam.image_width, cam.image_height
+        f = 0.5 * h / math.tan(0.5 * cam.fov)
+        u = 0.5 * w + f * (d @ right) / (d @ fwd)
+        v = 0.5 * h - f * (d @ true_up) / (d @ fwd)
+        box = page.locator("canvas").first.bounding_box()
+        return box["x"] + u * box["width"] / w, box["y"] + v * box["height"] / h
+
+    def screenshot(self, page, name: str) -> np.ndarray:
+        from PIL import Image
+
+        ARTIFACTS.mkdir(exist_ok=True)
+        path = ARTIFACTS / name
+        page.screenshot(path=str(path))
+        return np.asarray(Image.open(path).convert("RGB")).astype(int)
+
+
+def near_color(img: np.ndarray, xy, color, *, radius: int = 3, tol: int = 45) -> bool:
+    """Whether some pixel within ``radius`` of ``xy`` is within ``tol`` of ``color``.
+
+    The renderer's tone mapping moves colours by up to ~30 levels per channel.
+    """
+    x, y = round(xy[0]), round(xy[1])
+    patch = img[max(0, y - radius) : y + radius + 1, max(0, x - radius) : x + radius + 1]
+    return bool(np.any(np.all(np.abs(patch - np.asarray(color)) <= tol, axis=-1)))
+
+
+@pytest.fixture(scope="module")
+def console():
+    if sync_playwright is None:
+        pytest.fail("playwright is not installed (pip install playwright)")
+    tmp = tempfile.mkdtemp(prefix="console-browser-")
+    with sync_playwright() as pw:
+        c = Console(pw, tmp)
+        try:
+            yield c
+        finally:
+            c.close()
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _frames_drawn(c: Console, n: int = 3) -> None:
+    """Let the software renderer paint a few frames after the last scene change."""
+    c.view.redraw(force_status=True)
+    c.page.wait_for_timeout(150 * n)
+
+
+def test_console_loads_and_draws_the_arm(console):
+    from console.view.geometry import USAGE_STOPS
+
+    c = console
+    snap = c.advance(0.05)
+    _frames_drawn(c)
+    img = c.screenshot(c.page, "console_arm.png")
+    n_plates = snap.frames.shape[0]
+    legs = snap.truss[n_plates:].reshape(-1, 3, 2, 2)
+    green = USAGE_STOPS[0]
+    hits = []
+    for leg in legs[:, 0]:  # the left legs, away from backbones and sonar apexes
+        p = leg[0] + 0.3 * (leg[1] - leg[0])
+        hits.append(near_color(img, c.to_screen(c.operator, c.page, *p), green))
+    assert sum(hits) >= 0.8 * len(hits), hits
+    # and not everywhere: empty floor between the arm and the right wall is not arm-coloured
+    assert not near_color(img, c.to_screen(c.operator, c.page, 0.7, 0.5), green)
+
+
+def test_a_click_on_the_plane_adds_a_via_point(console):
+    from console.protocol import ClearViaPoints
+
+    c = console
+    c.service.submit(ClearViaPoints())
+    c.advance(0.01)
+    target, theta = (0.5, 4.5), 0.3  # reachable (θ = 0 there would need too much stroke)
+    c.view._panels[c.operator.client_id].via_theta.value = math.degrees(theta)
+    sx, sy = c.to_screen(c.operator, c.page, *target)
+    c.page.mouse.click(sx, sy)
+    # shown at once (a pending marker), before the controller has run a cycle
+    wait_until(lambda: len(c.view.scene._via) == 1, "the pending via marker")
+    _frames_drawn(c, 2)
+    img = c.screenshot(c.page, "console_via_pending.png")
+    assert near_color(img, (sx, sy), c.view.style.via_pending, radius=4)
+    c.advance(0.01)
+    state = c.state()
+    assert len(state["via_points"]) == 1
+    v = state["via_points"][0]
+    px_per_m = abs(c.to_screen(c.operator, c.page, 0.0, 1.0)[1] - c.to_screen(
+        c.operator, c.page, 0.0, 0.0)[1])  # fmt: skip
+    assert math.hypot(v["x"] - target[0], v["y"] - target[1]) < 3.0 / px_per_m
+    assert v["theta"] == pytest.approx(theta)
+
+
+def test_the_estop_button_latches_the_estop(console):
+    c = console
+    assert c.state()["estop"] is False
+    c.page.get_by_role("button", name="E-STOP").click()
+    wait_until(lambda: c.advance(0.005).estop, "the e-stop")
+    c.advance(0.2)
+    state = c.state()
+    assert state["estop"] is True and state["mode"] == "estop"
+    c.page.get_by_role("button", name="Re-arm").click()
+    wait_until(lambda: not c.advance(0.005).estop, "the re-arm")
+    assert c.state()["estop"] is False
+
+
+def test_dragging_an_obstacle_close_makes_the_ir_arc_appear(console):
+    c = console
+    snap = c.advance(0.01)
+    ob = next(o for o in snap.obstacles if o.id == "obstacle-1")
+    ir = next(s for s in snap.sensors if s.name == "ir-3R")  # bay 3, right side
+    assert not ir.detected
+    start = np.asarray(ob.points[0], dtype=float)
+    goal = np.array([ir.position[0] + 0.05 + ob.size, ir.position[1]])  # surface 5 cm out
+    sx, sy = c.to_screen(c.operator, c.page, *start)
+    gx, gy = c.to_screen(c.operator, c.page, *goal)
+    c.page.mouse.move(sx, sy)
+    c.page.mouse.down()
+    for k in range(1, 13):
+        c.page.mouse.move(sx + (gx - sx) * k / 12, sy + (gy - sy) * k / 12)
+        c.page.wait_for_timeout(60)
+    c.page.mouse.up()
+
+    def moved():
+        o = next(o for o in c.advance(0.01).obstacles if o.id == "obstacle-1")
+        return np.hypot(*(np.asarray(o.points[0]) - goal)) < 0.03
+
+    wait_until(moved, "the obstacle to move")
+
+    def detected():
+        s = c.advance(0.02)
+        return s if next(x for x in s.sensors if x.id == ir.id).detected else None
+
+    snap = wait_until(detected, "the IR detection")
+    ir = next(x for x in snap.sensors if x.id == ir.id)
+    _frames_drawn(c)
+    img = c.screenshot(c.page, "console_ir_arc.png")
+    tip = np.asarray(ir.position) + ir.max_range * np.asarray(ir.axis)
+    at = c.to_screen(c.operator, c.page, *tip)
+    style = c.view.style
+    assert near_color(img, at, style.ir, radius=5) or near_color(img, at, style.ir_push, radius=5)
+    # the left side's arc at the same bay is not drawn (nothing there)
+    left = next(x for x in snap.sensors if x.name == "ir-3L")
+    tip_l = np.asarray(left.position) + left.max_range * np.asarray(left.axis)
+    at_l = c.to_screen(c.operator, c.page, *tip_l)
+    assert not near_color(img, at_l, style.ir, radius=5)
+    assert not near_color(img, at_l, style.ir_push, radius=5)
+    if not DOCS_SHOT.exists() or os.environ.get("CONSOLE_UPDATE_DOCS_SCREENSHOT") == "1":
+        DOCS_SHOT.parent.mkdir(exist_ok=True)
+        shutil.copyfile(ARTIFACTS / "console_ir_arc.png", DOCS_SHOT)
+
+
+def test_a_viewer_without_the_lease_cannot_command(console):
+    from console.protocol import ClearViaPoints
+
+    c = console
+    c.service.submit(ClearViaPoints())
+    c.advance(0.01)
+    viewer_page, viewer = c.open_page()
+    try:
+        assert viewer.client_id != c.operator.client_id
+        assert viewer_page.get_by_role("button", name="Execute").is_disabled()
+        assert viewer_page.get_by_role("button", name="Clear via points").is_disabled()
+        assert not viewer_page.get_by_role("button", name="E-STOP").is_disabled()
+        # taking control is refused while the operator's browser holds the lease
+        viewer_page.get_by_role("button", name="Take control").click()
+        viewer_page.get_by_text("Control refused").wait_for(timeout=WAIT_S * 1000)
+        assert c.view.holds_lease(c.operator.client_id)
+        # a click on the viewer's canvas places nothing
+        sx, sy = c.to_screen(viewer, viewer_page, 0.5, 4.5)
+        viewer_page.mouse.click(sx, sy)
+        viewer_page.get_by_text("via_points refused").wait_for(timeout=WAIT_S * 1000)
+        c.advance(0.02)
+        assert c.state()["via_points"] == []
+        # nor does the REST API get the lease while the browser holds it
+        r = c.api.post("/api/lease", headers={"Authorization": f"Bearer {TOKEN}"})
+        assert r.status_code == 409
+        c.screenshot(viewer_page, "console_viewer.png")
+        # once the operator releases, the viewer can take control
+        c.page.get_by_role("button", name="Release control").click()
+        wait_until(lambda: not c.view.holds_lease(c.operator.client_id), "the release")
+        viewer_page.get_by_role("button", name="Take control").click()
+        wait_until(lambda: c.view.holds_lease(viewer.client_id), "the viewer's lease")
+        wait_until(
+            lambda: not viewer_page.get_by_role("button", name="Execute").is_disabled(),
+            "the viewer's controls",
+        )
+    finally:
+        viewer_page.close()
