@@ -259,12 +259,14 @@ class Controller:
         self._last_fast = t0
         self._t_start = t0
         self._last_sonar_slot = -1
+        self._placed_cache = None
         self._latest: dict[int, Reading] = {}
         self._last_seen = {int(i): t0 for i in sensors.ids}
         self._legs_cmd = np.tile(spec.nominal_legs, spec.n_bays)
         self._legs_goal = self._legs_cmd.copy()
         self._hold: np.ndarray | None = None
         self._fit = fit_backbone(self.reference, spec)
+        self._fit_source = self.reference
         self._curve_cmd: Backbone | None = self.reference
         self._rate_limited = False
         self._modified = self.reference
@@ -450,7 +452,7 @@ class Controller:
         for cmd, t_cmd in inbox:
             self._apply(cmd, t_cmd)
         chain = self._chain()
-        placed = self.world.at(t)
+        placed = self._placed_world(t)
         sonar_slot = int(t / self.config.sonar_interval_s)
         self.testbed.physics.update(
             chain.backbone(), placed, ultrasonic=sonar_slot != self._last_sonar_slot
@@ -478,8 +480,10 @@ class Controller:
             self._modified = result.backbone
         else:
             self._modified = self.reference
-        fit = fit_backbone(self._modified, self.spec)
-        self._fit = fit
+        if self._modified is not self._fit_source:  # refit only when the goal shape changed
+            self._fit = fit_backbone(self._modified, self.spec)
+            self._fit_source = self._modified
+        fit = self._fit
         self._escalate(fit, detected, t)
         if not self.holding:
             self._command_shape(self._modified, fit, dt)
@@ -516,9 +520,11 @@ class Controller:
         if not np.all(np.isfinite(step.state.a)):
             self.latch("solver_nan", "fsm", "FSM produced a non-finite shape; arm held")
             return
+        changed = not np.array_equal(step.state.a, self.fsm_state.a)
         self.fsm_state = step.state
         self._fsm_active = step.active
-        self._set_reference(self.kin.backbone(self.fsm_state.a))
+        if changed:
+            self._set_reference(self.kin.backbone(self.fsm_state.a))
 
     # -- pieces -------------------------------------------------------------------------
     def _position_rest_shape(self) -> None:
@@ -539,6 +545,17 @@ class Controller:
         )  # fmt: skip
         rest_pose = result.end_pose if result.converged else None
         self.fsm_state = FSMState(result.a, state.offset, result.a + state.offset, rest_pose)
+
+    def _placed_world(self, t: float):
+        """The world at ``t``; a world whose obstacles are all static is placed once."""
+        world = self.world
+        cached = self._placed_cache
+        if cached is not None and cached[0] is world:
+            return cached[1]
+        placed = world.at(t)
+        if all(o.motion.is_static for o in world.obstacles):
+            self._placed_cache = (world, placed)
+        return placed
 
     def _chain(self):
         measured = self.testbed.axes.measured_lengths().reshape(self.spec.n_bays, 3)
@@ -584,6 +601,8 @@ class Controller:
         hold the end pose, and so does every blend, so the arm stays on end-holding shapes
         while it moves (a straight line in leg space would not).
         """
+        if goal is self._curve_cmd and not self._rate_limited:
+            return  # already there: the axes hold their last target
         goal_legs = fit.legs.reshape(-1)
         if not np.all(np.isfinite(goal_legs)):
             self.latch("solver_nan", "fitting", "fitting produced non-finite legs; arm held")

@@ -8,6 +8,7 @@ steps the loops, deterministically, for tests and headless runs.
 
 from __future__ import annotations
 
+import gc
 import threading
 from pathlib import Path
 
@@ -90,6 +91,10 @@ class LiveService:
         return self.snapshot()
 
     def _run(self) -> None:
+        # Objects built so far (modules, caches, the controller) never need collecting:
+        # freezing them keeps the cyclic collector's pauses out of the real-time loops.
+        gc.collect()
+        gc.freeze()
         scheduler = self.scheduler
         scheduler.rebase(self.clock.now())
         while scheduler is self.scheduler and not scheduler._stop:

@@ -73,7 +73,7 @@ class ProcessService:
         config: ControllerConfig | None = None,
         *,
         scenario_dir: Path = SCENARIO_DIR,
-        publish_hz: float = 60.0,
+        publish_hz: float = 30.0,
     ):
         self._ctx = mp.get_context("spawn")
         self.config = ControllerConfig.testbed() if config is None else config

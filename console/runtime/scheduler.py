@@ -32,7 +32,7 @@ class Loop:
     cycles: int = 0
     overruns: int = 0
     skipped: int = 0
-    lateness: deque = field(default_factory=lambda: deque(maxlen=4096))
+    lateness: deque = field(default_factory=lambda: deque(maxlen=1000))
     last_overran: bool = False
     window_start: float = 0.0
     window_cycles: int = 0
@@ -70,7 +70,7 @@ class Scheduler:
     """
 
     def __init__(self, controller, clock: Clock, *, servo_hz, fast_hz, slow_period,
-                 timing_every: int = 50):  # fmt: skip
+                 timing_every: int = 250):  # fmt: skip
         self.controller = controller
         self.clock = clock
         t0 = clock.now()
