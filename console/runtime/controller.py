@@ -122,6 +122,8 @@ class ControllerConfig:
         Distance (m) reported to the FSM for an escalated (binary) IR sensor that detects.
     escalation_usage : float
         A detection whose bays would need a stroke usage above this escalates to the FSM.
+    psm_scale_steps : int
+        Bisection halvings used to scale a PSM push down to what the strokes allow.
     escalation_hold_s : float
         An escalated sensor stays an FSM obstacle point this long after its last detection.
     leg_rate_fraction : float
@@ -165,6 +167,7 @@ class ControllerConfig:
     ir_fsm_distance: float = 0.05
     escalation_usage: float = 0.9
     escalation_hold_s: float = 2.0
+    psm_scale_steps: int = 6
     leg_rate_fraction: float = 0.25
     ik_iterations: int = 20
     task_speed: float = 0.05
@@ -269,6 +272,11 @@ class Controller:
         self._fit_source = self.reference
         self._curve_cmd: Backbone | None = self.reference
         self._rate_limited = False
+        self._psm_saturated = False
+        # Usage the fitted legs may reach before clamping (the stroke margin) would bend the
+        # realised arm off the planned curve, scaled by the escalation threshold.
+        margin = spec.stroke_margin / float(np.min(spec.half_stroke))
+        self._usage_limit = config.escalation_usage * (1.0 - margin)
         self._modified = self.reference
         self._psm_active = np.zeros(self._ir_idx.size, dtype=bool)
         self._fsm_active = np.zeros(fsm_s.size, dtype=bool)
@@ -476,8 +484,10 @@ class Controller:
         amps = self.psm_state.amplitudes
         self._psm_active = amps > 0.0
         if self._psm_active.any():
-            result = self._psm.deform(amps)
-            self._modified = result.backbone
+            self._modified, self._fit, scale = self._deform_within_strokes(amps)
+            self._fit_source = self._modified
+            if scale < 1.0:  # PSM did what it could; the rest is the FSM's (escalation)
+                self.psm_state = PSMState(amps * scale)
         else:
             self._modified = self.reference
         if self._modified is not self._fit_source:  # refit only when the goal shape changed
@@ -573,6 +583,34 @@ class Controller:
             reference, self.sensors.s[ir], self.sensors.side[ir], response, n=self.config.grid
         )
 
+    def _deform_within_strokes(self, amps: np.ndarray):
+        """PSM deformation (3.4.5)-(3.4.6) scaled down, if need be, to stay inside the strokes.
+
+        Clamping a fitted shape's legs would move the end effector (the clamped arm is no
+        longer the end-holding curve). Instead the pushes are scaled by the largest factor
+        in [0, 1] (bisection, ``psm_scale_steps`` halvings) whose fit needs no leg beyond
+        ``escalation_usage`` of its stroke; the deformation is smaller but still holds the
+        end pose exactly, and :meth:`_escalate` asks the FSM for the rest.
+        Returns (backbone, fit, scale).
+        """
+        limit = self._usage_limit
+        curve = self._psm.deform(amps).backbone
+        fit = fit_backbone(curve, self.spec)
+        if fit.demand.max() <= limit:
+            return curve, fit, 1.0
+        lo, hi = 0.0, 1.0
+        best = (self.reference, fit_backbone(self.reference, self.spec), 0.0)
+        for _ in range(self.config.psm_scale_steps):
+            mid = 0.5 * (lo + hi)
+            c = self._psm.deform(amps * mid).backbone
+            f = fit_backbone(c, self.spec)
+            if f.demand.max() <= limit:
+                lo, best = mid, (c, f, mid)
+            else:
+                hi = mid
+        self._psm_saturated = True
+        return best
+
     def _ir_push_step(self, detected: np.ndarray, dt: float, t: float) -> PSMState:
         """Grow the push of detecting IR sensors, hold it for ``ir_hold_s`` after a detection
         clears, then relax it. Without the hold, a binary sensor at the edge of its range
@@ -635,7 +673,11 @@ class Controller:
         bay_mid = (np.arange(self.spec.n_bays) + 0.5) * self.spec.bay_height
         ir_s = self.sensors.s[self._ir_idx]
         near = np.abs(bay_mid[None, :] - ir_s[:, None]) < self._half_width  # (k, bays)
-        strained = (fit.demand.max(axis=1) > self.config.escalation_usage) | fit.singular
+        usage = fit.demand.max(axis=1)
+        strained = (usage >= self._usage_limit * 0.95) | fit.singular
+        if self._psm_saturated:
+            strained |= usage >= usage.max() * 0.999  # the bays that stopped the push
+            self._psm_saturated = False
         need = self._psm_active & detected & (near & strained[None, :]).any(axis=1)
         if need.any():
             newly = need & (self._escalated_until < t)

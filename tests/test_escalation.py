@@ -1,0 +1,63 @@
+"""PSM → FSM escalation near the stroke limits (paper §3.1, §5; issue: finish what the
+paper left in progress).
+
+An arm with short strokes (±4 cm) meets an obstacle at 5 cm: the full PSM push would need
+legs beyond their strokes. PSM then does what it can — its push is scaled down until the
+fitted legs fit inside the strokes, so the deformation still holds the end pose — and it
+flags the sensors and bays involved for the FSM.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from console.runtime.runner import run_scenario
+
+SHORT_STROKES = """
+[scenario]
+name = "escalation"
+duration = 30.0
+seed = 11
+
+[mechanism]
+side_stroke = 0.04
+diagonal_stroke = 0.04
+
+[planner]
+fsm = false
+psm = true
+
+[[obstacles]]
+kind = "circle"
+id = "obstacle"
+center = [0.9, 2.196]
+radius = 0.10
+[obstacles.motion]
+kind = "linear"
+velocity = [-0.05, 0.0]
+start_time = 1.0
+stop_time = 13.0
+"""
+
+
+@pytest.fixture(scope="module")
+def summary():
+    return run_scenario(SHORT_STROKES)
+
+
+def test_escalation_is_flagged(summary):
+    assert summary.escalations >= 1
+
+
+def test_no_leg_is_driven_to_its_stroke_limit(summary):
+    # 0.875 = the command range left by the 5 mm margin on a 40 mm half-stroke
+    assert summary.max_stroke_usage < 0.875
+
+
+def test_the_scaled_push_still_clears_the_obstacle_and_holds_the_end(summary):
+    assert summary.min_clearance["obstacle"] > 0.0
+    assert summary.psm_max_push > 0.02
+    # transients from the servo's following error; at rest the tip is back within 2 mm
+    assert summary.max_end_displacement < 0.01
+    x, y, _ = summary.final_end_pose
+    assert abs(x) < 2e-3 and abs(y - 4.88) < 2e-3
