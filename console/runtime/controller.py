@@ -712,8 +712,10 @@ class Controller:
             d = self.target.error_to(goal)
             # The target waits while the legs are still catching up with the last shape, so
             # the path is paced by what the actuators can do.
-            step = np.zeros(3) if self._rate_limited else _limit(
-                d, cfg.task_speed * dt, cfg.task_rate * dt
+            step = (
+                np.zeros(3)
+                if self._rate_limited
+                else _limit(d, cfg.task_speed * dt, cfg.task_rate * dt)
             )
             self.target = Pose.from_array(self.target.as_array() + step)
             end = self._frame.chain.frames[-1]  # realised (measured legs)
