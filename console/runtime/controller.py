@@ -881,7 +881,7 @@ def _build_snapshot(f: _Frame) -> Snapshot:
     truss = chain.segments()
     obstacles = []
     min_clear = math.inf
-    samples = _truss_samples(truss)
+    samples = truss_samples(truss)
     for shape in f.placed.obstacles:
         c, _ = PlacedWorld.of(shape).distance(samples)
         c = float(np.min(c))
@@ -941,7 +941,7 @@ def _limit(d: np.ndarray, max_dist: float, max_angle: float) -> np.ndarray:
     return d * scale
 
 
-def _truss_samples(truss: np.ndarray, per_segment: int = 4) -> np.ndarray:
+def truss_samples(truss: np.ndarray, per_segment: int = 4) -> np.ndarray:
     """Points along every truss segment (m), shape (n_seg·(per_segment+1), 2)."""
     w = np.linspace(0.0, 1.0, per_segment + 1)[None, :, None]
     pts = truss[:, None, 0, :] * (1.0 - w) + truss[:, None, 1, :] * w

@@ -12,6 +12,7 @@ import numpy as np
 
 from console.protocol import AddViaPoints, Execute
 from console.runtime.clock import VirtualClock
+from console.runtime.controller import truss_samples
 from console.runtime.live import LiveService
 from console.runtime.recorder import FORMAT, Recorder, cycle_record
 from console.runtime.scenario import Event, ScenarioModel, parse_scenario
@@ -131,7 +132,7 @@ def run_scenario(
             samples["end"].append(chain.frames[-1].copy())
             samples["target"].append(f.target.copy())
             samples["psm"].append(float(f.psm_amplitudes.max(initial=0.0)))
-            pts = _truss_points(chain.segments())
+            pts = truss_samples(chain.segments())
             samples["clearance"].append(
                 {
                     s.id: float(np.min(PlacedWorld.of(s).distance(pts)[0]))
@@ -182,11 +183,6 @@ def run_scenario(
         if recorder is not None:
             recorder.close()
     return summary
-
-
-def _truss_points(truss: np.ndarray, per_segment: int = 4) -> np.ndarray:
-    w = np.linspace(0.0, 1.0, per_segment + 1)[None, :, None]
-    return (truss[:, None, 0, :] * (1.0 - w) + truss[:, None, 1, :] * w).reshape(-1, 2)
 
 
 def _summarise(model, ctl, samples, state, start_pose, t_end, wall) -> RunSummary:
