@@ -139,6 +139,8 @@ class ControllerConfig:
         Realised end position within this of a via point counts as reached (m).
     jog_timeout_s, jog_stop_s : float
         A jog stream older than ``jog_timeout_s`` ramps to zero velocity by ``jog_stop_s``.
+    jog_reach : float
+        Jogging slides along the circle of this fraction of the arm's length (workspace edge).
     sensor_silence_periods : float
         A sensor without a reading for this many of its periods latches a fault.
     overrun_limit : int
@@ -174,6 +176,7 @@ class ControllerConfig:
     task_rate: float = 0.1
     via_tolerance: float = 0.002
     jog_timeout_s: float = 0.1
+    jog_reach: float = 0.98
     jog_stop_s: float = 0.3
     sensor_silence_periods: float = 3.0
     overrun_limit: int = 20
@@ -730,11 +733,10 @@ class Controller:
             ramp = 1.0 - (age - cfg.jog_timeout_s) / (cfg.jog_stop_s - cfg.jog_timeout_s)
             scale = min(1.0, max(0.0, ramp))
             v = self._jog.velocity * scale
-            candidate = Pose.from_array(self.target.as_array() + v * dt)
             if scale == 0.0:
                 self.task_mode = "idle"
-            elif math.hypot(candidate.x, candidate.y) < 0.98 * self.length:
-                self.target = candidate
+            else:
+                self.target = Pose.from_array(self._jog_step(v, dt))
         elif self.task_mode == "homing":
             a_rest = self.fsm_state.a_rest
             norm = float(np.linalg.norm(a_rest))
@@ -744,6 +746,25 @@ class Controller:
             self.target = Pose.from_array(self._check_kin.end_pose(a_new))
             if norm <= rate:
                 self.task_mode = "idle"
+
+    def _jog_step(self, v: np.ndarray, dt: float) -> np.ndarray:
+        """The next jog target (3,): at the edge of the workspace (``jog_reach`` of the arm's
+        length from the base) the outward part of the velocity is dropped, so a sideways jog
+        of the straight arm slides along the edge instead of stopping or leaving it."""
+        p = self.target.as_array()
+        r = math.hypot(p[0], p[1])
+        edge = self.config.jog_reach * self.length
+        v = v.copy()
+        if r > 0.0 and r >= edge:
+            radial = (v[0] * p[0] + v[1] * p[1]) / r
+            if radial > 0.0:
+                v[0] -= radial * p[0] / r
+                v[1] -= radial * p[1] / r
+        q = p + v * dt
+        rq = math.hypot(q[0], q[1])
+        if rq > max(r, edge):  # the tangential step's second-order outward drift
+            q[:2] *= max(r, edge) / rq
+        return q
 
     # -- snapshot -----------------------------------------------------------------------
     def note_timing(self, timing: tuple[LoopTiming, ...], overran: bool) -> None:
