@@ -31,6 +31,9 @@ from planner._checks import arc_lengths, count, positive
 from planner.backbone import Backbone
 from planner.modes import ModalShape, ModeSet
 
+WPHI_MAX_ENTRIES = 200_000
+"""Largest folded weight-mode matrix (entries) kept for the one-mat-vec fast path."""
+
 
 class KinematicState(NamedTuple):
     """Kinematics of one modal shape at the end point and at K query points (immutable).
@@ -133,6 +136,13 @@ class ModalKinematics:
         self._end_theta_row = np.concatenate([self._phi_end, np.zeros(self._nl)])
         self._dtheta_q = np.hstack([self._phi_q, np.zeros((self._k, self._nl))])  # (K, N)
         self._dtheta_q.setflags(write=False)
+        # Inextensible and small enough: fold the quadrature weights into the mode matrix.
+        q1, n1 = self._weights.shape
+        if not self._nl and q1 * (1 + self._nt) * n1 <= WPHI_MAX_ENTRIES:
+            wphi = self._weights[:, None, :] * self._phi_aug.T[None, :, :]
+            self._wphi = np.ascontiguousarray(wphi.reshape(-1, n1), dtype=complex)
+        else:
+            self._wphi = None
 
     @property
     def size(self) -> int:
@@ -182,6 +192,10 @@ class ModalKinematics:
                 [r[:, 1 : 1 + nt, :], np.stack([-r[:, 1 + nt :, 1], r[:, 1 + nt :, 0]], -1)],
                 axis=1,
             ).transpose(0, 2, 1)  # (K+1, 2, N): ∂x/∂a_i = Re, ∂y/∂a_i = Im; ∂/∂b_j (2.7)
+        elif self._wphi is not None:
+            # W Φ_aug folded into one complex matrix: every integral is one mat-vec.
+            r = (self._wphi @ e).view(np.float64).reshape(K + 1, 1 + nt, 2)
+            jac = r[:, 1:, :].transpose(0, 2, 1)  # (K+1, 2, N): ∂x/∂a_i = Re, ∂y/∂a_i = Im (2.7)
         else:
             g = e[:, None] * self._phi_aug  # (n+1, 1+N) complex
             r = (self._weights @ g.view(np.float64)).reshape(K + 1, 1 + nt, 2)
@@ -189,12 +203,16 @@ class ModalKinematics:
         end_jac = np.empty((3, self.size))
         end_jac[:2] = jac[K]
         end_jac[2] = self._end_theta_row
-        xy = r[:, 0, ::-1] * self._flip  # (K+1, 2): x = −Im ∫c, y = Re ∫c  (2.3)-(2.4)
-        end_pose = np.array([xy[K, 0], xy[K, 1], self._phi_end @ a_t])
+        xy = np.empty((K + 1, 2))
+        xy[:, 0] = r[:, 0, 1]  # x = −Im ∫c, y = Re ∫c  (2.3)-(2.4)
+        xy[:, 1] = r[:, 0, 0]
+        xy[:, 0] *= -1.0
         th_q = self._phi_q @ a_t
+        end_pose = np.array((xy[K, 0], xy[K, 1], self._phi_end @ a_t))
         normals = np.empty((K, 2))
-        normals[:, 0] = np.cos(th_q)  # n = (cos θ, −sin θ)
-        normals[:, 1] = -np.sin(th_q)
+        np.cos(th_q, out=normals[:, 0])  # n = (cos θ, −sin θ)
+        np.sin(th_q, out=normals[:, 1])
+        normals[:, 1] *= -1.0
         return KinematicState(end_pose, end_jac, xy[:K], jac[:K], th_q, normals, self._dtheta_q)
 
     def end_pose(self, a) -> np.ndarray:
