@@ -531,11 +531,12 @@ def _fsm_step(
             sp = cfg.push_gain * (d_safe - distances[act]) * -sides[act]
             o_dot = (sp[:, None] * nrm).ravel().tolist()  # (3.3.4) Ȯ_k = −σ_k n_k g(d_s − d_k)
             o = 2 * o
-        e_mat = np.concatenate((je, rows))  # E = [J_e; J_o], (3 + o, N)
+        e_ext = np.concatenate((je, rows, offset[None, :]))  # [J_e; J_o; dᵀ], (4 + o, N)
     else:
-        e_mat = je
-    nr = 3 + o
-    gm = np.dot(e_mat, e_mat.T).ravel().tolist()  # Gram of E (row-major): M, C, R blocks
+        e_ext = np.concatenate((je, offset[None, :]))
+    e_mat = e_ext[:-1]  # E = [J_e; J_o], (3 + o, N)
+    nr = 4 + o  # row stride of the Gram below (its last row/column holds E d)
+    gm = np.dot(e_ext, e_ext.T).ravel().tolist()  # Gram of [E; dᵀ]: M, C, R blocks and E d
     m00, m01, m02 = gm[0:3]
     m11, m12 = gm[nr + 1 : nr + 3]
     m22 = gm[2 * nr + 2]
@@ -545,7 +546,7 @@ def _fsm_step(
     det = m00 * c00 + m01 * c01 + m02 * c02
     singular = det <= cfg.singular_tol * ((m00 + m11 + m22) / 3.0) ** 3
     ksp = cfg.spring
-    q0, q1, q2 = np.dot(je, offset).tolist()  # J_e d, for the projected spring P d
+    q0, q1, q2 = gm[nr - 1], gm[2 * nr - 1], gm[3 * nr - 1]  # J_e d, for the spring P d
     lam2 = max(cfg.end_damping, cfg.singular_damping) ** 2 if singular else cfg.end_damping**2
     if lam2 > 0.0:  # damped positioning inverse (J_e J_eᵀ + λ² I)⁻¹ δx
         w0, w1, w2 = _solve3_sym(m00 + lam2, m01, m02, m11 + lam2, m12, m22 + lam2, dx0, dx1, dx2)
@@ -596,7 +597,10 @@ def _fsm_step(
         total = [w0 + ksp * p0, w1 + ksp * p1, w2 + ksp * p2]
         coef_u = [w0, w1, w2]
         coef_kz = [0.0, 0.0, 0.0]
-    new_offset = (1.0 - ksp) * offset + np.dot(total, e_mat)
+    if singular:
+        new_offset = (1.0 - ksp) * offset + np.dot(total, e_mat)
+    else:  # the Gram's extra row is d itself: one product gives (1 − k_s) d + Eᵀ total
+        new_offset = np.dot([*total, 1.0 - ksp], e_ext)
     new_rest = a_rest if rest_step is None else a_rest + rest_step  # (3.3.7)
     return FSMStep(
         FSMState(new_rest, new_offset, new_rest + new_offset, new_rest_pose),
