@@ -204,9 +204,9 @@ class Snapshot:
             "end_effector": {"x": ex, "y": ey, "theta": et},
             "end_target": dict(zip(("x", "y", "theta"), map(float, self.end_target), strict=True)),
             "end_error": dict(zip(("x", "y", "theta"), map(float, self.end_error), strict=True)),
-            "legs": self.legs_measured.tolist(),
-            "legs_commanded": self.legs_commanded.tolist(),
-            "stroke_usage": self.stroke_usage.tolist(),
+            "legs": _rounded(self.legs_measured),
+            "legs_commanded": _rounded(self.legs_commanded),
+            "stroke_usage": _rounded(self.stroke_usage),
             "sensors": [
                 {
                     "id": s.id,
@@ -214,11 +214,11 @@ class Snapshot:
                     "kind": s.kind,
                     "s": s.s,
                     "side": s.side,
-                    "position": list(s.position),
-                    "axis": list(s.axis),
-                    "reading": s.reading if s.kind == "us" else s.detected,
-                    "t": s.t,
-                    "age": s.age,
+                    "position": [round(v, PUBLIC_DECIMALS) for v in s.position],
+                    "axis": [round(v, PUBLIC_DECIMALS) for v in s.axis],
+                    "reading": _round_or_none(s.reading) if s.kind == "us" else s.detected,
+                    "t": _round_or_none(s.t),
+                    "age": _round_or_none(s.age),
                     "fault": s.fault,
                 }
                 for s in self.sensors
@@ -242,7 +242,7 @@ class Snapshot:
                 {
                     "id": o.id,
                     "kind": o.kind,
-                    "points": o.points.tolist(),
+                    "points": _rounded(o.points),
                     "size": o.size,
                     "moving": o.moving,
                     "clearance": _finite_or_none(o.clearance),
@@ -266,11 +266,25 @@ class Snapshot:
             "settings": dict(self.settings),
         }
         if detail:
-            out["backbone"] = self.modified.tolist()
-            out["reference"] = self.reference.tolist()
-            out["frames"] = self.frames.tolist()
-            out["truss"] = self.truss.tolist()
+            out["backbone"] = _rounded(self.modified)
+            out["reference"] = _rounded(self.reference)
+            out["frames"] = _rounded(self.frames)
+            out["truss"] = _rounded(self.truss)
         return out
+
+
+PUBLIC_DECIMALS = 5
+"""Numbers in the public JSON state are rounded to 1e-5 (10 µm, 10 µrad): far below the
+sensor noise and the servo's resolution, and it cuts every state frame from 18 KB to about
+10 KB, which is what 50 viewers at 30 Hz cost the server."""
+
+
+def _rounded(a: np.ndarray) -> list:
+    return np.round(a, PUBLIC_DECIMALS).tolist()
+
+
+def _round_or_none(x: float | None) -> float | None:
+    return None if x is None else round(x, PUBLIC_DECIMALS)
 
 
 def _finite_or_none(x: float) -> float | None:
