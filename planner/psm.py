@@ -418,7 +418,7 @@ class IRPushModel:
 
 
 def update_ir_push(
-    state: PSMState, detected, dt: float, model: IRPushModel | None = None
+    state: PSMState, detected, dt: float, model: IRPushModel | None = None, held=None
 ) -> PSMState:
     """Advance the binary-IR push by one fast-loop step.
 
@@ -432,6 +432,9 @@ def update_ir_push(
         Time step (s, ≥ 0).
     model : IRPushModel, optional
         Rates and cap; default ``IRPushModel()``.
+    held : array_like of bool, shape (k,), optional
+        Sensors whose push is kept as it is this step (a detection that cleared only
+        recently); default none.
 
     Returns
     -------
@@ -456,6 +459,14 @@ def update_ir_push(
     else:
         relaxed = a * np.exp(-dt / model.relax_time_constant)
     relaxed = np.where(relaxed < model.release_below, 0.0, relaxed)
+    if held is not None:
+        keep = np.asarray(held)
+        if keep.shape != det.shape or keep.dtype != bool:
+            raise ValueError(
+                f"Expected `held` to be a bool array of shape {det.shape}, "
+                f"got {keep.dtype} {keep.shape}"
+            )
+        relaxed = np.where(keep, a, relaxed)
     return PSMState(np.where(det, grown, relaxed))
 
 

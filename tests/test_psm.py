@@ -389,3 +389,16 @@ def test_fig5_is_written(tmp_path):
     paths = write_psm_figures(tmp_path)
     assert [p.name for p in paths] == ["fig5_psm.png"]
     assert paths[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_held_ir_push_is_kept_while_the_others_relax_or_grow():
+    from planner.psm import IRPushModel, PSMState, update_ir_push
+
+    model = IRPushModel(growth_rate=0.2, cap=0.1, relax_rate=0.1)
+    state = PSMState(np.array([0.05, 0.05, 0.05]))
+    detected = np.array([True, False, False])
+    held = np.array([False, True, False])
+    new = update_ir_push(state, detected, 0.1, model, held).amplitudes
+    np.testing.assert_allclose(new, [0.07, 0.05, 0.04])  # grow 0.2·0.1, keep, relax 0.1·0.1
+    with pytest.raises(ValueError, match="held"):
+        update_ir_push(state, detected, 0.1, model, np.array([1, 0, 0]))

@@ -72,7 +72,7 @@ from planner.kinematics import ModalKinematics
 from planner.mechanism import VGTSpec, chain_forward, stroke_usage
 from planner.modes import ModeSet
 from planner.pose import Pose, wrap_angle
-from planner.psm import IRPushModel, PSMPlanner, PSMState
+from planner.psm import IRPushModel, PSMPlanner, PSMState, update_ir_push
 from planner.response import ResponseFunction, default_half_width
 from planner.sensors import SensorArray
 from planner.world import (
@@ -621,17 +621,8 @@ class Controller:
         moving (and the end effector with it, through the servo's following error).
         """
         self._ir_last_detect[detected] = t
-        m = self.ir_push
-        a = self.psm_state.amplitudes
-        grown = np.minimum(m.cap, a + m.growth_rate * dt)
-        if m.relax_rate is not None:
-            relaxed = np.maximum(0.0, a - m.relax_rate * dt)
-        else:
-            relaxed = a * math.exp(-dt / m.relax_time_constant)
-        relaxed[relaxed < m.release_below] = 0.0
-        holding = ~detected & (t - self._ir_last_detect < self.config.ir_hold_s)
-        amps = np.where(detected, grown, np.where(holding, a, relaxed))
-        return PSMState(amps)
+        held = ~detected & (t - self._ir_last_detect < self.config.ir_hold_s)
+        return update_ir_push(self.psm_state, detected, dt, self.ir_push, held)
 
     def _command_shape(self, goal: Backbone, fit, dt: float) -> None:
         """Move the commanded shape toward ``goal`` and send its fitted legs.

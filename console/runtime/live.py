@@ -15,7 +15,7 @@ from pathlib import Path
 from console.protocol import Ack, Command, LoadScenario
 from console.runtime.clock import Clock, VirtualClock, WallClock
 from console.runtime.controller import Controller, ControllerConfig
-from console.runtime.scenario import SCENARIO_DIR, ScenarioError, load_scenario
+from console.runtime.scenario import SCENARIO_DIR, ScenarioError, load_scenario, scenario_names
 from console.runtime.scenario_build import controller_config
 from console.runtime.scheduler import Scheduler
 from console.runtime.snapshot import Snapshot
@@ -65,7 +65,7 @@ class LiveService:
         return self.controller.submit(command, now=self.clock.now())
 
     def scenario_names(self) -> list[str]:
-        return sorted(p.stem for p in self.scenario_dir.glob("*.toml"))
+        return scenario_names(self.scenario_dir)
 
     def start(self) -> None:
         if isinstance(self.clock, VirtualClock):

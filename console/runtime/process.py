@@ -22,7 +22,7 @@ from pathlib import Path
 
 from console.protocol import Ack, Command
 from console.runtime.controller import ControllerConfig
-from console.runtime.scenario import SCENARIO_DIR
+from console.runtime.scenario import SCENARIO_DIR, scenario_names
 from console.runtime.snapshot import Snapshot
 
 
@@ -136,7 +136,7 @@ class ProcessService:
         return self._ask("submit", command)
 
     def scenario_names(self) -> list[str]:
-        return sorted(p.stem for p in self.scenario_dir.glob("*.toml"))
+        return scenario_names(self.scenario_dir)
 
     def stop(self) -> None:
         with self._lock:

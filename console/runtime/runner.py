@@ -150,8 +150,7 @@ def run_scenario(
         state["slow"] += 1
         state["fsm"] += bool(ctl._fsm_active.any())
 
-    ctl.slow_tick = counted_slow
-    service.scheduler.loops[2].tick = counted_slow
+    service.scheduler.loops[2].tick = counted_slow  # the scheduler holds the loop's tick
     if recorder is not None:
         recorder.write({"type": "header", "format": FORMAT, "scenario": text, "source": source,
                         "duration": t_end, "seed": model.scenario.seed})  # fmt: skip

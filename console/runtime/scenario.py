@@ -264,6 +264,11 @@ def parse_scenario(text: str, source: str = "<scenario>") -> ScenarioModel:
     return model
 
 
+def scenario_names(directory: Path = SCENARIO_DIR) -> list[str]:
+    """Names of the scenario files (``NAME.toml``) in ``directory``, sorted."""
+    return sorted(p.stem for p in Path(directory).glob("*.toml"))
+
+
 def load_scenario(path: str | Path) -> ScenarioModel:
     """Read and validate a scenario file; a bare name is looked up in ``scenarios/``."""
     p = Path(path)
