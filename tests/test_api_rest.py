@@ -51,6 +51,9 @@ ESTOP = ("POST", "/api/estop", None)
 
 def make(**overrides):
     service = FakeService(rate_hz=0)
+    # Leases only go stale where a test says so: a loaded CI machine can pause for over
+    # the 1 s default between two requests of one test.
+    overrides.setdefault("lease_timeout_s", 30.0)
     settings = ConsoleSettings(token=TOKEN, line_enabled=False, **overrides)
     return service, create_app(service, settings)
 
@@ -294,7 +297,7 @@ anything = st.one_of(finite, st.text(max_size=5), st.none(), st.integers(), st.b
 
 @pytest.fixture(scope="module")
 def fuzz_env():
-    service, app = make(rate_limit_hz=1e5, rate_limit_burst=100_000)
+    service, app = make(rate_limit_hz=1e5, rate_limit_burst=100_000, lease_timeout_s=3600)
     with TestClient(app) as client:
         yield service, {**lease(client), "content-type": "application/json"}, client
 

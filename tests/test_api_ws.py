@@ -24,7 +24,9 @@ def env():
     service = FakeService(rate_hz=500)
     app = create_app(
         service,
-        ConsoleSettings(token=TOKEN, line_enabled=False, ws_max_message_bytes=4096),
+        ConsoleSettings(
+            token=TOKEN, line_enabled=False, ws_max_message_bytes=4096, lease_timeout_s=30.0
+        ),
     )
     with TestClient(app) as client:
         yield service, client
