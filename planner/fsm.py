@@ -62,10 +62,15 @@ since a_rest has not moved — to 1e-6 after about ⌈ln(1e-6 / ‖d‖) / ln(1 
 (:func:`steps_to_rest`; 132 cycles from ‖d‖ = 1 at the default k_s = 0.1; curvature adds
 at most a few cycles, see the tests).
 
-Singular end Jacobian (e.g. the straight inextensible backbone, which cannot move axially):
-when det(J_e J_e^T) ≤ ``singular_tol`` · (tr(J_e J_e^T)/3)³ the projector is undefined.
-Positioning then uses the damped inverse with ``singular_damping``; the avoidance term is
-skipped and the spring acts unprojected for that cycle (``FSMStep.singular`` is True).
+Singular end Jacobian (e.g. the straight inextensible backbone at full reach, which cannot
+move axially): when det(J_e J_e^T) ≤ ``singular_tol`` · (tr(J_e J_e^T)/3)³ the exact inverse
+is undefined. Positioning and the projector then both use the damped inverse
+M_λ⁻¹ = (J_e J_e^T + λ² I)⁻¹ with λ = ``singular_damping`` (``FSMStep.singular`` is True):
+P_λ = I − J_eᵀ M_λ⁻¹ J_e is the projector onto the null space of the rows J_e does have
+(to O(λ²/σ²) on its non-zero singular values σ), so avoidance goes on in that null space
+and the spring still releases the offset through it. Avoidance from the straight arm does
+cost reach at second order, which no shape of the same length can give back: a set with
+a stretch mode (``ModeSet.fourier(n, 1)``) has full rank there and holds the end exactly.
 
 Precision: the small algebra uses the Gram matrix of E = [J_e; J_o] and a Schur complement
 (see :func:`_fsm_step`); z agrees with a dense pseudo-inverse evaluation to ~1e-9 relative,
@@ -128,7 +133,8 @@ class FSMConfig:
     singular_tol : float
         Relative determinant of J_e J_e^T below which J_e counts as singular. Default 1e-10.
     singular_damping : float
-        λ (task units) used for positioning in the singular branch. Default 1e-3.
+        λ (task units) damping positioning and the projector in the singular branch.
+        Default 1e-3.
     rest_tol : float
         ‖x_d − x(a_rest)‖ (task units) below which the rest shape counts as positioned and
         is no longer evaluated each cycle. Default 1e-12.
@@ -259,9 +265,9 @@ class FSMStep(NamedTuple):
     gram_rows : list of list of float
         A A^T (o x o) of the null-space term A = J_o (I − J_e^+ J_e) over the rows of the
         active points only (o = number of active points, or twice that without
-        ``axis_only``); empty when nothing was active or J_e was singular. See :attr:`gram`.
+        ``axis_only``); empty when nothing was active. See :attr:`gram`.
     singular : bool
-        True when J_e J_e^T was singular and the avoidance term was skipped.
+        True when J_e J_e^T was singular and the damped inverse stood in for M⁻¹.
     config : FSMConfig
         The settings of the cycle.
     """
@@ -547,43 +553,46 @@ def _fsm_step(
     singular = det <= cfg.singular_tol * ((m00 + m11 + m22) / 3.0) ** 3
     ksp = cfg.spring
     q0, q1, q2 = gm[nr - 1], gm[2 * nr - 1], gm[3 * nr - 1]  # J_e d, for the spring P d
-    lam2 = max(cfg.end_damping, cfg.singular_damping) ** 2 if singular else cfg.end_damping**2
-    if lam2 > 0.0:  # damped positioning inverse (J_e J_eᵀ + λ² I)⁻¹ δx
+    if singular:  # damped inverse for positioning and projector alike (module doc)
+        lam2 = max(cfg.end_damping, cfg.singular_damping) ** 2
+        m00, m11, m22 = m00 + lam2, m11 + lam2, m22 + lam2
+        c00 = m11 * m22 - m12 * m12
+        c01 = m02 * m12 - m01 * m22
+        c02 = m01 * m12 - m02 * m11
+        det = m00 * c00 + m01 * c01 + m02 * c02
+        damped_positioning = False  # M⁻¹ below is already the damped inverse
+    else:
+        lam2 = cfg.end_damping**2
+        damped_positioning = lam2 > 0.0
+    if damped_positioning:  # damped positioning inverse (J_e J_eᵀ + λ² I)⁻¹ δx
         w0, w1, w2 = _solve3_sym(m00 + lam2, m01, m02, m11 + lam2, m12, m22 + lam2, dx0, dx1, dx2)
     gram_rows = []
-    if singular:
-        o = 0
-        e_mat = je
-        p0 = p1 = p2 = 0.0  # unprojected spring
+    inv_det = 1.0 / det  # M⁻¹ by cofactors (symmetric); (M + λ² I)⁻¹ when singular
+    i00, i01, i02 = c00 * inv_det, c01 * inv_det, c02 * inv_det
+    i11 = (m00 * m22 - m02 * m02) * inv_det
+    i12 = (m01 * m02 - m00 * m12) * inv_det
+    i22 = (m00 * m11 - m01 * m01) * inv_det
+    if not damped_positioning:  # M⁻¹ δx
+        w0 = i00 * dx0 + i01 * dx1 + i02 * dx2
+        w1 = i01 * dx0 + i11 * dx1 + i12 * dx2
+        w2 = i02 * dx0 + i12 * dx1 + i22 * dx2
+    p0 = i00 * q0 + i01 * q1 + i02 * q2  # M⁻¹ J_e d: J_e^+ J_e d = (I − P) d
+    p1 = i01 * q0 + i11 * q1 + i12 * q2
+    p2 = i02 * q0 + i12 * q1 + i22 * q2
+    if o:
+        inv = (i00, i01, i02, i11, i12, i22)
+        coef_z, gram_rows, zz = _null_space_coefficients(
+            gm, nr, o, inv, (dx0, dx1, dx2), o_dot, cfg.damping**2
+        )
+        kk = cfg.avoid_gain
+        scale_z = (
+            kk
+            if kk * math.sqrt(max(zz, 0.0)) <= cfg.max_offset_step
+            else (cfg.max_offset_step / math.sqrt(zz))
+        )
+    else:
         coef_z = [0.0, 0.0, 0.0]
         scale_z = 0.0
-    else:
-        inv_det = 1.0 / det  # M⁻¹ by cofactors (symmetric)
-        i00, i01, i02 = c00 * inv_det, c01 * inv_det, c02 * inv_det
-        i11 = (m00 * m22 - m02 * m02) * inv_det
-        i12 = (m01 * m02 - m00 * m12) * inv_det
-        i22 = (m00 * m11 - m01 * m01) * inv_det
-        if lam2 == 0.0:  # M⁻¹ δx
-            w0 = i00 * dx0 + i01 * dx1 + i02 * dx2
-            w1 = i01 * dx0 + i11 * dx1 + i12 * dx2
-            w2 = i02 * dx0 + i12 * dx1 + i22 * dx2
-        p0 = i00 * q0 + i01 * q1 + i02 * q2  # M⁻¹ J_e d: J_e^+ J_e d = (I − P) d
-        p1 = i01 * q0 + i11 * q1 + i12 * q2
-        p2 = i02 * q0 + i12 * q1 + i22 * q2
-        if o:
-            inv = (i00, i01, i02, i11, i12, i22)
-            coef_z, gram_rows, zz = _null_space_coefficients(
-                gm, nr, o, inv, (dx0, dx1, dx2), o_dot, cfg.damping**2
-            )
-            kk = cfg.avoid_gain
-            scale_z = (
-                kk
-                if kk * math.sqrt(max(zz, 0.0)) <= cfg.max_offset_step
-                else (cfg.max_offset_step / math.sqrt(zz))
-            )
-        else:
-            coef_z = [0.0, 0.0, 0.0]
-            scale_z = 0.0
     # d ← (1 − k_s) d + k_s (I − P) d + J_e^+ δx + K z  (3.3.8), as one combination of E's rows
     if o:
         sz = scale_z
@@ -597,10 +606,8 @@ def _fsm_step(
         total = [w0 + ksp * p0, w1 + ksp * p1, w2 + ksp * p2]
         coef_u = [w0, w1, w2]
         coef_kz = [0.0, 0.0, 0.0]
-    if singular:
-        new_offset = (1.0 - ksp) * offset + np.dot(total, e_mat)
-    else:  # the Gram's extra row is d itself: one product gives (1 − k_s) d + Eᵀ total
-        new_offset = np.dot([*total, 1.0 - ksp], e_ext)
+    # the Gram's extra row is d itself: one product gives (1 − k_s) d + Eᵀ total
+    new_offset = np.dot([*total, 1.0 - ksp], e_ext)
     new_rest = a_rest if rest_step is None else a_rest + rest_step  # (3.3.7)
     return FSMStep(
         FSMState(new_rest, new_offset, new_rest + new_offset, new_rest_pose),

@@ -2,9 +2,16 @@
 paper left in progress).
 
 An arm with short strokes (±4 cm) meets an obstacle at 5 cm: the full PSM push would need
-legs beyond their strokes. PSM then does what it can — its push is scaled down until the
-fitted legs fit inside the strokes, so the deformation still holds the end pose — and it
-flags the sensors and bays involved for the FSM.
+legs beyond their strokes.
+
+* PSM alone (FSM off): PSM does what it can — its push is scaled down until the fitted
+  legs fit inside the strokes, so the deformation still holds the end pose — and it flags
+  the sensors and bays involved for the FSM.
+* With the FSM on, the FSM redistributes: it descends the stroke cost of the commanded
+  shape (its reference plus the PSM's share) in the null space of the end pose and its
+  obstacle points (planner.redistribution), so the bend spreads over the whole backbone
+  and the PSM can push half as far again (9.0 vs 5.7 cm) with every leg further inside
+  its stroke (usage 0.74 vs 0.79), with no flag needed.
 """
 
 from __future__ import annotations
@@ -45,6 +52,11 @@ def summary():
     return run_scenario(SHORT_STROKES)
 
 
+@pytest.fixture(scope="module")
+def redistributed():
+    return run_scenario(SHORT_STROKES.replace("fsm = false", "fsm = true"))
+
+
 def test_escalation_is_flagged(summary):
     assert summary.escalations >= 1
 
@@ -61,3 +73,19 @@ def test_the_scaled_push_still_clears_the_obstacle_and_holds_the_end(summary):
     assert summary.max_end_displacement < 0.01
     x, y, _ = summary.final_end_pose
     assert abs(x) < 2e-3 and abs(y - 4.88) < 2e-3
+
+
+def test_the_fsm_redistributes_so_the_psm_pushes_further_inside_the_strokes(summary, redistributed):
+    assert redistributed.psm_max_push > 1.4 * summary.psm_max_push
+    assert redistributed.max_stroke_usage < summary.max_stroke_usage
+    assert redistributed.max_stroke_usage < 0.8  # usage held near the cost's start (0.5)
+    assert redistributed.faults == []
+
+
+def test_redistributed_arm_clears_the_obstacle_and_holds_the_end(redistributed):
+    assert redistributed.min_clearance["obstacle"] > 0.04
+    # transients from the servo following the moving shape: below 5 mm over 4.88 m; at
+    # rest the tip is back within 0.1 mm
+    assert redistributed.max_end_displacement < 5e-3
+    x, y, _ = redistributed.final_end_pose
+    assert abs(x) < 1e-4 and abs(y - 4.88) < 1e-4

@@ -306,20 +306,47 @@ def test_achieved_motion_matches_finite_difference_of_kinematics():
     assert step.active.tolist() == [True, True, True]
 
 
-def test_straight_backbone_takes_the_singular_branch():
-    state = FSMState.at_rest(np.zeros(5) + np.array([0, -0.0, 0, 0, 0]))
-    kin = ModalKinematics(ModeSet.fourier(5), L, 100, SENSORS)  # θ(0) = 0 modes: straight
-    target = Pose(0.2, 0.9, 0.4)
-    step = fsm_step(kin, state, target, [0.0, 0.0, 0.0], SIDES, FSMConfig())
+def test_straight_arm_avoids_in_the_null_space_of_the_rows_it_has():
+    # θ(0) = 0 modes at a = 0: the straight inextensible arm, whose end cannot move axially
+    # (the y row of J_e is exactly zero). Avoidance goes on in the null space of the x and
+    # θ rows; the reference is the dense step with pinv, which drops the zero row.
+    kin = ModalKinematics(ModeSet.fourier(5), L, 100, SENSORS)
+    state = FSMState.at_rest(np.zeros(5))
+    target = Pose(0.0, L, 0.0)
+    d = np.array([math.inf, 0.01, math.inf])
+    cfg = FSMConfig()
+    step = fsm_step(kin, state, target, d, SIDES, cfg)
     assert step.singular
-    np.testing.assert_array_equal(step.avoidance, np.zeros(5))
-    assert np.all(np.isfinite(step.state.a))
-    before = np.linalg.norm(target.as_array() - kin.end_pose(state.a))
-    after = np.linalg.norm(target.as_array() - kin.end_pose(step.state.a))
-    assert after < before
+    _, z, offset, _ = reference_step(kin, state, target, d, SIDES, cfg)
+    assert np.linalg.norm(z) > 1e-2
+    sv = np.linalg.svd(kin.evaluate(state.a).end_jacobian, compute_uv=False)
+    assert sv[2] < 1e-12 < sv[1]  # rank two
+    tol = 10 * cfg.singular_damping**2 / sv[1] ** 2 * np.linalg.norm(z)  # O(λ²/σ²)
+    np.testing.assert_allclose(step.avoidance, z, atol=tol)
+    np.testing.assert_allclose(step.state.offset, offset, atol=tol)
+    je = kin.evaluate(state.a).end_jacobian
+    assert np.abs(je @ step.avoidance).max() < tol  # x, θ of the end held to first order
+    moved = step.normals[1] @ step.point_jacobians[1] @ step.avoidance
+    assert moved * -SIDES[1] > 0.0  # the point moves away from what its sensor sees
     # off the straight shape the regular branch resumes
-    step2 = fsm_step(kin, step.state, target, [0.0, 0.0, 0.0], SIDES, FSMConfig())
-    assert not step2.singular
+    assert not fsm_step(kin, step.state, target, NO_READING, SIDES, cfg).singular
+
+
+def test_a_stretch_mode_lets_the_straight_arm_avoid_with_the_end_held():
+    kin = ModalKinematics(ModeSet.fourier(5, 1), L, 100, SENSORS)
+    state = FSMState.at_rest(np.zeros(6))
+    xd = np.array([0.0, L, 0.0])
+    d = np.array([math.inf, 0.01, math.inf])
+    cfg = FSMConfig()
+    errs = []
+    for _ in range(300):
+        step = _fsm_step(kin, state, xd, d, SIDES, cfg)
+        assert not step.singular
+        state = step.state
+        errs.append(np.abs(step.end_error).max())
+    mid = kin.evaluate(state.a).points[1]
+    assert mid[0] * -SIDES[1] > 0.01  # bent away from the obstacle by over 1 cm
+    assert max(errs[50:]) < 1e-6 * L  # and the end pose held
 
 
 def test_end_damping_damps_positioning_only():

@@ -73,6 +73,7 @@ from planner.mechanism import VGTSpec, chain_forward, stroke_usage
 from planner.modes import ModeSet
 from planner.pose import Pose, wrap_angle
 from planner.psm import IRPushModel, PSMPlanner, PSMState, update_ir_push
+from planner.redistribution import null_space_descent, signed_demand, stroke_cost_gradient
 from planner.response import ResponseFunction, default_half_width
 from planner.sensors import SensorArray
 from planner.world import (
@@ -106,6 +107,11 @@ class ControllerConfig:
         Time to poll every binary sensor once (s).
     fsm_modes : int
         Number of θ modes of the FSM's Fourier set (``ModeSet.fourier``).
+    fsm_stretch_modes : int
+        Number of stretch modes of that set. With at least one (the uniform extension
+        ``1``) the end Jacobian has full rank on the straight arm at full reach, so the
+        FSM can avoid from there while holding the end; with none it avoids in the null
+        space of the rows it has and loses reach at second order (see ``planner.fsm``).
     grid : int
         FSM backbone grid segments and PSM segments n_d.
     fsm : FSMConfig
@@ -126,6 +132,15 @@ class ControllerConfig:
         Bisection halvings used to scale a PSM push down to what the strokes allow.
     escalation_hold_s : float
         An escalated sensor stays an FSM obstacle point this long after its last detection.
+    stroke_start : float
+        Stroke usage (0 mid, 1 a limit) above which the FSM redistributes the shape: the
+        cost Σ max(0, u − stroke_start)² of the commanded shape (reference plus the PSM's
+        share) is descended in the null space of the end pose and the active obstacle
+        points (``planner.redistribution``).
+    stroke_gain : float
+        k_h of that descent (rad per unit cost per slow cycle); 0 turns it off.
+    stroke_max_step : float
+        Cap on the descent's change of the participation factors per slow cycle (rad).
     leg_rate_fraction : float
         Leg commands move at most this fraction of the actuator speed limit per cycle, all
         legs scaled together so the arm moves along the planned shapes.
@@ -159,6 +174,7 @@ class ControllerConfig:
     sonar_interval_s: float = 0.016
     ir_period_s: float = 0.002
     fsm_modes: int = 9
+    fsm_stretch_modes: int = 1
     grid: int = 100
     fsm: FSMConfig = FSMConfig(push_gain=0.05, safe_distance=0.30, spring=0.02)
     fsm_enabled: bool = True
@@ -169,6 +185,9 @@ class ControllerConfig:
     ir_fsm_distance: float = 0.05
     escalation_usage: float = 0.9
     escalation_hold_s: float = 2.0
+    stroke_start: float = 0.5
+    stroke_gain: float = 0.01
+    stroke_max_step: float = 0.001
     psm_scale_steps: int = 6
     leg_rate_fraction: float = 0.25
     ik_iterations: int = 20
@@ -229,7 +248,7 @@ class Controller:
         self._silence_every = max(1, round(config.fast_hz * config.sonar_interval_s))
         self._us_ids = sensors.ids[sensors.us]
         # FSM: obstacle points at the side sonars, then at every IR sensor (escalations).
-        self.modes = ModeSet.fourier(config.fsm_modes)
+        self.modes = ModeSet.fourier(config.fsm_modes, config.fsm_stretch_modes)
         fsm_s = np.concatenate([sensors.s[self._us_side_idx], sensors.s[self._ir_idx]])
         self._fsm_sides = np.concatenate(
             [sensors.side[self._us_side_idx], sensors.side[self._ir_idx]]
@@ -333,7 +352,7 @@ class Controller:
             return f"is not reachable by the arm (residual {result.position_error:.3g} m)"
         fit = fit_backbone(self._check_kin.backbone(result.a), self.spec)
         if fit.demand.max() > 1.0:
-            return "needs legs beyond their strokes"
+            return "is not reachable within the legs' strokes (it needs legs beyond them)"
         return ""
 
     def _apply(self, cmd: Command, t: float) -> None:
@@ -533,13 +552,36 @@ class Controller:
         if not np.all(np.isfinite(step.state.a)):
             self.latch("solver_nan", "fsm", "FSM produced a non-finite shape; arm held")
             return
-        changed = not np.array_equal(step.state.a, self.fsm_state.a)
-        self.fsm_state = step.state
+        state = self._redistribute(step) if self.fsm_enabled else step.state
+        changed = not np.array_equal(state.a, self.fsm_state.a)
+        self.fsm_state = state
         self._fsm_active = step.active
         if changed:
             self._set_reference(self.kin.backbone(self.fsm_state.a))
 
     # -- pieces -------------------------------------------------------------------------
+    def _redistribute(self, step) -> FSMState:
+        """Descend the stroke cost of the commanded shape in the FSM's null space.
+
+        The PSM's share of each leg's usage (the modified shape's fit against the
+        reference's) is held fixed while the reference shape is redistributed.
+        """
+        cfg = self.config
+        if cfg.stroke_gain == 0.0:
+            return step.state
+        extra = None
+        if self._psm_active.any() and self._modified is not self.reference:
+            extra = signed_demand(self._fit) - signed_demand(
+                fit_backbone(self.reference, self.spec)
+            )
+        h, grad = stroke_cost_gradient(
+            self.kin, step.previous_a, self.spec, cfg.stroke_start, extra=extra
+        )
+        if h == 0.0:
+            return step.state
+        state = null_space_descent(step, grad, cfg.stroke_gain, max_step=cfg.stroke_max_step)
+        return state if np.all(np.isfinite(state.a)) else step.state
+
     def _position_rest_shape(self) -> None:
         """Place the FSM's rest shape on the end-pose target with the modal IK (2.8).
 

@@ -81,6 +81,7 @@ class Planner(_Model):
     psm: bool = True
     lsrf: Literal["triangle", "cosine"] = "triangle"
     fsm_modes: Annotated[int, Field(ge=3, le=40)] = 9
+    fsm_stretch_modes: Annotated[int, Field(ge=0, le=20)] = 1
     safety_distance: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=3.0)] = 0.30
 
 

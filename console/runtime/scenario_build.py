@@ -44,6 +44,7 @@ def controller_config(model: ScenarioModel) -> ControllerConfig:
         fast_hz=model.rates.fast_hz,
         sonar_interval_s=model.rates.sonar_interval_ms * 1e-3,
         fsm_modes=p.fsm_modes,
+        fsm_stretch_modes=p.fsm_stretch_modes,
         fsm=replace(base.fsm, safe_distance=p.safety_distance),
         fsm_enabled=p.fsm,
         psm_enabled=p.psm,
