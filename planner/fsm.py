@@ -496,7 +496,12 @@ def _fsm_step(
     ks = None
     rest_step = None
     new_rest_pose = rest_pose
-    if rest_pose is None or _pose_dist(xd, rest_pose.tolist()) > cfg.rest_tol:
+    if rest_pose is not None:  # is the cached rest pose still on the target?
+        rp = rest_pose.tolist()
+        e0, e1 = xd[0] - rp[0], xd[1] - rp[1]
+        e2 = (xd[2] - rp[2] + math.pi) % _TWO_PI - math.pi
+        stale = e0 * e0 + e1 * e1 + e2 * e2 > cfg.rest_tol * cfg.rest_tol
+    if rest_pose is None or stale:
         ks_r = kin._evaluate(a_rest)
         rp = ks_r.end_pose.tolist()  # x(a_rest)
         err_r = _pose_err(xd, rp)
@@ -507,14 +512,16 @@ def _fsm_step(
             rest_step = _positioning_step(ks_r.end_jacobian, _feedback(err_r, cfg), cfg)  # (3.3.7)
         if not offset.any():
             ks = ks_r  # a == a_rest exactly
-    else:
-        rp = rest_pose.tolist()
     if ks is None:
         ks = kin._evaluate(a)
     je = ks.end_jacobian  # (3, N), J_e of (3.3.3)
-    pose = ks.end_pose.tolist()
-    end_error = np.array(_pose_err(xd, pose))
-    dx0, dx1, dx2 = _feedback(_pose_err(rp, pose), cfg)  # δx: curve against its rest shape
+    px, py, pt = ks.end_pose.tolist()
+    end_error = np.array(
+        (xd[0] - px, xd[1] - py, (xd[2] - pt + math.pi) % _TWO_PI - math.pi)
+    )  # x_d − x(a), angle wrapped
+    dx0, dx1, dx2 = _feedback(  # δx: curve against its rest shape
+        (rp[0] - px, rp[1] - py, (rp[2] - pt + math.pi) % _TWO_PI - math.pi), cfg
+    )
 
     d_safe = cfg.safe_distance
     dl = distances.tolist()
@@ -722,11 +729,6 @@ def _pose_err(target: list[float], pose: list[float]) -> list[float]:
         target[1] - pose[1],
         (target[2] - pose[2] + math.pi) % _TWO_PI - math.pi,
     ]
-
-
-def _pose_dist(target: list[float], pose: list[float]) -> float:
-    e = _pose_err(target, pose)
-    return math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
 
 
 def _feedback(err: list[float], cfg: FSMConfig) -> tuple[float, float, float]:

@@ -132,6 +132,9 @@ class ModalKinematics:
         self._nl = modes.n_stretch
         self._k = self.query_s.size
         self._phi_mi = -1j * self._phi  # so that exp(_phi_mi @ a) = e^{−iθ}
+        # The same exponent at the grid, the query points and the end in one mat-vec: its
+        # exponential at a query point is e^{−iθ} = cos θ − i sin θ, the normal (cos θ, −sin θ).
+        self._phi_ext = -1j * np.vstack([self._phi, self._phi_q, self._phi_end[None, :]])
         self._flip = np.array([-1.0, 1.0])
         self._end_theta_row = np.concatenate([self._phi_end, np.zeros(self._nl)])
         self._dtheta_q = np.hstack([self._phi_q, np.zeros((self._k, self._nl))])  # (K, N)
@@ -180,9 +183,12 @@ class ModalKinematics:
         """
         nt, K = self._nt, self._k
         a_t = a[:nt]
-        e = np.exp(self._phi_mi @ a_t)  # e^{−iθ(s)}, θ from (2.5)
+        n1 = self.n + 1
+        ex = self._phi_ext @ a_t  # −iθ at the grid, the K query points and the end (2.5)
+        e_all = np.exp(ex)
+        e = e_all[:n1]  # e^{−iθ(s)} on the grid
         if self._nl:
-            g = np.empty((self.n + 1, 1 + self.size), dtype=complex)
+            g = np.empty((n1, 1 + self.size), dtype=complex)
             np.multiply(
                 (e * (1.0 + self._psi @ a[nt:]))[:, None], self._phi_aug, out=g[:, : 1 + nt]
             )
@@ -203,17 +209,12 @@ class ModalKinematics:
         end_jac = np.empty((3, self.size))
         end_jac[:2] = jac[K]
         end_jac[2] = self._end_theta_row
-        xy = np.empty((K + 1, 2))
-        xy[:, 0] = r[:, 0, 1]  # x = −Im ∫c, y = Re ∫c  (2.3)-(2.4)
-        xy[:, 1] = r[:, 0, 0]
-        xy[:, 0] *= -1.0
-        th_q = self._phi_q @ a_t
-        end_pose = np.array((xy[K, 0], xy[K, 1], self._phi_end @ a_t))
-        normals = np.empty((K, 2))
-        np.cos(th_q, out=normals[:, 0])  # n = (cos θ, −sin θ)
-        np.sin(th_q, out=normals[:, 1])
-        normals[:, 1] *= -1.0
-        return KinematicState(end_pose, end_jac, xy[:K], jac[:K], th_q, normals, self._dtheta_q)
+        xy = r[:, 0, ::-1] * self._flip  # (x, y) = (−Im ∫c, Re ∫c)  (2.3)-(2.4)
+        th = ex.imag[n1:]  # −θ at the query points and the end
+        xe, ye = xy[K].tolist()
+        end_pose = np.array((xe, ye, -th[K]))
+        normals = e_all[n1 : n1 + K].view(np.float64).reshape(K, 2)  # n = (cos θ, −sin θ)
+        return KinematicState(end_pose, end_jac, xy[:K], jac[:K], -th[:K], normals, self._dtheta_q)
 
     def end_pose(self, a) -> np.ndarray:
         """End pose (x, y, θ)(L) of shape (3,) only (cheaper than :meth:`evaluate`)."""
