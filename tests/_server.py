@@ -25,6 +25,9 @@ STOP_TIMEOUT_S = 10.0
 SCRIPT = """
 import sys
 sys.path.insert(0, {tests!r})
+if {stall_s!r} is not None:
+    import console.api.context
+    console.api.context.STREAM_STALL_S = {stall_s!r}
 from console.serve import serve
 from console.settings import ConsoleSettings
 service = None
@@ -36,10 +39,21 @@ sys.exit(serve(ConsoleSettings(port=0, line_port=0, **{overrides!r}), service=se
 
 
 class ServerProcess:
-    def __init__(self, *, service: str = "live", token: str = "test-token-0123456789", **overrides):
+    def __init__(
+        self,
+        *,
+        service: str = "live",
+        token: str = "test-token-0123456789",
+        stall_s: float | None = None,
+        **overrides,
+    ):
+        """``stall_s`` replaces the 10 s after which a stalled viewer is dropped; the other
+        keywords are :class:`ConsoleSettings` fields."""
         self.token = token
         env = dict(os.environ, CONSOLE_TOKEN=token, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-        script = SCRIPT.format(tests=str(TESTS), service=service, overrides=overrides)
+        script = SCRIPT.format(
+            tests=str(TESTS), service=service, overrides=overrides, stall_s=stall_s
+        )
         self.proc = subprocess.Popen(
             [sys.executable, "-c", script],
             stdout=subprocess.PIPE,
@@ -70,9 +84,9 @@ class ServerProcess:
                 if self.proc.poll() is not None:
                     break
                 continue
-            if m := re.match(r"API docs\s+http://127\.0\.0\.1:(\d+)/docs", line):
+            if m := re.match(r"API docs\s+http://[\d.]+:(\d+)/docs", line):
                 port = int(m.group(1))
-            if m := re.match(r"line socket\s+tcp://127\.0\.0\.1:(\d+)", line):
+            if m := re.match(r"line socket\s+tcp://[\d.]+:(\d+)", line):
                 line_port = int(m.group(1))
         if port is None or line_port is None:
             self.close()
@@ -86,6 +100,14 @@ class ServerProcess:
                 if line.startswith("VmRSS:"):
                     return int(line.split()[1]) * 1024
         raise RuntimeError("no VmRSS")
+
+    def proc_status(self, key: str) -> int:
+        """An integer field of /proc/<pid>/status (e.g. ``Threads``; ``VmRSS`` in kB)."""
+        with open(f"/proc/{self.proc.pid}/status") as f:
+            for line in f:
+                if line.startswith(f"{key}:"):
+                    return int(line.split()[1])
+        raise RuntimeError(f"no {key} in /proc/{self.proc.pid}/status")
 
     def cpu_seconds(self) -> float:
         """User + system CPU time of the server process so far (from /proc/<pid>/stat)."""
