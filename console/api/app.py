@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from html import escape
@@ -49,6 +51,10 @@ async def _validation_error(request: Request, exc: RequestValidationError) -> JS
 
 
 STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
+#: The lease watcher checks this often, as a fraction of the lease timeout (and at most
+#: every ``LEASE_WATCH_MAX_S``): a lost lease holds the arm within that of going stale.
+LEASE_WATCH_FRACTION = 0.05
+LEASE_WATCH_MAX_S = 0.05
 
 
 def _landing(app: FastAPI) -> None:
@@ -96,12 +102,17 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await anyio.to_thread.run_sync(service.start)
         line: LineServer | None = None
+        period = min(LEASE_WATCH_MAX_S, LEASE_WATCH_FRACTION * settings.lease_timeout_s)
+        watcher = asyncio.create_task(ctx.watch_lease(period), name="lease-watch")
         try:
             if settings.line_enabled:
                 line = LineServer(ctx)
                 ctx.line_port = await line.start(settings.host, settings.line_port)
             yield
         finally:
+            watcher.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await watcher
             if line is not None:
                 await line.stop()
             await anyio.to_thread.run_sync(service.stop)

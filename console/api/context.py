@@ -2,23 +2,42 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import contextvars
 import itertools
 import json
 import math
 import threading
 import time
 from collections import Counter, OrderedDict
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 
 import anyio.to_thread
 
 from console.api.lease import LeaseManager
 from console.api.ratelimit import RateLimiter
-from console.protocol import Ack, Command
+from console.protocol import Ack, Command, Jog, Pause
 from console.runtime.service import ControlService
 from console.runtime.snapshot import Snapshot
 from console.settings import ConsoleSettings
+
+#: Set while a socket command is being handled (see ``ConsoleContext.command_first``).
+_COMMAND_FIRST = contextvars.ContextVar[bool]("command_first", default=False)
+
+#: A state-stream viewer whose connection has had no room for a frame this long is dropped
+#: (s): its sender ends, its slot is freed, and the transport closes once it can.
+STREAM_STALL_S = 10.0
+
+#: Controller modes in which a lost lease must stop the arm, and the command that does it:
+#: a trajectory pauses (``resume`` continues it), homing freezes its target (a zero jog,
+#: which the jog watchdog then ends). A jog needs nothing: its watchdog stops it within
+#: 300 ms of the last jog command, and any accepted command refreshes the lease.
+HOLD_COMMANDS: dict[str, Callable[[str], Command]] = {
+    "executing": lambda cid: Pause(id=cid),
+    "homing": lambda cid: Jog(id=cid, vx=0.0, vy=0.0, omega=0.0),
+}
 
 
 def _finite(obj):
@@ -113,7 +132,10 @@ class ClientStats:
     """One open connection (state stream, control websocket or line socket).
 
     ``send_started`` is the monotonic time the frame being sent started waiting for room in
-    the connection's write buffer (None when no send is pending).
+    the connection's write buffer (None when no send is pending), ``pending_bytes`` that
+    frame's size (the most the server holds for this client beyond the transport's own
+    bounded write buffer), ``dropped`` whether the server ended the connection because it
+    stayed unwritable.
     """
 
     id: int
@@ -127,6 +149,8 @@ class ClientStats:
     ticks_skipped: int = 0
     messages_received: int = 0
     send_started: float | None = None
+    pending_bytes: int = 0
+    dropped: bool = False
 
     def public(self, now: float) -> dict:
         return {
@@ -140,6 +164,7 @@ class ClientStats:
             "ticks_skipped": self.ticks_skipped,
             "messages_received": self.messages_received,
             "send_waiting_s": 0.0 if self.send_started is None else now - self.send_started,
+            "pending_bytes": self.pending_bytes,
         }
 
 
@@ -168,6 +193,7 @@ class ClientRegistry:
                 self.totals[f"{stats.kind}.frames_sent"] += stats.frames_sent
                 self.totals[f"{stats.kind}.bytes_sent"] += stats.bytes_sent
                 self.totals[f"{stats.kind}.ticks_skipped"] += stats.ticks_skipped
+                self.totals[f"{stats.kind}.dropped"] += int(stats.dropped)
 
     def snapshot(self) -> list[ClientStats]:
         with self._lock:
@@ -196,6 +222,12 @@ class ConsoleContext:
     commands: Counter[tuple[str, str]] = field(default_factory=Counter)
     started_at: float = field(default_factory=time.monotonic)
     line_port: int | None = None
+    holds: int = 0
+    stream_stall_s: float = STREAM_STALL_S
+    _in_flight: int = field(default=0, init=False, repr=False)
+    _idle: tuple[asyncio.AbstractEventLoop, asyncio.Event] | None = field(
+        default=None, init=False, repr=False
+    )
 
     @classmethod
     def from_settings(cls, service: ControlService, settings: ConsoleSettings) -> ConsoleContext:
@@ -209,6 +241,7 @@ class ConsoleContext:
                 max_keys=settings.rate_limit_clients,
             ),
             encoder=StateEncoder(settings.stream_coalesce_s),
+            stream_stall_s=STREAM_STALL_S,
             clients=ClientRegistry(
                 {
                     "state": settings.max_state_clients,
@@ -221,6 +254,43 @@ class ConsoleContext:
     def count(self, transport: str, result: str) -> None:
         self.commands[(transport, result)] += 1
 
+    def _idle_event(self) -> asyncio.Event:
+        loop = asyncio.get_running_loop()
+        if self._idle is None or self._idle[0] is not loop:
+            self._idle = (loop, asyncio.Event())
+            if self._in_flight == 0:
+                self._idle[1].set()
+        return self._idle[1]
+
+    @contextlib.asynccontextmanager
+    async def command_first(self) -> AsyncIterator[None]:
+        """Mark a socket command as being handled: state-stream senders hold back meanwhile
+        (:meth:`after_commands`), so on a busy event loop commands never queue behind
+        telemetry. Not while :meth:`submit` waits for the service in a worker thread."""
+        self._claim()
+        token = _COMMAND_FIRST.set(True)
+        try:
+            yield
+        finally:
+            _COMMAND_FIRST.reset(token)
+            self._yield()
+
+    def _claim(self) -> None:
+        idle = self._idle_event()
+        self._in_flight += 1
+        idle.clear()
+
+    def _yield(self) -> None:
+        self._in_flight -= 1
+        if self._in_flight == 0:
+            self._idle_event().set()
+
+    async def after_commands(self, max_wait_s: float) -> None:
+        """Wait until no socket command is being handled, at most ``max_wait_s`` (s)."""
+        if self._in_flight:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._idle_event().wait(), max_wait_s)
+
     async def submit(self, command: Command, transport: str) -> Ack:
         """Hand a validated command to the service off the event loop; count the outcome.
 
@@ -228,6 +298,42 @@ class ConsoleContext:
         a worker thread and never stalls the streams. Callers await it, so commands from
         one connection reach the service in the order they were sent.
         """
-        ack = await anyio.to_thread.run_sync(self.service.submit, command)
+        first = _COMMAND_FIRST.get()
+        if first:  # waiting for the service needs no event-loop time: let the streams run
+            self._yield()
+        try:
+            ack = await anyio.to_thread.run_sync(self.service.submit, command)
+        finally:
+            if first:
+                self._claim()
         self.count(transport, "ok" if ack.ok else "refused")
         return ack
+
+    async def hold_if_lost(self) -> list[Ack]:
+        """If an operator lease was lost (stale, or its connection dropped), hold the arm.
+
+        Sends the mode's hold command (:data:`HOLD_COMMANDS`) to the service; nothing when
+        the arm is not moving on its own. Returns the service's acks (empty if none sent).
+        """
+        lost = self.lease.take_lost()
+        if not lost:
+            return []
+        hold = HOLD_COMMANDS.get(self.service.snapshot().mode)
+        if hold is None:
+            return []
+        self.holds += 1
+        command = hold(f"lease-lost-{self.holds}")
+        ack = await anyio.to_thread.run_sync(self.service.submit, command)
+        self.count("lease", "hold" if ack.ok else "hold_refused")
+        return [ack]
+
+    async def watch_lease(self, period_s: float) -> None:
+        """Check the lease every ``period_s`` (s) and hold the arm when it is lost; runs
+        until cancelled (the app's lifespan starts and cancels it)."""
+        while True:
+            await asyncio.sleep(period_s)
+            try:
+                self.lease.status()  # notices a lease that went stale since the last call
+                await self.hold_if_lost()
+            except Exception:  # keep watching whatever one check ran into
+                self.count("lease", "watch_error")

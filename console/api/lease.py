@@ -4,6 +4,10 @@ A lease is granted to one owner and goes stale ``timeout_s`` after its last hear
 stale lease counts as released, so a crashed operator never locks the arm out. Any accepted
 command from the holder refreshes it. E-stop does not need the lease (the transports enforce
 that); everything else that changes the arm does.
+
+A lease that ends without its holder giving it back (it went stale, or its connection
+dropped) is recorded as *lost*; :meth:`LeaseManager.take_lost` hands those to the server,
+which then holds the arm (see :meth:`console.api.context.ConsoleContext.hold_if_lost`).
 """
 
 from __future__ import annotations
@@ -65,9 +69,11 @@ class LeaseManager:
         self._clock = clock
         self._lock = threading.Lock()
         self._grant: LeaseGrant | None = None
+        self._lost: list[tuple[LeaseGrant, str]] = []
 
     def _live(self, now: float) -> LeaseGrant | None:
         if self._grant is not None and now >= self._grant.expires_at:
+            self._lost.append((self._grant, "stale"))
             self._grant = None
         return self._grant
 
@@ -120,8 +126,12 @@ class LeaseManager:
 
     heartbeat = check
 
-    def release(self, lease_id: str | None) -> bool:
-        """Release the lease if ``lease_id`` holds it; True if it did."""
+    def release(self, lease_id: str | None, *, lost: bool = False) -> bool:
+        """Release the lease if ``lease_id`` holds it; True if it did.
+
+        ``lost`` marks a release the holder did not ask for (its connection dropped): it is
+        recorded for :meth:`take_lost` like a lease that went stale.
+        """
         with self._lock:
             live = self._live(self._clock())
             if live is None or lease_id is None:
@@ -129,7 +139,19 @@ class LeaseManager:
             if not secrets.compare_digest(live.lease_id, lease_id):
                 return False
             self._grant = None
+            if lost:
+                self._lost.append((live, "disconnected"))
             return True
+
+    def take_lost(self) -> list[tuple[LeaseGrant, str]]:
+        """Leases lost since the last call, as (grant, ``"stale"`` or ``"disconnected"``).
+
+        Staleness is noticed by any call on the manager; call :meth:`status` first to check
+        the clock now.
+        """
+        with self._lock:
+            lost, self._lost = self._lost, []
+            return lost
 
     def status(self) -> LeaseStatus:
         with self._lock:

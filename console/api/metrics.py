@@ -75,6 +75,15 @@ def render_metrics(ctx: ConsoleContext) -> str:
         "state-stream ticks coalesced because a client was still receiving",
     )
     _line(out, "console_state_ticks_skipped_total", ctx.clients.sum("state", "ticks_skipped"))
+    _head(
+        out,
+        "console_state_viewers_dropped_total",
+        "counter",
+        "state-stream viewers dropped because their connection stayed unwritable",
+    )
+    _line(out, "console_state_viewers_dropped_total", ctx.clients.sum("state", "dropped"))
+    _head(out, "console_lease_holds_total", "counter", "arm holds after a lost operator lease")
+    _line(out, "console_lease_holds_total", ctx.holds)
     _head(out, "console_state_encodings_total", "counter", "snapshots encoded to JSON")
     _line(out, "console_state_encodings_total", ctx.encoder.encodings)
     _head(out, "console_commands_total", "counter", "commands by transport and outcome")

@@ -7,11 +7,15 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Request, status
 
+from console.api.commands import Detail
 from console.api.deps import Authenticated, Ctx, LeaseHeader, Limited, enforce_lease
 from console.api.lease import LeaseError
 from console.protocol import LeaseInfo
 
 router = APIRouter(prefix="/api", tags=["lease"])
+
+_NO_TOKEN = {401: {"model": Detail, "description": "missing or wrong operator token"}}
+_LIMITED = {**_NO_TOKEN, 429: {"model": Detail, "description": "command rate limit exceeded"}}
 
 
 @router.get("/lease")
@@ -23,7 +27,7 @@ async def lease_status(ctx: Ctx) -> LeaseInfo:
 
 @router.post(
     "/lease",
-    responses={401: {"description": "no token"}, 409: {"description": "held by another client"}},
+    responses={**_LIMITED, 409: {"model": Detail, "description": "held by another client"}},
 )
 async def acquire_lease(
     ctx: Ctx, request: Request, _: Limited, lease_id: LeaseHeader = None
@@ -35,12 +39,16 @@ async def acquire_lease(
     except LeaseError as e:
         ctx.count("rest", "lease_busy")
         raise HTTPException(status.HTTP_409_CONFLICT, detail=e.message) from None
+    await ctx.hold_if_lost()  # a previous holder's loss is handled before this one commands
     return LeaseInfo(
         held=True, lease_id=grant.lease_id, timeout_s=grant.timeout_s, expires_in=grant.timeout_s
     )
 
 
-@router.post("/lease/heartbeat", responses={409: {"description": "not the live lease"}})
+@router.post(
+    "/lease/heartbeat",
+    responses={**_LIMITED, 409: {"model": Detail, "description": "not the live lease"}},
+)
 async def heartbeat(ctx: Ctx, _: Limited, lease_id: LeaseHeader = None) -> LeaseInfo:
     grant = enforce_lease(ctx, lease_id)
     return LeaseInfo(
@@ -48,7 +56,7 @@ async def heartbeat(ctx: Ctx, _: Limited, lease_id: LeaseHeader = None) -> Lease
     )
 
 
-@router.delete("/lease")
+@router.delete("/lease", responses=_NO_TOKEN)
 async def release_lease(ctx: Ctx, _: Authenticated, lease_id: LeaseHeader = None) -> LeaseInfo:
     """Give the lease back (a no-op if the id given is not the live lease)."""
     ctx.lease.release(lease_id)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+import threading
 import time
 from typing import Annotated
 
@@ -36,7 +38,9 @@ async def get_sensors(ctx: Ctx) -> dict:
 
 @router.get("/health")
 async def get_health(ctx: Ctx) -> dict:
-    """Liveness and a one-line summary: mode, e-stop, fault count, loop rates, clients."""
+    """Liveness and a one-line summary: mode, e-stop, fault count, loop rates, clients,
+    viewers dropped as stalled, arm holds after a lost lease, and the server's asyncio task
+    and thread counts (for leak checks)."""
     snap = ctx.service.snapshot()
     lease = ctx.lease.status()
     return {
@@ -49,7 +53,11 @@ async def get_health(ctx: Ctx) -> dict:
         "uptime_s": time.monotonic() - ctx.started_at,
         "loops": {lt.name: lt.rate_hz for lt in snap.timing},
         "clients": {k: ctx.clients.count(k) for k in ("state", "control", "line")},
+        "viewers_dropped": ctx.clients.sum("state", "dropped"),
         "lease_held": lease.held,
+        "lease_holds": ctx.holds,
+        "tasks": len(asyncio.all_tasks()),
+        "threads": threading.active_count(),
     }
 
 

@@ -101,7 +101,13 @@ class ControlSession:
         )
 
     async def handle(self, raw: str | bytes) -> tuple[BaseModel, bool]:
-        """Handle one message; returns (reply, close the connection after sending it)."""
+        """Handle one message; returns (reply, close the connection after sending it).
+
+        State-stream senders wait while it runs (:meth:`ConsoleContext.command_first`)."""
+        async with self.ctx.command_first():
+            return await self._handle(raw)
+
+    async def _handle(self, raw: str | bytes) -> tuple[BaseModel, bool]:
         if len(raw) > self.max_bytes:
             err = f"message of {len(raw)} bytes exceeds the limit of {self.max_bytes}"
             return self._error(None, 413, "too_large", err), False
@@ -146,6 +152,7 @@ class ControlSession:
             except LeaseError as e:
                 return self._error(mid, 409, e.reason, e.message), False
             self.lease_id = grant.lease_id
+            await ctx.hold_if_lost()  # a previous holder's loss is handled before we command
             return self._lease_info(mid), False
         if isinstance(message, LeaseHeartbeat):
             try:
@@ -167,7 +174,7 @@ class ControlSession:
         return await ctx.submit(message, self.transport), False
 
     def close(self) -> None:
-        """The connection ended: give back its lease."""
+        """The connection ended: give back its lease, as lost (the server holds the arm)."""
         if self.lease_id is not None:
-            self.ctx.lease.release(self.lease_id)
+            self.ctx.lease.release(self.lease_id, lost=True)
             self.lease_id = None

@@ -4,10 +4,12 @@ State stream: one sender task per client sends the newest snapshot, then sleeps 
 tick. ``send`` waits while the connection's write buffer is full (uvicorn's flow control), so
 a slow or stalled reader holds at most that buffer plus one frame; ticks that pass meanwhile
 are coalesced (counted as skipped) and the next frame sent is the newest state. Nothing is
-queued per client.
+queued per client. A viewer whose buffer stays full for ``ctx.stream_stall_s`` (10 s) is
+dropped: its sender ends, its slot is freed, and uvicorn closes the transport.
 
 Control channel: commands in, one reply each (see :mod:`console.api.session`). It carries no
-telemetry, so commands never wait behind state frames.
+telemetry, and while a command is being handled the state senders hold back (up to one
+period), so on a busy event loop commands never wait behind state frames.
 
 Both refuse an upgrade from a foreign ``Origin`` with 403 before accepting.
 """
@@ -89,10 +91,15 @@ async def _send_states(
     tick = math.floor(loop.time() / period)
     last_tick, last_period = None, None
     while True:
+        await ctx.after_commands(period)  # commands first, for at most one period
         text = ctx.encoder.newest(ctx.service, detail=sub.detail, tick=(period, tick))
-        stats.send_started = time.monotonic()
-        await ws.send_text(text)  # waits while this client's write buffer is full
-        stats.send_started = None
+        stats.send_started, stats.pending_bytes = time.monotonic(), len(text)
+        try:  # waits while this client's write buffer is full, up to the stall limit
+            await asyncio.wait_for(ws.send_text(text), ctx.stream_stall_s)
+        except TimeoutError:
+            stats.dropped = True
+            return
+        stats.send_started, stats.pending_bytes = None, 0
         stats.frames_sent += 1
         stats.bytes_sent += len(text)
         if last_tick is not None and period == last_period:
@@ -124,35 +131,47 @@ async def state_stream(websocket: WebSocket) -> None:
         return await _deny(websocket, 503, "too many state-stream clients")
     stats.hz, stats.detail = hz, detail
     sub = _Subscription(hz, detail)
-    sender: asyncio.Task | None = None
+    tasks: list[asyncio.Task] = []
     try:
         await websocket.accept()
-        sender = asyncio.create_task(_send_states(websocket, ctx, sub, stats))
-        while True:
-            msg = await websocket.receive()
-            if msg["type"] == "websocket.disconnect":
-                break
-            stats.messages_received += 1
-            raw = msg.get("text") if msg.get("text") is not None else msg.get("bytes")
-            if raw is None or len(raw) > ctx.settings.ws_max_message_bytes:
-                await websocket.close(code=CLOSE_TOO_BIG)
-                break
-            try:
-                change = Subscribe.model_validate(json.loads(raw))
-                if change.hz is not None:
-                    sub.hz = stats.hz = _check_hz(ctx, change.hz)
-                if change.detail is not None:
-                    sub.detail = stats.detail = change.detail
-            except (ValueError, ValidationError):
-                pass  # the stream is read-only; a bad subscribe changes nothing
+        tasks = [
+            asyncio.create_task(_send_states(websocket, ctx, sub, stats)),
+            asyncio.create_task(_receive_subscriptions(websocket, ctx, sub, stats)),
+        ]
+        # Ends when the client leaves (receiver) or is dropped as stalled (sender).
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     except (WebSocketDisconnect, RuntimeError, OSError):
         pass
     finally:
-        if sender is not None:
-            sender.cancel()
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
             with contextlib.suppress(BaseException):
-                await sender
+                await task
         ctx.clients.close(stats)
+
+
+async def _receive_subscriptions(
+    ws: WebSocket, ctx: ConsoleContext, sub: _Subscription, stats: ClientStats
+) -> None:
+    """Apply the viewer's ``subscribe`` messages until it disconnects."""
+    while True:
+        msg = await ws.receive()
+        if msg["type"] == "websocket.disconnect":
+            return
+        stats.messages_received += 1
+        raw = msg.get("text") if msg.get("text") is not None else msg.get("bytes")
+        if raw is None or len(raw) > ctx.settings.ws_max_message_bytes:
+            await ws.close(code=CLOSE_TOO_BIG)
+            return
+        try:
+            change = Subscribe.model_validate(json.loads(raw))
+            if change.hz is not None:
+                sub.hz = stats.hz = _check_hz(ctx, change.hz)
+            if change.detail is not None:
+                sub.detail = stats.detail = change.detail
+        except (ValueError, ValidationError):
+            pass  # the stream is read-only; a bad subscribe changes nothing
 
 
 @router.websocket("/ws/control")
