@@ -61,6 +61,8 @@ class ConsoleSettings(BaseSettings):
         State-stream rate when the client names none, and the accepted range (Hz).
     stream_coalesce_s : float
         Viewers woken within this long of each other share one encoded snapshot (s).
+    stream_stall_s : float
+        A viewer whose socket stays unwritable this long is dropped (s).
     ws_max_message_bytes : int
         Largest websocket message accepted (bytes); larger ones close the connection.
     line_max_bytes : int
@@ -96,6 +98,7 @@ class ConsoleSettings(BaseSettings):
     stream_hz_min: Hz = 0.1
     stream_hz_max: Hz = 120.0
     stream_coalesce_s: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)] = 0.005
+    stream_stall_s: PositiveSeconds = 10.0
     ws_max_message_bytes: Annotated[int, Field(ge=1024, le=16 * 2**20)] = 64 * 1024
     line_max_bytes: Annotated[int, Field(ge=1024, le=16 * 2**20)] = 64 * 1024
     http_max_body_bytes: Annotated[int, Field(ge=1024, le=64 * 2**20)] = 256 * 1024

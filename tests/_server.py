@@ -25,9 +25,6 @@ STOP_TIMEOUT_S = 10.0
 SCRIPT = """
 import sys
 sys.path.insert(0, {tests!r})
-if {stall_s!r} is not None:
-    import console.api.context
-    console.api.context.STREAM_STALL_S = {stall_s!r}
 from console.serve import serve
 from console.settings import ConsoleSettings
 service = None
@@ -44,16 +41,12 @@ class ServerProcess:
         *,
         service: str = "live",
         token: str = "test-token-0123456789",
-        stall_s: float | None = None,
         **overrides,
     ):
-        """``stall_s`` replaces the 10 s after which a stalled viewer is dropped; the other
-        keywords are :class:`ConsoleSettings` fields."""
+        """The keywords are :class:`ConsoleSettings` fields (e.g. ``stream_stall_s``)."""
         self.token = token
         env = dict(os.environ, CONSOLE_TOKEN=token, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-        script = SCRIPT.format(
-            tests=str(TESTS), service=service, overrides=overrides, stall_s=stall_s
-        )
+        script = SCRIPT.format(tests=str(TESTS), service=service, overrides=overrides)
         self.proc = subprocess.Popen(
             [sys.executable, "-c", script],
             stdout=subprocess.PIPE,

@@ -30,7 +30,7 @@ MAX_GROWTH_MB = 100.0
 
 @pytest.mark.slow
 def test_short_soak_loses_nothing_drops_stalled_viewers_and_leaks_nothing():
-    server = start_server(stall_s=STALL_S)
+    server = start_server(stream_stall_s=STALL_S)
     try:
         load = run_load(server, CONFIG)
         storm = run_storm(server, CONFIG)

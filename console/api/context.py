@@ -26,10 +26,6 @@ from console.settings import ConsoleSettings
 #: Set while a socket command is being handled (see ``ConsoleContext.command_first``).
 _COMMAND_FIRST = contextvars.ContextVar[bool]("command_first", default=False)
 
-#: A state-stream viewer whose connection has had no room for a frame this long is dropped
-#: (s): its sender ends, its slot is freed, and the transport closes once it can.
-STREAM_STALL_S = 10.0
-
 #: Controller modes in which a lost lease must stop the arm, and the command that does it:
 #: a trajectory pauses (``resume`` continues it), homing freezes its target (a zero jog,
 #: which the jog watchdog then ends). A jog needs nothing: its watchdog stops it within
@@ -223,7 +219,7 @@ class ConsoleContext:
     started_at: float = field(default_factory=time.monotonic)
     line_port: int | None = None
     holds: int = 0
-    stream_stall_s: float = STREAM_STALL_S
+    stream_stall_s: float = 10.0  # a viewer unwritable this long is dropped (s)
     _in_flight: int = field(default=0, init=False, repr=False)
     _idle: tuple[asyncio.AbstractEventLoop, asyncio.Event] | None = field(
         default=None, init=False, repr=False
@@ -241,7 +237,7 @@ class ConsoleContext:
                 max_keys=settings.rate_limit_clients,
             ),
             encoder=StateEncoder(settings.stream_coalesce_s),
-            stream_stall_s=STREAM_STALL_S,
+            stream_stall_s=settings.stream_stall_s,
             clients=ClientRegistry(
                 {
                     "state": settings.max_state_clients,
