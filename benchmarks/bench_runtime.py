@@ -1,82 +1,280 @@
 """Runtime benchmark: wall-clock loop rates and lateness, and virtual-clock speed.
 
-    python benchmarks/bench_runtime.py [--seconds 30]
+    python benchmarks/bench_runtime.py [--duration 30] [--viewers 20] [--scenario-seconds 40]
 
-1. The controller's three loops on the wall clock in their thread (as `python -m console`
-   runs them), idle arm, for --seconds: achieved rates and p50/p99/max lateness of each
-   loop. The servo loop is configured at 1 kHz, the fast loop at 500 Hz.
-2. The §5 scenario on the virtual clock: simulated seconds per wall second.
-Baseline in the same run: a bare 1 kHz loop on the same WallClock doing no work, to show
-what the OS and the interpreter alone cost in lateness.
+Measured, each for --duration seconds of wall time, on the idle arm:
+
+1. Baselines: a bare 1 kHz loop doing no work on the WallClock, as a normal thread that
+   only sleeps (what the OS alone costs) and with the loop thread's real-time settings
+   (``SCHED_FIFO`` if permitted, spin before due times).
+2. The control loops in their own process (``ProcessService``, as the server runs them),
+   without OS settings (a normal thread, sleep only, automatic garbage collection) and
+   with the default ``RealtimeSettings``.
+3. A real operator server (subprocess, the live service) read through ``/api/metrics``:
+   idle, then with --viewers websocket clients on ``/ws/state?hz=30&detail=true``.
+4. The §5 scenario on the virtual clock: simulated seconds per wall second.
+
+Loop statistics cover a sliding window of the last 2000 cycles of each loop (2 s of the
+1 kHz servo); they are sampled every 2 s: p50 is the median of the windows' p50, p99 the
+median of the windows' p99 (worst window in brackets), max the largest.
+Targets: servo (1 kHz) p99 lateness < 200 µs idle; §5 ≥ 20x real time.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import os
+import queue
+import re
+import signal
+import statistics
+import subprocess
 import sys
+import threading
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(1, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the checkout
 os.environ["OPENBLAS_NUM_THREADS"] = "1"
 
 import numpy as np
-from _timing import format_time, print_table
+from _timing import format_ratio, format_time, print_table
 
 from console.runtime.clock import WallClock
-from console.runtime.live import LiveService
+from console.runtime.process import ProcessService
+from console.runtime.realtime import RealtimeSettings
 from console.runtime.runner import run_scenario
 from console.runtime.scenario import SCENARIO_DIR
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TOKEN = "bench-token-0123456789abcdef"
+TESTS = os.path.join(ROOT, "tests")
+SERVER = (
+    "import sys; sys.path.insert(0, {tests!r});"
+    "from console.serve import serve; from console.settings import ConsoleSettings;"
+    "sys.exit(serve(ConsoleSettings(port=0, line_port=0, max_state_clients=1000)))"
+)
+TARGET_P99_S = 200e-6
+TARGET_SPEED = 20.0
+SAMPLE_S = 2.0
+LOOPS = ("servo", "fast", "slow")
 
-def bare_loop(seconds: float, period: float = 1e-3) -> np.ndarray:
-    clock = WallClock()
-    late = []
-    k = 0
-    t0 = clock.now()
-    while clock.now() - t0 < seconds:
-        due = t0 + k * period
-        clock.sleep_until(due)
-        late.append(clock.now() - due)
-        k += 1
-    return np.array(late)
+
+def bare_loop(seconds: float, realtime: RealtimeSettings | None) -> np.ndarray:
+    """Lateness (s) of a 1 kHz loop doing nothing, in a fresh thread."""
+    out: list[np.ndarray] = []
+
+    def run():
+        spin = 0.0
+        if realtime is not None:
+            realtime.apply_to_current_thread()
+            spin = realtime.spin_s
+        clock = WallClock(spin_s=spin)
+        n = int(seconds * 1000)
+        late = np.empty(n)
+        t0 = clock.now() + 0.01
+        for k in range(n):
+            due = t0 + k * 1e-3
+            clock.sleep_until(due)
+            late[k] = clock.now() - due
+        out.append(late)
+
+    th = threading.Thread(target=run)
+    th.start()
+    th.join()
+    return out[0]
+
+
+class Windows:
+    """Loop statistics sampled every SAMPLE_S from a snapshot-like source."""
+
+    def __init__(self):
+        self.rows: dict[str, list[tuple[float, float, float, float, int]]] = {}
+
+    def add(self, name, rate, p50, p99, mx, overruns):
+        self.rows.setdefault(name, []).append((rate, p50, p99, mx, overruns))
+
+    def table_rows(self, label: str) -> list[list[str]]:
+        rows = []
+        for name in LOOPS:
+            w = self.rows.get(name, [])[1:]  # the first window holds the start-up
+            if not w:
+                continue
+            rate, p50, p99, mx, ov = zip(*w, strict=True)
+            row = [f"{label}: {name}", f"{statistics.median(rate):.0f} Hz"]
+            row += [format_time(statistics.median(p50))]
+            row += [f"{format_time(statistics.median(p99))} ({format_time(max(p99))})"]
+            row += [format_time(max(mx)), str(ov[-1] - ov[0])]
+            if name == "servo":
+                row.append(format_ratio(statistics.median(p99) / TARGET_P99_S))
+            else:
+                row.append("")
+            rows.append(row)
+        return rows
+
+
+def sample_service(svc: ProcessService, seconds: float) -> Windows:
+    w = Windows()
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        time.sleep(SAMPLE_S)
+        for lt in svc.snapshot().timing:
+            w.add(lt.name, lt.rate_hz, lt.lateness_p50, lt.lateness_p99, lt.lateness_max,
+                  lt.overruns)  # fmt: skip
+    return w
+
+
+class Server:
+    """The operator server in a subprocess on a free loopback port (live service)."""
+
+    def __init__(self) -> None:
+        env = dict(os.environ, CONSOLE_TOKEN=TOKEN, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [ROOT, env.get("PYTHONPATH")]))
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", SERVER.format(tests=TESTS)],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT,
+        )  # fmt: skip
+        self.lines: queue.Queue[str] = queue.Queue()
+        threading.Thread(
+            target=lambda: [self.lines.put(x) for x in self.proc.stdout], daemon=True
+        ).start()
+        self.status = ""
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = self.lines.get(timeout=60)
+            if m := re.match(r"API docs\s+http://127\.0\.0\.1:(\d+)/", line):
+                self.port = int(m.group(1))
+                return
+        raise RuntimeError("server did not start")
+
+    def close(self) -> None:
+        while not self.lines.empty():
+            line = self.lines.get()
+            if line.startswith("control loops:"):
+                self.status = line.strip()
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+_METRIC = re.compile(r'^(console_loop_\w+)\{loop="(\w+)"(?:,quantile="([\d.]+)")?\} (\S+)$', re.M)
+
+
+def sample_metrics(port: int, seconds: float) -> Windows:
+    import httpx
+
+    w = Windows()
+    t_end = time.monotonic() + seconds
+    with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as http:
+        while time.monotonic() < t_end:
+            time.sleep(SAMPLE_S)
+            values: dict[tuple[str, str, str | None], float] = {}
+            for name, loop, q, v in _METRIC.findall(http.get("/api/metrics").text):
+                values[(name, loop, q or None)] = float(v)
+            for loop in LOOPS:
+                lat = "console_loop_lateness_seconds"
+                w.add(loop, values[("console_loop_rate_hz", loop, None)],
+                      values[(lat, loop, "0.5")], values[(lat, loop, "0.99")],
+                      values[(lat, loop, "1")],
+                      int(values[("console_loop_overruns_total", loop, None)]))  # fmt: skip
+    return w
+
+
+async def _viewers(port: int, n: int, seconds: float, counts: list[int]) -> None:
+    from websockets.asyncio.client import connect
+
+    url = f"ws://127.0.0.1:{port}/ws/state?hz=30&detail=true"
+
+    async def one(i: int) -> None:
+        async with connect(url, max_size=None, open_timeout=20) as ws:
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                await ws.recv()
+                counts[i] += 1
+
+    await asyncio.gather(*(one(i) for i in range(n)))
+
+
+def with_viewers(port: int, n: int, seconds: float) -> tuple[Windows, float]:
+    counts = [0] * n
+    th = threading.Thread(target=lambda: asyncio.run(_viewers(port, n, seconds + 3.0, counts)))
+    th.start()
+    time.sleep(2.0)  # connected and streaming
+    c0 = sum(counts)
+    t0 = time.monotonic()
+    w = sample_metrics(port, seconds)
+    rate = (sum(counts) - c0) / (time.monotonic() - t0) / n
+    th.join()
+    return w, rate
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--duration", "--seconds", type=float, default=30.0,
+                    help="wall seconds per wall-clock measurement")  # fmt: skip
+    ap.add_argument("--viewers", type=int, default=20)
     ap.add_argument("--scenario-seconds", type=float, default=40.0)
+    ap.add_argument("--skip", default="", help="comma list of: bare,process,server,virtual")
     args = ap.parse_args()
-
-    base = bare_loop(min(args.seconds, 10.0))
-    svc = LiveService()
-    svc.start()
-    time.sleep(args.seconds)
-    timings = svc.scheduler.timings()
-    svc.stop()
-    achieved = base.size / (base.size * 1e-3 + base[-1]) if base.size else 0.0
-    rows = [
-        ["bare 1 kHz loop (baseline)", "1000 Hz", f"{achieved:.0f} Hz"]
-        + [format_time(np.percentile(base, q)) for q in (50, 99, 100)]
-        + ["-"]
-    ]
-    for lt in timings:
-        lat = (lt.lateness_p50, lt.lateness_p99, lt.lateness_max)
-        rows.append(
-            [f"{lt.name} loop", f"{1 / lt.period:.0f} Hz", f"{lt.rate_hz:.0f} Hz"]
-            + [format_time(x) for x in lat]
-            + [str(lt.overruns)]
-        )
-    headers = ["loop", "configured", "achieved", "late p50", "late p99", "late max", "overruns"]
-    title = f"Wall clock, idle arm, {args.seconds:g} s (loops in one thread)"
+    skip = set(filter(None, args.skip.split(",")))
+    d = max(args.duration, 2 * SAMPLE_S + 1)
+    print(f"cores: {os.cpu_count()}, load average: {os.getloadavg()[0]:.2f}")
+    headers = ["loop", "achieved", "late p50", "late p99 (worst window)", "late max",
+               "overruns", "p99 / target"]  # fmt: skip
+    rows: list[list[str]] = []
+    if "bare" not in skip:
+        for label, rt in (("bare 1 kHz, sleep only", None),
+                          ("bare 1 kHz, real-time settings", RealtimeSettings())):  # fmt: skip
+            late = bare_loop(min(d, 10.0), rt)
+            p99 = np.percentile(late, 99)
+            rows.append([label, "1000 Hz", format_time(np.percentile(late, 50)),
+                         format_time(p99), format_time(late.max()), "-",
+                         format_ratio(p99 / TARGET_P99_S)])  # fmt: skip
+    status = ""
+    if "process" not in skip:
+        for label, rt in (("process, no OS settings", None),
+                          ("process, RealtimeSettings()", RealtimeSettings())):  # fmt: skip
+            svc = ProcessService(realtime=rt)
+            svc.start()
+            if rt is not None:
+                status = svc.realtime_status()
+            w = sample_service(svc, d)
+            svc.stop()
+            rows += w.table_rows(label)
+    viewer_rate = None
+    server_status = ""
+    if "server" not in skip:
+        server = Server()
+        try:
+            time.sleep(2.0)
+            rows += sample_metrics(server.port, d).table_rows("server, idle")
+            w, viewer_rate = with_viewers(server.port, args.viewers, d)
+            rows += w.table_rows(f"server, {args.viewers} viewers")
+        finally:
+            server.close()
+            server_status = server.status
+    title = f"Wall clock, idle arm, {d:g} s per row (servo 1 kHz, fast 500 Hz, slow 16 ms)"
     print_table(headers, rows, title=title)
+    if status:
+        print(f"loop thread: {status}")
+    if server_status:
+        print(f"server's {server_status}")
+    if viewer_rate is not None:
+        print(f"state frames per viewer: {viewer_rate:.1f} /s (asked 30)")
 
-    path = SCENARIO_DIR / "section5.toml"
-    s = run_scenario(path.read_text(), source=str(path), duration=args.scenario_seconds)
-    print_table(["scenario", "simulated", "wall", "speed (x real time)", "fast cycles/s"],
-                [[s.scenario, f"{s.duration:g} s", f"{s.wall_time:.2f} s", f"{s.speed:.2f}x",
-                  f"{s.fast_cycles / s.wall_time:.0f}"]],
-                title="Virtual clock")  # fmt: skip
+    if "virtual" not in skip:
+        path = SCENARIO_DIR / "section5.toml"
+        s = run_scenario(path.read_text(), source=str(path), duration=args.scenario_seconds)
+        print_table(
+            ["scenario", "simulated", "wall", "speed (x real time)", "fast cycles/s",
+             "speed / target"],
+            [[s.scenario, f"{s.duration:g} s", f"{s.wall_time:.2f} s", f"{s.speed:.2f}x",
+              f"{s.fast_cycles / s.wall_time:.0f}", format_ratio(s.speed / TARGET_SPEED)]],
+            title="Virtual clock",
+        )  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -48,16 +48,17 @@ def build_service(settings: ConsoleSettings) -> ControlService:
     The control loops run in their own process (:class:`ProcessService`) so that the
     server's work never delays them through the interpreter lock.
     """
-    from console.runtime.process import ProcessService
+    from console.runtime.process import DEFAULT_REALTIME, ProcessService
     from console.runtime.scenario import SCENARIO_DIR, load_scenario
     from console.runtime.scenario_build import controller_config
 
+    realtime = DEFAULT_REALTIME if settings.realtime else None
     if settings.scenario is None:
-        return ProcessService()
+        return ProcessService(realtime=realtime)
     path = Path(settings.scenario)
     if not path.is_file():
         path = SCENARIO_DIR / f"{settings.scenario}.toml"
-    return ProcessService(controller_config(load_scenario(path)))
+    return ProcessService(controller_config(load_scenario(path)), realtime=realtime)
 
 
 def _base_url(settings: ConsoleSettings, port: int) -> str:

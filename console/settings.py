@@ -49,6 +49,10 @@ class ConsoleSettings(BaseSettings):
         Operator token (``CONSOLE_TOKEN``); generated when unset.
     scenario : str or None
         Scenario name or TOML path the live service starts on (None: the default).
+    realtime : bool
+        Ask the OS for real-time scheduling of the control loops' thread (``SCHED_FIFO``,
+        else a lower niceness; spinning the last 0.3 ms before each cycle): what is
+        granted is printed at start. False: a normal thread (late wake-ups under load).
     lease_timeout_s : float
         The operator lease goes stale after this long without a heartbeat (s).
     rate_limit_hz, rate_limit_burst : float, int
@@ -90,6 +94,7 @@ class ConsoleSettings(BaseSettings):
     view_enabled: bool = True
     token: str = Field(default_factory=_generate_token, min_length=1, max_length=256)
     scenario: str | None = None
+    realtime: bool = True
     lease_timeout_s: PositiveSeconds = 1.0
     rate_limit_hz: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1e6)] = 100.0
     rate_limit_burst: Annotated[int, Field(ge=1, le=100_000)] = 50

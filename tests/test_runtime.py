@@ -231,3 +231,133 @@ def test_overruns_during_start_up_never_latch():
     for _ in range(50):
         ctl.note_timing((), True)
     assert not ctl.faults
+
+
+# -- the scheduler on a scripted clock: overruns, skipping, servo between stages ---------
+class ScriptedClock:
+    """A wall-like clock under test control: waits overshoot by ``wake_late`` s and ticks
+    advance time by what they are told to take (no real time involved)."""
+
+    def __init__(self, wake_late: float = 0.0):
+        self.t = 0.0
+        self.wake_late = wake_late
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, t: float) -> None:
+        if t > self.t:
+            self.t = t + self.wake_late
+
+    def work(self, seconds: float) -> None:
+        self.t += seconds
+
+
+class StubController:
+    """Ticks that take scripted times; records overrun flags passed to note_timing."""
+
+    def __init__(self, clock: ScriptedClock, fast_work, servo_work: float = 0.0):
+        self.clock, self.fast_work, self.servo_work = clock, fast_work, servo_work
+        self.timing = ()
+        self.overran: list[bool] = []
+        self.servo_times: list[float] = []
+        self.between_stages = None
+
+    def servo_tick(self, t):
+        self.servo_times.append(self.clock.now())
+        self.clock.work(self.servo_work)
+
+    def fast_tick(self, t):
+        work = self.fast_work(len(self.overran))
+        self.clock.work(work / 2)
+        if self.between_stages is not None:
+            self.between_stages()
+        self.clock.work(work / 2)
+
+    def slow_tick(self, t):
+        pass
+
+    def note_timing(self, timing, overran):
+        self.overran.append(overran)
+
+
+def scripted(fast_work, *, wake_late=0.0, servo_work=0.0):
+    from console.runtime.scheduler import Scheduler
+
+    clock = ScriptedClock(wake_late)
+    ctl = StubController(clock, fast_work, servo_work)
+    sch = Scheduler(ctl, clock, servo_hz=1000.0, fast_hz=500.0, slow_period=1.0)
+    return clock, ctl, sch
+
+
+def test_late_wake_ups_and_cycles_ending_a_little_late_are_not_overruns():
+    # Every wait ends 400 µs late and the fast work takes 1.8 ms of its 2 ms period: every
+    # cycle ends after the next one is due (the old definition's overrun, which latched
+    # the fault after 20 cycles), yet no cycle is ever missed.
+    _clock, ctl, sch = scripted(lambda k: 1.8e-3, wake_late=4e-4)
+    sch.run_until(1.0)
+    fast = sch.loops[1]
+    assert fast.overruns == 0 and fast.skipped == 0 and not any(ctl.overran)
+    assert fast.cycles >= 490  # 500 due in 1 s; the last few start late past t_end
+    assert 3e-4 < fast.timing().lateness_max < 2.5e-3
+
+
+def test_a_cycle_that_takes_two_and_a_half_periods_skips_one_cycle_and_overruns():
+    _clock, ctl, sch = scripted(lambda k: 5e-3 if k == 10 else 1e-4)
+    sch.run_until(0.1)
+    fast = sch.loops[1]
+    assert fast.overruns == 1 and fast.skipped == 1
+    assert ctl.overran.count(True) == 1 and ctl.overran[10]
+    # cycle 10 was due at 20 ms and ended at 25 ms: cycle 11 (22 ms) would have started
+    # 3 ms late (> one period) and is skipped; cycle 12 (24 ms) starts 1 ms late.
+    assert fast.cycles == 51 - 1
+
+
+def test_sustained_overruns_are_reported_every_cycle():
+    _clock, ctl, sch = scripted(lambda k: 7e-3)  # 3.5 periods per cycle
+    sch.run_until(0.2)
+    fast = sch.loops[1]
+    assert fast.overruns == fast.cycles and all(ctl.overran)
+
+
+def test_the_servo_runs_between_the_stages_of_a_long_fast_tick():
+    _clock, ctl, sch = scripted(lambda k: 1.6e-3, servo_work=5e-5)
+    ctl.between_stages = sch.run_servo_if_due
+    sch.run_until(0.1)
+    servo = sch.loops[0]
+    # Fast ticks start at even ms and reach their middle 0.8 ms later; the servo due at
+    # each odd ms waits for the second half (0.8 + 0.05 ms) instead of a whole tick.
+    assert servo.overruns == 0
+    assert servo.cycles == 101
+    assert servo.timing().lateness_max <= 1.0e-3
+    assert np.all(np.diff(ctl.servo_times) > 0)
+
+
+def test_the_latest_value_slot_returns_only_whole_new_payloads(tmp_path):
+    from console.runtime.slot import LatestSlot
+
+    writer = LatestSlot.create(size=1024)
+    try:
+        reader = LatestSlot(writer.path)
+        assert reader.read(0) == (0, None)
+        writer.write(b"first")
+        seq, data = reader.read(0)
+        assert data == b"first" and seq > 0
+        assert reader.read(seq) == (seq, None)  # nothing newer
+        writer.write(b"second payload")
+        writer.write(b"third")
+        seq2, data = reader.read(seq)
+        assert data == b"third" and seq2 > seq
+        import struct
+
+        struct.pack_into("<Q", writer._mm, 0, seq2 + 1)  # a write in progress: odd
+        assert reader.read(seq2) == (seq2, None)
+        struct.pack_into("<Q", writer._mm, 0, seq2 + 2)  # even again, payload not matching
+        writer._mm[24] ^= 0xFF
+        assert reader.read(seq2) == (seq2, None)
+        with pytest.raises(ValueError, match="at most 1024 bytes"):
+            writer.write(bytes(2000))
+        reader.close()
+    finally:
+        writer.close(unlink=True)
+    assert not writer.path.exists()

@@ -53,19 +53,34 @@ class VirtualClock:
 
 
 class WallClock:
-    """The monotonic wall clock (``time.perf_counter``), zeroed at construction."""
+    """The monotonic wall clock (``time.perf_counter``), zeroed at construction.
 
-    def __init__(self):
+    Parameters
+    ----------
+    spin_s : float
+        Waits sleep until this long (s) before the due time, then spin on the clock: an
+        OS sleep wakes up tens to hundreds of µs late, a spin within a few µs. The spin
+        costs one core only for ``spin_s`` before each due time. 0 sleeps all the way.
+    """
+
+    def __init__(self, spin_s: float = 3e-4):
+        if not (0.0 <= spin_s < 1.0):
+            raise ValueError(f"Expected `spin_s` to be a duration in [0, 1) s, got {spin_s!r}")
+        self.spin_s = float(spin_s)
         self._t0 = time.perf_counter()
 
     def now(self) -> float:
         return time.perf_counter() - self._t0
 
-    def sleep_until(self, t: float, spin_s: float = 2e-4) -> None:
-        """Sleep until ``t``; the last ``spin_s`` seconds are spent spinning for precision."""
+    def sleep_until(self, t: float, spin_s: float | None = None) -> None:
+        """Sleep until ``t``; the last ``spin_s`` seconds (default the clock's setting) are
+        spent spinning for precision."""
+        spin = self.spin_s if spin_s is None else spin_s
+        deadline = t + self._t0
+        clock = time.perf_counter
         while True:
-            remaining = t - self.now()
-            if remaining <= 0:
+            remaining = deadline - clock()
+            if remaining <= 0.0:
                 return
-            if remaining > spin_s:
-                time.sleep(remaining - spin_s)
+            if remaining > spin:
+                time.sleep(remaining - spin)

@@ -304,6 +304,11 @@ class Controller:
         self._fsm_active = np.zeros(fsm_s.size, dtype=bool)
         self.timing: tuple[LoopTiming, ...] = ()
         self.on_cycle = None  # optional callable run after every fast cycle (recorder)
+        # Wall clock: called between the stages of a tick to run a servo cycle that fell
+        # due meanwhile (Scheduler.run_servo_if_due); None on a virtual clock.
+        self.between_stages = None
+        self._near_bays: np.ndarray | None = None
+        self._fsm_id_array = self._fsm_ids()
         self._snapshot: tuple[_Frame, Snapshot] | None = None
         self._publish()
 
@@ -483,17 +488,20 @@ class Controller:
             self._apply(cmd, t_cmd)
         chain = self._chain()
         placed = self._placed_world(t)
+        self._servo_due()
         sonar_slot = int(t / self.config.sonar_interval_s)
         self.testbed.physics.update(
             chain.backbone(), placed, ultrasonic=sonar_slot != self._last_sonar_slot
         )
         self._last_sonar_slot = sonar_slot
+        self._servo_due()
         for item in self.testbed.driver.poll(t):
             if isinstance(item, SensorFault):
                 self.latch(f"sensor_{item.cause.value}", f"sensor {item.sensor_id}", str(item))
             else:
                 self._latest[item.sensor_id] = item
                 self._last_seen[item.sensor_id] = item.t
+        self._servo_due()
         if self.cycle % self._silence_every == 0:
             self._check_silence(t)
         latest = self._latest
@@ -516,9 +524,11 @@ class Controller:
             self._fit = fit_backbone(self._modified, self.spec)
             self._fit_source = self._modified
         fit = self._fit
+        self._servo_due()
         self._escalate(fit, detected, t)
         if not self.holding:
             self._command_shape(self._modified, fit, dt)
+        self._servo_due()
         self._publish(chain, placed)
         if self.on_cycle is not None:
             self.on_cycle()
@@ -531,6 +541,7 @@ class Controller:
         dt = self.config.sonar_interval_s
         self._task(t, dt)
         self._position_rest_shape()
+        self._servo_due()
         distances = np.full(self._fsm_sides.size, np.inf)
         n_us = self._us_side_idx.size
         if self.fsm_enabled:
@@ -552,14 +563,23 @@ class Controller:
         if not np.all(np.isfinite(step.state.a)):
             self.latch("solver_nan", "fsm", "FSM produced a non-finite shape; arm held")
             return
+        self._servo_due()
         state = self._redistribute(step) if self.fsm_enabled else step.state
+        self._servo_due()
         changed = not np.array_equal(state.a, self.fsm_state.a)
         self.fsm_state = state
         self._fsm_active = step.active
         if changed:
-            self._set_reference(self.kin.backbone(self.fsm_state.a))
+            reference = self.kin.backbone(self.fsm_state.a)
+            self._servo_due()
+            self._set_reference(reference)
 
     # -- pieces -------------------------------------------------------------------------
+    def _servo_due(self) -> None:
+        """Between two stages of a tick: run a servo cycle that fell due (wall clock)."""
+        if self.between_stages is not None:
+            self.between_stages()
+
     def _redistribute(self, step) -> FSMState:
         """Descend the stroke cost of the commanded shape in the FSM's null space.
 
@@ -574,6 +594,7 @@ class Controller:
             extra = signed_demand(self._fit) - signed_demand(
                 fit_backbone(self.reference, self.spec)
             )
+        self._servo_due()
         h, grad = stroke_cost_gradient(
             self.kin, step.previous_a, self.spec, cfg.stroke_start, extra=extra
         )
@@ -602,14 +623,18 @@ class Controller:
         self.fsm_state = FSMState(result.a, state.offset, result.a + state.offset, rest_pose)
 
     def _placed_world(self, t: float):
-        """The world at ``t``; a world whose obstacles are all static is placed once."""
+        """The world at ``t``. A world whose obstacles are all static is placed once; one
+        with moving obstacles is placed again only when an obstacle has moved (obstacles
+        rest before and after their motion), so the geometry is built only when it changes.
+        """
         world = self.world
         cached = self._placed_cache
         if cached is not None and cached[0] is world:
-            return cached[1]
+            if cached[2] is None or np.array_equal(world.offsets(t), cached[2]):
+                return cached[1]
         placed = world.at(t)
-        if all(o.motion.is_static for o in world.obstacles):
-            self._placed_cache = (world, placed)
+        static = all(o.motion.is_static for o in world.obstacles)
+        self._placed_cache = (world, placed, None if static else placed.offsets)
         return placed
 
     def _chain(self):
@@ -618,15 +643,27 @@ class Controller:
 
     def _set_reference(self, reference: Backbone) -> None:
         self.reference = reference
+        self._psm_for = None  # the PSM planner of this reference is built when first needed
+
+    def _psm_planner(self) -> PSMPlanner:
+        """The PSM planner (3.4.1)-(3.4.6) on the current reference backbone. The FSM changes
+        the reference most slow cycles while the PSM is idle most of the time, so it is
+        built on first use after each change."""
+        cached = self._psm_for
+        if cached is not None and cached[0] is self.reference:
+            return cached[1]
         ir = self._ir_idx
         response = (
             ResponseFunction.triangle(self._half_width)
             if self.lsrf == "triangle"
             else ResponseFunction.raised_cosine(self._half_width)
         )
-        self._psm = PSMPlanner(
-            reference, self.sensors.s[ir], self.sensors.side[ir], response, n=self.config.grid
-        )
+        psm = PSMPlanner(
+            self.reference, self.sensors.s[ir], self.sensors.side[ir], response,
+            n=self.config.grid,
+        )  # fmt: skip
+        self._psm_for = (self.reference, psm)
+        return psm
 
     def _deform_within_strokes(self, amps: np.ndarray):
         """PSM deformation (3.4.5)-(3.4.6) scaled down, if need be, to stay inside the strokes.
@@ -639,7 +676,9 @@ class Controller:
         Returns (backbone, fit, scale).
         """
         limit = self._usage_limit
-        curve = self._psm.deform(amps).backbone
+        planner = self._psm_planner()
+        self._servo_due()
+        curve = planner.deform(amps).backbone
         fit = fit_backbone(curve, self.spec)
         if fit.demand.max() <= limit:
             return curve, fit, 1.0
@@ -647,8 +686,9 @@ class Controller:
         best = (self.reference, fit_backbone(self.reference, self.spec), 0.0)
         for _ in range(self.config.psm_scale_steps):
             mid = 0.5 * (lo + hi)
-            c = self._psm.deform(amps * mid).backbone
+            c = planner.deform(amps * mid).backbone
             f = fit_backbone(c, self.spec)
+            self._servo_due()
             if f.demand.max() <= limit:
                 lo, best = mid, (c, f, mid)
             else:
@@ -662,6 +702,8 @@ class Controller:
         chatters: the push clears the detection, relaxes, detects again, and the arm keeps
         moving (and the end effector with it, through the servo's following error).
         """
+        if not detected.any() and not self.psm_state.amplitudes.any():
+            return self.psm_state  # nothing pushes and nothing detects: stays zero
         self._ir_last_detect[detected] = t
         held = ~detected & (t - self._ir_last_detect < self.config.ir_hold_s)
         return update_ir_push(self.psm_state, detected, dt, self.ir_push, held)
@@ -706,9 +748,11 @@ class Controller:
         """Flag PSM deformations that would need legs beyond their strokes (or singular)."""
         if not self._psm_active.any():
             return
-        bay_mid = (np.arange(self.spec.n_bays) + 0.5) * self.spec.bay_height
-        ir_s = self.sensors.s[self._ir_idx]
-        near = np.abs(bay_mid[None, :] - ir_s[:, None]) < self._half_width  # (k, bays)
+        near = self._near_bays
+        if near is None:  # bays within each IR sensor's response half-width, (k, bays)
+            bay_mid = (np.arange(self.spec.n_bays) + 0.5) * self.spec.bay_height
+            ir_s = self.sensors.s[self._ir_idx]
+            near = self._near_bays = np.abs(bay_mid[None, :] - ir_s[:, None]) < self._half_width
         usage = fit.demand.max(axis=1)
         strained = (usage >= self._usage_limit * 0.95) | fit.singular
         if self._psm_saturated:
@@ -849,7 +893,7 @@ class Controller:
             axes=physics.axes,
             psm_amplitudes=self.psm_state.amplitudes,
             psm_active=tuple(int(i) for i in self._ir_ids[self._psm_active]),
-            fsm_active=tuple(int(i) for i in self._fsm_ids()[self._fsm_active]),
+            fsm_active=tuple(int(i) for i in self._fsm_id_array[self._fsm_active]),
             escalations=tuple(self.escalations),
             via=tuple(self.via),
             via_index=self.via_index,

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import gc
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 from console.protocol import Ack, Command, LoadScenario
 from console.runtime.clock import Clock, VirtualClock, WallClock
 from console.runtime.controller import Controller, ControllerConfig
+from console.runtime.realtime import RealtimeSettings
 from console.runtime.scenario import SCENARIO_DIR, ScenarioError, load_scenario, scenario_names
 from console.runtime.scenario_build import controller_config
 from console.runtime.scheduler import Scheduler
@@ -32,6 +34,9 @@ class LiveService:
         Default a :class:`WallClock` (loops in a thread after :meth:`start`).
     scenario_dir : Path
         Where ``load_scenario`` looks for ``NAME.toml``.
+    realtime : RealtimeSettings, optional
+        OS settings for the wall-clock loop thread (real-time priority, garbage collection
+        in idle time); default none (a normal thread, start-up objects frozen).
     """
 
     def __init__(
@@ -40,9 +45,15 @@ class LiveService:
         clock: Clock | None = None,
         *,
         scenario_dir: Path = SCENARIO_DIR,
+        realtime: RealtimeSettings | None = None,
     ):
-        self.clock = WallClock() if clock is None else clock
+        self.realtime = realtime
+        if clock is None:
+            clock = WallClock() if realtime is None else WallClock(spin_s=realtime.spin_s)
+        self.clock = clock
         self.scenario_dir = Path(scenario_dir)
+        self.idle_jobs: list[tuple[Callable[[], None], float]] = []  # (job, period s)
+        self.realtime_status = ""
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._install(ControllerConfig.testbed() if config is None else config)
@@ -53,6 +64,8 @@ class LiveService:
             controller, self.clock, servo_hz=config.servo_hz, fast_hz=config.fast_hz,
             slow_period=config.sonar_interval_s,
         )  # fmt: skip
+        if scheduler.wall:
+            controller.between_stages = scheduler.run_servo_if_due
         self.controller, self.scheduler = controller, scheduler
 
     # -- ControlService -----------------------------------------------------------------
@@ -91,11 +104,18 @@ class LiveService:
         return self.snapshot()
 
     def _run(self) -> None:
-        # Objects built so far (modules, caches, the controller) never need collecting:
-        # freezing them keeps the cyclic collector's pauses out of the real-time loops.
-        gc.collect()
-        gc.freeze()
         scheduler = self.scheduler
+        if self.realtime is not None:
+            self.realtime_status = self.realtime.apply_to_current_thread()
+            for job, every in self.realtime.idle_collections():
+                scheduler.add_idle(job, every)
+        else:
+            # Objects built so far (modules, caches, the controller) never need collecting:
+            # freezing them keeps the cyclic collector's pauses out of the real-time loops.
+            gc.collect()
+            gc.freeze()
+        for job, every in self.idle_jobs:
+            scheduler.add_idle(job, every)
         scheduler.rebase(self.clock.now())
         while scheduler is self.scheduler and not scheduler._stop:
             scheduler.run_until()

@@ -4,50 +4,60 @@ On a machine with two cores the real-time loops and the server cannot share one 
 interpreter: every JSON encoding, HTTP request or snapshot built for a viewer holds the
 interpreter lock and delays the 1 kHz servo and 500 Hz fast loop by milliseconds. Here the
 :class:`LiveService` runs in a child process (the paper's real-time computer) and the
-server talks to it over two pipes (the paper's sockets to the workstation):
+server talks to it over a pipe and shared memory (the paper's sockets to the
+workstation):
 
 * commands: the parent sends ``("submit", command)`` and waits for the child's ``Ack``;
   the child answers from a thread of its own, so a command never waits for a cycle;
-* snapshots: the child builds the newest snapshot ``publish_hz`` times a second and sends
-  it; a reader thread in the parent keeps only the newest (a slow parent never makes the
-  child queue: the child skips a publication while the pipe is still busy).
+* snapshots: the child's loop thread builds the newest snapshot ``publish_hz`` times a
+  second, in a gap between cycles that is long enough for it (so a snapshot never delays
+  a cycle), and writes it, pickled, into a shared-memory latest-value slot
+  (:class:`LatestSlot`); the parent unpickles the newest one when asked. Neither side ever
+  waits for the other, however slow the parent is.
+
+The loop thread asks the OS for real-time scheduling and collects garbage only between
+cycles (:class:`RealtimeSettings`); what it obtained is printed once to stderr.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import pickle
+import sys
 import threading
 import time
 from pathlib import Path
 
 from console.protocol import Ack, Command
 from console.runtime.controller import ControllerConfig
+from console.runtime.realtime import RealtimeSettings
 from console.runtime.scenario import SCENARIO_DIR, scenario_names
+from console.runtime.slot import LatestSlot
 from console.runtime.snapshot import Snapshot
 
+DEFAULT_REALTIME = RealtimeSettings()
 
-def _child(config, scenario_dir, commands, snapshots, publish_hz, ready) -> None:
+
+def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, ready) -> None:
     from console.runtime.live import LiveService
 
-    service = LiveService(config, scenario_dir=scenario_dir)
-    service.start()
-    stop = threading.Event()
+    service = LiveService(config, scenario_dir=scenario_dir, realtime=realtime)
+    slot = LatestSlot(slot_path)
 
     def publish() -> None:
-        period = 1.0 / publish_hz
-        while not stop.is_set():
-            t0 = time.perf_counter()
-            try:
-                snapshots.send(service.snapshot())
-            except (BrokenPipeError, EOFError, OSError):
-                stop.set()
-                return
-            stop.wait(max(0.0, period - (time.perf_counter() - t0)))
+        slot.write(pickle.dumps(service.snapshot(), protocol=pickle.HIGHEST_PROTOCOL))
 
-    threading.Thread(target=publish, name="snapshot-publisher", daemon=True).start()
+    publish()
+    service.idle_jobs.append((publish, 1.0 / publish_hz))
+    service.start()
+    deadline = time.monotonic() + 2.0
+    while realtime is not None and not service.realtime_status and time.monotonic() < deadline:
+        time.sleep(0.01)
+    if service.realtime_status:
+        print(f"control loops: {service.realtime_status}", file=sys.stderr, flush=True)
     ready.set()
     try:
-        while not stop.is_set():
+        while True:
             try:
                 kind, payload = commands.recv()
             except (EOFError, OSError):
@@ -56,17 +66,21 @@ def _child(config, scenario_dir, commands, snapshots, publish_hz, ready) -> None
                 commands.send(service.submit(payload))
             elif kind == "scenarios":
                 commands.send(service.scenario_names())
+            elif kind == "status":
+                commands.send(service.realtime_status)
             elif kind == "stop":
                 commands.send(None)
                 break
     finally:
-        stop.set()
         service.stop()
+        slot.close()
 
 
 class ProcessService:
     """Implements :class:`console.runtime.service.ControlService` with the loops in a child
-    process. Parameters as :class:`LiveService`; ``publish_hz`` is the snapshot rate."""
+    process. Parameters as :class:`LiveService`; ``publish_hz`` is the snapshot rate and
+    ``realtime`` the OS settings of the child's loop thread (default: ask for
+    ``SCHED_FIFO``, spin before due times, collect garbage between cycles)."""
 
     def __init__(
         self,
@@ -74,56 +88,60 @@ class ProcessService:
         *,
         scenario_dir: Path = SCENARIO_DIR,
         publish_hz: float = 30.0,
+        realtime: RealtimeSettings | None = DEFAULT_REALTIME,
     ):
         self._ctx = mp.get_context("spawn")
         self.config = ControllerConfig.testbed() if config is None else config
         self.scenario_dir = Path(scenario_dir)
         self.publish_hz = float(publish_hz)
+        self.realtime = realtime
         self._lock = threading.Lock()
+        self._read_lock = threading.Lock()
         self._proc = None
+        self._slot: LatestSlot | None = None
+        self._seq = 0
         self._latest: Snapshot | None = None
-        self._got_first = threading.Event()
-        self._reader: threading.Thread | None = None
 
     def start(self) -> None:
         with self._lock:
             if self._proc is not None and self._proc.is_alive():
                 return
             self._cmd, child_cmd = self._ctx.Pipe()
-            self._snap, child_snap = self._ctx.Pipe(duplex=False)
+            self._slot = LatestSlot.create()
+            self._seq = 0
             ready = self._ctx.Event()
             self._proc = self._ctx.Process(
                 target=_child, name="control-loops", daemon=True,
-                args=(self.config, self.scenario_dir, child_cmd, child_snap, self.publish_hz,
-                      ready),
+                args=(self.config, self.scenario_dir, child_cmd, str(self._slot.path),
+                      self.publish_hz, self.realtime, ready),
             )  # fmt: skip
             self._proc.start()
             child_cmd.close()
-            child_snap.close()
             deadline = time.monotonic() + 60.0
             while not ready.wait(0.1):
                 if not self._proc.is_alive() or time.monotonic() > deadline:
                     code = self._proc.exitcode
                     self._proc = None
+                    self._slot.close(unlink=True)
                     raise RuntimeError(f"the control process failed to start (exit code {code})")
-            self._reader = threading.Thread(target=self._read, name="snapshot-reader", daemon=True)
-            self._reader.start()
-        self._got_first.wait(10.0)
+        deadline = time.monotonic() + 10.0
+        while self._read() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
 
-    def _read(self) -> None:
-        conn = self._snap
-        while True:
-            try:
-                snap = conn.recv()
-            except (EOFError, OSError):
-                return
-            self._latest = snap
-            self._got_first.set()
+    def _read(self) -> Snapshot | None:
+        """The newest published snapshot (unpickled once per publication)."""
+        with self._read_lock:
+            slot = self._slot
+            if slot is not None:
+                seq, data = slot.read(self._seq)
+                if data is not None:
+                    self._latest, self._seq = pickle.loads(data), seq
+            return self._latest
 
     def snapshot(self) -> Snapshot:
         if self._latest is None:
             self.start()
-        return self._latest  # type: ignore[return-value]
+        return self._read()  # type: ignore[return-value]
 
     def _ask(self, kind: str, payload=None):
         if self._proc is None or not self._proc.is_alive():
@@ -137,6 +155,10 @@ class ProcessService:
 
     def scenario_names(self) -> list[str]:
         return scenario_names(self.scenario_dir)
+
+    def realtime_status(self) -> str:
+        """What the child's loop thread obtained from the OS (priority, pinning, spin)."""
+        return self._ask("status")
 
     def stop(self) -> None:
         with self._lock:
@@ -153,5 +175,8 @@ class ProcessService:
             if proc.is_alive():
                 proc.terminate()
                 proc.join(timeout=2.0)
-            for conn in (self._cmd, self._snap):
-                conn.close()
+            self._cmd.close()
+        with self._read_lock:
+            if self._slot is not None:
+                self._slot.close(unlink=True)
+                self._slot = None

@@ -115,6 +115,16 @@ def run_scenario(
     start_pose = chain_forward(ctl.testbed.axes.true_lengths.reshape(-1, 3), ctl.spec).frames[-1]
     samples = {"t": [], "end": [], "target": [], "clearance": [], "psm": [], "modified": []}
     state = {"psm": 0, "fsm": 0, "slow": 0, "usage": 0.0}
+    single: dict[int, tuple] = {}  # id(shape) -> (shape, its one-obstacle world)
+
+    def alone(shape) -> PlacedWorld:
+        # Static obstacles are the same shape object every cycle: build their world once.
+        hit = single.get(id(shape))
+        if hit is None or hit[0] is not shape:
+            if len(single) > 256:
+                single.clear()
+            hit = single[id(shape)] = (shape, PlacedWorld.of(shape))
+        return hit[1]
 
     def on_cycle():
         if recorder is not None or cycle_sink is not None:
@@ -125,7 +135,9 @@ def run_scenario(
                 cycle_sink(rec)
         f = ctl._frame
         state["psm"] += bool(f.psm_active)
-        state["usage"] = max(state["usage"], float(np.abs(ctl._fit.usage).max()))
+        if ctl._fit is not state.get("fit"):  # the fit is refreshed only when it changes
+            state["fit"] = ctl._fit
+            state["usage"] = max(state["usage"], float(np.abs(ctl._fit.usage).max()))
         if f.cycle % sample_every == 0:
             chain = chain_forward(f.true_legs.reshape(-1, 3), ctl.spec)
             samples["t"].append(f.t)
@@ -134,10 +146,7 @@ def run_scenario(
             samples["psm"].append(float(f.psm_amplitudes.max(initial=0.0)))
             pts = truss_samples(chain.segments())
             samples["clearance"].append(
-                {
-                    s.id: float(np.min(PlacedWorld.of(s).distance(pts)[0]))
-                    for s in f.placed.obstacles
-                }
+                {s.id: float(np.min(alone(s).distance(pts)[0])) for s in f.placed.obstacles}
             )
             if f.cycle % (sample_every * 50) == 0:
                 samples["modified"].append((f.t, f.modified.copy(), f.reference.copy()))

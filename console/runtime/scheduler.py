@@ -2,27 +2,43 @@
 
 Loops are kept in time order; at equal times the servo runs first, then the fast loop,
 then the slow loop, so a run on the :class:`VirtualClock` is deterministic and identical
-every time. On the :class:`WallClock` each loop waits for its due time; a cycle that
-finishes after the loop's next due time counts as an overrun, and missed cycles are
-skipped (never run in a burst). Lateness = start time − due time.
+every time. Cycle ``k`` of a loop is due at ``t0 + k·period`` (no drift). On the
+:class:`WallClock` each loop waits for its due time; lateness = start time − due time.
+
+Overruns: a cycle *overruns* when it ends so late that the next cycle could not start
+within ``overrun_margin`` periods of its due time. The cycles that could not are skipped
+(never run in a burst) and the next one runs at its own due time. A cycle that merely
+starts a few hundred µs late, or ends a little after the next due time, is late, not an
+overrun: the next cycle starts late and the loop catches up.
+
+Wall clock only:
+
+* idle work (loop statistics, garbage collection, snapshot publication) runs between
+  cycles when the time left before the next due cycle exceeds what the work is known to
+  take (:meth:`Scheduler.add_idle`), so it never delays a due cycle;
+* :meth:`Scheduler.run_servo_if_due` lets a long tick run the servo cycle that fell due
+  while it was busy (the controller calls it between the stages of its ticks).
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from console.runtime.clock import Clock
+from console.runtime.clock import Clock, VirtualClock
 from console.runtime.snapshot import LoopTiming
 
 
 @dataclass
 class Loop:
-    """One periodic activity."""
+    """One periodic activity.
+
+    ``window`` lateness samples (s) are kept, newest over oldest, for the statistics.
+    """
 
     name: str
     period: float
@@ -32,24 +48,49 @@ class Loop:
     cycles: int = 0
     overruns: int = 0
     skipped: int = 0
-    lateness: deque = field(default_factory=lambda: deque(maxlen=1000))
+    window: int = 2000
     last_overran: bool = False
     window_start: float = 0.0
     window_cycles: int = 0
     rate_hz: float = 0.0
+    _late: np.ndarray = field(init=False, repr=False)
+    _n: int = field(default=0, init=False, repr=False)
+
+    def __post_init__(self):
+        self._late = np.zeros(self.window)
+
+    @property
+    def due(self) -> float:
+        """Due time of the next cycle (s)."""
+        return self.t0 + self.k * self.period
+
+    def record(self, lateness: float) -> None:
+        """Keep one lateness sample (s)."""
+        self._late[self._n % self.window] = lateness
+        self._n += 1
+
+    @property
+    def lateness(self) -> np.ndarray:
+        """The kept lateness samples (s), shape (min(cycles, window),), in no fixed order."""
+        return self._late[: min(self._n, self.window)].copy()
 
     def timing(self) -> LoopTiming:
-        lat = np.fromiter(self.lateness, float) if self.lateness else np.zeros(1)
+        lat = self._late[: min(self._n, self.window)]
+        if lat.size == 0:
+            lat = np.zeros(1)
+        p50, p99 = np.percentile(lat, (50, 99))
         return LoopTiming(
-            self.name,
-            self.period,
-            self.rate_hz,
-            self.cycles,
-            self.overruns,
-            float(np.percentile(lat, 50)),
-            float(np.percentile(lat, 99)),
-            float(lat.max()),
-        )
+            self.name, self.period, self.rate_hz, self.cycles, self.overruns,
+            float(p50), float(p99), float(lat.max()),
+        )  # fmt: skip
+
+
+@dataclass
+class _Idle:
+    fn: Callable[[], None]
+    every_s: float
+    last: float = -math.inf
+    cost: float = 0.0  # the longest it took lately (s), decaying
 
 
 class Scheduler:
@@ -58,7 +99,8 @@ class Scheduler:
     Parameters
     ----------
     controller : Controller
-        Provides ``servo_tick``, ``fast_tick``, ``slow_tick`` and ``note_timing``.
+        Provides ``servo_tick``, ``fast_tick``, ``slow_tick``, ``note_timing`` and
+        ``timing``.
     clock : Clock
         Virtual or wall clock.
     servo_hz, fast_hz : float
@@ -67,29 +109,53 @@ class Scheduler:
         Period of the slow loop (s).
     timing_every : int
         Fast cycles between two updates of the loop statistics in the snapshots.
+    overrun_margin : float
+        A cycle overruns when the next one could not start within this many periods of
+        its due time (see module docstring).
+    window : int
+        Lateness samples kept per loop for the statistics.
+    idle_min_s : float
+        Idle work starts only with at least this much time (s) plus its known cost left
+        before the next due cycle.
     """
 
     def __init__(self, controller, clock: Clock, *, servo_hz, fast_hz, slow_period,
-                 timing_every: int = 250):  # fmt: skip
+                 timing_every: int = 250, overrun_margin: float = 1.0, window: int = 2000,
+                 idle_min_s: float = 1e-4):  # fmt: skip
+        if not overrun_margin > 0.0:
+            raise ValueError(f"Expected `overrun_margin` > 0 periods, got {overrun_margin!r}")
         self.controller = controller
         self.clock = clock
         t0 = clock.now()
         self.loops = [
-            Loop("servo", 1.0 / servo_hz, controller.servo_tick, t0),
-            Loop("fast", 1.0 / fast_hz, controller.fast_tick, t0),
-            Loop("slow", slow_period, controller.slow_tick, t0),
+            Loop("servo", 1.0 / servo_hz, controller.servo_tick, t0, window=window),
+            Loop("fast", 1.0 / fast_hz, controller.fast_tick, t0, window=window),
+            Loop("slow", slow_period, controller.slow_tick, t0, window=window),
         ]
         for loop in self.loops:
             loop.window_start = t0
         self.timing_every = timing_every
+        self.overrun_margin = float(overrun_margin)
+        self.idle_min_s = float(idle_min_s)
+        self.wall = not isinstance(clock, VirtualClock)
+        self._idle: list[_Idle] = []
+        self._timing = controller.timing
         self._stop = False
+        if self.wall:
+            self.add_idle(self._update_timing, timing_every / fast_hz)
+
+    def add_idle(self, fn: Callable[[], None], every_s: float) -> None:
+        """Wall clock: run ``fn()`` about every ``every_s`` seconds, between cycles, when
+        there is time for it (its cost is measured). Ignored on a virtual clock."""
+        if self.wall:
+            self._idle.append(_Idle(fn, float(every_s)))
 
     def rebase(self, t0: float) -> None:
         """Restart every loop's due times from ``t0`` (s), e.g. when a wall-clock thread
         starts some time after the scheduler was built; otherwise the first cycles would
         all count as late and overrun."""
         for loop in self.loops:
-            if loop.t0 + loop.k * loop.period < t0:
+            if loop.due < t0:
                 loop.t0, loop.k = t0, 0
                 loop.window_start = t0
 
@@ -100,34 +166,76 @@ class Scheduler:
     def run_until(self, t_end: float = math.inf) -> None:
         """Run every loop due before ``t_end`` (s), waiting on the clock between cycles."""
         clock = self.clock
-        fast = self.loops[1]
+        servo, fast, slow = self.loops
         while not self._stop:
-            loop = min(self.loops, key=lambda lp: lp.t0 + lp.k * lp.period)  # ties: list order
-            due = loop.t0 + loop.k * loop.period
+            loop, due = servo, servo.due  # ties: servo, fast, slow
+            d = fast.due
+            if d < due:
+                loop, due = fast, d
+            d = slow.due
+            if d < due:
+                loop, due = slow, d
             if due > t_end:
                 return
+            if self._idle:
+                self._run_idle(due)
             clock.sleep_until(due)
-            start = clock.now()
-            loop.tick(start if start > due else due)
-            end = clock.now()
-            loop.cycles += 1
-            loop.window_cycles += 1
-            loop.lateness.append(max(start - due, 0.0))
-            loop.last_overran = end > due + loop.period
-            step = 1
-            if loop.last_overran:  # skip the cycles it missed: the next one is due after `end`
-                loop.overruns += 1
-                step = math.floor((end - due) / loop.period) + 1
-                loop.skipped += step - 1
-            loop.k += step
-            if end - loop.window_start >= 1.0:
-                loop.rate_hz = loop.window_cycles / (end - loop.window_start)
-                loop.window_start, loop.window_cycles = end, 0
-            if loop is fast:
-                if fast.cycles % self.timing_every == 0 or fast.last_overran:
-                    self.controller.note_timing(self.timings(), fast.last_overran)
-                elif fast.last_overran is False and self.controller._overruns_in_a_row:
-                    self.controller.note_timing(self.controller.timing, False)
+            self._cycle(loop, due)
+
+    def run_servo_if_due(self) -> None:
+        """Wall clock: run the servo cycle now if it is due (called from inside a long tick
+        between its stages, so the 1 kHz servo is not held up by a whole fast cycle)."""
+        servo = self.loops[0]
+        due = servo.due
+        if self.clock.now() >= due:
+            self._cycle(servo, due)
+
+    def _cycle(self, loop: Loop, due: float) -> None:
+        clock = self.clock
+        start = clock.now()
+        loop.tick(start if start > due else due)
+        end = clock.now()
+        period = loop.period
+        loop.cycles += 1
+        loop.window_cycles += 1
+        loop.record(start - due if start > due else 0.0)
+        # Skip the cycles that could not start within `overrun_margin` periods of their due
+        # time: the next one is the first due at or after end - margin·period.
+        step = 1
+        behind = (end - due) / period - self.overrun_margin
+        if behind > 1.0:
+            step = math.ceil(behind)
+            loop.overruns += 1
+            loop.skipped += step - 1
+        loop.last_overran = step > 1
+        loop.k += step
+        if end - loop.window_start >= 1.0:
+            loop.rate_hz = loop.window_cycles / (end - loop.window_start)
+            loop.window_start, loop.window_cycles = end, 0
+        if loop is self.loops[1]:
+            if not self.wall and loop.cycles % self.timing_every == 0:
+                self._timing = self.timings()
+            self.controller.note_timing(self._timing, loop.last_overran)
+
+    def _update_timing(self) -> None:
+        self._timing = self.timings()
+
+    def _run_idle(self, due: float) -> None:
+        """Run idle work that fits before ``due`` (wall clock)."""
+        now = time.perf_counter
+        for job in self._idle:
+            t = self.clock.now()
+            since = t - job.last
+            if since < job.every_s:
+                continue
+            # Wait for a gap it fits in; a job that found none for 5 of its periods runs.
+            if due - t < self.idle_min_s + 1.2 * job.cost and since < 5.0 * job.every_s:
+                continue
+            w0 = now()
+            job.fn()
+            took = now() - w0
+            job.cost = max(took, 0.99 * job.cost)
+            job.last = t
 
     def timings(self) -> tuple[LoopTiming, ...]:
         """Statistics of every loop."""

@@ -1,0 +1,105 @@
+"""Operating-system settings for the thread that runs the wall-clock control loops.
+
+On a loaded two-core machine a normal thread that sleeps until its next 1 kHz cycle is
+woken milliseconds late (the other processes' time slices); a ``SCHED_FIFO`` thread is
+woken within tens of µs, and spinning the last few hundred µs removes the rest. The
+cyclic garbage collector's pauses (up to milliseconds) are moved into the gaps between
+cycles. Every setting is tried and reported; one the OS refuses is skipped.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import sys
+import threading
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class RealtimeSettings:
+    """How the control-loop thread asks the OS for timely wake-ups.
+
+    Attributes
+    ----------
+    priority : int or None
+        ``SCHED_FIFO`` priority (1-99) of the loop thread; None keeps the normal policy.
+        The kernel's real-time throttling (95 % of each second by default) still leaves
+        the rest of the machine some time if the loops ever spin away.
+    nice : int or None
+        Niceness tried for the loop thread when ``SCHED_FIFO`` is refused (or unset).
+    cpu : int or None
+        Pin the loop thread to this CPU; None lets the OS choose.
+    spin_s : float
+        Waits spin the last ``spin_s`` seconds before a due time (see ``WallClock``).
+    switch_interval_s : float or None
+        ``sys.setswitchinterval`` of the process: how long the loop thread may wait for
+        the interpreter lock held by another thread (command handling) before it is
+        forced to switch (Python's default is 5 ms).
+    collect_garbage_when_idle : bool
+        Freeze the objects built at start, disable the automatic cyclic collector and
+        collect in the gaps between cycles instead (generation 0 every
+        ``gc_young_every_s``, 1 every ``gc_middle_every_s``, all every ``gc_full_every_s``).
+    gc_young_every_s, gc_middle_every_s, gc_full_every_s : float
+        Periods (s) of those collections.
+    """
+
+    priority: int | None = 10
+    nice: int | None = -10
+    cpu: int | None = None
+    spin_s: float = 3e-4
+    switch_interval_s: float | None = 1e-4
+    collect_garbage_when_idle: bool = True
+    gc_young_every_s: float = 0.05
+    gc_middle_every_s: float = 1.0
+    gc_full_every_s: float = 60.0
+
+    def __post_init__(self):
+        if self.priority is not None and not 1 <= self.priority <= 99:
+            raise ValueError(f"Expected `priority` in 1..99 or None, got {self.priority!r}")
+        if not 0.0 <= self.spin_s < 1.0:
+            raise ValueError(f"Expected `spin_s` in [0, 1) s, got {self.spin_s!r}")
+
+    def apply_to_current_thread(self) -> str:
+        """Apply the settings to the calling thread (and the process's switch interval);
+        returns what was obtained, for a log line."""
+        got = []
+        if self.switch_interval_s is not None:
+            sys.setswitchinterval(self.switch_interval_s)
+            got.append(f"switch interval {self.switch_interval_s * 1e6:g} µs")
+        if self.cpu is not None:
+            try:
+                os.sched_setaffinity(0, {self.cpu})
+                got.append(f"pinned to CPU {self.cpu}")
+            except (AttributeError, OSError, ValueError) as exc:
+                got.append(f"CPU pinning refused ({exc})")
+        fifo = False
+        if self.priority is not None:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+                fifo = True
+                got.append(f"SCHED_FIFO priority {self.priority}")
+            except (AttributeError, OSError) as exc:
+                got.append(f"SCHED_FIFO refused ({exc})")
+        if not fifo and self.nice is not None:
+            try:
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+                got.append(f"nice {self.nice}")
+            except (AttributeError, OSError) as exc:
+                got.append(f"nice {self.nice} refused ({exc})")
+        got.append(f"spin {self.spin_s * 1e6:g} µs")
+        return ", ".join(got)
+
+    def idle_collections(self) -> list[tuple[object, float]]:
+        """Freeze what exists, disable the automatic collector; the (job, period s) list
+        of collections for the scheduler's idle time. Empty when not configured."""
+        if not self.collect_garbage_when_idle:
+            return []
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        return [
+            (lambda: gc.collect(0), self.gc_young_every_s),
+            (lambda: gc.collect(1), self.gc_middle_every_s),
+            (lambda: gc.collect(2), self.gc_full_every_s),
+        ]
