@@ -7,12 +7,14 @@ keeps up with the stream rate (30 Hz) with several browsers connected.
 Part 1 (no browser): ``SceneView.update`` on snapshots of the paper's §5 scenario, where
 every layer changes from one frame to the next (the worst case), and on an unchanged
 snapshot (the common case of an arm at rest). Baseline in the same run: encoding the same
-snapshot as the JSON of ``GET /api/state`` (what the state stream pays per frame).
+snapshot as the JSON of ``GET /api/state`` (what the state stream pays per frame). Each
+is reported as wall clock and as CPU time of the calling thread: on a shared machine the
+wall clock also counts the time other processes hold the cores.
 
 Part 2 (headless Chromium, skipped without /usr/bin/chromium and playwright): the console
-with 1 and 5 browser tabs connected, fed a new snapshot on every redraw; the achieved
-server-side update rate at the 30 Hz stream rate and at 120 Hz, and the median server
-time per scene update meanwhile (the browsers render on the same two cores).
+with 1 and 5 browser tabs connected, fed a new snapshot on every redraw at the 30 Hz
+stream rate; the achieved server-side update rate and the median server time per scene
+update meanwhile (the browsers render on the same two cores).
 
 Run: ``python benchmarks/bench_view.py``
 """
@@ -25,6 +27,7 @@ os.environ["OPENBLAS_NUM_THREADS"] = "1"
 
 import io
 import shutil
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -43,6 +46,8 @@ ARGS = [
     "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
 ]  # fmt: skip
 MEASURE_S = 4.0
+SETTLE_S = 1.0
+STREAM_HZ = 30.0
 #: Browser viewport (px): small, since five software-rendered tabs share two cores.
 VIEWPORT = {"width": 800, "height": 500}
 
@@ -81,6 +86,18 @@ class ReplayService:
         pass
 
 
+def median_cpu(fn, *, repeat: int = 31, number: int = 1) -> float:
+    """Median CPU time of the calling thread per call of ``fn()`` (s)."""
+    fn()
+    runs = []
+    for _ in range(repeat):
+        c0 = time.thread_time()
+        for _ in range(number):
+            fn()
+        runs.append((time.thread_time() - c0) / number)
+    return statistics.median(runs)
+
+
 def part1(snaps) -> None:
     import viser
 
@@ -95,19 +112,28 @@ def part1(snaps) -> None:
         k[0] += 1
         view.update(snaps[k[0] % len(snaps)])
 
-    t_change = median_time(changing, repeat=31, number=len(snaps))
     last = snaps[-1]
-    view.update(last)
-    t_static = median_time(lambda: view.update(last), repeat=31)
-    t_json = median_time(lambda: encode_public(last, detail=True), repeat=31)
+
+    def static():
+        view.update(last)
+
+    def encode():
+        encode_public(last, detail=True)
+
+    rows = []
+    for name, fn, number in (
+        ("every layer changes", changing, len(snaps)),
+        ("unchanged snapshot", static, 64),
+        ("baseline: JSON of GET /api/state", encode, 64),
+    ):
+        wall = median_time(fn, repeat=21, number=number)
+        cpu = median_cpu(fn, repeat=21, number=number)
+        rows.append([name, wall, cpu])
     server.stop()
+    json_cpu = rows[-1][2]
     print_table(
-        ["case", "server time / update (median)", "vs JSON state encode"],
-        [
-            ["every layer changes", format_time(t_change), format_ratio(t_change / t_json)],
-            ["unchanged snapshot", format_time(t_static), format_ratio(t_static / t_json)],
-            ["baseline: JSON of GET /api/state", format_time(t_json), "1.0x"],
-        ],
+        ["case", "wall / update (median)", "CPU / update (median)", "CPU vs JSON encode"],
+        [[n, format_time(w), format_time(c), format_ratio(c / json_cpu)] for n, w, c in rows],
         title=f"Whole-scene update ({last.truss.shape[0]} truss segments, "
         f"{len(last.sensors)} sensors, {len(last.obstacles)} obstacles); target <= 1 ms",
     )
@@ -131,39 +157,48 @@ def part2(snaps) -> None:
             tmp, executable_path=CHROMIUM, args=ARGS, headless=True,
             viewport=VIEWPORT,
         )  # fmt: skip
-        for rate in (30.0, 120.0):
-            view = ConsoleView(ReplayService(snaps), port=0, rate_hz=rate, out=io.StringIO())
-            view.start()
-            pages = []
-            for n in (1, 5):
-                while len(pages) < n:
-                    page = context.new_page()
-                    page.goto(view.url)
-                    page.get_by_role("button", name="E-STOP").wait_for(timeout=120_000)
-                    pages.append(page)
-                time.sleep(1.0)
-                view.update_times.clear()
-                view.update_stamps.clear()
-                time.sleep(MEASURE_S)
-                st = view.stats()
-                target = f"{rate:.0f} Hz"
-                rows.append(
-                    [
-                        n,
-                        target,
-                        f"{st['rate_hz']:.1f} Hz",
-                        format_time(st["update_ms_median"] / 1e3),
-                    ]
-                )
-            for page in pages:
-                page.close()
-            view.stop()
+        view = ConsoleView(ReplayService(snaps), port=0, rate_hz=STREAM_HZ, out=io.StringIO())
+        view.start()
+        pages = []
+        for n in (1, 5):
+            opening = [context.new_page() for _ in range(n - len(pages))]
+            for page in opening:  # load the new tabs side by side
+                page.goto(view.url, wait_until="commit")
+            for page in opening:
+                page.get_by_role("button", name="E-STOP").wait_for(timeout=120_000)
+            pages += opening
+            time.sleep(SETTLE_S)
+            cpu0, t0 = time.process_time(), time.monotonic()
+            time.sleep(MEASURE_S)
+            cpu = (time.process_time() - cpu0) / (time.monotonic() - t0)
+            st = view.stats(since=t0)
+            rows.append(
+                [
+                    n,
+                    f"{STREAM_HZ:.0f} Hz",
+                    f"{st['rate_hz']:.1f} Hz",
+                    format_time(st["update_ms_median"] / 1e3),
+                    format_time(st["update_cpu_ms_median"] / 1e3),
+                    f"{100 * cpu:.0f} %",
+                ]
+            )
+        for page in pages:
+            page.close()
+        view.stop()
         context.close()
     shutil.rmtree(tmp, ignore_errors=True)
     print_table(
-        ["browsers", "redraw rate asked", "achieved updates", "server time / update"],
+        [
+            "browsers",
+            "stream rate",
+            "achieved updates",
+            "wall / update",
+            "CPU / update",
+            "server process CPU",
+        ],
         rows,
-        title="Console with browsers connected (every update changes the whole scene)",
+        title="Console with browsers connected (every update changes the whole scene); "
+        "server process CPU = all its threads (viser's event loop sends to every browser)",
     )
 
 

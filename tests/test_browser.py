@@ -138,6 +138,12 @@ class Console:
 
         ARTIFACTS.mkdir(exist_ok=True)
         path = ARTIFACTS / name
+        notices = page.locator('[class*="Notification"] button')  # a late "software WebGL"
+        for i in range(notices.count()):  # notice would cover the scene
+            try:
+                notices.nth(i).click(timeout=1000)
+            except Exception:  # gone meanwhile
+                pass
         page.screenshot(path=str(path))
         return np.asarray(Image.open(path).convert("RGB")).astype(int)
 

@@ -375,3 +375,47 @@ def test_layers_toggle_visibility(snap):
     assert scene.nodes["/arm/truss"].visible
     with pytest.raises(ValueError, match="layer"):
         view.set_layer("nope", True)
+
+
+def test_end_poses_are_drawn_at_the_pose_pointing_along_the_paper_tangent(snap):
+    scene = FakeScene()
+    view = SceneView(scene)
+    pose, target = np.array([0.4, 4.2, 0.5]), np.array([-0.3, 3.9, -1.1])
+    view.update(dataclasses.replace(snap, end_pose=pose, end_target=target))
+    size = SceneStyle().pose_size
+    # the arrow tip of the actual pose: the farthest vertex, size ahead along u = (sin θ, cos θ)
+    v = scene.nodes["/pose/actual"].vertices[:, :2].astype(float)
+    tip = v[np.argmax(np.hypot(*(v - pose[:2]).T))]
+    u = np.array([math.sin(pose[2]), math.cos(pose[2])])
+    np.testing.assert_allclose(tip, pose[:2] + size * u, atol=2e-3)
+    # the target: a ring of radius size/2 about the target and a tick along its tangent
+    pts = scene.nodes["/pose/target"].points[..., :2].reshape(-1, 2).astype(float)
+    d = np.hypot(*(pts - target[:2]).T)
+    assert np.sum(np.abs(d - 0.5 * size) < 2e-3) >= 32
+    far = pts[np.argmax(d)]
+    u_t = np.array([math.sin(target[2]), math.cos(target[2])])
+    np.testing.assert_allclose(far, target[:2] + 1.4 * size * u_t, atol=2e-3)
+    # moving only the target sends only the target
+    scene.assignments.clear()
+    view.update(
+        dataclasses.replace(snap, end_pose=pose, end_target=target + np.array([0.1, 0.0, 0.0]))
+    )
+    assert [a for a in scene.assignments if a[0].startswith("/pose")] == [
+        ("/pose/target", "points")
+    ]
+
+
+def test_pushing_sensors_are_split_from_the_other_ir_arcs(snap):
+    ir = [s for s in snap.sensors if s.kind == "ir"][:3]
+    scene = FakeScene()
+    s = snap
+    for x in ir:
+        s = _with_sensor(s, x.id, detected=True)
+    SceneView(scene).update(dataclasses.replace(s, psm_active=(ir[1].id,)))
+    per_arc = math.ceil((SceneStyle().n_arc - 1) / 2)
+    others = [x for x in s.sensors if x.kind == "ir" and x.detected and x.id != ir[1].id]
+    assert scene.nodes["/sensors/ir_arcs"].points.shape[0] == per_arc * len(others)
+    push = scene.nodes["/sensors/ir_push"].points[..., :2].reshape(-1, 2).astype(float)
+    np.testing.assert_allclose(
+        np.hypot(*(push - np.asarray(ir[1].position)).T), ir[1].max_range, atol=2e-3
+    )

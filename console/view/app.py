@@ -132,9 +132,12 @@ class ConsoleView:
         self._seen_escalations: set[tuple] = set()
         self._drag_sent: dict[str, float] = {}
         self._next_status = 0.0
-        #: Server time of recent whole-scene updates (s) and their wall-clock stamps.
+        #: Server time of recent whole-scene updates (s): wall clock, CPU time of the
+        #: redraw thread, and the updates' monotonic stamps (guarded by ``_stats_lock``).
         self.update_times: deque[float] = deque(maxlen=2000)
+        self.update_cpu_times: deque[float] = deque(maxlen=2000)
         self.update_stamps: deque[float] = deque(maxlen=2000)
+        self._stats_lock = threading.Lock()
 
     # -- life cycle -----------------------------------------------------------------------
     @property
@@ -213,10 +216,13 @@ class ConsoleView:
         now = time.monotonic()
         new = snap is not self._last
         if new or self.scene.dirty:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             self.scene.update(snap)
-            self.update_times.append(time.perf_counter() - t0)
-            self.update_stamps.append(now)
+            c1, t1 = time.thread_time(), time.perf_counter()
+            with self._stats_lock:
+                self.update_times.append(t1 - t0)
+                self.update_cpu_times.append(c1 - c0)
+                self.update_stamps.append(now)
             self._last = snap
             self._notify(snap)
         self._heartbeat()
@@ -236,12 +242,30 @@ class ConsoleView:
             next_t = max(next_t + period, time.monotonic())
             self._stop.wait(max(0.0, next_t - time.monotonic()))
 
-    def stats(self) -> dict:
-        """Median server time per scene update (ms) and the achieved update rate (Hz)."""
-        times, stamps = list(self.update_times), list(self.update_stamps)
+    def stats(self, since: float | None = None) -> dict:
+        """Median server time per scene update (ms) and the achieved update rate (Hz).
+
+        ``update_ms_median`` is wall clock, ``update_cpu_ms_median`` the redraw thread's
+        CPU time (what the update itself costs when other processes share the cores).
+        ``since`` (a ``time.monotonic()`` value) keeps only the updates from then on.
+        """
+        with self._stats_lock:
+            cols = (self.update_stamps, self.update_times, self.update_cpu_times)
+            rows = list(zip(*cols, strict=True))
+        if since is not None:
+            rows = [r for r in rows if r[0] >= since]
+        stamps = [r[0] for r in rows]
         rate = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 2 else 0.0
-        med = 1000.0 * statistics.median(times) if times else float("nan")
-        return {"update_ms_median": med, "updates": len(times), "rate_hz": rate}
+
+        def med(col: int) -> float:
+            return 1000.0 * statistics.median(r[col] for r in rows) if rows else float("nan")
+
+        return {
+            "update_ms_median": med(1),
+            "update_cpu_ms_median": med(2),
+            "updates": len(rows),
+            "rate_hz": rate,
+        }
 
     def _refresh_panels(self, snap: Snapshot, *, plots: bool) -> None:
         with self._draw:

@@ -115,6 +115,71 @@ def rotate(vectors, angles) -> np.ndarray:
     return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
 
 
+def arc_basis(half_angles, n_arc: int) -> np.ndarray:
+    """Cosines and sines of the arc sample angles φ_j = −h + 2 h j / (n_arc − 1).
+
+    What :func:`arcs_on_basis` turns the boresight by; it depends only on the sensors'
+    half angles, so a view computes it once per sensor set and no trigonometry per frame.
+
+    Parameters
+    ----------
+    half_angles : array_like, shape (k,)
+        Half-opening angles, rad.
+    n_arc : int
+        Points per arc, ≥ 2.
+
+    Returns
+    -------
+    ndarray, shape (k, n_arc, 2)
+        (cos φ_j, sin φ_j), φ from −half_angle (clockwise side) to +half_angle.
+    """
+    h = np.asarray(half_angles, dtype=float).reshape(-1)
+    if n_arc < 2:
+        raise ValueError(f"Expected `n_arc` >= 2, got {n_arc}")
+    if not np.all(np.isfinite(h)):
+        raise ValueError("Expected `half_angles` to be finite, got non-finite values")
+    phi = h[:, None] * np.linspace(-1.0, 1.0, n_arc)[None, :]  # (k, n_arc)
+    return np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+
+
+def arcs_on_basis(centers, axes, radii, basis) -> np.ndarray:
+    """Points on circular arcs: centre + r · R(φ_j) · axis for the angles of ``basis``.
+
+    Parameters
+    ----------
+    centers : array_like, shape (k, 2)
+        Arc centres (the sensor positions), m.
+    axes : array_like, shape (k, 2)
+        Boresight directions (x, y); normalised here (a zero axis stays zero).
+    radii : array_like, shape (k,)
+        Arc radii, m (0 collapses the arc onto its centre).
+    basis : ndarray, shape (k, n_arc, 2)
+        From :func:`arc_basis`.
+
+    Returns
+    -------
+    ndarray, shape (k, n_arc, 2)
+    """
+    c = np.asarray(centers, dtype=float)
+    ax = np.asarray(axes, dtype=float)
+    r = np.asarray(radii, dtype=float).reshape(-1)
+    b = np.asarray(basis, dtype=float)
+    k = c.shape[0]
+    if c.shape != (k, 2) or ax.shape != (k, 2) or r.shape != (k,) or b.shape[::2] != (k, 2):
+        raise ValueError(
+            f"Expected `centers` (k, 2), `axes` (k, 2), `radii` (k,) and `basis` "
+            f"(k, n_arc, 2) with one k, got {c.shape}, {ax.shape}, {r.shape}, {b.shape}"
+        )
+    norm = np.hypot(ax[:, 0], ax[:, 1])
+    scale = r / np.where(norm > 0.0, norm, 1.0)  # radius over |axis|
+    ux, uy = (scale * ax[:, 0])[:, None], (scale * ax[:, 1])[:, None]
+    cos, sin = b[..., 0], b[..., 1]
+    out = np.empty(b.shape)
+    out[..., 0] = c[:, 0, None] + cos * ux - sin * uy
+    out[..., 1] = c[:, 1, None] + sin * ux + cos * uy
+    return out
+
+
 def arc_points(centers, axes, radii, half_angles, n_arc: int) -> np.ndarray:
     """Points on circular arcs: centre + r · R(φ) · axis, φ from −half to +half angle.
 
@@ -146,13 +211,7 @@ def arc_points(centers, axes, radii, half_angles, n_arc: int) -> np.ndarray:
             f"Expected `axes`, `radii`, `half_angles` to have {k} rows like `centers`, got "
             f"{ax.shape[0]}, {r.shape[0]}, {h.shape[0]}"
         )
-    if n_arc < 2:
-        raise ValueError(f"Expected `n_arc` >= 2, got {n_arc}")
-    norm = np.linalg.norm(ax, axis=1, keepdims=True)
-    unit = ax / np.where(norm > 0.0, norm, 1.0)
-    phi = h[:, None] * np.linspace(-1.0, 1.0, n_arc)[None, :]  # (k, n_arc)
-    directions = rotate(unit[:, None, :], phi)  # (k, n_arc, 2)
-    return c[:, None, :] + r[:, None, None] * directions
+    return arcs_on_basis(c, ax, r, arc_basis(h, n_arc))
 
 
 def fan_mesh(centers, axes, radii, half_angles, n_arc: int) -> tuple[np.ndarray, np.ndarray]:
@@ -404,6 +463,27 @@ def heading_quat(theta: float) -> np.ndarray:
     """
     half = -0.5 * float(theta)
     return np.array([np.cos(half), 0.0, 0.0, np.sin(half)])
+
+
+def place(points, pose) -> np.ndarray:
+    """Local 2-D points (+y is forward) placed at a pose of the plane.
+
+    ``world = (x, y) + R(−θ) · p``: the local +y axis turns to the paper's tangent
+    u = (sin θ, cos θ), as :func:`heading_quat` does.
+
+    Parameters
+    ----------
+    points : array_like, shape (..., 2)
+        Local coordinates (m).
+    pose : array_like, shape (3,)
+        x (m), y (m), θ (rad, clockwise from +y).
+
+    Returns
+    -------
+    ndarray, shape (..., 2)
+    """
+    x, y, theta = np.asarray(pose, dtype=float).reshape(3)
+    return rotate(points, -theta) + np.array([x, y])
 
 
 def lift(points, z: float = 0.0) -> np.ndarray:

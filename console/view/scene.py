@@ -1,11 +1,15 @@
 """Draws a :class:`~console.runtime.snapshot.Snapshot` into a viser scene, top-down on z = 0.
 
-One :class:`SceneView` owns every scene handle and reuses it: a whole-scene update sets
-only the properties whose (quantised) values changed, and viser drops assignments equal to
-the current value, so an arm standing still costs almost nothing to redraw. Geometry is
-batched: the truss is one line-segment object (coloured per leg), all sonar cones one mesh
-with a fixed topology, all IR arcs one or two line-segment objects. Obstacles, via points
-and the poses are small nodes moved by their ``position`` / ``wxyz`` only.
+One :class:`SceneView` owns every scene handle and reuses it: a whole-scene update first
+compares each layer's (quantised) inputs with the last drawn ones and skips the unchanged
+layers without building anything, then sets only the properties whose values changed. The
+changes of one update go out in one ``server.atomic()`` block, opened only when there is
+something to send, so an arm standing still costs a few comparisons and no message.
+Geometry is batched: the truss is one line-segment object (coloured per leg); the arcs of
+all sensors are built in one vectorised pass, giving one mesh for all sonar cones (fixed
+topology), one line-segment object for their distal arcs and one or two for the IR arcs.
+Obstacles, via points and the poses are small nodes moved by their ``position`` / ``wxyz``
+only; an obstacle whose points did not change is not looked at beyond its label.
 
 Scene tree::
 
@@ -16,6 +20,8 @@ Scene tree::
 
 from __future__ import annotations
 
+import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -132,6 +138,33 @@ class _Obstacle:
     halo: Any
     label: Any
     near: bool | None = None
+    raw: tuple | None = None  # the snapshot input it was last placed from
+
+
+@dataclass(frozen=True)
+class _SensorLayout:
+    """Per-sensor-set constants of the sensor layers (rows in snapshot order)."""
+
+    key: bytes
+    is_us: np.ndarray  # (k,) bool
+    is_ir: np.ndarray  # (k,) bool
+    us: np.ndarray  # indices of the sonars
+    max_range: np.ndarray  # (k,) m
+    basis: np.ndarray  # (k, n_arc, 2) arc directions, geometry.arc_basis
+    z: np.ndarray  # (k,) layer height per sensor, float32
+    faces: np.ndarray  # the sonar fans' faces
+
+
+def _arc_segments(arcs: np.ndarray, *, dashed: bool = False) -> np.ndarray:
+    """Segments along lifted arcs (m, n, 3) → (m · n_seg, 2, 3); dashed keeps the even ones.
+
+    Same as :func:`geometry.arc_segments`, for points already lifted to 3-D.
+    """
+    step = 2 if dashed else 1
+    a, b = arcs[:, :-1:step], arcs[:, 1::step]
+    out = np.empty((*a.shape[:2], 2, 3), dtype=arcs.dtype)
+    out[:, :, 0], out[:, :, 1] = a, b
+    return out.reshape(-1, 2, 3)
 
 
 @dataclass
@@ -190,8 +223,12 @@ class SceneView:
         self._dragging: set[str] = set()
         self._sent: dict[tuple[int, str], Any] = {}
         self._keys: dict[str, bytes] = {}
-        self._faces: dict[tuple[int, int], np.ndarray] = {}
         self._atomic = atomic
+        self._batch: Any = None  # the open atomic block of the current update, if any
+        self._updating: int | None = None  # thread ident running update()
+        self._sensor_static: _SensorLayout | None = None
+        self._pose_local: tuple | None = None
+        self._truss_colors = np.zeros((0, 2, 3), dtype=np.uint8)
         self.updates = 0
         self.skipped_layers = 0
         #: Something changed besides the snapshot (a pending via point): redraw even if the
@@ -201,13 +238,13 @@ class SceneView:
     # -- public -------------------------------------------------------------------------
     def update(self, snap: Snapshot) -> None:
         """Redraw from ``snap``: only changed properties are sent."""
-        s = self.style
         self.dirty = False
-        if self._atomic is None:
-            self._update(snap, s)
-        else:
-            with self._atomic():
-                self._update(snap, s)
+        self._updating = threading.get_ident()
+        try:
+            self._update(snap, self.style)
+        finally:
+            self._updating = None
+            self._end_batch()
         self.updates += 1
 
     def _update(self, snap: Snapshot, s: SceneStyle) -> None:
@@ -258,13 +295,48 @@ class SceneView:
         return list(self._obstacles)
 
     # -- handle bookkeeping -------------------------------------------------------------
+    def _begin(self) -> None:
+        """Open the update's atomic block before its first message (once per update).
+
+        Outside :meth:`update` (layer toggles, drags from viser's threads) it does nothing:
+        those few messages go out at once.
+        """
+        if (
+            self._batch is None
+            and self._atomic is not None
+            and self._updating == threading.get_ident()
+        ):
+            batch = self._atomic()
+            batch.__enter__()
+            self._batch = batch
+
+    def _end_batch(self) -> None:
+        batch, self._batch = self._batch, None
+        if batch is not None:
+            batch.__exit__(None, None, None)
+
     def _set(self, h, name: str, value) -> None:
         """Assign ``h.name = value`` unless it equals what this view last sent there."""
         key = (id(h), name)
         token = (value.shape, value.tobytes()) if isinstance(value, np.ndarray) else value
         if self._sent.get(key) != token:
             self._sent[key] = token
+            self._begin()
             setattr(h, name, value)
+
+    def _remove(self, *handles) -> None:
+        """Remove a node (its children go with it) and forget what was sent to them all."""
+        self._begin()
+        for h in handles:
+            for prop in ("points", "colors", "vertices", "position", "wxyz", "text"):
+                self._sent.pop((id(h), prop), None)
+        handles[0].remove()
+
+    def _sent_as(self, h, name: str, value) -> None:
+        """Record that ``h`` was created with ``h.name = value`` (nothing to send then)."""
+        self._sent[(id(h), name)] = (
+            (value.shape, value.tobytes()) if isinstance(value, np.ndarray) else value
+        )
 
     def _unchanged(self, layer: str, *parts) -> bool:
         """True if the inputs of ``layer`` equal the last drawn ones (then skip it)."""
@@ -280,19 +352,29 @@ class SceneView:
     def _apply_visible(self, name: str) -> None:
         h = self._h.get(name)
         if h is not None:
-            h.visible = self.visible[self._layer_of[name]] and self._nonempty.get(name, True)
+            visible = self.visible[self._layer_of[name]] and self._nonempty.get(name, True)
+            if visible != h.visible:
+                self._begin()
+                h.visible = visible
 
-    def _lines(self, name: str, layer: str, segments2, color: RGB, thickness: float, z: float):
-        """Set a single-colour line-segment node; hidden when there is nothing to draw."""
-        segments2 = np.asarray(segments2)
-        nonempty = segments2.shape[0] > 0
+    def _lines(
+        self, name: str, layer: str, segments, color: RGB, thickness: float, z: float | None
+    ):
+        """Set a single-colour line-segment node; hidden when there is nothing to draw.
+
+        ``segments`` is (m, 2, 2) in the plane, lifted to height ``z``, or (m, 2, 3)
+        float32 already lifted when ``z`` is None.
+        """
+        nonempty = segments.shape[0] > 0
         h = self._h.get(name)
         if nonempty:
-            pts = g.lift(segments2, z)
+            pts = g.lift(segments, z) if z is not None else segments
             if h is None:
+                self._begin()
                 h = self.scene.add_line_segments(
                     name, pts, np.asarray(color, dtype=np.uint8), thickness=thickness
                 )
+                self._sent_as(h, "points", pts)
                 self._h[name], self._layer_of[name] = h, layer
             else:
                 self._set(h, "points", pts)
@@ -301,13 +383,15 @@ class SceneView:
             self._apply_visible(name)
         return h
 
-    def _mesh(self, name: str, layer: str, vertices2, faces, color: RGB, z: float, **kw):
+    def _mesh(self, name: str, layer: str, vertices, faces, color: RGB, z: float | None, **kw):
         h = self._h.get(name)
-        verts = g.lift(vertices2, z)
+        verts = g.lift(vertices, z) if z is not None else vertices
         if h is None or h.faces.shape != faces.shape:
+            self._begin()
             if h is not None:
-                h.remove()
+                self._remove(h)
             h = self.scene.add_mesh_simple(name, verts, faces, color=color, **kw)
+            self._sent_as(h, "vertices", verts)
             self._h[name], self._layer_of[name] = h, layer
             self._apply_visible(name)
         else:
@@ -319,16 +403,22 @@ class SceneView:
         truss = g.quantize(snap.truss, s.quantum)
         n_plates = snap.frames.shape[0]
         usage = g.quantize(snap.stroke_usage, s.usage_quantum)
-        if not self._unchanged("truss", truss, usage):
-            colors = g.srgb_to_linear(g.truss_colors(n_plates, usage, s.plate))
+        new_usage = not self._unchanged("usage", usage, n_plates)
+        if not self._unchanged("truss", truss) or new_usage:
             pts = g.lift(truss, s.z["truss"])
             h = self._h.get("/arm/truss")
-            if h is None or h.points.shape != pts.shape:
+            if new_usage or h is None:
+                self._truss_colors = g.srgb_to_linear(g.truss_colors(n_plates, usage, s.plate))
+            colors = self._truss_colors
+            if h is None or h.points.shape != pts.shape or colors.shape[0] != pts.shape[0]:
+                self._begin()
                 if h is not None:
-                    h.remove()
+                    self._remove(h)
                 h = self.scene.add_line_segments(
                     "/arm/truss", pts, colors, thickness=s.truss_thickness
                 )
+                self._sent_as(h, "points", pts)
+                self._sent_as(h, "colors", colors)
                 self._h["/arm/truss"], self._layer_of["/arm/truss"] = h, "truss"
                 self._apply_visible("/arm/truss")
             else:
@@ -367,68 +457,89 @@ class SceneView:
         sensors = snap.sensors
         if not sensors:
             return
-        # one row per sensor: x, y, axis x, axis y, half angle, max range, reading, detected
+        # one row per sensor: id, x, y, axis x, axis y, half angle, max range, reading,
+        # detected, is ultrasonic
         rows = np.array(
             [
                 (
+                    x.id,
                     *x.position,
                     *x.axis,
                     x.half_angle,
                     x.max_range,
                     x.reading or 0.0,
                     bool(x.detected),
+                    x.kind == "us",
                 )
                 for x in sensors
-            ]
+            ],
+            dtype=float,
         )
-        push = set(snap.psm_active)
-        is_push = np.array([x.id in push for x in sensors])
-        if self._unchanged("sensors", g.quantize(rows, 1e-4), is_push, self.visible["us_fields"]):
+        # drawn from the inputs rounded to the display resolution: equal keys, equal pictures
+        q = g.quantize(rows, s.quantum)
+        push = snap.psm_active
+        if self._unchanged("sensors", q, push, self.visible["us_fields"]):
             return
-        is_us = np.array([x.kind == "us" for x in sensors])
-        us = rows[is_us]
-        if us.shape[0]:
-            rng = g.quantize(us[:, 6], s.quantum)
-            arcs = g.arc_points(us[:, :2], us[:, 2:4], rng, us[:, 4], s.n_arc)
-            verts = np.concatenate([us[:, None, :2], arcs], axis=1).reshape(-1, 2)
-            faces = self._fan_faces(us.shape[0], s.n_arc)
+        st = self._sensor_layout(rows, s)
+        # the arcs of all sensors in one pass: a sonar's at its reading, an IR sensor's at
+        # its range, opened at least ir_min_half_angle; lifted to each layer's height
+        radius = np.where(st.is_us, q[:, 7], st.max_range)
+        pts = np.empty((rows.shape[0], s.n_arc + 1, 3), dtype=np.float32)
+        pts[:, 0, :2] = q[:, 1:3]
+        pts[:, 1:, :2] = g.arcs_on_basis(q[:, 1:3], q[:, 3:5], radius, st.basis)
+        pts[..., 2] = st.z[:, None]
+        if st.us.shape[0]:
+            fans = pts[st.us]
             self._mesh(
-                "/sensors/us_cones", "us_cones", g.quantize(verts, s.quantum), faces,
-                s.us_cone, s.z["us"], opacity=s.us_cone_opacity, side="double",
+                "/sensors/us_cones", "us_cones", fans.reshape(-1, 3), st.faces, s.us_cone,
+                None, opacity=s.us_cone_opacity, side="double",
             )  # fmt: skip
-            segs = g.arc_segments(arcs[rng > 0.0])
             self._lines(
-                "/sensors/us_arcs", "us_cones", g.quantize(segs, s.quantum), s.us_arc,
-                s.arc_thickness, s.z["us"],
+                "/sensors/us_arcs", "us_cones", _arc_segments(fans[q[st.us, 7] > 0.0, 1:]),
+                s.us_arc, s.arc_thickness, None,
             )  # fmt: skip
             if self.visible["us_fields"] or "/sensors/us_fields" in self._h:
-                c = us[:, :2]
-                far = g.arc_points(c, us[:, 2:4], us[:, 5], us[:, 4], s.n_arc)
-                edges = np.concatenate(
-                    [np.stack([c, far[:, 0]], 1), np.stack([c, far[:, -1]], 1)], axis=0
-                )
-                segs = np.concatenate([g.arc_segments(far), edges], axis=0)
-                self._lines(
-                    "/sensors/us_fields", "us_fields", g.quantize(segs, s.quantum), s.us_field,
-                    s.thin, s.z["us"],
-                )  # fmt: skip
-        seen = ~is_us & (rows[:, 7] > 0.5)
-        ir = rows[seen]
-        half = np.maximum(ir[:, 4], s.ir_min_half_angle)
-        arcs = g.arc_points(ir[:, :2], ir[:, 2:4], ir[:, 5], half, s.n_arc)
-        pushing = is_push[seen]
+                self._draw_us_fields(rows[st.us], s)
+        seen = st.is_ir & (q[:, 8] > 0.5)
+        pushing = seen & np.isin(q[:, 0], push) if push else np.zeros_like(seen)
         for name, sel, color in (
-            ("/sensors/ir_arcs", ~pushing, s.ir),
+            ("/sensors/ir_arcs", seen & ~pushing, s.ir),
             ("/sensors/ir_push", pushing, s.ir_push),
         ):
-            segs = g.quantize(g.arc_segments(arcs[sel], dashed=True), s.quantum)
-            self._lines(name, "ir_arcs", segs, color, s.ir_thickness, s.z["ir"])
+            segs = _arc_segments(pts[sel, 1:], dashed=True)
+            self._lines(name, "ir_arcs", segs, color, s.ir_thickness, None)
 
-    def _fan_faces(self, k: int, n_arc: int) -> np.ndarray:
-        cached = self._faces.get((k, n_arc))
-        if cached is None:
-            cached = self._faces[(k, n_arc)] = g.fan_faces(k, n_arc)
-        return cached
+    def _draw_us_fields(self, us: np.ndarray, s: SceneStyle) -> None:
+        """Outlines of the sonars' full fields (rows of :meth:`_draw_sensors`)."""
+        c = us[:, 1:3]
+        far = g.arc_points(c, us[:, 3:5], us[:, 6], us[:, 5], s.n_arc)
+        edges = np.concatenate([np.stack([c, far[:, 0]], 1), np.stack([c, far[:, -1]], 1)], 0)
+        segs = np.concatenate([g.arc_segments(far), edges], axis=0)
+        self._lines(
+            "/sensors/us_fields", "us_fields", g.quantize(segs, s.quantum), s.us_field,
+            s.thin, s.z["us"],
+        )  # fmt: skip
+
+    def _sensor_layout(self, rows: np.ndarray, s: SceneStyle) -> _SensorLayout:
+        """What does not change while the sensor set stays: kinds, openings, faces."""
+        key = rows[:, [0, 5, 6, 9]].tobytes()
+        st = self._sensor_static
+        if st is None or st.key != key:
+            is_us = rows[:, 9] > 0.5
+            half = rows[:, 5]
+            opening = np.where(is_us, half, np.maximum(half, s.ir_min_half_angle))
+            us = np.flatnonzero(is_us)
+            st = self._sensor_static = _SensorLayout(
+                key=key,
+                is_us=is_us,
+                is_ir=~is_us,
+                us=us,
+                max_range=rows[:, 6].copy(),
+                basis=g.arc_basis(opening, s.n_arc),
+                z=np.where(is_us, s.z["us"], s.z["ir"]).astype(np.float32),
+                faces=g.fan_faces(us.shape[0], s.n_arc),
+            )
+        return st
 
     def _obstacle_geometry(self, o: ObstacleState, d_safe: float, s: SceneStyle):
         pts = np.asarray(o.points, dtype=float)
@@ -451,30 +562,48 @@ class SceneView:
 
     def _draw_obstacles(self, snap: Snapshot, s: SceneStyle) -> None:
         d_safe = float(snap.settings.get("safety_distance", 0.3)) or 0.3
-        seen = set()
-        for o in snap.obstacles:
-            seen.add(o.id)
-            pts = g.quantize(o.points, s.quantum)
-            ref = pts.mean(axis=0) if o.kind != "circle" else pts[0]
-            key = (o.kind, round(float(o.size), 4), d_safe, (pts - ref).round(4).tobytes())
+        obstacles = snap.obstacles
+        for o in obstacles:
             ob = self._obstacles.get(o.id)
-            if ob is None or ob.key != key:
-                if ob is not None:
-                    ob.mesh.remove()
-                ob = self._new_obstacle(o, key, d_safe, s)
-                self._obstacles[o.id] = ob
-            if o.id not in self._dragging:
-                ob.ref = ref.astype(float)
-                self._set(ob.mesh, "position", (float(ref[0]), float(ref[1]), s.z["obstacles"]))
-            near = bool(np.isfinite(o.clearance) and o.clearance < d_safe)
+            raw = (o.kind, o.size, d_safe, np.asarray(o.points).tobytes())
+            if ob is None or ob.raw != raw:
+                ob = self._place_obstacle(o, ob, raw, d_safe, s)
+            c = float(o.clearance)
+            finite = math.isfinite(c)
+            near = finite and c < d_safe
             if near != ob.near:
                 ob.near = near
+                self._begin()
                 ob.mesh.color = s.obstacle_near if near else s.obstacle
                 ob.halo.colors = np.asarray(s.halo_near if near else s.halo, dtype=np.uint8)
-            text = o.id if not np.isfinite(o.clearance) else f"{o.id}  {100 * o.clearance:.0f} cm"
-            self._set(ob.label, "text", text)
-        for oid in [k for k in self._obstacles if k not in seen]:
-            self._obstacles.pop(oid).mesh.remove()
+            self._set(ob.label, "text", f"{o.id}  {100 * c:.0f} cm" if finite else o.id)
+        if len(self._obstacles) != len(obstacles):
+            seen = {o.id for o in obstacles}
+            for oid in [k for k in self._obstacles if k not in seen]:
+                self._begin()
+                ob = self._obstacles.pop(oid)
+                self._remove(ob.mesh, ob.halo, ob.label)
+
+    def _place_obstacle(
+        self, o: ObstacleState, ob: _Obstacle | None, raw: tuple, d_safe: float, s: SceneStyle
+    ) -> _Obstacle:
+        """(Re)build an obstacle whose shape changed, else move it; ``raw`` is its input."""
+        pts = g.quantize(o.points, s.quantum)
+        ref = pts.mean(axis=0) if o.kind != "circle" else pts[0]
+        key = (o.kind, round(float(o.size), 4), d_safe, (pts - ref).round(4).tobytes())
+        if ob is None or ob.key != key:
+            self._begin()
+            if ob is not None:
+                self._remove(ob.mesh, ob.halo, ob.label)
+            ob = self._new_obstacle(o, key, d_safe, s)
+            self._obstacles[o.id] = ob
+        if o.id in self._dragging:
+            ob.raw = None  # look again once the drag ends
+        else:
+            ob.ref = ref.astype(float)
+            self._set(ob.mesh, "position", (float(ref[0]), float(ref[1]), s.z["obstacles"]))
+            ob.raw = raw
+        return ob
 
     def _new_obstacle(self, o: ObstacleState, key, d_safe: float, s: SceneStyle) -> _Obstacle:
         ref, local, v, f, halo = self._obstacle_geometry(o, d_safe, s)
@@ -508,6 +637,7 @@ class SceneView:
                 self._dragging.add(oid)
             xy = np.asarray(event.end_position[:2]) + grab["offset"]
             ob.ref = xy
+            ob.raw = None  # the next snapshot puts it where the controller has it
             self._set(ob.mesh, "position", (float(xy[0]), float(xy[1]), self.style.z["obstacles"]))
             if event.phase == "end":
                 self._dragging.discard(oid)
@@ -515,33 +645,41 @@ class SceneView:
             self.on_obstacle_drag(event.client, oid, (float(xy[0]), float(xy[1])), event.phase)
 
     def _draw_via(self, snap: Snapshot, s: SceneStyle) -> None:
-        self._pending = [p for p in self._pending if p[0] >= snap.cycle]
+        if self._pending:
+            self._pending = [p for p in self._pending if p[0] >= snap.cycle]
         via = np.asarray(snap.via_points, dtype=float).reshape(-1, 3)
         pend = np.array([p[1:] for p in self._pending]).reshape(-1, 3)
-        allv = np.concatenate([via, pend], axis=0)
-        states = ["done" if i < snap.via_index else "queued" for i in range(via.shape[0])]
-        states += ["pending"] * pend.shape[0]
-        while len(self._via) < allv.shape[0]:
-            self._via.append(self._new_via(len(self._via), s))
-        while len(self._via) > allv.shape[0]:
-            self._via.pop().mesh.remove()
+        allv = np.concatenate([via, pend], axis=0) if pend.shape[0] else via
+        self._via_xy = allv[:, :2].copy()
         q = g.quantize(allv, s.quantum)
+        index = (snap.via_index, via.shape[0])
+        if not self._unchanged("via", q, index):
+            self._draw_via_points(q, *index, s)
+        rest = q[snap.via_index :, :2] if via.shape[0] else q[:, :2]
+        end = g.quantize(snap.end_pose[:2], s.quantum)
+        if not self._unchanged("via_path", rest, end):
+            path = np.concatenate([end[None, :], rest], axis=0)
+            segs = g.polyline_segments(path) if rest.shape[0] else np.zeros((0, 2, 2))
+            self._lines("/via/path", "via", segs, s.path, s.thin, s.z["path"])
+
+    def _draw_via_points(self, q: np.ndarray, via_index: int, n_via: int, s: SceneStyle) -> None:
+        """Place the via markers: ``q`` (k, 3) quantised x, y, θ; queued ones first."""
+        states = ["done" if i < via_index else "queued" for i in range(n_via)]
+        states += ["pending"] * (q.shape[0] - n_via)
+        while len(self._via) < q.shape[0]:
+            self._begin()
+            self._via.append(self._new_via(len(self._via), s))
+        while len(self._via) > q.shape[0]:
+            self._begin()
+            self._remove(self._via.pop().mesh)
         for i, (v, st) in enumerate(zip(self._via, states, strict=True)):
             if f"via{i}" not in self._dragging:
                 self._set(v.mesh, "position", (float(q[i, 0]), float(q[i, 1]), s.z["via"]))
                 self._set(v.mesh, "wxyz", g.heading_quat(float(q[i, 2])))
             if st != v.state:
                 v.state = st
+                self._begin()
                 v.mesh.color = {"done": s.via_done, "queued": s.via, "pending": s.via_pending}[st]
-        self._via_xy = allv[:, :2].copy()
-        rest = allv[snap.via_index :, :2] if via.shape[0] else pend[:, :2]
-        path = np.concatenate([np.asarray(snap.end_pose[:2])[None, :], rest], axis=0)
-        segs = (
-            g.polyline_segments(g.quantize(path, s.quantum))
-            if rest.shape[0]
-            else np.zeros((0, 2, 2))
-        )
-        self._lines("/via/path", "via", segs, s.path, s.thin, s.z["path"])
 
     def _new_via(self, i: int, s: SceneStyle) -> _Via:
         dv, df = g.disk_mesh(s.via_radius, 24)
@@ -561,6 +699,7 @@ class SceneView:
                 xy = event.end_position[:2]
                 if event.phase == "start":
                     self._dragging.add(f"via{i}")
+                self._keys.pop("via", None)  # the next snapshot places it again
                 self._set(mesh, "position", (float(xy[0]), float(xy[1]), self.style.z["via"]))
                 if event.phase == "end":
                     self._dragging.discard(f"via{i}")
@@ -577,23 +716,34 @@ class SceneView:
         return v
 
     def _draw_poses(self, snap: Snapshot, s: SceneStyle) -> None:
-        if "/pose/actual" not in self._h:
+        # drawn in world coordinates: one vertex update per moved pose, no position + wxyz
+        q = g.quantize(np.concatenate([snap.end_pose, snap.end_target]), s.quantum)
+        if self._unchanged("poses", q):
+            return
+        if self._pose_local is None:
             av, af = g.heading_arrow(s.pose_size, 0.6 * s.pose_size)
             dv, df = g.disk_mesh(0.2 * s.pose_size, 16)
-            verts = np.concatenate([dv, av], axis=0)
-            faces = np.concatenate([df, af + dv.shape[0]], axis=0)
-            self._h["/pose/actual"] = self.scene.add_mesh_simple(
-                "/pose/actual", g.lift(verts, 0.0), faces, color=s.actual, side="double"
-            )
             ring = g.polyline_segments(g.circle_outline((0.0, 0.0), 0.5 * s.pose_size, 32))
             tick = np.array([[[0.0, 0.5 * s.pose_size], [0.0, 1.4 * s.pose_size]]])
+            faces = np.concatenate([df, af + dv.shape[0]], axis=0)
+            self._pose_local = (np.concatenate([dv, av]), faces, np.concatenate([ring, tick]))
+        verts, faces, segs = self._pose_local
+        z = s.z["poses"]
+        actual = g.lift(g.place(verts, q[:3]), z)
+        target = g.lift(g.place(segs, q[3:]), z)
+        h = self._h.get("/pose/actual")
+        if h is None:
+            self._begin()
+            self._h["/pose/actual"] = self.scene.add_mesh_simple(
+                "/pose/actual", actual, faces, color=s.actual, side="double"
+            )
             self._h["/pose/target"] = self.scene.add_line_segments(
-                "/pose/target", g.lift(np.concatenate([ring, tick]), 0.0),
-                np.asarray(s.target, dtype=np.uint8), thickness=s.thin * 1.5,
+                "/pose/target", target, np.asarray(s.target, dtype=np.uint8),
+                thickness=s.thin * 1.5,
             )  # fmt: skip
             self._layer_of["/pose/actual"] = self._layer_of["/pose/target"] = "poses"
-        for name, pose in (("/pose/actual", snap.end_pose), ("/pose/target", snap.end_target)):
-            q = g.quantize(pose, s.quantum)
-            h = self._h[name]
-            self._set(h, "position", (float(q[0]), float(q[1]), s.z["poses"]))
-            self._set(h, "wxyz", g.heading_quat(float(q[2])))
+            self._sent_as(self._h["/pose/actual"], "vertices", actual)
+            self._sent_as(self._h["/pose/target"], "points", target)
+        else:
+            self._set(h, "vertices", actual)
+            self._set(self._h["/pose/target"], "points", target)
