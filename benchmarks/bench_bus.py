@@ -54,20 +54,12 @@ class FakePhysics:
 class BroadcastBus(SensorBus):
     """Naive decoding: every module's comparator is asked on each address strobe."""
 
-    def strobe(self, line, t):
-        if line == 0 and "STB0" not in self._stuck_strobes:
-            data = self._data_seen()
-            hit = None
-            for device in self._chain:
-                if device.present and device.decodes(data):
-                    hit = device
-            if self._selected is not None and self._selected is not hit:
-                self._selected.deselect()
-            self._selected = hit
-            if hit is not None:
-                hit.select(data, t)
-            return
-        super().strobe(line, t)
+    def _decode(self, address):
+        hit = None
+        for device in self._chain:
+            if device.present and device.decodes(address):
+                hit = device
+        return hit
 
 
 def ir_config(n_ir, first_id=0):

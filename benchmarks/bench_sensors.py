@@ -1,9 +1,15 @@
 """Sensor sweeps: beam-cone queries and measurement models on a world of obstacles.
 
-Target (issue 4): one IR sweep (20 sensors) on a world of 50 obstacles in <= 200 µs
-(median), so the fast loop can run at >= 1 kHz. Also: the ultrasonic sweep (11), the full
-31, scaling with obstacles (10, 100, 1000) and sensors (31, 300), and a baseline measured
-in the same run: a naive per-sensor, per-obstacle Python loop doing the same exact math.
+Target (issue 4): one IR sweep on a world of 50 obstacles, including the bus emulation, in
+<= 200 µs (median), so the fast loop can run at >= 1 kHz. The first table times exactly
+what the fast loop does every 1 ms tick on the emulated testbed (``Testbed.build``: 31
+sensors, 20 IR on five bus modules): ``EmulatedPhysics.update(..., ultrasonic=False)``
+(poses of the 20 IR on the realised arm, one cone query of the IR only, noise and IR
+model) then ``BusDriver.poll`` over the next 1 ms (every IR read through the wires, plus
+the sonar trigger when one falls due), with 10 / 50 / 100 / 1000 obstacles and with the 24
+optional extra IR. Then: the cone-query sweeps alone (IR 20, US 11, all 31), scaling with
+obstacles (10, 100, 1000) and sensors (31, 300), and a baseline measured in the same run:
+a naive per-sensor, per-obstacle Python loop doing the same exact math.
 
 Run: ``python benchmarks/bench_sensors.py``
 """
@@ -21,7 +27,10 @@ import time
 import numpy as np
 from _timing import format_ratio, format_time, median_time, print_table
 
+from console.testbed.emulated import Testbed
 from planner.backbone import Backbone
+from planner.fitting import fit_backbone
+from planner.mechanism import VGTSpec, chain_forward
 from planner.sensors import SensorArray, SensorSpec
 from planner.world import (
     Circle,
@@ -33,6 +42,8 @@ from planner.world import (
 )
 
 L = 4.88
+TARGET_US = 200.0  # IR sweep including the bus, median per 1 ms tick
+TICK = 1e-3  # s: the fast loop's period
 BACKBONE = Backbone.from_shape_functions(lambda s: 0.25 * np.sin(2 * np.pi * s / L), L)
 
 
@@ -155,7 +166,58 @@ def check_agreement(placed, arr, pos, ax):
         assert (math.isinf(d) and math.isinf(hits.distance[i])) or abs(d - hits.distance[i]) < 1e-9
 
 
+def ir_tick(world, *, extra_ir=False):
+    """Callables (physics, bus, both) for one fast-loop tick of the emulated testbed."""
+    spec = VGTSpec.paper()
+    sensors = SensorArray.testbed(spec.length, extra_ir=extra_ir)
+    tb = Testbed.build(spec, sensors, extra_ir=extra_ir)
+    arm = chain_forward(fit_backbone(BACKBONE, spec).legs, spec).backbone()  # realised shape
+    placed, clock = world.at(0.0), {"t": 0.0}
+
+    def physics():
+        tb.physics.update(arm, placed, ultrasonic=False)
+
+    def bus():
+        clock["t"] += TICK
+        return tb.driver.poll(clock["t"])
+
+    def both():
+        physics()
+        return bus()
+
+    n_ir = int(np.count_nonzero(~sensors.us))
+    return physics, bus, both, n_ir
+
+
+def bench_ir_tick():
+    rows, headline = [], None
+    cases = [(n, False) for n in (10, 50, 100, 1000)] + [(50, True)]
+    for n, extra in cases:
+        physics, bus, both, n_ir = ir_tick(random_world(n), extra_ir=extra)
+        t_phys, t_bus, t_both = median_time(physics), median_time(bus), median_time(both)
+        c_both = cpu_median(both)
+        rows.append([
+            n, n_ir, format_time(t_phys), format_time(t_bus), format_time(t_both),
+            format_time(c_both), f"{1 / t_both / 1e3:.1f} kHz",
+        ])  # fmt: skip
+        if n == 50 and not extra:
+            headline = t_both, c_both
+    t_both, c_both = headline
+    status = "OK" if t_both * 1e6 <= TARGET_US else "ABOVE TARGET"
+    print(
+        f"IR sweep incl. bus (20 IR, 50 obstacles, testbed): {t_both * 1e6:.1f} µs median "
+        f"(thread CPU {c_both * 1e6:.1f} µs) (target ≤ {TARGET_US:g} µs): {status}"
+    )
+    print()
+    print_table(
+        ["obstacles", "IR", "physics", "bus", "IR sweep incl. bus", "(cpu)", "max rate"],
+        rows,
+        title="Fast-loop tick on the emulated testbed: IR physics + bus poll over 1 ms",
+    )
+
+
 def main():
+    bench_ir_tick()
     rng = np.random.default_rng(0)
     full = SensorArray.testbed()
     ir, us = full.select("ir"), full.select("us")
@@ -185,7 +247,7 @@ def main():
     print_table(
         ["world", "sweep", "hits", "measure", "(cpu)", "poses+measure", "naive loop", "speed-up"],
         rows,
-        title="Sensor sweeps on 50 obstacles (target: IR measure <= 200 µs median)",
+        title="Cone-query sweeps on 50 obstacles (planner.sensors measure, no bus)",
     )
 
     rows = []

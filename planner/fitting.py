@@ -19,6 +19,7 @@ Without an active clamp the realised frames equal the targets to rounding (~1e-1
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -29,11 +30,11 @@ from planner.backbone import Backbone
 from planner.mechanism import (
     ChainState,
     VGTSpec,
-    _bay_forward,
+    _bay_forward_c,
     _bay_quality,
-    _compose,
-    _cview,
-    _world_legs,
+    _compose_c,
+    _world_legs_c,
+    _zview,
 )
 from planner.pose import Pose, wrap_angle
 
@@ -73,6 +74,22 @@ class FitResult:
     def __post_init__(self):
         for arr in (self.target, self.legs_ideal, self.legs, self.relative, self.frames):
             arr.setflags(write=False)
+
+    @classmethod
+    def _of(cls, spec, target, legs_ideal, legs, relative, frames) -> FitResult:
+        """Construct from freshly computed arrays (owned by the result), skipping the
+        dataclass machinery; the arrays are made read-only as in ``__init__``."""
+        obj = object.__new__(cls)
+        obj.__dict__.update(
+            spec=spec,
+            target=target,
+            legs_ideal=legs_ideal,
+            legs=legs,
+            relative=relative,
+            frames=frames,
+        )
+        obj.__post_init__()
+        return obj
 
     @cached_property
     def _quality(self) -> tuple[np.ndarray, np.ndarray]:
@@ -185,7 +202,10 @@ def fit_backbone(
         raise ValueError(f"Expected `backbone` to be a Backbone, got {type(backbone).__name__}")
     if not isinstance(spec, VGTSpec):
         raise ValueError(f"Expected `spec` to be a VGTSpec, got {type(spec).__name__}")
-    rtol = positive("length_rtol", length_rtol)
+    if type(length_rtol) is float and 0.0 < length_rtol < math.inf:
+        rtol = length_rtol  # the common case, without the general number check
+    else:
+        rtol = positive("length_rtol", length_rtol)
     if abs(backbone.length - spec.length) > rtol * spec.length:
         raise ValueError(
             f"Expected `backbone` to have parameter length spec.length = {spec.length:g} m, "
@@ -197,23 +217,25 @@ def fit_backbone(
 
 def _fit(backbone: Backbone, spec: VGTSpec, base: np.ndarray | None) -> FitResult:
     """The unchecked hot path of :func:`fit_backbone`."""
-    bs = backbone.s
+    c = spec._consts
     s = spec.stations
-    target = np.empty((s.shape[0], 3))
+    bs = backbone.s
     pts = backbone.points  # (n+1, 2), C-contiguous as Backbone stores it
     if not pts.flags.c_contiguous:
         pts = np.ascontiguousarray(pts)
-    pts = pts.view(complex)[:, 0]
-    _cview(target)[:] = np.interp(s, bs, pts)  # linear, as Backbone.at
-    target[:, 2] = np.interp(s, bs, backbone.theta)
-    w = spec.plate_width
+    target = np.empty((s.shape[0], 3))
+    tz = _zview(target)
+    tz[:] = np.interp(s, bs, _zview(pts))  # linear, as Backbone.at
+    theta = target[:, 2]
+    theta[:] = np.interp(s, bs, backbone.theta)
     if base is None:
         base = target[0]
-        ideal = _world_legs(target, w)
+        ideal = _world_legs_c(tz, theta, c)
     else:
         start = target.copy()
         start[0] = base
-        ideal = _world_legs(start, w)
-    legs = np.minimum(np.maximum(ideal, spec.command_min), spec.command_max)
-    real = _bay_forward(legs, w)
-    return FitResult(spec, target, ideal, legs, real, _compose(base, real))
+        ideal = _world_legs_c(_zview(start), start[:, 2], c)
+    legs = np.maximum(ideal, spec.command_min)
+    np.minimum(legs, spec.command_max, out=legs)
+    real, rz = _bay_forward_c(legs, c)
+    return FitResult._of(spec, target, ideal, legs, real, _compose_c(base, real, rz))

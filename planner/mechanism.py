@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -191,12 +191,12 @@ class VGTSpec:
         )
 
     # -- derived ------------------------------------------------------------------------
-    @property
+    @cached_property
     def bay_height(self) -> float:
         """Nominal bay height h = mid-stroke of the side legs (m)."""
         return 0.5 * (self.side_min + self.side_max)
 
-    @property
+    @cached_property
     def length(self) -> float:
         """Backbone length L = n_bays × bay_height (m)."""
         return self.n_bays * self.bay_height
@@ -241,6 +241,11 @@ class VGTSpec:
     def command_max(self) -> np.ndarray:
         """Highest leg command max − margin, shape (3,) (m)."""
         return _read_only(self.leg_max - self.stroke_margin)
+
+    @cached_property
+    def _consts(self) -> _Consts:
+        """Plate-width scalars of the bay kernels (0-d arrays)."""
+        return _kernel_consts(self.plate_width)
 
     @property
     def regular_within_strokes(self) -> bool:
@@ -321,6 +326,44 @@ def _cview(a: np.ndarray) -> np.ndarray:
     return a[:, :2].view(complex)[:, 0]
 
 
+def _zview(a: np.ndarray) -> np.ndarray:
+    """:func:`_cview` of a C-contiguous (k, ≥2) float array, built in one step (cheaper)."""
+    return np.ndarray((a.shape[0],), complex, a, 0, (a.strides[0],))
+
+
+class _Consts(NamedTuple):
+    """Scalars of the bay kernels as read-only 0-d float64 arrays.
+
+    A 0-d array operand costs a ufunc less than a Python float (no scalar conversion) and
+    gives the same result bit for bit; on arrays of ten bays that overhead dominates.
+    """
+
+    w: np.ndarray  # plate width w (m)
+    hw: np.ndarray  # w / 2
+    inv2w: np.ndarray  # 1 / (2w)
+    ww: np.ndarray  # w²
+    half: np.ndarray  # 0.5
+    zero: np.ndarray  # 0.0
+
+
+@lru_cache(maxsize=32)
+def _kernel_consts(w: float) -> _Consts:
+    """The kernel scalars for plate width ``w`` (m), cached per width."""
+    vals = (w, 0.5 * w, 0.5 / w, w * w, 0.5, 0.0)
+    return _Consts(*(_read_only(np.array(v)) for v in vals))
+
+
+def _exp_minus_i(theta: np.ndarray) -> np.ndarray:
+    """e^{−iθ} = n(θ) as complex, shape of ``theta`` (rad).
+
+    Same value, bit for bit, as ``np.exp(-1j * theta)`` (whose argument is 0 − iθ), built
+    without the complex-scalar product.
+    """
+    arg = np.zeros(theta.shape, dtype=complex)
+    np.negative(theta, out=arg.imag)
+    return np.exp(arg, out=arg)
+
+
 def _bay_forward(legs: np.ndarray, w: float) -> np.ndarray:
     """Unchecked FK: legs (k, 3) → relative frames (k, 3) (dx, dy, dθ).
 
@@ -331,32 +374,43 @@ def _bay_forward(legs: np.ndarray, w: float) -> np.ndarray:
     diagonal). A negative radicand (no assembly) is clamped to 0: the flattened
     triangle, with d² = a1² > l3² for triangle 1.
     """
+    return _bay_forward_c(legs, _kernel_consts(w))[0]
+
+
+def _bay_forward_c(legs: np.ndarray, c: _Consts) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_bay_forward` with cached scalars; returns (relative (k, 3), its complex view)."""
     sq = legs * legs
     s0, s1, s2 = sq[:, 0], sq[:, 1], sq[:, 2]
     k = legs.shape[0]
     e = np.empty(k, dtype=complex)  # top-right − base-left
     a1 = e.real
-    np.multiply(s2 - s1, 0.5 / w, out=a1)
-    a1 += 0.5 * w
+    np.subtract(s2, s1, out=a1)
+    a1 *= c.inv2w
+    a1 += c.hw
     a1a1 = a1 * a1
     y1 = e.imag
-    np.sqrt(np.maximum(s2 - a1a1, 0.0, out=y1), out=y1)
-    g = s0 - w * w
-    g /= np.maximum(s2, a1a1)  # d² = a1² + y1²
-    g *= 0.5  # α = 1/2 + g
+    np.subtract(s2, a1a1, out=y1)
+    np.sqrt(np.maximum(y1, c.zero, out=y1), out=y1)
+    d2 = np.maximum(s2, a1a1)  # d² = a1² + y1²
+    g = s0 - c.ww
+    g /= d2
+    g *= c.half  # α = 1/2 + g
     z = np.empty(k, dtype=complex)  # 1 − α − iβ
-    np.subtract(0.5, g, out=z.real)
-    g += 0.5
-    bsq = s0 / np.maximum(s2, a1a1)
-    bsq -= g * g
-    np.sqrt(np.maximum(bsq, 0.0, out=bsq), out=bsq)
+    np.subtract(c.half, g, out=z.real)
+    g += c.half
+    bsq = s0 / d2
+    g *= g
+    bsq -= g
+    np.sqrt(np.maximum(bsq, c.zero, out=bsq), out=bsq)
     np.negative(bsq, out=z.imag)
-    v = e * z  # top-right − top-left = w n(dθ) = w e^{−i dθ}
+    v = e * z  # top-right − top-left = w n(dθ) = w e^{−i dθ} (not in place: same rounding)
     rel = np.empty((k, 3))
-    e -= 0.5 * w  # top-right, plate centre as origin
-    np.subtract(e, 0.5 * v, out=_cview(rel))  # top-plate centre = top-right − v/2
-    np.arctan2(-v.imag, v.real, out=rel[:, 2])
-    return rel
+    np.arctan2(np.negative(v.imag), v.real, out=rel[:, 2])
+    rc = _zview(rel)
+    a1 -= c.hw  # top-right, plate centre as origin
+    v *= c.half
+    np.subtract(e, v, out=rc)  # top-plate centre = top-right − v/2
+    return rel, rc
 
 
 def _bay_quality(legs: np.ndarray, w: float) -> tuple[np.ndarray, np.ndarray]:
@@ -376,11 +430,16 @@ def _bay_quality(legs: np.ndarray, w: float) -> tuple[np.ndarray, np.ndarray]:
 
 def _world_legs(frames: np.ndarray, w: float) -> np.ndarray:
     """Unchecked IK from world plate frames (n+1, 3) → legs (n, 3), the node distances."""
-    p = _cview(frames)
-    h = (0.5 * w) * np.exp(-1j * frames[:, 2])  # (w/2) n(θ)
+    return _world_legs_c(_cview(frames), frames[:, 2], _kernel_consts(w))
+
+
+def _world_legs_c(p: np.ndarray, theta: np.ndarray, c: _Consts) -> np.ndarray:
+    """:func:`_world_legs` from plate centres p (n+1,) complex and angles θ (n+1,) (rad)."""
+    h = _exp_minus_i(theta)
+    h *= c.hw  # (w/2) n(θ)
     left = p - h
     right = p + h
-    d = np.empty((frames.shape[0] - 1, 3), dtype=complex)
+    d = np.empty((p.shape[0] - 1, 3), dtype=complex)
     np.subtract(left[1:], left[:-1], out=d[:, 0])  # left side
     np.subtract(right[1:], right[:-1], out=d[:, 1])  # right side
     np.subtract(right[1:], left[:-1], out=d[:, 2])  # diagonal: base-left → top-right
@@ -486,14 +545,22 @@ def _compose(base: np.ndarray, rel: np.ndarray) -> np.ndarray:
 
     θ_{i+1} = θ_i + dθ_i and p_{i+1} = p_i + dx_i n(θ_i) + dy_i u(θ_i).
     """
+    return _compose_c(base, rel, _cview(rel))
+
+
+def _compose_c(base: np.ndarray, rel: np.ndarray, rc: np.ndarray) -> np.ndarray:
+    """:func:`_compose` given the complex view ``rc`` (n,) of the relative offsets."""
     out = np.empty((rel.shape[0] + 1, 3))
     out[0] = base
     th = out[:, 2]
-    np.add.accumulate(rel[:, 2], out=th[1:])
-    th[1:] += base[2]
-    p = _cview(out)
-    np.add.accumulate(np.exp(-1j * th[:-1]) * _cview(rel), out=p[1:])
-    p[1:] += p[0]
+    tail = th[1:]
+    np.add.accumulate(rel[:, 2], out=tail)
+    tail += base[2]
+    r = _exp_minus_i(th[:-1]) * rc  # dx n(θ_i) + dy u(θ_i) (not in place: same rounding)
+    p = _zview(out)
+    tail = p[1:]
+    np.add.accumulate(r, out=tail)
+    tail += p[0]
     return out
 
 
@@ -658,8 +725,8 @@ class ChainState:
 
 
 def _chain(spec: VGTSpec, legs: np.ndarray, base: np.ndarray) -> ChainState:
-    rel = _bay_forward(legs, spec.plate_width)
-    return ChainState(spec, legs, rel, _compose(base, rel))
+    rel, rc = _bay_forward_c(legs, spec._consts)
+    return ChainState(spec, legs, rel, _compose_c(base, rel, rc))
 
 
 def chain_forward(legs, spec: VGTSpec, *, base=(0.0, 0.0, 0.0), strict: bool = False) -> ChainState:

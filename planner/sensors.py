@@ -309,7 +309,10 @@ def validate_layout(
 def _rotate_cw(d: np.ndarray, cos_m: np.ndarray, sin_m: np.ndarray) -> np.ndarray:
     """Rotate directions (k, 2) clockwise by the mount angles: (x c + y s, −x s + y c)."""
     x, y = d[:, 0], d[:, 1]
-    return np.stack([x * cos_m + y * sin_m, -x * sin_m + y * cos_m], axis=-1)
+    out = np.empty(d.shape)
+    out[:, 0] = x * cos_m + y * sin_m
+    out[:, 1] = -x * sin_m + y * cos_m
+    return out
 
 
 def sensor_poses(backbone: Backbone, specs) -> tuple[np.ndarray, np.ndarray]:
@@ -476,6 +479,11 @@ class SensorArray:
         self._set("fp", f([x.false_positive for x in sp], dtype=float))
         self._set("fn", f([x.false_negative for x in sp], dtype=float))
         object.__setattr__(self, "kinds", tuple(x.kind for x in sp))
+        object.__setattr__(self, "_any_front", bool(self.front.any()))
+        object.__setattr__(self, "_all_ir", bool(sp) and not self.us.any())
+        object.__setattr__(self, "_all_us", bool(sp) and bool(self.us.all()))
+        object.__setattr__(self, "_s_min", float(self.s.min()) if sp else 0.0)
+        object.__setattr__(self, "_s_max", float(self.s.max()) if sp else 0.0)
 
     def _set(self, name: str, arr: np.ndarray) -> None:
         arr = arr.reshape(-1)
@@ -514,11 +522,38 @@ class SensorArray:
         if not isinstance(backbone, Backbone):
             raise ValueError(f"Expected `backbone` to be a Backbone, got {type(backbone).__name__}")
         fr = backbone.at(self.s)  # raises if any s is off the mechanism
-        th = fr.theta
-        tan = np.stack([np.sin(th), np.cos(th)], axis=-1)  # u = (sin θ, cos θ), (2.3)-(2.4)
-        nrm = np.stack([np.cos(th), -np.sin(th)], axis=-1)  # n = ∂u/∂θ
-        nominal = np.where(self.front[:, None], tan, self.side[:, None] * nrm)
-        return fr.points, _rotate_cw(nominal, self.cos_m, self.sin_m)
+        return self._axes(fr.points, fr.theta)[:2]
+
+    def _axes(self, points, theta) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions (k, 2), unit axes (k, 2) and normals n(θ) (k, 2) from the backbone
+        points (k, 2) and angles θ (k,) at the sensors."""
+        sin, cos = np.sin(theta), np.cos(theta)
+        nrm = np.empty((theta.shape[0], 2))  # n = ∂u/∂θ = (cos θ, −sin θ)
+        nrm[:, 0] = cos
+        np.negative(sin, out=nrm[:, 1])
+        if self._any_front:
+            tan = np.stack([sin, cos], axis=-1)  # u = (sin θ, cos θ), (2.3)-(2.4)
+            nominal = np.where(self.front[:, None], tan, self.side[:, None] * nrm)
+        else:
+            nominal = self.side[:, None] * nrm
+        return points, _rotate_cw(nominal, self.cos_m, self.sin_m), nrm
+
+    def _poses(self, backbone: Backbone) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_axes` on ``backbone`` (positions, axes, normals), for hot loops.
+
+        The values of :meth:`poses`, bit for bit, without its input checks when every
+        sensor lies on the backbone (else the checked path, which raises).
+        """
+        s = backbone.s
+        if self.s.size == 0 or self._s_min < s[0] or self._s_max > s[-1]:
+            fr = backbone.at(self.s)
+            return self._axes(fr.points, fr.theta)
+        pts = backbone.points
+        q = self.s
+        xy = np.empty((q.shape[0], 2))
+        xy[:, 0] = np.interp(q, s, pts[:, 0])  # linear, as Backbone.at
+        xy[:, 1] = np.interp(q, s, pts[:, 1])
+        return self._axes(xy, np.interp(q, s, backbone.theta))
 
     def sweep(self, world: PlacedWorld, backbone: Backbone, rng: np.random.Generator) -> Sweep:
         """Read every sensor on ``backbone`` in ``world`` (poses, then :meth:`measure`)."""
@@ -555,21 +590,49 @@ class SensorArray:
         """:meth:`measure` without input checks."""
         hits = world._cone_query(pos, ax, self.cos_a, self.sin_a, self.max_range)
         d = hits.distance
-        z = rng.standard_normal(len(self.specs))
-        u = rng.random(len(self.specs))
-        in_range = np.isfinite(d)
-        # Ultrasonic: blind zone → min_range flagged; else d (1 + σ z); none → inf (no echo).
-        too_close = self.us & in_range & (d < self.min_range)
-        us_dist = np.where(too_close, self.min_range, d * (1.0 + self.accuracy * z))
-        distance = np.where(self.us, np.where(in_range, us_dist, np.inf), np.nan)
-        # Infrared: presence within the threshold, flipped by the false-reading rates.
-        ir_true = in_range & (d >= self.min_range)
-        ir_det = np.where(ir_true, u >= self.fn, u < self.fp)
-        detected = np.where(self.us, in_range, ir_det)
+        distance, detected, too_close = self._model(d, rng)
         return Sweep(
             world.t, self.ids, self.kinds, distance, detected, too_close, d, hits.point,
             hits.obstacle, hits.ids,
         )  # fmt: skip
+
+    def _read(self, world, pos, ax, rng) -> tuple[np.ndarray, np.ndarray]:
+        """(distance, detected) of :meth:`_measure`, without building a :class:`Sweep`.
+
+        The same cone distances, the same random draws and the same models, bit for bit;
+        the ground-truth points and obstacles are not looked up (a fast loop reading the
+        binary sensors needs only these two arrays).
+        """
+        d = world._cone_distance(pos, ax, self.cos_a, self.sin_a, self.max_range)
+        distance, detected, _ = self._model(d, rng)
+        return distance, detected
+
+    def _model(self, d, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Measurement models on true cone distances d (k,) (m, inf: none in range).
+
+        Draws k standard normals, then k uniforms from ``rng`` (whatever the kinds, so a
+        seeded sequence does not depend on which sensors see something). Returns the
+        reported distance (k,), detected (k,) and too_close (k,) of :class:`Sweep`.
+        """
+        k = d.shape[0]
+        z = rng.standard_normal(k)
+        u = rng.random(k)
+        in_range = np.isfinite(d)
+        if self._all_ir:  # the same values as the general case below, in fewer steps
+            too_close = np.zeros(k, dtype=bool)
+            distance = np.full(k, np.nan)
+        else:
+            # Ultrasonic: blind zone → min_range flagged; else d (1 + σ z); none → inf.
+            too_close = self.us & in_range & (d < self.min_range)
+            us_dist = np.where(too_close, self.min_range, d * (1.0 + self.accuracy * z))
+            distance = np.where(self.us, np.where(in_range, us_dist, np.inf), np.nan)
+            if self._all_us:
+                return distance, in_range, too_close
+        # Infrared: presence within the threshold, flipped by the false-reading rates.
+        ir_true = in_range & (d >= self.min_range)
+        ir_det = np.where(ir_true, u >= self.fn, u < self.fp)
+        detected = ir_det if self._all_ir else np.where(self.us, in_range, ir_det)
+        return distance, detected, too_close
 
 
 testbed_layout.__test__ = False  # its name starts with "test"; keep pytest from collecting it

@@ -566,28 +566,18 @@ _C_NEAR, _E_NEAR, _RAY_P, _RAY_M, _INSIDE = 0, 1, 2, 3, 4
 _SIGN = np.array([[1.0], [-1.0]])  # rows: the boundary rays v+ and v−
 
 
-def _cone_kernel(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
-    """Nearest obstacle point in k cones; see the module docstring for the derivation.
+def _cone_candidates(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
+    """Candidate points of k cones (the broad and narrow phases of :func:`_cone_kernel`).
 
-    apex, axis : (k, 2) (axis unit); cos_a, sin_a, max_range : (k,). Returns distance (k,)
-    (inf where none in range), obstacle index (k,) (−1) and point (k, 2) (NaN).
-
-    Each sensor's frame has the axis u and the right-hand perpendicular u⊥ = (u_y, −u_x);
-    the boundary rays are v± = u cos α ± u⊥ sin α. Broad phase over (sensor, obstacle)
-    pairs with each obstacle's bounding circle (centre b, radius r; for a circle, itself),
-    in that frame (along = (b − a)·u, lat = (b − a)·u⊥): a pair can hit only if
-    |b − a| <= R + r (range), along >= −r (C lies ahead of the apex) and
-    |lat| cos α − along sin α <= r (C lies between the boundary rays' lines). Circles are
-    then finished from the same along / lat; polygon and wall edges are evaluated for the
-    surviving pairs only, as flat arrays with the two boundary rays stacked as rows.
+    Returns None when no (sensor, obstacle) pair survives the broad phase, else
+    ``(d_all, s_all, o_parts, elem_parts, block_kind, block_end, vx, vy)``: candidate
+    distances (c,) and their sensors (c,) (flat), and the per-block pieces that recover
+    the winning obstacle and point.
     """
     k = apex.shape[0]
-    dist = np.full(k, np.inf)
-    owner = np.full(k, -1, dtype=np.intp)
-    point = np.full((k, 2), np.nan)
     n = g.bound_r.shape[0]
     if k == 0 or n == 0:
-        return dist, owner, point
+        return None
     ux, uy = axis[:, 0], axis[:, 1]
     ax_, ay_ = apex[:, 0], apex[:, 1]
     proj = axis @ g.bound_rows  # (k, 2n): b·u, then b·u⊥
@@ -601,7 +591,7 @@ def _cone_kernel(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
     keep &= np.abs(lat) * cos_a[:, None] - along * sin_a[:, None] <= r
     si, oj = np.nonzero(keep)
     if si.size == 0:
-        return dist, owner, point
+        return None
 
     cos_tol = cos_a - tol
     inf = np.inf
@@ -640,9 +630,9 @@ def _cone_kernel(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
             pe, oe = si[~is_c], oj[~is_c]
             cnt = g.obs_edge_count[oe]
             first = np.cumsum(cnt) - cnt  # where each pair's edges start in the flat list
-            pair = np.repeat(np.arange(pe.size), cnt)
-            ei = g.obs_edge_start[oe][pair] + (np.arange(pair.size) - first[pair])
-            es, eo = pe[pair], oe[pair]
+            ei = np.repeat(g.obs_edge_start[oe] - first, cnt)  # edge index − flat position
+            ei += np.arange(ei.size)
+            es, eo = np.repeat(pe, cnt), np.repeat(oe, cnt)
             dx, dy = g.edge_d[ei].T
             p0x, p0y = g.edge_p0[ei].T
             eux, euy = ux[es], uy[es]
@@ -676,9 +666,57 @@ def _cone_kernel(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
                 block_end.append(n_cand + pe.size)
                 elem_parts.append(oe)
 
+    return (
+        np.concatenate(d_parts),
+        np.concatenate(s_parts),
+        o_parts,
+        elem_parts,
+        block_kind,
+        block_end,
+        vx,
+        vy,
+    )
+
+
+def _cone_distance(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol) -> np.ndarray:
+    """Distance (k,) to the nearest obstacle point in each cone (inf: none within range).
+
+    The distances of :func:`_cone_kernel`, bit for bit, without the sort that identifies
+    the winning obstacle and point: a binary sensor needs only the distance.
+    """
+    dist = np.full(apex.shape[0], np.inf)
+    cand = _cone_candidates(g, apex, axis, cos_a, sin_a, max_range, tol)
+    if cand is None:
+        return dist
+    np.minimum.at(dist, cand[1], cand[0])
+    dist[dist > max_range] = np.inf
+    return dist
+
+
+def _cone_kernel(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
+    """Nearest obstacle point in k cones; see the module docstring for the derivation.
+
+    apex, axis : (k, 2) (axis unit); cos_a, sin_a, max_range : (k,). Returns distance (k,)
+    (inf where none in range), obstacle index (k,) (−1) and point (k, 2) (NaN).
+
+    Each sensor's frame has the axis u and the right-hand perpendicular u⊥ = (u_y, −u_x);
+    the boundary rays are v± = u cos α ± u⊥ sin α. Broad phase over (sensor, obstacle)
+    pairs with each obstacle's bounding circle (centre b, radius r; for a circle, itself),
+    in that frame (along = (b − a)·u, lat = (b − a)·u⊥): a pair can hit only if
+    |b − a| <= R + r (range), along >= −r (C lies ahead of the apex) and
+    |lat| cos α − along sin α <= r (C lies between the boundary rays' lines). Circles are
+    then finished from the same along / lat; polygon and wall edges are evaluated for the
+    surviving pairs only, as flat arrays with the two boundary rays stacked as rows.
+    """
+    k = apex.shape[0]
+    dist = np.full(k, np.inf)
+    owner = np.full(k, -1, dtype=np.intp)
+    point = np.full((k, 2), np.nan)
+    cand = _cone_candidates(g, apex, axis, cos_a, sin_a, max_range, tol)
+    if cand is None:
+        return dist, owner, point
+    d_all, s_all, o_parts, elem_parts, block_kind, block_end, vx, vy = cand
     # -- per-sensor minimum: sort by (sensor, distance), take each sensor's first ---------
-    d_all = np.concatenate(d_parts)
-    s_all = np.concatenate(s_parts)
     order = np.lexsort((d_all, s_all))
     ss = s_all[order]
     lead = np.empty(ss.size, dtype=bool)
@@ -843,6 +881,10 @@ class PlacedWorld:
         """:meth:`cone_query` without input checks (unit axes, cos/sin of α precomputed)."""
         d, j, p = _cone_kernel(self._geometry, apex, axis, cos_a, sin_a, max_range, tol)
         return ConeHits(d, p, j, self.ids)
+
+    def _cone_distance(self, apex, axis, cos_a, sin_a, max_range, tol=1e-9) -> np.ndarray:
+        """``_cone_query(...).distance`` alone (k,) (m, inf: none), without finding points."""
+        return _cone_distance(self._geometry, apex, axis, cos_a, sin_a, max_range, tol)
 
     def nearest_in_cone(
         self, apex, axis, half_angle: float, max_range: float, *, tol: float = 1e-9

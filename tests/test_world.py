@@ -225,6 +225,21 @@ def boundary_samples(shape):
     return pts, h
 
 
+def boundary_distance(shape, p) -> float:
+    """Exact distance (m) from p to the obstacle's boundary, by segment geometry."""
+    if isinstance(shape, Circle):
+        return abs(np.hypot(*(p - shape.center)) - shape.radius)
+    verts = shape.vertices if isinstance(shape, ConvexPolygon) else shape.outline()
+    closed = isinstance(shape, ConvexPolygon) or shape.thickness > 0
+    ends = np.roll(verts, -1, axis=0) if closed else verts[1:]
+    best = math.inf
+    for q0, q1 in zip(verts, ends, strict=False):
+        d = q1 - q0
+        t = min(1.0, max(0.0, float((p - q0) @ d / (d @ d))))
+        best = min(best, float(np.hypot(*(p - q0 - t * d))))
+    return best
+
+
 def contains(shape, p):
     """Independent inside test (closed set) for solid shapes; walls of zero width: never."""
     if isinstance(shape, Circle):
@@ -282,6 +297,8 @@ def test_cone_query_agrees_with_dense_boundary_sampling(scene):
     hits = world.cone_query(apex, axis, half, max_range)
     for i in range(len(apex)):
         a, u, alpha, R = apex[i], axis[i], half[i], max_range[i]
+        if min(boundary_distance(o, a) for o in obs) < 1e-9:
+            continue  # an apex on a boundary: inside or not is a matter of rounding
         inside = [o.id for o in obs if contains(o, a)]
         best, best_h = np.inf, 0.0
         for o in obs:

@@ -208,6 +208,7 @@ class SensorBus:
         self._stuck_value: dict[str, int] = {}
         self._stuck_strobes: set[str] = set()
         self._irq_stuck: int | None = None
+        self._faulty = False  # any data / status line or strobe held by stick()
         self.trace: list[BusEvent] | None = [] if trace else None
 
     # -- configuration ---------------------------------------------------------------
@@ -277,6 +278,7 @@ class SensorBus:
             self._stuck_mask[group] = self._stuck_mask.get(group, 0) | bit
             value = self._stuck_value.get(group, 0) & ~bit
             self._stuck_value[group] = value | (bit if level else 0)
+        self._refresh_faulty()
 
     def release(self, wire: str) -> None:
         """Free a wire held by :meth:`stick`."""
@@ -291,6 +293,10 @@ class SensorBus:
             bit = 1 << int(wire[1:])
             self._stuck_mask[group] = self._stuck_mask.get(group, 0) & ~bit
             self._stuck_value[group] = self._stuck_value.get(group, 0) & ~bit
+        self._refresh_faulty()
+
+    def _refresh_faulty(self) -> None:
+        self._faulty = bool(self._stuck_strobes) or any(self._stuck_mask.values())
 
     # -- CPU side: drive, strobe, sample ---------------------------------------------
     def write_data(self, byte: int) -> None:
@@ -304,30 +310,73 @@ class SensorBus:
 
     def strobe(self, line: int, t: float) -> None:
         """Pulse STB0 (``line`` 0, address) or STB1 (``line`` 1, command) at time ``t`` (s)."""
-        wire = STROBE_LINES[line]
-        if wire in self._stuck_strobes:
-            return  # a stuck strobe makes no edge: nobody latches anything
-        data = self._data_seen()
+        if self._faulty:
+            if STROBE_LINES[line] in self._stuck_strobes:
+                return  # a stuck strobe makes no edge: nobody latches anything
+            data = self._data_seen()
+        else:
+            data = self._data
+        selected = self._selected
         if line == 0:
-            device = self._table[data]
-            if device is not None and not device.present:
-                device = None
-            if self._selected is not None and self._selected is not device:
-                self._selected.deselect()
-            self._selected = device
+            device = self._decode(data)
+            if selected is not None and selected is not device:
+                selected.deselect()
+            self._selected = selected = device
             if device is not None:
                 device.select(data, t)
-        elif self._selected is not None:
-            self._selected.command(data, t)
+        elif selected is not None:
+            selected.command(data, t)
         if self.trace is not None:
-            name = self._selected.name if self._selected is not None else None
-            self.trace.append(BusEvent(t, wire, data, name))
+            name = selected.name if selected is not None else None
+            self.trace.append(BusEvent(t, STROBE_LINES[line], data, name))
+
+    def _decode(self, address: int) -> BusDevice | None:
+        """The present device whose comparator matches ``address`` (the decode table)."""
+        device = self._table[address]
+        return device if device is not None and device.present else None
+
+    def exchange(self, address: int, command: int, second: int, t: float) -> tuple[int, int]:
+        """One CPU transaction at time ``t`` (s): drive ``address`` and strobe STB0, drive
+        ``command`` and strobe STB1, sample S0-S3, drive ``second`` and strobe STB1, sample.
+
+        Returns the two status nibbles. Exactly :meth:`write_data`, :meth:`strobe` and
+        :meth:`read_status` in that order; with no wire held and no trace the wire events
+        are applied here directly, without a call per event.
+        """
+        if self._faulty or self.trace is not None:
+            self.write_data(address)
+            self.strobe(0, t)
+            self.write_data(command)
+            self.strobe(1, t)
+            first = self.read_status()
+            self.write_data(second)
+            self.strobe(1, t)
+            return first, self.read_status()
+        assert 0 <= address < N_ADDRESSES and 0 <= command < N_ADDRESSES
+        assert 0 <= second < N_ADDRESSES
+        device = self._decode(address)  # STB0: the address is latched
+        selected = self._selected
+        if selected is not None and selected is not device:
+            selected.deselect()
+        self._selected = device
+        self._data = second
+        if device is None:
+            return STATUS_IDLE, STATUS_IDLE
+        device.select(address, t)
+        device.command(command, t)  # STB1: the command
+        nibble = device.status_output()
+        first = STATUS_IDLE if nibble is None else nibble
+        device.command(second, t)  # STB1: the second command
+        nibble = device.status_output()
+        return first, STATUS_IDLE if nibble is None else nibble
 
     def read_status(self) -> int:
         """Sample S0-S3 (bit i = line Si): the selected module's nibble, 1 where undriven."""
         device = self._selected
         nibble = None if device is None or not device.present else device.status_output()
         value = STATUS_IDLE if nibble is None else nibble
+        if not self._faulty:
+            return value
         mask = self._stuck_mask.get("S", 0)
         return (value & ~mask) | self._stuck_value.get("S", 0) if mask else value
 

@@ -369,15 +369,7 @@ class BusDriver:
     # -- transactions --------------------------------------------------------------------
     def _exchange(self, ch: Channel, command: int, t: float) -> tuple[int, int]:
         """Address ``ch``, send ``command`` then the inverted read; the two status nibbles."""
-        bus = self.bus
-        bus.write_data(ch.address)
-        bus.strobe(0, t)
-        bus.write_data(command)
-        bus.strobe(1, t)
-        first = bus.read_status()
-        bus.write_data(CMD_READ_INVERTED)
-        bus.strobe(1, t)
-        return first, bus.read_status()
+        return self.bus.exchange(ch.address, command, CMD_READ_INVERTED, t)
 
     def _check(self, ch: Channel, first: int, second: int, t: float, valid) -> SensorFault | None:
         """Fault for a malformed answer, or None when ``first`` is a valid, verified code."""
@@ -416,14 +408,16 @@ class BusDriver:
         return None
 
     def _read_binary(self, ch: Channel, t: float) -> None:
-        first, second = self._exchange(ch, CMD_READ, t)
+        first, second = self.bus.exchange(ch.address, CMD_READ, CMD_READ_INVERTED, t)
         done = t + self.schedule.transaction_s
-        fault = self._check(ch, first, second, done, (0, 1))
-        if fault is not None:
-            self._pending.append(fault)
-            return
+        # A well-formed answer (0 or 1, then its complement) passes _check; skip the call.
+        if not (second == first ^ 0xF and (first == 0 or first == 1)):
+            fault = self._check(ch, first, second, done, (0, 1))
+            if fault is not None:
+                self._pending.append(fault)
+                return
         self._pending.append(
-            Reading(ch.sensor_id, ch.kind, done, t, ReadingStatus.OK, None, first == 1)
+            _new_reading(ch.sensor_id, ch.kind, done, t, ReadingStatus.OK, None, first == 1)
         )
 
     def _fire(self, ch: Channel, t: float) -> None:
@@ -459,6 +453,28 @@ class BusDriver:
             distance = self.sonar.distance_from_ticks(ticks)  # d = c t / 2
             reading = Reading(ch.sensor_id, ch.kind, edge, t, ReadingStatus.OK, distance)
         self._pending.append(reading)
+
+
+_READING_SETTERS = tuple(
+    Reading.__dict__[f].__set__
+    for f in ("sensor_id", "kind", "t", "t_start", "status", "distance", "detected")
+)
+
+
+def _new_reading(sensor_id, kind, t, t_start, status, distance, detected) -> Reading:
+    """``Reading(...)`` for the driver's own, already well-typed values, built through the
+    slot descriptors: the same value, at about half the cost of the frozen ``__init__``
+    (a read happens every bus transaction)."""
+    s0, s1, s2, s3, s4, s5, s6 = _READING_SETTERS
+    r = object.__new__(Reading)
+    s0(r, sensor_id)
+    s1(r, kind)
+    s2(r, t)
+    s3(r, t_start)
+    s4(r, status)
+    s5(r, distance)
+    s6(r, detected)
+    return r
 
 
 def _time_of(item: Reading | SensorFault) -> float:

@@ -46,9 +46,8 @@ class EmulatedPhysics:
         for kind in ("ir", "us"):
             rows = np.flatnonzero(np.array(sensors.kinds) == kind)
             if rows.size:
-                self._groups.append(
-                    (kind, rows, SensorArray(tuple(sensors.specs[r] for r in rows)))
-                )
+                group = SensorArray(tuple(sensors.specs[r] for r in rows))
+                self._groups.append((kind, rows, group, self._offset[rows, None]))
         k = len(sensors)
         self.positions = np.zeros((k, 2))
         self.axes = np.zeros((k, 2))
@@ -60,18 +59,18 @@ class EmulatedPhysics:
 
         Infrared sensors are read on every call; ultrasonic ones only with ``ultrasonic``
         (the controller asks once per sonar slot: a sonar is fired every 16 ms at most).
+        Each kind is one vectorised cone query of only its own sensors; the arrays are
+        replaced, never written in place, so a caller may keep the previous ones.
         """
         positions, axes = self.positions.copy(), self.axes.copy()
         distance, detected = self.distance.copy(), self.detected.copy()
-        for kind, rows, array in self._groups:
+        for kind, rows, array, offset in self._groups:
             if kind == "us" and not ultrasonic:
                 continue
-            pos, ax = array.poses(backbone)
-            th = np.interp(array.s, backbone.s, backbone.theta)
-            pos = pos + self._offset[rows, None] * np.stack([np.cos(th), -np.sin(th)], axis=-1)
-            sweep = array._measure(world, pos, ax, self._rng)
+            pos, ax, nrm = array._poses(backbone)
+            pos = pos + offset * nrm  # on the surface, along n(θ)
             positions[rows], axes[rows] = pos, ax
-            distance[rows], detected[rows] = sweep.distance, sweep.detected
+            distance[rows], detected[rows] = array._read(world, pos, ax, self._rng)
         self.positions, self.axes = positions, axes
         self.distance, self.detected = distance, detected
 
