@@ -8,10 +8,12 @@ the process (SIGINT, then SIGKILL) when closed. ``service="fake"`` uses the test
 
 from __future__ import annotations
 
+import base64
 import os
 import queue
 import re
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -121,3 +123,26 @@ class ServerProcess:
 
     def close(self) -> None:
         self.interrupt()
+
+
+def stalled_viewer(port: int, path: str, *, rcvbuf: int = 4096, timeout_s: float = 10.0):
+    """A websocket client on 127.0.0.1:``port`` that completes the handshake for ``path``
+    and then never reads (a small receive buffer, so the server's sends back up soon)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+    s.settimeout(timeout_s)
+    s.connect(("127.0.0.1", port))
+    key = base64.b64encode(os.urandom(16)).decode()
+    s.sendall(
+        (
+            f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+        ).encode()
+    )
+    head = b""
+    while b"\r\n\r\n" not in head:
+        head += s.recv(1)
+    if not head.startswith(b"HTTP/1.1 101"):
+        s.close()
+        raise RuntimeError(f"stalled viewer refused: {head[:80]!r}")
+    return s

@@ -24,17 +24,14 @@ Shared by ``benchmarks/soak.py`` (full settings, timing targets) and ``tests/tes
 from __future__ import annotations
 
 import asyncio
-import base64
 import json
 import multiprocessing as mp
-import os
-import socket
 import statistics
 import time
 from dataclasses import dataclass, field
 
 import httpx
-from _server import ServerProcess
+from _server import ServerProcess, stalled_viewer
 from websockets.asyncio.client import connect
 
 #: A connect, a read or a reply that takes longer than this counts as a hang (s).
@@ -130,27 +127,6 @@ def start_server(**overrides) -> ServerProcess:
 # -- viewers (child process) --------------------------------------------------------------
 
 
-def _stalled_socket(port: int, path: str) -> socket.socket:
-    """A websocket client that completes the handshake and then never reads."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, STALLED_RCVBUF)
-    s.settimeout(CONNECT_TIMEOUT_S)
-    s.connect(("127.0.0.1", port))
-    key = base64.b64encode(os.urandom(16)).decode()
-    s.sendall(
-        (
-            f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
-            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
-        ).encode()
-    )
-    head = b""
-    while b"\r\n\r\n" not in head:
-        head += s.recv(1)
-    if not head.startswith(b"HTTP/1.1 101"):
-        raise RuntimeError(f"stalled viewer refused: {head[:80]!r}")
-    return s
-
-
 async def _reader(url: str, seconds: float, out: list, i: int) -> None:
     try:
         async with connect(url, max_size=None, open_timeout=CONNECT_TIMEOUT_S) as ws:
@@ -167,7 +143,10 @@ async def _reader(url: str, seconds: float, out: list, i: int) -> None:
 def _viewers_main(port: int, cfg: SoakConfig, conn) -> None:
     """Child process: open the stalled sockets and the readers, report when done."""
     path = f"/ws/state?hz={cfg.hz:g}&detail={'true' if cfg.detail else 'false'}"
-    stalled = [_stalled_socket(port, path) for _ in range(cfg.stalled)]
+    stalled = [
+        stalled_viewer(port, path, rcvbuf=STALLED_RCVBUF, timeout_s=CONNECT_TIMEOUT_S)
+        for _ in range(cfg.stalled)
+    ]
     conn.send(("stalled", len(stalled)))
     readers = cfg.viewers - cfg.stalled
     out: list = [None] * readers

@@ -5,18 +5,16 @@ and the refusal to expose the server without a configured token."""
 from __future__ import annotations
 
 import asyncio
-import base64
 import json
 import math
 import os
-import socket
 import subprocess
 import sys
 import time
 
 import httpx
 import pytest
-from _server import ServerProcess
+from _server import ServerProcess, stalled_viewer
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
@@ -73,26 +71,6 @@ def test_via_points_over_the_api_are_reached_in_the_live_loop(http, server):
     http.delete("/api/lease", headers=h)
 
 
-def _raw_upgrade(port: int, path: str, rcvbuf: int = 4096) -> socket.socket:
-    """A websocket client that completes the handshake and then never reads."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
-    s.settimeout(TIMEOUT_S)
-    s.connect(("127.0.0.1", port))
-    key = base64.b64encode(os.urandom(16)).decode()
-    s.sendall(
-        (
-            f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
-            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
-        ).encode()
-    )
-    head = b""
-    while b"\r\n\r\n" not in head:
-        head += s.recv(1)
-    assert head.startswith(b"HTTP/1.1 101"), head
-    return s
-
-
 def _slow_stats(http) -> dict:
     clients = http.get("/api/clients").json()["clients"]
     return max((c for c in clients if c["kind"] == "state"), key=lambda c: c["hz"])
@@ -109,7 +87,7 @@ async def _receive_rate(url: str, seconds: float) -> float:
 
 
 def test_stalled_viewer_holds_bounded_memory_and_delays_no_one(http, server):
-    stalled = _raw_upgrade(server.port, "/ws/state?hz=120&detail=true")
+    stalled = stalled_viewer(server.port, "/ws/state?hz=120&detail=true")
     try:
         # Wait until the server has stopped writing to it (its socket buffers are full).
         previous, deadline = -1, time.monotonic() + 15.0
