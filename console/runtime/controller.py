@@ -587,8 +587,8 @@ class Controller:
         reference's) is held fixed while the reference shape is redistributed.
         """
         cfg = self.config
-        if cfg.stroke_gain == 0.0:
-            return step.state
+        if cfg.stroke_gain == 0.0 or float(self._fit.demand.max()) <= cfg.stroke_start:
+            return step.state  # the commanded shape's last fit has no leg above the start
         extra = None
         if self._psm_active.any() and self._modified is not self.reference:
             extra = signed_demand(self._fit) - signed_demand(
