@@ -131,9 +131,8 @@ class ModalKinematics:
         self._nt = modes.n_theta
         self._nl = modes.n_stretch
         self._k = self.query_s.size
-        self._phi_mi = -1j * self._phi  # so that exp(_phi_mi @ a) = e^{−iθ}
-        # The same exponent at the grid, the query points and the end in one mat-vec: its
-        # exponential at a query point is e^{−iθ} = cos θ − i sin θ, the normal (cos θ, −sin θ).
+        # exp(_phi_ext @ a) = e^{−iθ} at the grid, the query points and the end in one
+        # mat-vec; at a query point e^{−iθ} = cos θ − i sin θ is the normal (cos θ, −sin θ).
         self._phi_ext = -1j * np.vstack([self._phi, self._phi_q, self._phi_end[None, :]])
         self._flip = np.array([-1.0, 1.0])
         self._end_theta_row = np.concatenate([self._phi_end, np.zeros(self._nl)])

@@ -45,10 +45,7 @@ def stroke_cost(demand, start: float) -> float:
     start : float
         u_0 in [0, 1): usage where the cost begins.
     """
-    u = finite_array("demand", demand, None)
-    start = _start(start)
-    excess = np.maximum(u - start, 0.0)
-    return float(np.dot(excess.ravel(), excess.ravel()))
+    return _excess_cost(finite_array("demand", demand, None), _start(start))
 
 
 def stroke_cost_gradient(
@@ -58,6 +55,7 @@ def stroke_cost_gradient(
     start: float,
     *,
     extra=None,
+    fit: FitResult | None = None,
     step: float = 1e-6,
 ) -> tuple[float, np.ndarray]:
     """H(a) and its gradient ∂H/∂a (N,) by forward differences over the modes.
@@ -78,6 +76,8 @@ def stroke_cost_gradient(
         u_0 in [0, 1).
     extra : array_like, shape (spec.n_bays, 3), optional
         Signed usage (leg − mid) / half_stroke added to every leg's (the PSM's share).
+    fit : FitResult, optional
+        The fit of kin.backbone(a) when the caller has it already (saves one fit).
     step : float
         Difference step h (participation-factor units, rad). Default 1e-6.
 
@@ -98,7 +98,11 @@ def stroke_cost_gradient(
         if extra is None
         else finite_array("extra", extra, (spec.n_bays, 3))
     )
-    h0 = _cost(kin, a, spec, start, extra)
+    if fit is None:
+        fit = fit_backbone(kin.backbone(a), spec)
+    elif not isinstance(fit, FitResult):
+        raise ValueError(f"Expected `fit` to be a FitResult, got {type(fit).__name__}")
+    h0 = _excess_cost(np.abs(signed_demand(fit) + extra), start)
     grad = np.zeros(kin.size)
     if h0 == 0.0:
         return 0.0, grad
@@ -179,7 +183,11 @@ def signed_demand(fit: FitResult) -> np.ndarray:
 
 
 def _cost(kin, a: np.ndarray, spec: VGTSpec, start: float, extra: np.ndarray) -> float:
-    u = np.abs(signed_demand(fit_backbone(kin.backbone(a), spec)) + extra)
+    return _excess_cost(np.abs(signed_demand(fit_backbone(kin.backbone(a), spec)) + extra), start)
+
+
+def _excess_cost(u: np.ndarray, start: float) -> float:
+    """Σ max(0, u − u_0)² over any array of usages."""
     excess = np.maximum(u - start, 0.0).ravel()
     return float(np.dot(excess, excess))
 

@@ -135,3 +135,16 @@ def test_bad_descent_input_names_the_argument():
         null_space_descent(step, np.zeros(10), 0.1, max_step=math.nan)
     with pytest.raises(ValueError, match="`step`"):
         null_space_descent("step", np.zeros(10), 0.1)
+
+
+def test_a_supplied_fit_gives_the_same_cost_and_gradient():
+    fit = fit_backbone(KIN.backbone(BENT), SPEC)
+    assert stroke_cost_gradient(KIN, BENT, SPEC, 0.1, fit=fit)[0] == pytest.approx(
+        stroke_cost_gradient(KIN, BENT, SPEC, 0.1)[0], rel=0, abs=0
+    )
+    np.testing.assert_array_equal(
+        stroke_cost_gradient(KIN, BENT, SPEC, 0.1, fit=fit)[1],
+        stroke_cost_gradient(KIN, BENT, SPEC, 0.1)[1],
+    )
+    with pytest.raises(ValueError, match="`fit`"):
+        stroke_cost_gradient(KIN, BENT, SPEC, 0.1, fit="fit")

@@ -589,15 +589,16 @@ class Controller:
         cfg = self.config
         if cfg.stroke_gain == 0.0 or float(self._fit.demand.max()) <= cfg.stroke_start:
             return step.state  # the commanded shape's last fit has no leg above the start
-        extra = None
+        extra = fit = None
         if self._psm_active.any() and self._modified is not self.reference:
-            extra = signed_demand(self._fit) - signed_demand(
-                fit_backbone(self.reference, self.spec)
-            )
+            # the fit at the FSM's shape, for the PSM's share and the cost alike
+            fit = fit_backbone(self.kin.backbone(step.previous_a), self.spec)
+            extra = signed_demand(self._fit) - signed_demand(fit)
         self._servo_due()
         h, grad = stroke_cost_gradient(
-            self.kin, step.previous_a, self.spec, cfg.stroke_start, extra=extra
-        )
+            self.kin, step.previous_a, self.spec, cfg.stroke_start, extra=extra,
+            fit=fit,
+        )  # fmt: skip
         if h == 0.0:
             return step.state
         state = null_space_descent(step, grad, cfg.stroke_gain, max_step=cfg.stroke_max_step)
