@@ -223,7 +223,9 @@ class Controller:
     """The controller of one emulated testbed. Ticks are called by a scheduler.
 
     Thread-safety: :meth:`submit` and :meth:`snapshot` may be called from any thread; the
-    ticks from one thread only. Commands are applied at the start of the next fast tick.
+    ticks from one thread only. Commands are applied at the start of the next fast tick;
+    :attr:`queued` counts the commands accepted so far and each snapshot's ``applied`` the
+    commands applied before it, so a caller can wait until a snapshot shows its command.
     """
 
     def __init__(self, config: ControllerConfig, t0: float = 0.0):
@@ -233,6 +235,8 @@ class Controller:
         self.length = spec.length
         self._lock = threading.Lock()
         self._inbox: deque[tuple[Command, float]] = deque()
+        self.queued = 0  # commands accepted by submit() so far
+        self._applied = 0  # commands applied by fast ticks so far
         self.world = config.world
         self.testbed = Testbed.build(
             spec, config.sensors, extra_ir=config.extra_ir, seed=config.seed, t0=t0,
@@ -320,6 +324,7 @@ class Controller:
         if ok:
             with self._lock:
                 self._inbox.append((command, t))
+                self.queued += 1
         return Ack(id=command.id, command=command.type, ok=ok, message=message, t=t)
 
     def _check(self, cmd: Command) -> tuple[bool, str]:
@@ -486,6 +491,7 @@ class Controller:
             inbox, self._inbox = list(self._inbox), deque()
         for cmd, t_cmd in inbox:
             self._apply(cmd, t_cmd)
+        self._applied += len(inbox)
         chain = self._chain()
         placed = self._placed_world(t)
         self._servo_due()
@@ -857,6 +863,11 @@ class Controller:
                 f"{self._overruns_in_a_row} consecutive fast-loop overruns",
             )  # fmt: skip
 
+    @property
+    def applied(self) -> int:
+        """Commands applied by the newest published fast cycle (see :attr:`queued`)."""
+        return self._frame.applied
+
     def snapshot(self) -> Snapshot:
         """The snapshot of the newest fast cycle (thread-safe).
 
@@ -879,6 +890,7 @@ class Controller:
         self._frame = _Frame(
             t=self.t,
             cycle=self.cycle,
+            applied=self._applied,
             mode=self._mode(),
             estop=self.estop,
             faults=tuple(self.faults.values()),
@@ -929,6 +941,7 @@ class _Frame:
 
     t: float
     cycle: int
+    applied: int
     mode: str
     estop: bool
     faults: tuple
@@ -989,6 +1002,7 @@ def _build_snapshot(f: _Frame) -> Snapshot:
     return Snapshot(
         t=f.t,
         cycle=f.cycle,
+        applied=f.applied,
         mode=f.mode,
         estop=f.estop,
         faults=f.faults,

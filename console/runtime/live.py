@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import gc
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -21,6 +22,9 @@ from console.runtime.scenario import SCENARIO_DIR, ScenarioError, load_scenario,
 from console.runtime.scenario_build import controller_config
 from console.runtime.scheduler import Scheduler
 from console.runtime.snapshot import Snapshot
+
+APPLY_WAIT_S = 0.5  # longest submit() waits for the loop to apply an accepted command (s)
+APPLY_POLL_S = 2e-4  # how often it looks (s)
 
 
 class LiveService:
@@ -52,9 +56,12 @@ class LiveService:
             clock = WallClock() if realtime is None else WallClock(spin_s=realtime.spin_s)
         self.clock = clock
         self.scenario_dir = Path(scenario_dir)
-        self.idle_jobs: list[tuple[Callable[[], None], float]] = []  # (job, period s)
+        # (job, period s, wanted or None): see Scheduler.add_idle
+        self.idle_jobs: list[tuple[Callable[[], None], float, Callable[[], bool] | None]] = []
         self.realtime_status = ""
+        self.apply_wait_s = APPLY_WAIT_S
         self._lock = threading.Lock()
+        self._submit_lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._install(ControllerConfig.testbed() if config is None else config)
 
@@ -73,9 +80,29 @@ class LiveService:
         return self.controller.snapshot()
 
     def submit(self, command: Command) -> Ack:
+        """Check and queue ``command``; while the loops run, return once it is applied.
+
+        An accepted command's ack comes after the fast cycle that applied it, so a snapshot
+        read after the ack shows it (waiting at most ``apply_wait_s``: a loop that has
+        stopped never blocks a caller). Refused commands and virtual clocks never wait.
+        """
         if isinstance(command, LoadScenario):
             return self._load(command)
-        return self.controller.submit(command, now=self.clock.now())
+        controller = self.controller
+        with self._submit_lock:
+            ack = controller.submit(command, now=self.clock.now())
+            seq = controller.queued
+        if ack.ok and self.running:
+            deadline = time.monotonic() + self.apply_wait_s
+            while controller.applied < seq and time.monotonic() < deadline:
+                time.sleep(APPLY_POLL_S)
+        return ack
+
+    @property
+    def running(self) -> bool:
+        """True while the wall-clock loop thread runs."""
+        thread = self._thread
+        return thread is not None and thread.is_alive()
 
     def scenario_names(self) -> list[str]:
         return scenario_names(self.scenario_dir)
@@ -114,8 +141,8 @@ class LiveService:
             # freezing them keeps the cyclic collector's pauses out of the real-time loops.
             gc.collect()
             gc.freeze()
-        for job, every in self.idle_jobs:
-            scheduler.add_idle(job, every)
+        for job, every, wanted in self.idle_jobs:
+            scheduler.add_idle(job, every, wanted)
         scheduler.rebase(self.clock.now())
         while scheduler is self.scheduler and not scheduler._stop:
             scheduler.run_until()

@@ -8,12 +8,13 @@ server talks to it over a pipe and shared memory (the paper's sockets to the
 workstation):
 
 * commands: the parent sends ``("submit", command)`` and waits for the child's ``Ack``;
-  the child answers from a thread of its own, so a command never waits for a cycle;
+  the child answers from a thread of its own once the loop has applied an accepted
+  command and a snapshot showing it is published (a read after the ack sees it);
 * snapshots: the child's loop thread builds the newest snapshot ``publish_hz`` times a
-  second, in a gap between cycles that is long enough for it (so a snapshot never delays
-  a cycle), and writes it, pickled, into a shared-memory latest-value slot
-  (:class:`LatestSlot`); the parent unpickles the newest one when asked. Neither side ever
-  waits for the other, however slow the parent is.
+  second, and as soon as a command has been applied, in a gap between cycles that is long
+  enough for it (so a snapshot never delays a cycle), and writes it, pickled, into a
+  shared-memory latest-value slot (:class:`LatestSlot`); the parent unpickles the newest
+  one when asked. Reading never waits for the child, however slow the parent is.
 
 The loop thread asks the OS for real-time scheduling and collects garbage only between
 cycles (:class:`RealtimeSettings`); what it obtained is printed once to stderr.
@@ -38,17 +39,45 @@ from console.runtime.snapshot import Snapshot
 DEFAULT_REALTIME = RealtimeSettings()
 
 
+class _Publisher:
+    """Writes the child's newest snapshot into the slot and remembers what it covered, so
+    the command thread can ack a command once a published snapshot shows it."""
+
+    def __init__(self, service, slot: LatestSlot) -> None:
+        self.service, self.slot = service, slot
+        self.covered: tuple[object, int] = (None, -1)  # (controller, applied) last written
+        self._changed = threading.Condition()
+
+    def publish(self) -> None:
+        controller = self.service.controller
+        snap = controller.snapshot()
+        self.slot.write(pickle.dumps(snap, protocol=pickle.HIGHEST_PROTOCOL))
+        with self._changed:
+            self.covered = (controller, snap.applied)
+            self._changed.notify_all()
+
+    def behind(self) -> bool:
+        """True when the loop has applied commands (or loaded a scenario) not yet written."""
+        controller = self.service.controller
+        return self.covered != (controller, controller.applied)
+
+    def wait_covered(self, timeout_s: float) -> None:
+        """Wait (at most ``timeout_s``) until the slot shows every command applied so far."""
+        controller = self.service.controller
+        target = controller.applied
+        with self._changed:
+            self._changed.wait_for(
+                lambda: self.covered[0] is controller and self.covered[1] >= target, timeout_s
+            )
+
+
 def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, ready) -> None:
     from console.runtime.live import LiveService
 
     service = LiveService(config, scenario_dir=scenario_dir, realtime=realtime)
-    slot = LatestSlot(slot_path)
-
-    def publish() -> None:
-        slot.write(pickle.dumps(service.snapshot(), protocol=pickle.HIGHEST_PROTOCOL))
-
-    publish()
-    service.idle_jobs.append((publish, 1.0 / publish_hz))
+    publisher = _Publisher(service, LatestSlot(slot_path))
+    publisher.publish()
+    service.idle_jobs.append((publisher.publish, 1.0 / publish_hz, publisher.behind))
     service.start()
     deadline = time.monotonic() + 2.0
     while realtime is not None and not service.realtime_status and time.monotonic() < deadline:
@@ -63,7 +92,10 @@ def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, read
             except (EOFError, OSError):
                 break
             if kind == "submit":
-                commands.send(service.submit(payload))
+                ack = service.submit(payload)  # returns once the loop has applied it
+                if ack.ok and service.running:
+                    publisher.wait_covered(service.apply_wait_s)
+                commands.send(ack)
             elif kind == "scenarios":
                 commands.send(service.scenario_names())
             elif kind == "status":
@@ -73,7 +105,7 @@ def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, read
                 break
     finally:
         service.stop()
-        slot.close()
+        publisher.slot.close()
 
 
 class ProcessService:

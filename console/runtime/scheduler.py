@@ -89,6 +89,7 @@ class Loop:
 class _Idle:
     fn: Callable[[], None]
     every_s: float
+    wanted: Callable[[], bool] | None = None  # True: run at the next gap, period or not
     last: float = -math.inf
     cost: float = 0.0  # the longest it took lately (s), decaying
 
@@ -144,11 +145,14 @@ class Scheduler:
         if self.wall:
             self.add_idle(self._update_timing, timing_every / fast_hz)
 
-    def add_idle(self, fn: Callable[[], None], every_s: float) -> None:
+    def add_idle(
+        self, fn: Callable[[], None], every_s: float, wanted: Callable[[], bool] | None = None
+    ) -> None:
         """Wall clock: run ``fn()`` about every ``every_s`` seconds, between cycles, when
-        there is time for it (its cost is measured). Ignored on a virtual clock."""
+        there is time for it (its cost is measured), and sooner whenever ``wanted()`` is
+        true (checked before every cycle: keep it cheap). Ignored on a virtual clock."""
         if self.wall:
-            self._idle.append(_Idle(fn, float(every_s)))
+            self._idle.append(_Idle(fn, float(every_s), wanted))
 
     def rebase(self, t0: float) -> None:
         """Restart every loop's due times from ``t0`` (s), e.g. when a wall-clock thread
@@ -226,7 +230,7 @@ class Scheduler:
         for job in self._idle:
             t = self.clock.now()
             since = t - job.last
-            if since < job.every_s:
+            if since < job.every_s and (job.wanted is None or not job.wanted()):
                 continue
             # Wait for a gap it fits in; a job that found none for 5 of its periods runs.
             if due - t < self.idle_min_s + 1.2 * job.cost and since < 5.0 * job.every_s:

@@ -16,7 +16,8 @@ from console.runtime.snapshot import Snapshot
 
 
 class ControlService(Protocol):
-    """The controller seen from the server. Every method is thread-safe and non-blocking."""
+    """The controller seen from the server. Every method is thread-safe; only
+    :meth:`submit` waits, for at most a few cycles."""
 
     def snapshot(self) -> Snapshot:
         """The newest snapshot (one per fast cycle); never blocks on the loops."""
@@ -27,7 +28,9 @@ class ControlService(Protocol):
 
         Domain checks happen here (e.g. an unreachable via point is refused with ``ok``
         False and a message naming it) so nothing invalid reaches the loops. Commands are
-        applied at the start of the next fast cycle, in submission order.
+        applied at the start of the next fast cycle, in submission order; while the loops
+        run, an accepted command's Ack is returned once a snapshot shows it, so a read
+        after the Ack sees the command applied.
         """
         ...
 

@@ -151,6 +151,9 @@ class Snapshot:
     timing : tuple[LoopTiming, ...]
     settings : dict
         Planner settings in force (FSM/PSM on, LSRF, gains).
+    applied : int
+        Commands the controller had applied by this cycle (counted from its start, in the
+        order accepted): a snapshot with ``applied >= n`` shows the n-th accepted command.
     """
 
     t: float
@@ -179,6 +182,7 @@ class Snapshot:
     min_clearance: float
     timing: tuple[LoopTiming, ...] = ()
     settings: dict = field(default_factory=dict)
+    applied: int = 0
 
     def to_public(self, *, detail: bool = True) -> dict:
         """The JSON-ready dict of ``GET /api/state`` (lists and plain numbers only).

@@ -1,0 +1,43 @@
+"""Read your writes: once a running service acks a command, every snapshot read after the
+ack shows it applied, in the loop thread (LiveService) and across the process boundary
+(ProcessService, whose snapshots are published 30 times a second)."""
+
+from __future__ import annotations
+
+import pytest
+
+from console.protocol import AddViaPoints, ClearViaPoints, RemoveViaPoint, ViaPoint
+from console.runtime.live import LiveService
+from console.runtime.process import ProcessService
+
+POINTS = [(0.30 + 0.02 * k, 4.70, 0.05 * k) for k in range(8)]
+
+
+@pytest.fixture(params=["thread", "process"])
+def running(request):
+    svc = LiveService() if request.param == "thread" else ProcessService(realtime=None)
+    svc.start()
+    yield svc
+    svc.stop()
+
+
+def test_a_snapshot_read_after_an_ack_shows_the_command(running):
+    svc = running
+    assert svc.submit(ClearViaPoints()).ok
+    assert svc.snapshot().via_points.shape == (0, 3)
+    for k, (x, y, theta) in enumerate(POINTS):
+        ack = svc.submit(AddViaPoints(points=[ViaPoint(x=x, y=y, theta=theta)]))
+        assert ack.ok, ack.message
+        queued = svc.snapshot().via_points  # read at once: no sleeping, no polling
+        assert queued.shape == (k + 1, 3)
+        assert tuple(queued[-1]) == pytest.approx((x, y, theta))
+    assert svc.submit(RemoveViaPoint(index=0)).ok
+    assert svc.snapshot().via_points.shape == (len(POINTS) - 1, 3)
+
+
+def test_a_refused_command_is_acked_at_once_and_changes_nothing(running):
+    svc = running
+    before = svc.snapshot().via_points.shape[0]
+    ack = svc.submit(AddViaPoints(points=[ViaPoint(x=6.0, y=0.5)]))
+    assert not ack.ok and "not reachable" in ack.message
+    assert svc.snapshot().via_points.shape[0] == before
