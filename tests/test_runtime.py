@@ -361,3 +361,17 @@ def test_the_latest_value_slot_returns_only_whole_new_payloads(tmp_path):
     finally:
         writer.close(unlink=True)
     assert not writer.path.exists()
+
+
+def test_an_arm_at_rest_keeps_its_reference_and_a_new_target_rebuilds_it():
+    svc = service()
+    svc.advance(2.0)
+    ref = svc.controller.reference
+    svc.advance(1.0)  # 60 slow cycles of an FSM that only chases round-off
+    assert svc.controller.reference is ref
+    assert svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.75, theta=0.1)])).ok
+    assert svc.submit(Execute()).ok
+    svc.advance(0.1)
+    moved = svc.controller.reference
+    assert moved is not ref
+    assert np.max(np.abs(moved.points - ref.points)) > 1e-6

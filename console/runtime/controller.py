@@ -146,6 +146,11 @@ class ControllerConfig:
         legs scaled together so the arm moves along the planned shapes.
     ik_iterations : int
         Iteration cap of the modal IK that places the rest shape on the target each cycle.
+    reference_tolerance : float
+        The reference backbone is rebuilt (and the PSM, fitting and leg commands follow it)
+        only when the FSM's participation factors have moved more than this (rad) from
+        those it was built from: an arm at rest, where the FSM only chases round-off,
+        recomputes nothing.
     task_speed : float
         Speed (m/s) of the end-pose target between via points.
     task_rate : float
@@ -191,6 +196,7 @@ class ControllerConfig:
     psm_scale_steps: int = 6
     leg_rate_fraction: float = 0.25
     ik_iterations: int = 20
+    reference_tolerance: float = 1e-12
     task_speed: float = 0.05
     task_rate: float = 0.1
     via_tolerance: float = 0.002
@@ -269,6 +275,7 @@ class Controller:
         self.psm_state = PSMState.zeros(self._ir_idx.size)
         self._ir_last_detect = np.full(self._ir_idx.size, -math.inf)
         self.ir_push = config.ir_push
+        self._reference_a = self.fsm_state.a  # the factors the reference was built from
         self._set_reference(self.kin.backbone(self.fsm_state.a))
         # Task
         self.target = Pose(0.0, self.length, 0.0)
@@ -572,12 +579,13 @@ class Controller:
         self._servo_due()
         state = self._redistribute(step) if self.fsm_enabled else step.state
         self._servo_due()
-        changed = not np.array_equal(state.a, self.fsm_state.a)
         self.fsm_state = state
         self._fsm_active = step.active
-        if changed:
-            reference = self.kin.backbone(self.fsm_state.a)
+        moved = float(np.max(np.abs(state.a - self._reference_a)))
+        if moved > self.config.reference_tolerance:
+            reference = self.kin.backbone(state.a)
             self._servo_due()
+            self._reference_a = state.a
             self._set_reference(reference)
 
     # -- pieces -------------------------------------------------------------------------
@@ -619,8 +627,12 @@ class Controller:
         positioning is meant for the small corrections in between).
         """
         state = self.fsm_state
-        target = self.target.as_array()
-        if state.rest_pose is not None and np.allclose(state.rest_pose, target, atol=1e-9):
+        rest = state.rest_pose
+        target = self.target
+        if rest is not None and all(  # as np.allclose(rest, target, atol=1e-9), on 3 floats
+            abs(float(r) - v) <= 1e-9 + 1e-5 * abs(v)
+            for r, v in zip(rest, (target.x, target.y, target.theta), strict=True)
+        ):
             return
         result = solve_ik(
             self._check_kin, self.target, state.a_rest, tolerance=1e-9,
