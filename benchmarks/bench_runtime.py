@@ -41,6 +41,7 @@ os.environ["OPENBLAS_NUM_THREADS"] = "1"
 import numpy as np
 from _timing import format_ratio, format_time, print_table
 
+from console.protocol import PlannerSettings
 from console.runtime.clock import WallClock
 from console.runtime.process import ProcessService
 from console.runtime.realtime import RealtimeSettings
@@ -123,6 +124,27 @@ def sample_service(svc: ProcessService, seconds: float) -> Windows:
             w.add(lt.name, lt.rate_hz, lt.lateness_p50, lt.lateness_p99, lt.lateness_max,
                   lt.overruns)  # fmt: skip
     return w
+
+
+def service_io(svc: ProcessService, seconds: float = 3.0, commands: int = 30) -> str:
+    """Distinct snapshots the parent sees per second, then the round trip of accepted
+    commands (ack only after the loop applied it and a snapshot showing it is out)."""
+    seen, last = 0, None
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        snap = svc.snapshot()
+        if snap is not last:
+            seen, last = seen + 1, snap
+        time.sleep(0.002)
+    acks = []
+    for k in range(commands):
+        t0 = time.perf_counter()
+        ack = svc.submit(PlannerSettings(id=f"bench-{k}", fsm=True))
+        acks.append(time.perf_counter() - t0)
+        assert ack.ok, ack.message
+        time.sleep(0.05)
+    p50, p99 = (format_time(np.percentile(acks, q)) for q in (50, 99))
+    return f"snapshots {seen / seconds:.1f}/s (asked {svc.publish_hz:g}); ack p50 {p50}, p99 {p99}"
 
 
 class Server:
@@ -234,6 +256,7 @@ def main() -> None:
                          format_time(p99), format_time(late.max()), "-",
                          format_ratio(p99 / TARGET_P99_S)])  # fmt: skip
     status = ""
+    io_lines: list[str] = []
     if "process" not in skip:
         for label, rt in (("process, no OS settings", None),
                           ("process, RealtimeSettings()", RealtimeSettings())):  # fmt: skip
@@ -242,6 +265,7 @@ def main() -> None:
             if rt is not None:
                 status = svc.realtime_status()
             w = sample_service(svc, d)
+            io_lines.append(f"{label}: {service_io(svc)}")
             svc.stop()
             rows += w.table_rows(label)
     viewer_rate = None
@@ -260,6 +284,8 @@ def main() -> None:
     print_table(headers, rows, title=title)
     if status:
         print(f"loop thread: {status}")
+    for line in io_lines:
+        print(line)
     if server_status:
         print(f"server's {server_status}")
     if viewer_rate is not None:

@@ -1007,7 +1007,7 @@ def _build_snapshot(f: _Frame) -> Snapshot:
     min_clear = math.inf
     samples = truss_samples(truss)
     for shape in f.placed.obstacles:
-        c, _ = PlacedWorld.of(shape).distance(samples)
+        c, _ = placed_alone(shape).distance(samples)
         c = float(np.min(c))
         min_clear = min(min_clear, c)
         obstacles.append(_obstacle_state(shape, f.world, c))
@@ -1064,6 +1064,26 @@ def _limit(d: np.ndarray, max_dist: float, max_angle: float) -> np.ndarray:
     if abs(d[2]) > max_angle:
         scale = min(scale, max_angle / abs(d[2]))
     return d * scale
+
+
+class _PlacedAlone:
+    """One-obstacle worlds for clearances, built once per shape object: a static obstacle
+    is the same shape every cycle, and a moving one is placed anew only when it moves."""
+
+    def __init__(self, keep: int = 256) -> None:
+        self.keep = keep
+        self._cache: dict[int, tuple[object, PlacedWorld]] = {}
+
+    def __call__(self, shape) -> PlacedWorld:
+        hit = self._cache.get(id(shape))
+        if hit is None or hit[0] is not shape:
+            if len(self._cache) >= self.keep:
+                self._cache.clear()
+            hit = self._cache[id(shape)] = (shape, PlacedWorld.of(shape))
+        return hit[1]
+
+
+placed_alone = _PlacedAlone()
 
 
 def truss_samples(truss: np.ndarray, per_segment: int = 4) -> np.ndarray:

@@ -10,11 +10,11 @@ workstation):
 * commands: the parent sends ``("submit", command)`` and waits for the child's ``Ack``;
   the child answers from a thread of its own once the loop has applied an accepted
   command and a snapshot showing it is published (a read after the ack sees it);
-* snapshots: the child's loop thread builds the newest snapshot ``publish_hz`` times a
-  second, and as soon as a command has been applied, in a gap between cycles that is long
-  enough for it (so a snapshot never delays a cycle), and writes it, pickled, into a
-  shared-memory latest-value slot (:class:`LatestSlot`); the parent unpickles the newest
-  one when asked. Reading never waits for the child, however slow the parent is.
+* snapshots: ``publish_hz`` times a second, and as soon as a command has been applied,
+  the loop thread asks (from a gap between cycles) a publisher thread to build the newest
+  snapshot and write it, pickled, into a shared-memory latest-value slot
+  (:class:`LatestSlot`) while the loop sleeps; the parent unpickles the newest one when
+  asked. Reading never waits for the child, however slow the parent is.
 
 The loop thread asks the OS for real-time scheduling and collects garbage only between
 cycles (:class:`RealtimeSettings`); what it obtained is printed once to stderr.
@@ -39,34 +39,74 @@ from console.runtime.snapshot import Snapshot
 DEFAULT_REALTIME = RealtimeSettings()
 
 
+PUBLISH_WAIT_S = 0.02  # the command thread publishes itself if the loop has not by then (s)
+
+
 class _Publisher:
-    """Writes the child's newest snapshot into the slot and remembers what it covered, so
-    the command thread can ack a command once a published snapshot shows it."""
+    """Writes the child's newest snapshot into the slot from a thread of its own, and
+    remembers what it covered, so the command thread can ack a command once a published
+    snapshot shows it.
+
+    Building and pickling a snapshot takes about a millisecond, more than any gap between
+    the 1 kHz servo cycles, so the loop thread only *asks* for a publication
+    (:meth:`kick`, from an idle gap: every ``1/publish_hz`` s, and at once when a command
+    has been applied); the publisher thread then does the work while the loop sleeps.
+    One lock keeps the slot to one writer at a time.
+    """
 
     def __init__(self, service, slot: LatestSlot) -> None:
         self.service, self.slot = service, slot
         self.covered: tuple[object, int] = (None, -1)  # (controller, applied) last written
+        self._lock = threading.Lock()
         self._changed = threading.Condition()
+        self._kicked = threading.Event()
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="snapshot-publisher", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop = True
+        self._kicked.set()
+        self._thread.join(timeout=5.0)
+
+    def kick(self) -> None:
+        """Ask the publisher thread for a publication (cheap; never waits)."""
+        self._kicked.set()
+
+    def _run(self) -> None:
+        while True:
+            self._kicked.wait()
+            self._kicked.clear()
+            if self._stop:
+                return
+            try:
+                self.publish()
+            except Exception as exc:  # a failed publication must not end publishing
+                print(f"snapshot publication failed: {exc!r}", file=sys.stderr, flush=True)
 
     def publish(self) -> None:
-        controller = self.service.controller
-        snap = controller.snapshot()
-        self.slot.write(pickle.dumps(snap, protocol=pickle.HIGHEST_PROTOCOL))
-        with self._changed:
-            self.covered = (controller, snap.applied)
-            self._changed.notify_all()
+        with self._lock:
+            controller = self.service.controller
+            snap = controller.snapshot()
+            self.slot.write(pickle.dumps(snap, protocol=pickle.HIGHEST_PROTOCOL))
+            with self._changed:
+                self.covered = (controller, snap.applied)
+                self._changed.notify_all()
 
     def behind(self) -> bool:
         """True when the loop has applied commands (or loaded a scenario) not yet written."""
         controller = self.service.controller
         return self.covered != (controller, controller.applied)
 
-    def wait_covered(self, timeout_s: float) -> None:
-        """Wait (at most ``timeout_s``) until the slot shows every command applied so far."""
+    def wait_covered(self, timeout_s: float) -> bool:
+        """Wait (at most ``timeout_s``) until the slot shows every command applied so far;
+        True if it does."""
         controller = self.service.controller
         target = controller.applied
         with self._changed:
-            self._changed.wait_for(
+            return self._changed.wait_for(
                 lambda: self.covered[0] is controller and self.covered[1] >= target, timeout_s
             )
 
@@ -77,7 +117,8 @@ def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, read
     service = LiveService(config, scenario_dir=scenario_dir, realtime=realtime)
     publisher = _Publisher(service, LatestSlot(slot_path))
     publisher.publish()
-    service.idle_jobs.append((publisher.publish, 1.0 / publish_hz, publisher.behind))
+    publisher.start()
+    service.idle_jobs.append((publisher.kick, 1.0 / publish_hz, publisher.behind))
     service.start()
     deadline = time.monotonic() + 2.0
     while realtime is not None and not service.realtime_status and time.monotonic() < deadline:
@@ -93,8 +134,8 @@ def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, read
                 break
             if kind == "submit":
                 ack = service.submit(payload)  # returns once the loop has applied it
-                if ack.ok and service.running:
-                    publisher.wait_covered(service.apply_wait_s)
+                if ack.ok and service.running and not publisher.wait_covered(PUBLISH_WAIT_S):
+                    publisher.publish()
                 commands.send(ack)
             elif kind == "scenarios":
                 commands.send(service.scenario_names())
@@ -105,6 +146,7 @@ def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, read
                 break
     finally:
         service.stop()
+        publisher.stop()
         publisher.slot.close()
 
 

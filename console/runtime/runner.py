@@ -12,13 +12,12 @@ import numpy as np
 
 from console.protocol import AddViaPoints, Execute
 from console.runtime.clock import VirtualClock
-from console.runtime.controller import truss_samples
+from console.runtime.controller import placed_alone, truss_samples
 from console.runtime.live import LiveService
 from console.runtime.recorder import FORMAT, Recorder, cycle_record
 from console.runtime.scenario import Event, ScenarioModel, parse_scenario
 from console.runtime.scenario_build import controller_config
 from planner.mechanism import chain_forward
-from planner.world import PlacedWorld
 
 
 @dataclass
@@ -115,16 +114,6 @@ def run_scenario(
     start_pose = chain_forward(ctl.testbed.axes.true_lengths.reshape(-1, 3), ctl.spec).frames[-1]
     samples = {"t": [], "end": [], "target": [], "clearance": [], "psm": [], "modified": []}
     state = {"psm": 0, "fsm": 0, "slow": 0, "usage": 0.0}
-    single: dict[int, tuple] = {}  # id(shape) -> (shape, its one-obstacle world)
-
-    def alone(shape) -> PlacedWorld:
-        # Static obstacles are the same shape object every cycle: build their world once.
-        hit = single.get(id(shape))
-        if hit is None or hit[0] is not shape:
-            if len(single) > 256:
-                single.clear()
-            hit = single[id(shape)] = (shape, PlacedWorld.of(shape))
-        return hit[1]
 
     def on_cycle():
         if recorder is not None or cycle_sink is not None:
@@ -146,7 +135,7 @@ def run_scenario(
             samples["psm"].append(float(f.psm_amplitudes.max(initial=0.0)))
             pts = truss_samples(chain.segments())
             samples["clearance"].append(
-                {s.id: float(np.min(alone(s).distance(pts)[0])) for s in f.placed.obstacles}
+                {s.id: float(np.min(placed_alone(s).distance(pts)[0])) for s in f.placed.obstacles}
             )
             if f.cycle % (sample_every * 50) == 0:
                 samples["modified"].append((f.t, f.modified.copy(), f.reference.copy()))

@@ -91,7 +91,17 @@ class _Idle:
     every_s: float
     wanted: Callable[[], bool] | None = None  # True: run at the next gap, period or not
     last: float = -math.inf
-    cost: float = 0.0  # the longest it took lately (s), decaying
+    cost: float = 0.0  # what it is expected to take (s): see _Idle.took
+    recent: list[float] = field(default_factory=list)  # its last durations (s)
+
+    def took(self, seconds: float, keep: int = 9) -> None:
+        """Record one run. The expected cost is the second longest of the last ``keep``
+        runs: one run stretched by a preemption does not keep the job out of every gap."""
+        recent = self.recent
+        recent.append(seconds)
+        if len(recent) > keep:
+            del recent[0]
+        self.cost = sorted(recent)[-2] if len(recent) > 1 else seconds
 
 
 class Scheduler:
@@ -238,7 +248,7 @@ class Scheduler:
             w0 = now()
             job.fn()
             took = now() - w0
-            job.cost = max(took, 0.99 * job.cost)
+            job.took(took)
             job.last = t
 
     def timings(self) -> tuple[LoopTiming, ...]:
