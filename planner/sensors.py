@@ -306,15 +306,6 @@ def validate_layout(
 # -- poses --------------------------------------------------------------------------------
 
 
-def _rotate_cw(d: np.ndarray, cos_m: np.ndarray, sin_m: np.ndarray) -> np.ndarray:
-    """Rotate directions (k, 2) clockwise by the mount angles: (x c + y s, −x s + y c)."""
-    x, y = d[:, 0], d[:, 1]
-    out = np.empty(d.shape)
-    out[:, 0] = x * cos_m + y * sin_m
-    out[:, 1] = -x * sin_m + y * cos_m
-    return out
-
-
 def sensor_poses(backbone: Backbone, specs) -> tuple[np.ndarray, np.ndarray]:
     """Positions and measurement axes of sensors riding on a backbone.
 
@@ -469,6 +460,15 @@ class SensorArray:
         self._set("side", f([0.0 if x.side == "front" else float(x.side) for x in sp]))
         self._set("cos_m", np.cos(f([x.mount_angle for x in sp], dtype=float)))
         self._set("sin_m", np.sin(f([x.mount_angle for x in sp], dtype=float)))
+        # The axis as a linear map of the normal n = (n_x, n_y): axis = n ⊙ A + (n_y, n_x) ⊙ B
+        # per row (see _axes), each product equal, bit for bit, to the nominal-then-rotate
+        # form: side σ·n turned clockwise by m gives A = σ (cos m, cos m), B = σ (sin m,
+        # −sin m); the tangent u = (−n_y, n_x) gives A = (sin m, sin m), B = (−cos m, cos m).
+        fr, sd, cm, sm = self.front, self.side, self.cos_m, self.sin_m
+        a = np.where(fr, sm, sd * cm)
+        self._set("_rot_a", np.stack([a, a], axis=-1).reshape(-1, 2))
+        b0, b1 = np.where(fr, -cm, sd * sm), np.where(fr, cm, -(sd * sm))
+        self._set("_rot_b", np.stack([b0, b1], axis=-1).reshape(-1, 2))
         ha = f([x.half_angle for x in sp], dtype=float)
         self._set("cos_a", np.cos(ha))
         self._set("sin_a", np.sin(ha))
@@ -479,14 +479,16 @@ class SensorArray:
         self._set("fp", f([x.false_positive for x in sp], dtype=float))
         self._set("fn", f([x.false_negative for x in sp], dtype=float))
         object.__setattr__(self, "kinds", tuple(x.kind for x in sp))
-        object.__setattr__(self, "_any_front", bool(self.front.any()))
         object.__setattr__(self, "_all_ir", bool(sp) and not self.us.any())
         object.__setattr__(self, "_all_us", bool(sp) and bool(self.us.all()))
         object.__setattr__(self, "_s_min", float(self.s.min()) if sp else 0.0)
         object.__setattr__(self, "_s_max", float(self.s.max()) if sp else 0.0)
+        # IR without false readings: u >= 0 always holds and u < 0 never does (u in [0, 1)).
+        object.__setattr__(self, "_exact_ir", not (self.fp.any() or self.fn.any()))
+        self._set("_nan", np.full(len(sp), np.nan))  # the IR distance, shared read-only
 
     def _set(self, name: str, arr: np.ndarray) -> None:
-        arr = arr.reshape(-1)
+        arr = arr.reshape(-1) if arr.ndim < 2 else arr
         arr.setflags(write=False)
         object.__setattr__(self, name, arr)
 
@@ -527,16 +529,15 @@ class SensorArray:
     def _axes(self, points, theta) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Positions (k, 2), unit axes (k, 2) and normals n(θ) (k, 2) from the backbone
         points (k, 2) and angles θ (k,) at the sensors."""
-        sin, cos = np.sin(theta), np.cos(theta)
+        sin, cos = np.sin(theta), np.cos(theta)  # contiguous (a strided out= may round apart)
         nrm = np.empty((theta.shape[0], 2))  # n = ∂u/∂θ = (cos θ, −sin θ)
         nrm[:, 0] = cos
         np.negative(sin, out=nrm[:, 1])
-        if self._any_front:
-            tan = np.stack([sin, cos], axis=-1)  # u = (sin θ, cos θ), (2.3)-(2.4)
-            nominal = np.where(self.front[:, None], tan, self.side[:, None] * nrm)
-        else:
-            nominal = self.side[:, None] * nrm
-        return points, _rotate_cw(nominal, self.cos_m, self.sin_m), nrm
+        # σ n (side) or u = (sin θ, cos θ) = (−n_y, n_x) (front, (2.3)-(2.4)), turned
+        # clockwise by the mount angle m: (x cos m + y sin m, −x sin m + y cos m).
+        axes = nrm * self._rot_a
+        axes += nrm[:, ::-1] * self._rot_b
+        return points, axes, nrm
 
     def _poses(self, backbone: Backbone) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`_axes` on ``backbone`` (positions, axes, normals), for hot loops.
@@ -601,11 +602,25 @@ class SensorArray:
 
         The same cone distances, the same random draws and the same models, bit for bit;
         the ground-truth points and obstacles are not looked up (a fast loop reading the
-        binary sensors needs only these two arrays).
+        binary sensors needs only these two arrays). For an all-IR array the distance is
+        one shared read-only array of NaN.
         """
         d = world._cone_distance(pos, ax, self.cos_a, self.sin_a, self.max_range)
+        if self._all_ir:
+            return self._nan, self._ir_detected(d, rng)
         distance, detected, _ = self._model(d, rng)
         return distance, detected
+
+    def _ir_detected(self, d, rng) -> np.ndarray:
+        """``detected`` (k,) of :meth:`_model` for an all-IR array (the same draws)."""
+        k = d.shape[0]
+        rng.standard_normal(k)  # drawn and unused, as in _model
+        u = rng.random(k)
+        ir_true = np.isfinite(d)
+        ir_true &= d >= self.min_range
+        if self._exact_ir:
+            return ir_true
+        return np.where(ir_true, u >= self.fn, u < self.fp)
 
     def _model(self, d, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Measurement models on true cone distances d (k,) (m, inf: none in range).

@@ -41,7 +41,9 @@ b = v·(centre − a), c = |centre − a|² − r² (the stable form of b − sq
 
 A broad phase over all (sensor, obstacle) pairs drops those whose bounding circle is out
 of range or outside the cone's half-planes; the candidates of the surviving pairs are then
-evaluated at once as flat numpy arrays (see ``_cone_kernel``).
+evaluated at once as flat numpy arrays (see ``_cone_kernel``). The distance-only query of
+the fast loop (``_cone_distance``) evaluates a small narrow phase pair by pair on Python
+floats instead, with the same operations and the same bits (``_cone_distance_scalar``).
 """
 
 from __future__ import annotations
@@ -395,7 +397,9 @@ class _Geometry(NamedTuple):
     """All obstacles as flat arrays (obstacle index = position in the world's list).
 
     Edge groups: one group per polygon / wall, its edges stored contiguously, CCW for
-    polygons; groups appear in obstacle order.
+    polygons; groups appear in obstacle order. ``obs_py`` and ``edge_py`` repeat the
+    translation-invariant fields as Python floats for the scalar narrow phase
+    (:func:`_cone_distance_scalar`), so a query on a few pairs converts nothing per call.
     """
 
     circ_c: np.ndarray  # (nc, 2) centres
@@ -415,6 +419,8 @@ class _Geometry(NamedTuple):
     bound_c: np.ndarray  # (n, 2) bounding-circle centres
     bound_r: np.ndarray  # (n,) bounding-circle radii
     bound_rows: np.ndarray  # (2, 2n): [[x..., −y...], [y..., x...]] of the centres
+    obs_py: tuple  # (n,) of (edge start, edge count, solid, bounding radius); count 0: circle
+    edge_py: tuple  # (ne,) of (d_x, d_y, 1 / |d|²)
 
     def translated(self, offsets: np.ndarray) -> _Geometry:
         """Every obstacle j moved by offsets[j] (n, 2)."""
@@ -472,13 +478,20 @@ def _pack(shapes: tuple[Obstacle, ...]) -> _Geometry:
         bc[j], br[j] = mid, float(np.max(np.hypot(*(verts - mid).T)))
     e2 = np.zeros((0, 2))
     edge_d = np.concatenate(dd) if dd else e2
+    edge_inv_len2 = 1.0 / np.sum(edge_d * edge_d, axis=1)
+    obs_py = tuple(
+        zip(obs_start.tolist(), obs_count.tolist(), obs_solid.tolist(), br.tolist(), strict=True)
+    )
+    edge_py = tuple(
+        (x, y, il) for (x, y), il in zip(edge_d.tolist(), edge_inv_len2.tolist(), strict=True)
+    )
     return _Geometry(
         circ_c=np.array(cc, dtype=float).reshape(-1, 2),
         circ_r=np.array(cr, dtype=float),
         circ_owner=np.array(co, dtype=np.intp),
         edge_p0=np.concatenate(p0) if p0 else e2,
         edge_d=edge_d,
-        edge_inv_len2=1.0 / np.sum(edge_d * edge_d, axis=1),
+        edge_inv_len2=edge_inv_len2,
         edge_owner=np.array(eo, dtype=np.intp),
         grp_owner=np.array(go, dtype=np.intp),
         grp_count=np.array(gn, dtype=np.intp),
@@ -490,6 +503,8 @@ def _pack(shapes: tuple[Obstacle, ...]) -> _Geometry:
         bound_c=bc,
         bound_r=br,
         bound_rows=_bound_rows(bc),
+        obs_py=obs_py,
+        edge_py=edge_py,
     )
 
 
@@ -566,14 +581,22 @@ _C_NEAR, _E_NEAR, _RAY_P, _RAY_M, _INSIDE = 0, 1, 2, 3, 4
 _SIGN = np.array([[1.0], [-1.0]])  # rows: the boundary rays v+ and v−
 
 
-def _cone_candidates(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
-    """Candidate points of k cones (the broad and narrow phases of :func:`_cone_kernel`).
+class _Broad(NamedTuple):
+    """Surviving (sensor, obstacle) pairs of the broad phase and its frame quantities.
 
-    Returns None when no (sensor, obstacle) pair survives the broad phase, else
-    ``(d_all, s_all, o_parts, elem_parts, block_kind, block_end, vx, vy)``: candidate
-    distances (c,) and their sensors (c,) (flat), and the per-block pieces that recover
-    the winning obstacle and point.
+    si, oj : (m,) sensor and obstacle index of each pair, sensor-major; along, lat, d2 :
+    (k, n) (b − a)·u, (b − a)·u⊥ and |b − a|² for every pair (m, m²).
     """
+
+    si: np.ndarray
+    oj: np.ndarray
+    along: np.ndarray
+    lat: np.ndarray
+    d2: np.ndarray
+
+
+def _broad_phase(g: _Geometry, apex, axis, cos_a, sin_a, max_range) -> _Broad | None:
+    """Pairs whose bounding circle can meet the cone (see :func:`_cone_kernel`), or None."""
     k = apex.shape[0]
     n = g.bound_r.shape[0]
     if k == 0 or n == 0:
@@ -592,7 +615,20 @@ def _cone_candidates(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
     si, oj = np.nonzero(keep)
     if si.size == 0:
         return None
+    return _Broad(si, oj, along, lat, d2)
 
+
+def _cone_candidates(g: _Geometry, apex, axis, cos_a, sin_a, tol, broad: _Broad):
+    """Candidate points of k cones for the broad phase's pairs (:func:`_cone_kernel`).
+
+    Returns ``(d_all, s_all, o_parts, elem_parts, block_kind, block_end, vx, vy)``:
+    candidate distances (c,) and their sensors (c,) (flat), and the per-block pieces that
+    recover the winning obstacle and point.
+    """
+    si, oj, along, lat, d2 = broad
+    ux, uy = axis[:, 0], axis[:, 1]
+    ax_, ay_ = apex[:, 0], apex[:, 1]
+    r = g.bound_r
     cos_tol = cos_a - tol
     inf = np.inf
     # The boundary rays' directions, rows v+ and v− (2, k).
@@ -678,19 +714,141 @@ def _cone_candidates(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
     )
 
 
-def _cone_distance(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol) -> np.ndarray:
+SCALAR_MAX_WORK = 100
+"""Largest narrow phase (circle pairs + polygon / wall edges of the surviving pairs) that
+:func:`_cone_distance` evaluates with Python floats rather than numpy arrays: below it the
+fixed cost of ~80 array operations dominates (the two cost about the same at ~100 on the
+testbed's 20-44 IR). A speed setting only: both paths give the same bits."""
+
+
+def _cone_distance(
+    g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol, *, scalar_max=SCALAR_MAX_WORK
+) -> np.ndarray:
     """Distance (k,) to the nearest obstacle point in each cone (inf: none within range).
 
-    The distances of :func:`_cone_kernel`, bit for bit, without the sort that identifies
-    the winning obstacle and point: a binary sensor needs only the distance.
+    The distances of :func:`_cone_kernel` (the same values; a zero takes its sign from
+    the last zero candidate, as ``np.minimum.at`` does), without the sort that identifies
+    the winning obstacle and point: a binary sensor needs only the distance. A narrow
+    phase of at most ``scalar_max`` circle pairs + edges runs on Python floats
+    (:func:`_cone_distance_scalar`), a larger one on arrays; ``scalar_max=-1`` forces the
+    arrays.
     """
+    broad = _broad_phase(g, apex, axis, cos_a, sin_a, max_range)
+    if broad is None:
+        return np.full(apex.shape[0], np.inf)
+    if broad.si.size <= scalar_max:  # cheap bound first: work >= pairs
+        oj = broad.oj.tolist()
+        obs = g.obs_py
+        work = 0
+        for j in oj:
+            work += obs[j][1] or 1
+        if work <= scalar_max:
+            return _cone_distance_scalar(g, apex, axis, cos_a, sin_a, max_range, tol, broad, oj)
+    cand = _cone_candidates(g, apex, axis, cos_a, sin_a, tol, broad)
     dist = np.full(apex.shape[0], np.inf)
-    cand = _cone_candidates(g, apex, axis, cos_a, sin_a, max_range, tol)
-    if cand is None:
-        return dist
     np.minimum.at(dist, cand[1], cand[0])
     dist[dist > max_range] = np.inf
     return dist
+
+
+def _cone_distance_scalar(g, apex, axis, cos_a, sin_a, max_range, tol, broad, oj) -> np.ndarray:
+    """:func:`_cone_distance` on Python floats, pair by pair (for small narrow phases).
+
+    The same candidates as :func:`_cone_candidates` with the same floating-point
+    operations, so the same bits: a minimum is exact in any order, except for the sign of
+    a zero, which ``np.minimum.at`` takes from the last zero candidate in block order
+    (circles, edge nearest points, v+ crossings, v− crossings, insides); only a crossing
+    can be −0 (apex on the edge's line), so those are tracked. Per pair of sensor (apex a,
+    axis u, rays v± = u cos α ± u⊥ sin α) and obstacle,
+
+    * circle (centre c, radius ρ; w = |c − a| from the broad phase): 0 if a is inside,
+      w − ρ if c − a is in the cone, and each ray's entry root c / (b + sqrt(b² − c)),
+      b = v±·(c − a), c = w² − ρ²;
+    * polygon / wall edge p0 + t d: its nearest point to a (t clipped to [0, 1]) if in the
+      cone, and its crossings a + s v± = p0 + t d with t in [−tol, 1 + tol], s >= 0; 0 if a
+      is left of every edge of a solid one.
+    """
+    sqrt, inf = math.sqrt, math.inf
+    R = max_range.tolist()
+    # Nearest candidate so far per sensor, starting just beyond range: a candidate counts
+    # only if below it (<= R), which skips the rest of its tests for far edges.
+    dist = np.nextafter(max_range, inf).tolist()
+    A, U = apex.tolist(), axis.tolist()
+    CA, SA = cos_a.tolist(), sin_a.tolist()
+    along, lat, d2 = broad.along, broad.lat, broad.d2
+    obs, edges, p0 = g.obs_py, g.edge_py, g.edge_p0
+    t_lo, t_hi = -tol, 1.0 + tol
+    inside_of = set()  # sensors inside a solid polygon: +0 whatever else is found
+    zero_cross = {}  # sensor → [sign of its last zero crossing of v+, of v−] (rare)
+    for s, j in zip(broad.si.tolist(), oj, strict=True):
+        if s in inside_of:
+            continue
+        best = dist[s]
+        ca, sa = CA[s], SA[s]
+        cos_tol = ca - tol
+        e0, ne, solid, rad = obs[j]
+        if ne == 0:  # -- a circle, from the broad-phase frame quantities ------------------
+            w2 = d2.item(s, j)
+            cc = w2 - rad * rad
+            if cc <= 0.0:  # apex inside
+                dist[s] = 0.0
+                continue
+            al, la = along.item(s, j), lat.item(s, j)
+            w = sqrt(w2)
+            if al >= w * cos_tol and w - rad < best:
+                best = w - rad
+            x, y = al * ca, la * sa
+            for b in (x + y, x - y):  # v± · (centre − apex)
+                disc = b * b - cc
+                if disc >= 0.0 and b > 0.0:
+                    t = cc / (b + sqrt(disc))  # entry root, stable form
+                    if t < best:
+                        best = t
+            dist[s] = best
+            continue
+        # -- polygon / wall edges ----------------------------------------------------------
+        ax_, ay_ = A[s]
+        ux, uy = U[s]
+        x, y = ux * ca, uy * sa
+        v1x, v2x = x + y, x - y  # v+, v−
+        x, y = uy * ca, ux * sa
+        v1y, v2y = x - y, x + y
+        inside = solid
+        for e, (px, py) in enumerate(p0[e0 : e0 + ne].tolist(), e0):
+            dx, dy, inv_len2 = edges[e]
+            wx, wy = px - ax_, py - ay_  # edge start − apex
+            t = -(wx * dx + wy * dy) * inv_len2
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            qx, qy = wx + t * dx, wy + t * dy  # nearest edge point − apex
+            q = sqrt(qx * qx + qy * qy)
+            if q < best and qx * ux + qy * uy >= q * cos_tol:
+                best = q
+            cwd = wx * dy - wy * dx  # >= 0 ⇔ apex left of (inside) a CCW edge
+            if cwd < 0.0:
+                inside = False
+            # The crossings a + s v± = p0 + te d (none if parallel, den = 0), v+ then v−.
+            den = v1x * dy - v1y * dx
+            if den != 0.0:
+                sv = cwd / den
+                if 0.0 <= sv <= best and t_lo <= (wx * v1y - wy * v1x) / den <= t_hi:
+                    best = sv
+                    if sv == 0.0:
+                        zero_cross.setdefault(s, [None, None])[0] = sv
+            den = v2x * dy - v2y * dx
+            if den != 0.0:
+                sv = cwd / den
+                if 0.0 <= sv <= best and t_lo <= (wx * v2y - wy * v2x) / den <= t_hi:
+                    best = sv
+                    if sv == 0.0:
+                        zero_cross.setdefault(s, [None, None])[1] = sv
+        if inside:
+            inside_of.add(s)
+            best = 0.0
+        dist[s] = best
+    for s, (z_plus, z_minus) in zero_cross.items():
+        if dist[s] == 0.0 and s not in inside_of:
+            dist[s] = z_plus if z_minus is None else z_minus
+    return np.array([d if d <= r else inf for d, r in zip(dist, R, strict=True)])
 
 
 def _cone_kernel(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
@@ -712,9 +870,10 @@ def _cone_kernel(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
     dist = np.full(k, np.inf)
     owner = np.full(k, -1, dtype=np.intp)
     point = np.full((k, 2), np.nan)
-    cand = _cone_candidates(g, apex, axis, cos_a, sin_a, max_range, tol)
-    if cand is None:
+    broad = _broad_phase(g, apex, axis, cos_a, sin_a, max_range)
+    if broad is None:
         return dist, owner, point
+    cand = _cone_candidates(g, apex, axis, cos_a, sin_a, tol, broad)
     d_all, s_all, o_parts, elem_parts, block_kind, block_end, vx, vy = cand
     # -- per-sensor minimum: sort by (sensor, distance), take each sensor's first ---------
     order = np.lexsort((d_all, s_all))

@@ -20,6 +20,8 @@ from console.testbed.driver import (
     SensorFault,
 )
 from console.testbed.modules import (
+    CMD_READ,
+    CMD_READ_INVERTED,
     CMD_TRIGGER,
     BusConfig,
     InterfaceModule,
@@ -356,6 +358,46 @@ def test_switches_are_read_with_the_binary_sweep():
     assert readings(items, 61)[0].detected is True
     assert readings(items, 60)[0].detected is False
     assert readings(items, 61)[0].kind is SensorKind.SWITCH
+
+
+class Unbatched:
+    """An interface module seen only through the BusDevice protocol (no ``transact``)."""
+
+    def __init__(self, module):
+        self._m = module
+        self.name = module.name
+
+    present = property(lambda self: self._m.present)
+    decodes = property(lambda self: self._m.decodes)
+    select = property(lambda self: self._m.select)
+    deselect = property(lambda self: self._m.deselect)
+    command = property(lambda self: self._m.command)
+    status_output = property(lambda self: self._m.status_output)
+    irq_asserted = property(lambda self: self._m.irq_asserted)
+    irq_rise_after = property(lambda self: self._m.irq_rise_after)
+    irq_release_time = property(lambda self: self._m.irq_release_time)
+
+
+def test_one_call_transaction_matches_the_strobe_by_strobe_protocol():
+    # Every (slot, command, second command): the batched exchange answers, leaves the
+    # module and the status lines, and asks the physics, exactly as strobing one by one.
+    config = BusConfig(
+        (ModuleConfig("m", 0, ultrasonic=(20,), infrared=(0, 1), switches=(60,), span=6),)
+    )
+    commands = (CMD_READ, CMD_READ_INVERTED, CMD_TRIGGER, 0x07)
+    for address, command, second in itertools.product(range(6), commands, commands):
+        runs = []
+        for wrap in (False, True):
+            physics = FakePhysics(detect={1})
+            module = InterfaceModule(config.modules[0], physics, SonarSpec())
+            module.set_switch(60, True)
+            bus = SensorBus()
+            bus.attach(Unbatched(module) if wrap else module, drives_irq=True)
+            answer = bus.exchange(address, command, second, 0.5)
+            state = (module._slot, module._value, module._out, module._done)
+            after = (bus.read_status(), module.irq_release_time(0.5))
+            runs.append((answer, state, after, physics.ir_calls, physics.echo_calls))
+        assert runs[0] == runs[1], (address, command, second)
 
 
 def test_readings_are_immutable():

@@ -168,6 +168,27 @@ def test_poses_follow_a_curved_backbone():
         np.testing.assert_allclose(a, want, atol=1e-6)
 
 
+def test_mounted_sensors_on_a_curved_backbone_are_turned_clockwise():
+    # Nominal direction (σ n or u) turned clockwise by m: (x cos m + y sin m, −x sin m + y cos m).
+    kappa = 0.3
+    bb = Backbone.from_shape_functions(lambda s: kappa * s, L, n=4000)
+    mounts = (-2.5, -0.4, 0.0, 0.3, 1.2, 3.0)
+    sides = (1, -1, "front")
+    specs = [
+        SensorSpec.infrared(i, 0.2 + 0.2 * i, sides[i % 3], mount_angle=mounts[i % len(mounts)])
+        for i in range(18)
+    ]
+    _, ax = sensor_poses(bb, specs)
+    for sp, a in zip(specs, ax, strict=True):
+        th, m = kappa * sp.s, sp.mount_angle
+        if sp.side == "front":
+            x, y = math.sin(th), math.cos(th)
+        else:
+            x, y = sp.side * math.cos(th), -sp.side * math.sin(th)
+        want = (x * math.cos(m) + y * math.sin(m), -x * math.sin(m) + y * math.cos(m))
+        np.testing.assert_allclose(a, want, atol=1e-6)
+
+
 def test_a_sensor_on_a_curved_backbone_measures_along_its_normal():
     kappa = 0.3
     bb = Backbone.from_shape_functions(lambda s: kappa * s, L, n=4000)
@@ -296,6 +317,32 @@ def test_seeded_sweeps_are_reproducible_and_draw_a_fixed_amount():
     arr.sweep(world, STRAIGHT, r1)
     arr.sweep(World().at(0.0), STRAIGHT, r2)
     assert r1.random() == r2.random()
+
+
+@pytest.mark.parametrize("fp, fn", [(0.0, 0.0), (0.3, 0.2)])
+@pytest.mark.parametrize("kinds", ["ir", "both"])
+def test_fast_loop_read_is_the_sweep_bit_for_bit(fp, fn, kinds):
+    # The fast loop's (distance, detected) read: the same cone distances, random draws and
+    # models as a full sweep, and the generator left at the same state.
+    specs = [
+        SensorSpec.infrared(i, s, 1 if i % 2 else -1, false_positive=fp, false_negative=fn)
+        for i, s in enumerate(np.linspace(0.2, 4.6, 20))
+    ]
+    if kinds == "both":
+        specs += [SensorSpec.ultrasonic(20 + i, s, 1) for i, s in enumerate((1.0, 2.0, 3.0))]
+    arr = SensorArray.from_specs(specs, L)
+    world = PlacedWorld.of(
+        Wall("w", (0.06, -1.0), (0.06, 6.0)), Circle("c", (-0.05, 2.0), 0.1),
+        Wall("t", (-0.5, 3.5), (0.5, 3.6), thickness=0.05),
+    )  # fmt: skip
+    pos, ax = arr.poses(STRAIGHT)
+    for seed in range(5):
+        a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+        sweep = arr.measure(world, pos, ax, a)
+        distance, detected = arr._read(world, pos, ax, b)
+        assert distance.tobytes() == sweep.distance.tobytes()
+        assert detected.tobytes() == sweep.detected.tobytes()
+        assert a.random() == b.random()
 
 
 def test_readings_are_values_with_ids_and_kinds():

@@ -23,6 +23,7 @@ from planner.world import (
     Wall,
     Waypoints,
     World,
+    _cone_distance,
 )
 
 ALPHA = math.radians(10.0)
@@ -328,6 +329,60 @@ def test_cone_query_agrees_with_dense_boundary_sampling(scene):
         # No sampled point in the cone is nearer; and the samples come close to it.
         assert best >= hit.distance - 1e-9
         assert best <= hit.distance + 2 * best_h + 1e-9
+
+
+def cone_distances(world, apex, axis, half, max_range, scalar_max):
+    """The fast loop's distance-only query, on the Python-float or the array path."""
+    return _cone_distance(
+        world._geometry, apex, axis, np.cos(half), np.sin(half), max_range, 1e-9,
+        scalar_max=scalar_max,
+    )  # fmt: skip
+
+
+@given(scenes())
+def test_distance_only_query_gives_the_cone_query_distances_on_either_path(scene):
+    obs, apex, axis, half, max_range = scene
+    world = PlacedWorld.of(*obs)
+    want = world.cone_query(apex, axis, half, max_range).distance
+    on_floats = cone_distances(world, apex, axis, half, max_range, 10**9)
+    on_arrays = cone_distances(world, apex, axis, half, max_range, -1)
+    assert on_floats.tobytes() == on_arrays.tobytes()  # the same bits, the sign of 0 too
+    np.testing.assert_array_equal(on_floats, want)
+
+
+QUAD = np.array([[0.0, 0.0], [0.2, 0.0], [0.2, 0.1], [0.0, 0.2]])  # a convex quadrilateral (m)
+
+
+def test_distance_only_paths_agree_bit_for_bit_on_degenerate_scenes():
+    # Coordinates on a 0.1 m grid and axes along the grid: apexes on edge lines, inside
+    # polygons, rays through vertices, zero half-angles; both paths must give the same
+    # bits (zeros included) and the cone query's values.
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        obs = []
+        for i in range(int(rng.integers(1, 8))):
+            c = np.round(rng.uniform(-0.5, 0.5, 2), 1)
+            kind = i % 4
+            if kind == 0:
+                obs.append(Circle(f"c{i}", c, 0.1 * int(rng.integers(1, 4))))
+            elif kind == 1:
+                obs.append(ConvexPolygon(f"p{i}", c + QUAD))
+            else:
+                d = np.round(rng.uniform(-0.5, 0.5, 2), 1)
+                d = d if d.any() else np.array([0.1, 0.0])
+                obs.append(Wall(f"w{i}", c, c + d, thickness=0.1 * (kind == 3)))
+        world = PlacedWorld.of(*obs)
+        k = int(rng.integers(1, 12))
+        apex = np.round(rng.uniform(-0.6, 0.6, (k, 2)), 1)
+        ang = 0.5 * np.pi * rng.integers(0, 4, k)
+        axis = np.c_[np.sin(ang), np.cos(ang)]
+        half = np.where(rng.random(k) < 0.3, 0.0, rng.uniform(0.0, 1.4, k))
+        max_range = rng.uniform(0.05, 1.0, k)
+        on_floats = cone_distances(world, apex, axis, half, max_range, 10**9)
+        on_arrays = cone_distances(world, apex, axis, half, max_range, -1)
+        assert on_floats.tobytes() == on_arrays.tobytes(), trial
+        want = world.cone_query(apex, axis, half, max_range).distance
+        np.testing.assert_array_equal(on_floats, want)
 
 
 @given(scenes())

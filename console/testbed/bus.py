@@ -137,7 +137,13 @@ assert tuple(p.name for p in PINOUT if p.role is PinRole.SIGNAL) == SIGNAL_LINES
 
 
 class BusDevice(Protocol):
-    """What a device on the daisy chain offers the bus (an interface module)."""
+    """What a device on the daisy chain offers the bus (an interface module).
+
+    A device may also offer ``transact(address, command, second, t) -> (int, int)``:
+    :meth:`select`, then :meth:`command` ``command`` and ``second`` each followed by a
+    :meth:`status_output` sample (``None`` read as :data:`STATUS_IDLE`), in one call with
+    the same outcome; :meth:`SensorBus.exchange` then uses it on healthy wires.
+    """
 
     name: str
     present: bool
@@ -201,6 +207,7 @@ class SensorBus:
     def __init__(self, *, trace: bool = False):
         self._chain: list[BusDevice] = []
         self._table: list[BusDevice | None] = [None] * N_ADDRESSES
+        self._transact: list = [None] * N_ADDRESSES  # the decoder's ``transact``, if any
         self._irq_sources: list[BusDevice] = []
         self._data = 0
         self._selected: BusDevice | None = None
@@ -234,8 +241,10 @@ class SensorBus:
                 f"{other.name!r} (first clash 0x{clash[0]:02x}, {len(clash)} in all): "
                 "exactly one module may answer each address"
             )
+        transact = getattr(device, "transact", None)
         for a in mine:
             self._table[a] = device
+            self._transact[a] = transact
         self._chain.append(device)
         if drives_irq:
             self._irq_sources.append(device)
@@ -354,7 +363,9 @@ class SensorBus:
             return first, self.read_status()
         assert 0 <= address < N_ADDRESSES and 0 <= command < N_ADDRESSES
         assert 0 <= second < N_ADDRESSES
-        device = self._decode(address)  # STB0: the address is latched
+        device = self._table[address]  # STB0: the address is latched (as _decode)
+        if device is not None and not device.present:
+            device = None
         selected = self._selected
         if selected is not None and selected is not device:
             selected.deselect()
@@ -362,6 +373,9 @@ class SensorBus:
         self._data = second
         if device is None:
             return STATUS_IDLE, STATUS_IDLE
+        transact = self._transact[address]
+        if transact is not None:
+            return transact(address, command, second, t)
         device.select(address, t)
         device.command(command, t)  # STB1: the command
         nibble = device.status_output()

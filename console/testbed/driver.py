@@ -44,6 +44,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
+from operator import attrgetter
 from types import MappingProxyType
 
 from console.testbed.bus import STATUS_IDLE, SensorBus
@@ -336,34 +337,41 @@ class BusDriver:
         busy = self.schedule.transaction_s
         inf = math.inf
         n_us, n_bin = len(sonars), len(binary)
-        t_us = t0 + self._us_k * us_dt if n_us else inf
-        t_ir = t0 + self._ir_k * ir_dt if n_bin else inf
-        while True:
-            sonar_next = t_us <= t_ir
-            due = t_us if sonar_next else t_ir
-            start = due if due > self._bus_free else self._bus_free
-            if start > now:
-                break
-            if sonar_next:
-                self._fire(sonars[self._us_k % n_us], start)
-                self._us_k += 1
-                t_us = t0 + self._us_k * us_dt
-            else:
-                self._read_binary(binary[self._ir_k % n_bin], start)
-                self._ir_k += 1
-                t_ir = t0 + self._ir_k * ir_dt
-            self._bus_free = start + busy
+        fire, read = self._fire, self._read_binary
+        # The counters and the bus-free time live in locals for the loop and are stored
+        # back however it ends (a transaction that raises leaves them as before it).
+        us_k, ir_k, bus_free = self._us_k, self._ir_k, self._bus_free
+        t_us = t0 + us_k * us_dt if n_us else inf
+        t_ir = t0 + ir_k * ir_dt if n_bin else inf
+        try:
+            while True:
+                if t_us <= t_ir:  # both due: the sonar trigger goes first
+                    start = t_us if t_us > bus_free else bus_free
+                    if start > now:
+                        break
+                    fire(sonars[us_k % n_us], start)
+                    us_k += 1
+                    t_us = t0 + us_k * us_dt
+                else:
+                    start = t_ir if t_ir > bus_free else bus_free
+                    if start > now:
+                        break
+                    read(binary[ir_k % n_bin], start, start + busy)
+                    ir_k += 1
+                    t_ir = t0 + ir_k * ir_dt
+                bus_free = start + busy
+        finally:
+            self._us_k, self._ir_k, self._bus_free = us_k, ir_k, bus_free
         pending = self._pending
         if not pending:
             return []
-        pending.sort(key=_time_of)
+        pending.sort(key=_time_of)  # stable: equal times keep their order
         k = len(pending)
         while k and pending[k - 1].t > now:
             k -= 1
         done, self._pending = pending[:k], pending[k:]
-        latest = self._latest
-        for item in done:
-            latest[item.sensor_id] = item
+        # In order, so the newest of a sensor's items wins.
+        self._latest.update(zip(map(_sensor_of, done), done, strict=True))
         return done
 
     # -- transactions --------------------------------------------------------------------
@@ -407,9 +415,9 @@ class BusDriver:
             )
         return None
 
-    def _read_binary(self, ch: Channel, t: float) -> None:
+    def _read_binary(self, ch: Channel, t: float, done: float) -> None:
+        """Read binary sensor ``ch`` at time ``t`` (s); the transaction ends at ``done``."""
         first, second = self.bus.exchange(ch.address, CMD_READ, CMD_READ_INVERTED, t)
-        done = t + self.schedule.transaction_s
         # A well-formed answer (0 or 1, then its complement) passes _check; skip the call.
         if not (second == first ^ 0xF and (first == 0 or first == 1)):
             fault = self._check(ch, first, second, done, (0, 1))
@@ -477,5 +485,5 @@ def _new_reading(sensor_id, kind, t, t_start, status, distance, detected) -> Rea
     return r
 
 
-def _time_of(item: Reading | SensorFault) -> float:
-    return item.t
+_time_of = attrgetter("t")  # (Reading | SensorFault) -> completion time (s)
+_sensor_of = attrgetter("sensor_id")  # (Reading | SensorFault) -> sensor id

@@ -37,7 +37,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-from console.testbed.bus import N_ADDRESSES, SensorBus
+from console.testbed.bus import N_ADDRESSES, STATUS_IDLE, SensorBus
 from console.testbed.physics import SensorPhysics
 from console.testbed.sonar import SonarRanger, SonarSpec
 
@@ -308,6 +308,12 @@ class InterfaceModule:
         self._value: int | None = None
         self._out: int | None = None
         self._done = False
+        # transact() applies an IR read directly only when no subclass changes the protocol.
+        cls = type(self)
+        self._direct = all(
+            getattr(cls, m) is getattr(InterfaceModule, m)
+            for m in ("select", "command", "status_output")
+        )
 
     # -- hardware hooks -----------------------------------------------------------------
     def set_switch(self, sensor_id: int, closed: bool) -> None:
@@ -357,6 +363,34 @@ class InterfaceModule:
 
     def status_output(self) -> int | None:
         return self._out
+
+    def transact(self, address: int, command: int, second: int, t: float) -> tuple[int, int]:
+        """:meth:`select` ``address``, then :meth:`command` ``command`` and ``second``, each
+        followed by a status sample (1111 where undriven): the two nibbles, for
+        :meth:`SensorBus.exchange` on healthy wires.
+
+        The same calls, outputs and final state; an IR read (``CMD_READ`` then
+        ``CMD_READ_INVERTED``, the bus's most frequent transaction) is applied directly
+        unless a subclass overrides :meth:`select`, :meth:`command` or :meth:`status_output`.
+        """
+        ch = self._slots[address - self._lo]
+        if (
+            command == CMD_READ
+            and second == CMD_READ_INVERTED
+            and ch is not None
+            and ch.kind is SensorKind.IR
+            and self._direct
+        ):
+            value = 1 if self._physics.ir_detect(ch.sensor_id, t) else 0
+            inverted = ~value & 0xF
+            self._slot, self._value, self._out, self._done = ch, value, inverted, True
+            return value, inverted
+        self.select(address, t)
+        self.command(command, t)
+        first = self.status_output()
+        self.command(second, t)
+        out = self.status_output()
+        return (STATUS_IDLE if first is None else first), (STATUS_IDLE if out is None else out)
 
     def irq_asserted(self, t: float) -> bool:
         return any(r.irq_asserted(t) for r in self.rangers.values())
