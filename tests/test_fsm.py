@@ -224,8 +224,11 @@ def test_null_space_step_changes_end_pose_only_to_second_order(a, d, sides):
         return
     dirn = z / nz
     # first order: in the null space, to rounding ε |y| ‖J_o‖ cond(J_e J_eᵀ) with
-    # |y| ≤ |r| / μ² = 400 and cond ≲ 4e3 here: ≲ 4e-10
-    assert np.abs(ks.end_jacobian @ z).max() < 1e-9 * L
+    # |y| ≤ |r| / μ² = 400: ≲ 1e-13 cond, i.e. 4e-10 at a typical cond of 4e3 (the bound
+    # is taken at this example's own cond: near-singular shapes round more)
+    je = ks.end_jacobian
+    cond = np.linalg.cond(je @ je.T)
+    assert np.abs(je @ z).max() < max(1e-9, 2.5e-13 * cond) * L
     assert np.abs(ks.end_jacobian @ dirn).max() < 1e-6
 
     def moved(eps):
