@@ -86,17 +86,25 @@ class LiveService:
         read after the ack shows it (waiting at most ``apply_wait_s``: a loop that has
         stopped never blocks a caller). Refused commands and virtual clocks never wait.
         """
-        if isinstance(command, LoadScenario):
-            return self._load(command)
-        controller = self.controller
-        with self._submit_lock:
-            ack = controller.submit(command, now=self.clock.now())
-            seq = controller.queued
-        if ack.ok and self.running:
+        ack, seq = self.queue(command)
+        if seq is not None and self.running:
+            controller = self.controller
             deadline = time.monotonic() + self.apply_wait_s
             while controller.applied < seq and time.monotonic() < deadline:
                 time.sleep(APPLY_POLL_S)
         return ack
+
+    def queue(self, command: Command) -> tuple[Ack, int | None]:
+        """Check and queue ``command`` without waiting: its Ack, and for an accepted
+        command its sequence number (a snapshot with ``applied >= seq`` shows it; None for
+        a refused command or a scenario load)."""
+        if isinstance(command, LoadScenario):
+            return self._load(command), None
+        controller = self.controller
+        with self._submit_lock:
+            ack = controller.submit(command, now=self.clock.now())
+            seq = controller.queued
+        return ack, (seq if ack.ok else None)
 
     @property
     def running(self) -> bool:

@@ -39,9 +39,6 @@ from console.runtime.snapshot import Snapshot
 DEFAULT_REALTIME = RealtimeSettings()
 
 
-PUBLISH_WAIT_S = 0.02  # the command thread publishes itself if the loop has not by then (s)
-
-
 class _Publisher:
     """Writes the child's newest snapshot into the slot from a thread of its own, and
     remembers what it covered, so the command thread can ack a command once a published
@@ -100,11 +97,11 @@ class _Publisher:
         controller = self.service.controller
         return self.covered != (controller, controller.applied)
 
-    def wait_covered(self, timeout_s: float) -> bool:
-        """Wait (at most ``timeout_s``) until the slot shows every command applied so far;
-        True if it does."""
+    def wait_covered(self, timeout_s: float, seq: int | None = None) -> bool:
+        """Wait (at most ``timeout_s``) until the slot shows the command numbered ``seq``
+        (default: every command applied so far) of the current controller; True if so."""
         controller = self.service.controller
-        target = controller.applied
+        target = controller.applied if seq is None else seq
         with self._changed:
             return self._changed.wait_for(
                 lambda: self.covered[0] is controller and self.covered[1] >= target, timeout_s
@@ -133,9 +130,10 @@ def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, read
             except (EOFError, OSError):
                 break
             if kind == "submit":
-                ack = service.submit(payload)  # returns once the loop has applied it
-                if ack.ok and service.running and not publisher.wait_covered(PUBLISH_WAIT_S):
-                    publisher.publish()
+                ack, seq = service.queue(payload)
+                if ack.ok and service.running:  # ack once a published snapshot shows it
+                    if not publisher.wait_covered(service.apply_wait_s if seq else 0.0, seq):
+                        publisher.publish()
                 commands.send(ack)
             elif kind == "scenarios":
                 commands.send(service.scenario_names())
