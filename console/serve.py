@@ -10,6 +10,7 @@ uvicorn gracefully; the app's lifespan then closes the line socket and stops the
 from __future__ import annotations
 
 import asyncio
+import gc
 import io
 import sys
 from pathlib import Path
@@ -24,6 +25,11 @@ from console.settings import MIN_PUBLIC_TOKEN_LENGTH, ConsoleSettings
 
 #: Seconds uvicorn waits for open connections on shutdown before closing them.
 GRACEFUL_SHUTDOWN_S = 3.0
+#: ``sys.setswitchinterval`` of the server process (s): the longest a thread that wants the
+#: interpreter lock (the worker handing a command to the service, the event loop taking
+#: its ack back) waits for the thread holding it. Python's default is 5 ms, paid on every
+#: hop of a command's round trip while the event loop is busy with viewers.
+SWITCH_INTERVAL_S = 5e-4
 
 
 def check_bind(settings: ConsoleSettings) -> None:
@@ -143,12 +149,14 @@ def serve(
         host=settings.host,
         port=settings.port,
         ws_max_size=settings.ws_max_message_bytes,
+        ws_per_message_deflate=settings.ws_compression,
         access_log=settings.access_log,
         log_level="warning",
         lifespan="on",
         timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
     )
     server = uvicorn.Server(config)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
 
     views = []
 
@@ -157,6 +165,9 @@ def serve(
         while not server.started and not task.done():
             await asyncio.sleep(0.02)
         if server.started:
+            # What exists now (modules, app, routes) lives as long as the process: keep it
+            # out of the cyclic collector's full passes, which otherwise stall the loop.
+            gc.freeze()
             port = server.servers[0].sockets[0].getsockname()[1]
             if settings.view_enabled:
                 views.append(_start_view(service, settings, app, port))

@@ -69,6 +69,11 @@ class ConsoleSettings(BaseSettings):
         A viewer whose socket stays unwritable this long is dropped (s).
     ws_max_message_bytes : int
         Largest websocket message accepted (bytes); larger ones close the connection.
+    ws_compression : bool
+        Per-message deflate on websockets (``CONSOLE_WS_COMPRESSION``). Off by default: a
+        frame is compressed again for every connection (0.2-0.4 ms per detail frame per
+        viewer, more than a core for 100 viewers at 30 Hz); on for remote viewers on slow
+        links (a detail frame is ~11 KB plain, ~2 KB compressed).
     line_max_bytes : int
         Longest line accepted on the line socket (bytes); longer lines get an error.
     http_max_body_bytes : int
@@ -105,6 +110,7 @@ class ConsoleSettings(BaseSettings):
     stream_coalesce_s: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)] = 0.005
     stream_stall_s: PositiveSeconds = 10.0
     ws_max_message_bytes: Annotated[int, Field(ge=1024, le=16 * 2**20)] = 64 * 1024
+    ws_compression: bool = False
     line_max_bytes: Annotated[int, Field(ge=1024, le=16 * 2**20)] = 64 * 1024
     http_max_body_bytes: Annotated[int, Field(ge=1024, le=64 * 2**20)] = 256 * 1024
     auth_timeout_s: PositiveSeconds = 5.0

@@ -14,7 +14,9 @@ Shared by ``benchmarks/soak.py`` (full settings, timing targets) and ``tests/tes
   stalled viewer was dropped, the server's RSS and thread count (/proc) and asyncio task
   count (/api/health) over time, the frames each reading viewer got, and the fast loop's
   lateness p99 (``timing`` of the state). The viewers run in a child process so the
-  operator's latencies are not those of a client busy reading 3000 frames a second.
+  operator's latencies are not those of a client busy reading 3000 frames a second, at a
+  lower priority (``VIEWER_NICE``) so that the load generator, which in use runs on other
+  machines, does not take the CPU time of the server it loads.
 * **storm**: ``storm_clients`` clients each connecting to ``/ws/state``, reading one frame
   and closing, ``storm_rate_hz`` times a second for ``storm_s``, then the server's threads,
   tasks and open clients compared with before: no hang (every connect within
@@ -26,6 +28,7 @@ from __future__ import annotations
 import asyncio
 import json
 import multiprocessing as mp
+import os
 import statistics
 import time
 from dataclasses import dataclass, field
@@ -33,6 +36,7 @@ from dataclasses import dataclass, field
 import httpx
 from _server import ServerProcess, stalled_viewer
 from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
 
 #: A connect, a read or a reply that takes longer than this counts as a hang (s).
 CONNECT_TIMEOUT_S = 10.0
@@ -44,6 +48,9 @@ STALLED_RCVBUF = 4096
 SAMPLE_PERIOD_S = 0.5
 #: How long the storm phase waits for closed connections to be cleaned up (s).
 SETTLE_S = 3.0
+#: Niceness added to the viewer process: the load generator shares the machine with the
+#: server it loads (viewers are remote in use), so it must not take the server's CPU time.
+VIEWER_NICE = 10
 
 
 @dataclass(frozen=True)
@@ -85,6 +92,7 @@ class LoadResult:
     tasks_max: int = 0
     fast_lateness_p99_s: float = float("nan")
     fast_lateness_max_s: float = float("nan")
+    control_error: str | None = None
 
     def ack_quantile(self, q: float) -> float:
         return quantile(self.ack_latencies_s, q)
@@ -142,6 +150,7 @@ async def _reader(url: str, seconds: float, out: list, i: int) -> None:
 
 def _viewers_main(port: int, cfg: SoakConfig, conn) -> None:
     """Child process: open the stalled sockets and the readers, report when done."""
+    os.nice(VIEWER_NICE)
     path = f"/ws/state?hz={cfg.hz:g}&detail={'true' if cfg.detail else 'false'}"
     stalled = [
         stalled_viewer(port, path, rcvbuf=STALLED_RCVBUF, timeout_s=CONNECT_TIMEOUT_S)
@@ -186,6 +195,9 @@ async def _operator(ws_url: str, token: str, cfg: SoakConfig, result: LoadResult
                     text = await asyncio.wait_for(ws.recv(), ACK_GRACE_S)
                 except TimeoutError:
                     return
+                except ConnectionClosed as e:
+                    result.control_error = f"control connection closed: {e}"
+                    return
                 t = time.perf_counter()
                 msg = json.loads(text)
                 t0 = sent_at.pop(msg.get("id"), None)
@@ -202,18 +214,22 @@ async def _operator(ws_url: str, token: str, cfg: SoakConfig, result: LoadResult
 
         receiver = asyncio.create_task(receive())
         start = time.perf_counter()
-        for i in range(n_total):
-            delay = start + i / cfg.cmd_rate - time.perf_counter()
-            if delay > 0:
-                await asyncio.sleep(delay)
-            cid = f"c{i}"
-            sent_at[cid] = time.perf_counter()
-            await ws.send(json.dumps({"type": "planner_settings", "id": cid, "fsm": True}))
-            result.sent += 1
+        try:
+            for i in range(n_total):
+                delay = start + i / cfg.cmd_rate - time.perf_counter()
+                if delay > 0:
+                    await asyncio.sleep(delay)
+                cid = f"c{i}"
+                sent_at[cid] = time.perf_counter()
+                await ws.send(json.dumps({"type": "planner_settings", "id": cid, "fsm": True}))
+                result.sent += 1
+        except ConnectionClosed as e:  # reported (every command not acked is lost)
+            result.control_error = f"control connection closed: {e}"
         done.set()
         await receiver
         result.lost = len(sent_at) + len(result.refused)
-        await ws.send(json.dumps({"type": "lease_release", "id": "release"}))
+        if result.control_error is None:
+            await ws.send(json.dumps({"type": "lease_release", "id": "release"}))
 
 
 async def _sample(server: ServerProcess, http: httpx.AsyncClient, result: LoadResult) -> None:
@@ -352,7 +368,8 @@ def describe(cfg: SoakConfig, load: LoadResult, storm: StormResult) -> list[str]
     return [
         f"load: {cfg.viewers} viewers at {cfg.hz:g} Hz (detail={cfg.detail}), {cfg.stalled} "
         f"stalled, operator {cfg.cmd_rate:g} commands/s, {cfg.duration_s:g} s",
-        f"  commands sent {load.sent}, acked {load.acked}, lost {load.lost}",
+        f"  commands sent {load.sent}, acked {load.acked}, lost {load.lost}"
+        + (f" ({load.control_error})" if load.control_error else ""),
         f"  ack latency p50 {load.ack_quantile(0.5) * 1e3:.2f} ms, "
         f"p99 {load.ack_quantile(0.99) * 1e3:.2f} ms, max {load.ack_quantile(1.0) * 1e3:.2f} ms",
         f"  reading viewers {len(rates)} ok, {len(load.reader_errors)} failed; rate min "
@@ -396,6 +413,8 @@ def failures(
     out = []
     if load.lost or load.sent == 0 or load.acked != load.sent:
         out.append(f"operator commands lost: {load.lost} of {load.sent} ({load.refused[:3]})")
+    if load.control_error:
+        out.append(load.control_error)
     if load.reader_errors:
         out.append(f"reading viewers failed: {load.reader_errors[:3]}")
     if load.max_pending_bytes >= max_pending_bytes:

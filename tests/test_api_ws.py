@@ -1,9 +1,13 @@
 """Websockets in-process (TestClient over the fake service): Origin, token, lease, errors,
-size limit, stream rate changes; plus the Origin rule itself."""
+size limit, stream rate changes, pipelined commands on the control lane; plus the Origin
+rule, the per-iteration send budget and the control lane themselves."""
 
 from __future__ import annotations
 
+import asyncio
 import json
+import socket
+import threading
 
 import pytest
 from _fake_service import FakeService
@@ -12,7 +16,9 @@ from starlette.testclient import WebSocketDenialResponse
 from starlette.websockets import WebSocketDisconnect
 
 from console.api import create_app
+from console.api.context import ControlLane, TurnBudget
 from console.api.security import origin_allowed
+from console.api.ws import PIPELINE_DEPTH
 from console.settings import ConsoleSettings
 
 TOKEN = "ws-test-token"
@@ -195,3 +201,87 @@ def test_socket_rate_limit():
         with client.websocket_connect("/ws/control", headers=hdr) as ws:  # its own bucket
             assert ask(ws, {"type": "lease_acquire"})["held"]
     assert [c.type for c in service.commands] == ["jog"] * 4 + ["estop"]
+
+
+class _ThreadRecording(FakeService):
+    """Records which thread each command was submitted from."""
+
+    def __init__(self, **kw) -> None:
+        super().__init__(**kw)
+        self.threads: list[str] = []
+
+    def submit(self, command):
+        self.threads.append(threading.current_thread().name)
+        return super().submit(command)
+
+
+def test_pipelined_commands_reach_the_service_in_order_on_the_control_lane():
+    service = _ThreadRecording(rate_hz=0)
+    settings = ConsoleSettings(token=TOKEN, line_enabled=False, rate_limit_burst=1000)
+    n = 3 * PIPELINE_DEPTH  # more than the pipeline holds: reading must wait, nothing lost
+    with TestClient(create_app(service, settings)) as client:
+        hdr = {"Authorization": f"Bearer {TOKEN}"}
+        with client.websocket_connect("/ws/control", headers=hdr) as ws:
+            assert ask(ws, {"type": "lease_acquire", "id": "l"})["held"]
+            for i in range(n):  # all sent before any reply is read
+                ws.send_text(json.dumps({"type": "planner_settings", "id": f"c{i}", "fsm": True}))
+            ws.send_text("{not json")  # an error reply keeps its place in the order
+            replies = [json.loads(ws.receive_text()) for _ in range(n + 1)]
+    assert [r.get("id") for r in replies[:n]] == [f"c{i}" for i in range(n)]
+    assert all(r["type"] == "ack" and r["ok"] for r in replies[:n])
+    assert replies[n]["error"] == "malformed_json"
+    assert [c.id for c in service.commands] == [f"c{i}" for i in range(n)]
+    assert set(service.threads) == {"control-lane"}
+
+
+def test_turn_budget_lets_the_loop_poll_sockets_between_chunks_of_sends():
+    per_turn, senders = 7, 30
+    events: list[str] = []
+
+    async def main() -> None:
+        budget = TurnBudget(per_turn)
+        loop = asyncio.get_running_loop()
+        a, b = socket.socketpair()
+        try:
+            a.setblocking(False)
+            loop.add_reader(a, lambda: (events.append("io"), loop.remove_reader(a)))
+            b.send(b"x")  # readable from the first poll on
+
+            async def sender(i: int) -> None:
+                await budget.take()
+                events.append(f"send {i}")
+
+            await asyncio.gather(*(sender(i) for i in range(senders)))
+        finally:
+            a.close()
+            b.close()
+        assert budget.deferred > 0
+
+    asyncio.run(main())
+    assert events.index("io") == per_turn  # after the first chunk, before the second
+    assert sorted(e for e in events if e != "io") == sorted(f"send {i}" for i in range(senders))
+
+
+def test_turn_budget_checks_its_parameters():
+    with pytest.raises(ValueError, match="per_turn"):
+        TurnBudget(0)
+    with pytest.raises(ValueError, match="defer_s"):
+        TurnBudget(3, defer_s=0.0)
+
+
+def test_control_lane_runs_coroutines_on_its_own_thread():
+    lane = ControlLane(nice=None)
+    lane.start()
+    try:
+
+        async def where() -> tuple[str, bool]:
+            return threading.current_thread().name, lane.is_current()
+
+        async def main():
+            return await lane.run(where())
+
+        assert asyncio.run(main()) == ("control-lane", True)
+        assert not lane.is_current()
+    finally:
+        lane.stop()
+    assert lane.loop is None

@@ -8,6 +8,7 @@ import os
 import shutil
 import socket
 import subprocess
+import threading
 
 import pytest
 from _fake_service import FakeService
@@ -162,3 +163,24 @@ def test_c_client_round_trip(live_server, tmp_path):
         timeout=20,
     )
     assert bad.returncode == 1 and '"code":401' in bad.stdout
+
+
+def test_line_socket_is_served_on_the_control_lane():
+    service = FakeService(rate_hz=0)
+    threads: list[str] = []
+    submit = service.submit
+
+    def recording_submit(command):
+        threads.append(threading.current_thread().name)
+        return submit(command)
+
+    service.submit = recording_submit
+    app = create_app(service, ConsoleSettings(token=TOKEN, line_port=0))
+    with TestClient(app):
+        c = Line(app.state.console.line_port)
+        try:
+            assert c.ask({"type": "auth", "token": TOKEN})["type"] == "auth_ok"
+            assert c.ask({"type": "estop", "id": "e"})["ok"]
+        finally:
+            c.close()
+    assert threads == ["control-lane"]

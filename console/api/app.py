@@ -24,7 +24,7 @@ from console.api import (
     routes_world,
     ws,
 )
-from console.api.context import ConsoleContext
+from console.api.context import ConsoleContext, ControlLane
 from console.api.limits import BodySizeLimit
 from console.api.line_server import LineServer
 from console.runtime.service import ControlService
@@ -80,7 +80,8 @@ def _landing(app: FastAPI) -> None:
 
 
 def create_app(service: ControlService, settings: ConsoleSettings | None = None) -> FastAPI:
-    """Build the app. Its lifespan starts the service and the line socket, and stops both.
+    """Build the app. Its lifespan starts the service, the control lane (the thread that
+    handles operator commands) and the line socket, and stops them.
 
     Parameters
     ----------
@@ -101,6 +102,9 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await anyio.to_thread.run_sync(service.start)
+        lane = ControlLane()
+        lane.start()
+        ctx.lane = lane
         line: LineServer | None = None
         period = min(LEASE_WATCH_MAX_S, LEASE_WATCH_FRACTION * settings.lease_timeout_s)
         watcher = asyncio.create_task(ctx.watch_lease(period), name="lease-watch")
@@ -115,6 +119,8 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
                 await watcher
             if line is not None:
                 await line.stop()
+            ctx.lane = None
+            lane.stop()
             await anyio.to_thread.run_sync(service.stop)
 
     app = FastAPI(

@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import contextvars
+import concurrent.futures
 import itertools
 import json
 import math
+import os
 import threading
 import time
 from collections import Counter, OrderedDict
-from collections.abc import AsyncIterator, Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
 import anyio.to_thread
@@ -22,9 +22,6 @@ from console.protocol import Ack, Command, Jog, Pause
 from console.runtime.service import ControlService
 from console.runtime.snapshot import Snapshot
 from console.settings import ConsoleSettings
-
-#: Set while a socket command is being handled (see ``ConsoleContext.command_first``).
-_COMMAND_FIRST = contextvars.ContextVar[bool]("command_first", default=False)
 
 #: Controller modes in which a lost lease must stop the arm, and the command that does it:
 #: a trajectory pauses (``resume`` continues it), homing freezes its target (a zero jog,
@@ -123,6 +120,53 @@ class StateEncoder:
         return text
 
 
+class TurnBudget:
+    """At most ``per_turn`` state-stream sends per event-loop iteration.
+
+    The viewers of one rate wake on the same tick; sent all in one iteration, 100 of them
+    keep the loop from polling its sockets for tens of ms on a loaded machine, and an
+    operator command that arrives meanwhile waits for all of them. Past the budget a sender
+    waits on a timer of ``defer_s``: the loop polls its sockets (commands first) before
+    timers run, so a command waits for at most ``per_turn`` sends.
+
+    Parameters
+    ----------
+    per_turn : int
+        Sends per iteration, >= 1.
+    defer_s : float
+        Timer a sender over the budget waits on (s), > 0 (a zero delay would run before
+        the socket poll).
+    """
+
+    def __init__(self, per_turn: int = 10, *, defer_s: float = 1e-4) -> None:
+        if per_turn < 1:
+            raise ValueError(f"expected per_turn >= 1, got {per_turn!r}")
+        if not defer_s > 0.0:
+            raise ValueError(f"expected defer_s > 0, got {defer_s!r}")
+        self.per_turn = int(per_turn)
+        self.defer_s = float(defer_s)
+        self.deferred = 0
+        self._used = 0
+        self._reset: asyncio.Handle | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    def _new_turn(self) -> None:
+        self._used, self._reset = 0, None
+
+    async def take(self) -> None:
+        """Return once this iteration has room for one more send (and count it)."""
+        loop = asyncio.get_running_loop()
+        if loop is not self._loop:  # a new loop (tests): a reset pending on the old is void
+            self._loop = loop
+            self._new_turn()
+        while self._used >= self.per_turn:
+            self.deferred += 1
+            await asyncio.sleep(self.defer_s)
+        self._used += 1
+        if self._reset is None:  # runs first thing next iteration
+            self._reset = loop.call_soon(self._new_turn)
+
+
 @dataclass
 class ClientStats:
     """One open connection (state stream, control websocket or line socket).
@@ -205,6 +249,92 @@ class ClientRegistry:
             return live + self.totals[f"{kind}.{attr}"]
 
 
+#: Niceness asked for the control lane's thread (Linux; refused without the privilege).
+LANE_NICE = -10
+
+
+class ControlLane:
+    """A thread with its own event loop for the operator's control path.
+
+    The line socket is served there, and the control websocket's messages are handled
+    there (parsed, checked, submitted to the service, answered), so a command never waits
+    for the main event loop to get through a burst of state-stream frames, and the thread
+    that waits for the service is the lane itself (no worker-thread hop). The thread asks
+    the OS for a higher priority (``nice``); what it got is in :attr:`status`.
+
+    Parameters
+    ----------
+    nice : int or None
+        Niceness tried for the thread (``LANE_NICE``); None keeps the process's.
+    """
+
+    def __init__(self, *, nice: int | None = LANE_NICE) -> None:
+        self.nice = nice
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.status = "not started"
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        """Start the thread and its loop (returns once the loop runs)."""
+        if self._thread is not None:
+            return
+        ready = threading.Event()
+        self._thread = threading.Thread(
+            target=self._run, args=(ready,), name="control-lane", daemon=True
+        )
+        self._thread.start()
+        ready.wait()
+
+    def _run(self, ready: threading.Event) -> None:
+        loop = asyncio.new_event_loop()
+        asyncio.set_event_loop(loop)
+        self.status = self._raise_priority()
+        self.loop = loop
+        loop.call_soon(ready.set)
+        try:
+            loop.run_forever()
+            tasks = asyncio.all_tasks(loop)
+            for task in tasks:
+                task.cancel()
+            loop.run_until_complete(asyncio.gather(*tasks, return_exceptions=True))
+            loop.run_until_complete(loop.shutdown_asyncgens())
+        finally:
+            loop.close()
+
+    def _raise_priority(self) -> str:
+        if self.nice is None:
+            return "default priority"
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+        except (AttributeError, OSError) as exc:
+            return f"nice {self.nice} refused ({exc})"
+        return f"nice {self.nice}"
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop the loop (cancelling what still runs there) and join the thread."""
+        thread, loop = self._thread, self.loop
+        if thread is None or loop is None:
+            return
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(timeout_s)
+        self._thread, self.loop = None, None
+
+    def is_current(self) -> bool:
+        """True when called from the lane's own thread."""
+        return self._thread is not None and threading.current_thread() is self._thread
+
+    def spawn(self, coro: Awaitable) -> concurrent.futures.Future:
+        """Run ``coro`` on the lane; its future (thread-safe; cancel cancels the task)."""
+        assert self.loop is not None, "the control lane is not running"
+        return asyncio.run_coroutine_threadsafe(coro, self.loop)
+
+    async def run(self, coro: Awaitable):
+        """Await ``coro`` run on the lane, from any event loop (directly if already there)."""
+        if self.is_current():
+            return await coro
+        return await asyncio.wrap_future(self.spawn(coro))
+
+
 @dataclass
 class ConsoleContext:
     """Everything the transports share; one per app (``app.state.console``)."""
@@ -220,10 +350,9 @@ class ConsoleContext:
     line_port: int | None = None
     holds: int = 0
     stream_stall_s: float = 10.0  # a viewer unwritable this long is dropped (s)
-    _in_flight: int = field(default=0, init=False, repr=False)
-    _idle: tuple[asyncio.AbstractEventLoop, asyncio.Event] | None = field(
-        default=None, init=False, repr=False
-    )
+    turn: TurnBudget = field(default_factory=TurnBudget)  # state sends per loop iteration
+    lane: ControlLane | None = None  # the control path's own thread (the app's lifespan)
+    _count_lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
     @classmethod
     def from_settings(cls, service: ControlService, settings: ConsoleSettings) -> ConsoleContext:
@@ -248,60 +377,25 @@ class ConsoleContext:
         )
 
     def count(self, transport: str, result: str) -> None:
-        self.commands[(transport, result)] += 1
+        with self._count_lock:  # the event loop and the control lane both count
+            self.commands[(transport, result)] += 1
 
-    def _idle_event(self) -> asyncio.Event:
-        loop = asyncio.get_running_loop()
-        if self._idle is None or self._idle[0] is not loop:
-            self._idle = (loop, asyncio.Event())
-            if self._in_flight == 0:
-                self._idle[1].set()
-        return self._idle[1]
-
-    @contextlib.asynccontextmanager
-    async def command_first(self) -> AsyncIterator[None]:
-        """Mark a socket command as being handled: state-stream senders hold back meanwhile
-        (:meth:`after_commands`), so on a busy event loop commands never queue behind
-        telemetry. Not while :meth:`submit` waits for the service in a worker thread."""
-        self._claim()
-        token = _COMMAND_FIRST.set(True)
-        try:
-            yield
-        finally:
-            _COMMAND_FIRST.reset(token)
-            self._yield()
-
-    def _claim(self) -> None:
-        idle = self._idle_event()
-        self._in_flight += 1
-        idle.clear()
-
-    def _yield(self) -> None:
-        self._in_flight -= 1
-        if self._in_flight == 0:
-            self._idle_event().set()
-
-    async def after_commands(self, max_wait_s: float) -> None:
-        """Wait until no socket command is being handled, at most ``max_wait_s`` (s)."""
-        if self._in_flight:
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._idle_event().wait(), max_wait_s)
+    async def _call_service(self, fn: Callable, *args):
+        """``fn(*args)`` for the service: directly on the control lane (its thread is there
+        to wait for the service), else in a worker thread, off the event loop."""
+        if self.lane is not None and self.lane.is_current():
+            return fn(*args)
+        return await anyio.to_thread.run_sync(fn, *args)
 
     async def submit(self, command: Command, transport: str) -> Ack:
         """Hand a validated command to the service off the event loop; count the outcome.
 
-        ``submit`` may run domain checks (inverse kinematics for a via point), so it runs in
-        a worker thread and never stalls the streams. Callers await it, so commands from
-        one connection reach the service in the order they were sent.
+        ``submit`` may run domain checks (inverse kinematics for a via point) and waits for
+        the loop to apply the command, so it runs on the control lane's thread (or a worker
+        thread) and never stalls the event loop. Callers await it, so commands from one
+        connection reach the service in the order they were sent.
         """
-        first = _COMMAND_FIRST.get()
-        if first:  # waiting for the service needs no event-loop time: let the streams run
-            self._yield()
-        try:
-            ack = await anyio.to_thread.run_sync(self.service.submit, command)
-        finally:
-            if first:
-                self._claim()
+        ack = await self._call_service(self.service.submit, command)
         self.count(transport, "ok" if ack.ok else "refused")
         return ack
 
@@ -317,9 +411,10 @@ class ConsoleContext:
         hold = HOLD_COMMANDS.get(self.service.snapshot().mode)
         if hold is None:
             return []
-        self.holds += 1
-        command = hold(f"lease-lost-{self.holds}")
-        ack = await anyio.to_thread.run_sync(self.service.submit, command)
+        with self._count_lock:
+            self.holds += 1
+            command = hold(f"lease-lost-{self.holds}")
+        ack = await self._call_service(self.service.submit, command)
         self.count("lease", "hold" if ack.ok else "hold_refused")
         return [ack]
 

@@ -4,7 +4,9 @@ The first line must be ``{"type": "auth", "token": "..."}``; after ``auth_ok`` t
 and replies are those of the control websocket (:mod:`console.api.session`). A malformed
 line, an unknown type or a line longer than ``line_max_bytes`` gets an ``error`` line and
 the connection stays usable. Replies are written in order and flushed before the next line
-is read, so a client that never reads its replies only stalls itself.
+is read, so a client that never reads its replies only stalls itself. The socket is served
+on the control lane's thread when the app runs one (see
+:class:`~console.api.context.ControlLane`).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 
-from console.api.context import ConsoleContext
+from console.api.context import ConsoleContext, ControlLane
 from console.api.session import ControlSession
 from console.protocol import Error
 
@@ -36,9 +38,20 @@ class LineServer:
         self.ctx = ctx
         self._server: asyncio.Server | None = None
         self._tasks: set[asyncio.Task] = set()
+        self._lane: ControlLane | None = None
 
     async def start(self, host: str, port: int) -> int:
-        """Listen on (host, port); returns the bound port (useful with port 0)."""
+        """Listen on (host, port); returns the bound port (useful with port 0).
+
+        With the context's control lane running, the socket is served on the lane's loop
+        (its connections never wait for the main event loop)."""
+        lane = self.ctx.lane
+        if lane is not None and lane.loop is not None:
+            self._lane = lane
+            return await lane.run(self._start(host, port))
+        return await self._start(host, port)
+
+    async def _start(self, host: str, port: int) -> int:
         self._server = await asyncio.start_server(
             self._on_connect, host, port, limit=self.ctx.settings.line_max_bytes + 1
         )
@@ -46,6 +59,12 @@ class LineServer:
 
     async def stop(self) -> None:
         """Stop listening and end open connections."""
+        if self._lane is not None and self._lane.loop is not None:
+            await self._lane.run(self._stop())
+        else:
+            await self._stop()
+
+    async def _stop(self) -> None:
         if self._server is not None:
             self._server.close()
         for task in list(self._tasks):

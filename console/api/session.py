@@ -103,11 +103,8 @@ class ControlSession:
     async def handle(self, raw: str | bytes) -> tuple[BaseModel, bool]:
         """Handle one message; returns (reply, close the connection after sending it).
 
-        State-stream senders wait while it runs (:meth:`ConsoleContext.command_first`)."""
-        async with self.ctx.command_first():
-            return await self._handle(raw)
-
-    async def _handle(self, raw: str | bytes) -> tuple[BaseModel, bool]:
+        The transports call it on the control lane (:class:`~console.api.context.ControlLane`)
+        when the app runs one, one message at a time per connection."""
         if len(raw) > self.max_bytes:
             err = f"message of {len(raw)} bytes exceeds the limit of {self.max_bytes}"
             return self._error(None, 413, "too_large", err), False

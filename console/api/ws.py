@@ -4,12 +4,16 @@ State stream: one sender task per client sends the newest snapshot, then sleeps 
 tick. ``send`` waits while the connection's write buffer is full (uvicorn's flow control), so
 a slow or stalled reader holds at most that buffer plus one frame; ticks that pass meanwhile
 are coalesced (counted as skipped) and the next frame sent is the newest state. Nothing is
-queued per client. A viewer whose buffer stays full for ``ctx.stream_stall_s`` (10 s) is
-dropped: its sender ends, its slot is freed, and uvicorn closes the transport.
+queued per client. A viewer whose send has waited ``ctx.stream_stall_s`` (10 s) is dropped
+by its stall watchdog: the stream ends, its slot is freed, and uvicorn closes the transport.
+Viewers of one rate share one encoding per tick, and at most ``ctx.turn.per_turn`` frames go
+out per event-loop iteration (:class:`~console.api.context.TurnBudget`), so the loop polls
+its sockets, the operator's included, between chunks of a tick's sends.
 
-Control channel: commands in, one reply each (see :mod:`console.api.session`). It carries no
-telemetry, and while a command is being handled the state senders hold back (up to one
-period), so on a busy event loop commands never wait behind state frames.
+Control channel: commands in, one reply each, in order (see :mod:`console.api.session`). It
+carries no telemetry. Messages are handled on the control lane's thread
+(:class:`~console.api.context.ControlLane`), pipelined: the next one is read while the
+previous waits for the service, so the main loop only moves frames in and out.
 
 Both refuse an upgrade from a foreign ``Origin`` with 403 before accepting.
 """
@@ -24,7 +28,7 @@ import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from console.api.context import ClientStats, ConsoleContext
 from console.api.security import bearer_token, origin_allowed, token_matches
@@ -36,6 +40,12 @@ router = APIRouter()
 #: Websocket close codes.
 CLOSE_POLICY = 1008
 CLOSE_TOO_BIG = 1009
+#: A viewer's stall watchdog looks this many times per stall limit.
+STALL_CHECKS = 4
+#: Control messages read ahead of their replies, per connection.
+PIPELINE_DEPTH = 64
+#: After the client leaves, how long its queued messages may take to be handled (s).
+PIPELINE_DRAIN_S = 10.0
 
 
 def _peer(ws: WebSocket) -> str:
@@ -84,21 +94,18 @@ async def _send_states(
 
     Ticks are multiples of the period on the loop clock, so viewers at one rate wake
     together and share one encoding. A tick that passes while a send is still waiting for
-    buffer room is skipped (counted), never queued.
+    buffer room is skipped (counted), never queued. The send itself has no timeout (a
+    timeout per frame would cost a task per frame): :func:`_watch_stall` ends the stream.
     """
     loop = asyncio.get_running_loop()
     period = 1.0 / sub.hz
     tick = math.floor(loop.time() / period)
     last_tick, last_period = None, None
     while True:
-        await ctx.after_commands(period)  # commands first, for at most one period
+        await ctx.turn.take()  # a few sends per loop iteration: sockets are polled between
         text = ctx.encoder.newest(ctx.service, detail=sub.detail, tick=(period, tick))
         stats.send_started, stats.pending_bytes = time.monotonic(), len(text)
-        try:  # waits while this client's write buffer is full, up to the stall limit
-            await asyncio.wait_for(ws.send_text(text), ctx.stream_stall_s)
-        except TimeoutError:
-            stats.dropped = True
-            return
+        await ws.send_text(text)  # waits while this client's write buffer is full
         stats.send_started, stats.pending_bytes = None, 0
         stats.frames_sent += 1
         stats.bytes_sent += len(text)
@@ -109,6 +116,20 @@ async def _send_states(
         now = loop.time()
         tick = math.floor(now / period) + 1
         await asyncio.sleep(tick * period - now)
+
+
+async def _watch_stall(ctx: ConsoleContext, stats: ClientStats) -> None:
+    """Return (marking the viewer dropped) once one send has waited ``ctx.stream_stall_s``.
+
+    Checks every quarter of the limit, so a stalled viewer is dropped between 1 and 1.25
+    times the limit after its send started waiting."""
+    limit = ctx.stream_stall_s
+    while True:
+        await asyncio.sleep(limit / STALL_CHECKS)
+        started = stats.send_started
+        if started is not None and time.monotonic() - started >= limit:
+            stats.dropped = True
+            return
 
 
 @router.websocket("/ws/state")
@@ -137,8 +158,9 @@ async def state_stream(websocket: WebSocket) -> None:
         tasks = [
             asyncio.create_task(_send_states(websocket, ctx, sub, stats)),
             asyncio.create_task(_receive_subscriptions(websocket, ctx, sub, stats)),
+            asyncio.create_task(_watch_stall(ctx, stats)),
         ]
-        # Ends when the client leaves (receiver) or is dropped as stalled (sender).
+        # Ends when the client leaves (receiver), the sender fails or the viewer stalls.
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     except (WebSocketDisconnect, RuntimeError, OSError):
         pass
@@ -174,11 +196,106 @@ async def _receive_subscriptions(
             pass  # the stream is read-only; a bad subscribe changes nothing
 
 
+class _Pipeline:
+    """One control connection's messages, handled in order on the control lane.
+
+    The websocket's handler (main loop) reads messages and hands them to a consumer task on
+    the lane, which handles them one at a time, in order, and hands each reply back to a
+    writer task on the main loop that sends them in the same order. Reading goes on while a
+    command waits for the service, so the next command is already on the lane when the
+    previous ack comes back; at most ``depth`` messages are in the pipeline (then reading
+    waits, and TCP pushes back on the client). Without a lane, the consumer runs on the
+    main loop.
+    """
+
+    def __init__(self, ctx: ConsoleContext, session: ControlSession, depth: int) -> None:
+        self.session = session
+        self.main = asyncio.get_running_loop()
+        lane = ctx.lane if ctx.lane is not None and ctx.lane.loop is not None else None
+        self.loop = lane.loop if lane is not None else self.main
+        self.inbox: asyncio.Queue = asyncio.Queue()  # used on self.loop only
+        self.outbox: asyncio.Queue = asyncio.Queue()  # used on the main loop only
+        self.room = asyncio.Semaphore(depth)
+        self.pending = 0
+        self.drained = asyncio.Event()
+        self.drained.set()
+        self.closed = False
+        coro = self._consume()
+        if lane is not None:
+            self._consumer = asyncio.wrap_future(lane.spawn(coro))
+        else:
+            self._consumer = asyncio.ensure_future(coro)
+
+    async def _consume(self) -> None:
+        """On the lane: handle each message in order until a None, then close the session.
+
+        After a reply that closes the connection, later messages get no reply (a None)."""
+        closing = False
+        try:
+            while (raw := await self.inbox.get()) is not None:
+                out: tuple[BaseModel | None, bool] = (None, False)
+                if not closing:
+                    try:
+                        out = await self.session.handle(raw)
+                    except Exception as e:  # never leave the writer waiting for a reply
+                        msg = f"internal error: {type(e).__name__}"
+                        out = (Error(code=500, error="internal", message=msg), False)
+                    closing = out[1]
+                with contextlib.suppress(RuntimeError):  # the main loop has closed
+                    self.main.call_soon_threadsafe(self.outbox.put_nowait, out)
+        finally:
+            self.session.close()
+
+    async def put(self, raw: str | bytes) -> None:
+        """Queue one message (waits while the pipeline is full)."""
+        await self.room.acquire()
+        self.pending += 1
+        self.drained.clear()
+        try:
+            self.loop.call_soon_threadsafe(self.inbox.put_nowait, raw)
+        except RuntimeError:  # the lane has stopped (server shutdown): no reply will come
+            self.closed = True
+            self._replied()
+
+    async def write(self, ws: WebSocket, stats: ClientStats) -> None:
+        """On the main loop: send the replies in order; close the socket after a closing one."""
+        while True:
+            reply, close = await self.outbox.get()
+            if reply is not None and not self.closed:
+                text = reply.model_dump_json()
+                try:
+                    await ws.send_text(text)
+                    stats.frames_sent += 1
+                    stats.bytes_sent += len(text)
+                    if close:
+                        self.closed = True
+                        await ws.close(code=CLOSE_POLICY)
+                except (WebSocketDisconnect, RuntimeError, OSError):
+                    self.closed = True
+            self._replied()
+
+    def _replied(self) -> None:
+        self.pending -= 1
+        self.room.release()
+        if self.pending == 0:
+            self.drained.set()
+
+    async def finish(self) -> None:
+        """End the consumer after what is queued (its session closes), wait for it."""
+        try:
+            self.loop.call_soon_threadsafe(self.inbox.put_nowait, None)
+        except RuntimeError:  # the lane has stopped: its consumer was cancelled
+            self.session.close()
+        with contextlib.suppress(BaseException):
+            await self._consumer
+
+
 @router.websocket("/ws/control")
 async def control_channel(websocket: WebSocket) -> None:
     """Operator channel: token on connect (``Authorization`` header or ``token`` query) or a
     first ``{"type": "auth", "token": ...}`` message; then commands and lease messages, one
-    reply each, in order."""
+    reply each, in order. Until authenticated, each message is answered before the next
+    is read; after that they are pipelined (see :class:`_Pipeline`)."""
     ctx: ConsoleContext = websocket.app.state.console
     settings = ctx.settings
     if not _origin_ok(websocket, ctx):
@@ -199,9 +316,17 @@ async def control_channel(websocket: WebSocket) -> None:
         authenticated=given is not None,
         max_bytes=settings.ws_max_message_bytes,
     )
+    pipeline: _Pipeline | None = None
+    writer: asyncio.Task | None = None
     try:
         await websocket.accept()
-        while True:
+        pipeline = _Pipeline(ctx, session, PIPELINE_DEPTH)
+        writer = asyncio.create_task(pipeline.write(websocket, stats))
+        while not pipeline.closed:
+            if not session.authenticated:  # answer each message before reading the next
+                await pipeline.drained.wait()
+                if pipeline.closed:
+                    break
             try:
                 msg = await asyncio.wait_for(
                     websocket.receive(),
@@ -217,23 +342,27 @@ async def control_channel(websocket: WebSocket) -> None:
             if raw is None:
                 continue
             if len(raw) > settings.ws_max_message_bytes:
+                await pipeline.drained.wait()  # the replies before this one go out first
                 err = Error(code=413, error="too_large", message="message exceeds the size limit")
                 ctx.count("ws", "too_large")
-                await websocket.send_text(err.model_dump_json())
-                await websocket.close(code=CLOSE_TOO_BIG)
+                if not pipeline.closed:
+                    await websocket.send_text(err.model_dump_json())
+                    await websocket.close(code=CLOSE_TOO_BIG)
                 break
-            reply, close = await session.handle(raw)
-            text = reply.model_dump_json()
-            await websocket.send_text(text)
-            stats.frames_sent += 1
-            stats.bytes_sent += len(text)
-            if close:
-                await websocket.close(code=CLOSE_POLICY)
-                break
+            await pipeline.put(raw)
     except (WebSocketDisconnect, RuntimeError, OSError):
         pass
     finally:
-        session.close()
+        if pipeline is not None:
+            with contextlib.suppress(BaseException):
+                await asyncio.wait_for(pipeline.drained.wait(), PIPELINE_DRAIN_S)
+            await pipeline.finish()
+        else:
+            session.close()
+        if writer is not None:
+            writer.cancel()
+            with contextlib.suppress(BaseException):
+                await writer
         ctx.clients.close(stats)
 
 
