@@ -10,11 +10,11 @@ workstation):
 * commands: the parent sends ``("submit", command)`` and waits for the child's ``Ack``;
   the child answers from a thread of its own once the loop has applied an accepted
   command and a snapshot showing it is published (a read after the ack sees it);
-* snapshots: ``publish_hz`` times a second, and as soon as a command has been applied,
-  the loop thread asks (from a gap between cycles) a publisher thread to build the newest
-  snapshot and write it, pickled, into a shared-memory latest-value slot
-  (:class:`LatestSlot`) while the loop sleeps; the parent unpickles the newest one when
-  asked. Reading never waits for the child, however slow the parent is.
+* snapshots: ``publish_hz`` times a second the loop thread asks (from a gap between
+  cycles) a publisher thread to build the newest snapshot and write it, pickled, into a
+  shared-memory latest-value slot (:class:`LatestSlot`) while the loop sleeps; after a
+  command, the command thread does the same at once. The parent unpickles the newest one
+  when asked. Reading never waits for the child, however slow the parent is.
 
 The loop thread asks the OS for real-time scheduling and collects garbage only between
 cycles (:class:`RealtimeSettings`); what it obtained is printed once to stderr.
@@ -31,6 +31,7 @@ from pathlib import Path
 
 from console.protocol import Ack, Command
 from console.runtime.controller import ControllerConfig
+from console.runtime.live import APPLY_POLL_S
 from console.runtime.realtime import RealtimeSettings
 from console.runtime.scenario import SCENARIO_DIR, scenario_names
 from console.runtime.slot import LatestSlot
@@ -46,8 +47,9 @@ class _Publisher:
 
     Building and pickling a snapshot takes about a millisecond, more than any gap between
     the 1 kHz servo cycles, so the loop thread only *asks* for a publication
-    (:meth:`kick`, from an idle gap: every ``1/publish_hz`` s, and at once when a command
-    has been applied); the publisher thread then does the work while the loop sleeps.
+    (:meth:`kick`, from an idle gap, every ``1/publish_hz`` s); the publisher thread then
+    does the work while the loop sleeps. The command thread publishes itself as soon as a
+    command is applied (:meth:`publish_covering`).
     One lock keeps the slot to one writer at a time.
     """
 
@@ -55,7 +57,6 @@ class _Publisher:
         self.service, self.slot = service, slot
         self.covered: tuple[object, int] = (None, -1)  # (controller, applied) last written
         self._lock = threading.Lock()
-        self._changed = threading.Condition()
         self._kicked = threading.Event()
         self._stop = False
         self._thread = threading.Thread(target=self._run, name="snapshot-publisher", daemon=True)
@@ -88,24 +89,24 @@ class _Publisher:
             controller = self.service.controller
             snap = controller.snapshot()
             self.slot.write(pickle.dumps(snap, protocol=pickle.HIGHEST_PROTOCOL))
-            with self._changed:
-                self.covered = (controller, snap.applied)
-                self._changed.notify_all()
+            self.covered = (controller, snap.applied)
 
-    def behind(self) -> bool:
-        """True when the loop has applied commands (or loaded a scenario) not yet written."""
-        controller = self.service.controller
-        return self.covered != (controller, controller.applied)
-
-    def wait_covered(self, timeout_s: float, seq: int | None = None) -> bool:
-        """Wait (at most ``timeout_s``) until the slot shows the command numbered ``seq``
-        (default: every command applied so far) of the current controller; True if so."""
-        controller = self.service.controller
-        target = controller.applied if seq is None else seq
-        with self._changed:
-            return self._changed.wait_for(
-                lambda: self.covered[0] is controller and self.covered[1] >= target, timeout_s
-            )
+    def publish_covering(self, seq: int | None, timeout_s: float) -> None:
+        """Make sure the slot shows the accepted command numbered ``seq`` (None: a scenario
+        just loaded): wait (at most ``timeout_s``) for the loop to apply it, then publish
+        from this thread unless a publication already covers it. Called by the command
+        thread, so an ack never waits for the next periodic publication."""
+        service = self.service
+        controller = service.controller
+        if seq is not None:
+            deadline = time.monotonic() + timeout_s
+            while controller.applied < seq and time.monotonic() < deadline:
+                time.sleep(APPLY_POLL_S)
+        with self._lock:
+            covered = self.covered
+            if seq is not None and covered[0] is controller and covered[1] >= seq:
+                return
+        self.publish()
 
 
 def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, ready) -> None:
@@ -115,7 +116,7 @@ def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, read
     publisher = _Publisher(service, LatestSlot(slot_path))
     publisher.publish()
     publisher.start()
-    service.idle_jobs.append((publisher.kick, 1.0 / publish_hz, publisher.behind))
+    service.idle_jobs.append((publisher.kick, 1.0 / publish_hz, None))
     service.start()
     deadline = time.monotonic() + 2.0
     while realtime is not None and not service.realtime_status and time.monotonic() < deadline:
@@ -132,8 +133,7 @@ def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, read
             if kind == "submit":
                 ack, seq = service.queue(payload)
                 if ack.ok and service.running:  # ack once a published snapshot shows it
-                    if not publisher.wait_covered(service.apply_wait_s if seq else 0.0, seq):
-                        publisher.publish()
+                    publisher.publish_covering(seq, service.apply_wait_s)
                 commands.send(ack)
             elif kind == "scenarios":
                 commands.send(service.scenario_names())
