@@ -44,6 +44,9 @@ class FakeService:
     def snapshot(self) -> Snapshot:
         return self._snap
 
+    def fresh_snapshot(self, timeout_s: float = 0.0) -> Snapshot:
+        return self._snap  # commands apply at once here
+
     def scenario_names(self) -> list[str]:
         return ["default", "obstacle_course"]
 

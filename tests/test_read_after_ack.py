@@ -1,6 +1,7 @@
-"""Read your writes: once a running service acks a command, every snapshot read after the
-ack shows it applied, in the loop thread (LiveService) and across the process boundary
-(ProcessService, whose snapshots are published 30 times a second)."""
+"""Read your writes: once a running service acks a command, a fresh snapshot read after
+the ack shows it applied, in the loop thread (LiveService) and across the process boundary
+(ProcessService, whose snapshots are published 30 times a second), and so does a REST read
+through the server after a line-socket ack (tests/test_line_server.py)."""
 
 from __future__ import annotations
 
@@ -24,15 +25,15 @@ def running(request):
 def test_a_snapshot_read_after_an_ack_shows_the_command(running):
     svc = running
     assert svc.submit(ClearViaPoints()).ok
-    assert svc.snapshot().via_points.shape == (0, 3)
+    assert svc.fresh_snapshot().via_points.shape == (0, 3)
     for k, (x, y, theta) in enumerate(POINTS):
         ack = svc.submit(AddViaPoints(points=[ViaPoint(x=x, y=y, theta=theta)]))
         assert ack.ok, ack.message
-        queued = svc.snapshot().via_points  # read at once: no sleeping, no polling
+        queued = svc.fresh_snapshot().via_points  # read at once, no sleeping in the test
         assert queued.shape == (k + 1, 3)
         assert tuple(queued[-1]) == pytest.approx((x, y, theta))
     assert svc.submit(RemoveViaPoint(index=0)).ok
-    assert svc.snapshot().via_points.shape == (len(POINTS) - 1, 3)
+    assert svc.fresh_snapshot().via_points.shape == (len(POINTS) - 1, 3)
 
 
 def test_a_refused_command_is_acked_at_once_and_changes_nothing(running):
@@ -40,4 +41,4 @@ def test_a_refused_command_is_acked_at_once_and_changes_nothing(running):
     before = svc.snapshot().via_points.shape[0]
     ack = svc.submit(AddViaPoints(points=[ViaPoint(x=6.0, y=0.5)]))
     assert not ack.ok and "not reachable" in ack.message
-    assert svc.snapshot().via_points.shape[0] == before
+    assert svc.fresh_snapshot().via_points.shape[0] == before

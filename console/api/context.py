@@ -249,6 +249,9 @@ class ClientRegistry:
             return live + self.totals[f"{kind}.{attr}"]
 
 
+#: Longest a REST read waits for the snapshot showing an acked command (s), and its poll.
+FRESH_WAIT_S = 0.25
+FRESH_POLL_S = 5e-4
 #: Niceness asked for the control lane's thread (Linux; refused without the privilege).
 LANE_NICE = -10
 
@@ -386,6 +389,22 @@ class ConsoleContext:
         if self.lane is not None and self.lane.is_current():
             return fn(*args)
         return await anyio.to_thread.run_sync(fn, *args)
+
+    async def fresh_snapshot(self, timeout_s: float = FRESH_WAIT_S) -> Snapshot:
+        """The newest snapshot, once it shows every command acked so far (read your
+        writes for the REST reads; at most ``timeout_s``). A service without an ``acked``
+        count (in-process) is always fresh. Never blocks the event loop."""
+        service = self.service
+        snap = service.snapshot()
+        acked = getattr(service, "acked", 0)
+        if snap.applied >= acked:
+            return snap
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while snap.applied < acked and loop.time() < deadline:
+            await asyncio.sleep(FRESH_POLL_S)
+            snap = service.snapshot()
+        return snap
 
     async def submit(self, command: Command, transport: str) -> Ack:
         """Hand a validated command to the service off the event loop; count the outcome.

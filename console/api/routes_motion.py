@@ -32,7 +32,7 @@ Index = Annotated[int, Path(ge=0, lt=MAX_VIA_POINTS, description="queue position
 @router.get("/via-points", responses={})
 async def list_via_points(ctx: Ctx) -> dict:
     """The queued via points and the index of the next one to reach."""
-    public = ctx.service.snapshot().to_public(detail=False)
+    public = (await ctx.fresh_snapshot()).to_public(detail=False)
     return {"points": public["via_points"], "index": public["via_index"]}
 
 

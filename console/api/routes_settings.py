@@ -14,7 +14,7 @@ router = APIRouter(prefix="/api", tags=["planner"], responses=COMMAND_ERRORS)
 @router.get("/planner-settings", responses={})
 async def get_planner_settings(ctx: Ctx) -> dict:
     """The settings in force."""
-    return dict(ctx.service.snapshot().settings)
+    return dict((await ctx.fresh_snapshot()).settings)
 
 
 @router.put("/planner-settings")

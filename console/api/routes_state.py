@@ -25,6 +25,7 @@ async def get_state(
     ctx: Ctx, detail: Annotated[bool, Query(description="include backbones and truss")] = True
 ) -> Response:
     """The newest snapshot (``Snapshot.to_public``): pose, backbone, legs, sensors, mode…"""
+    await ctx.fresh_snapshot()  # one that shows every command acked so far
     text = ctx.encoder.newest(ctx.service, detail=detail)
     return Response(content=text, media_type="application/json")
 
@@ -32,7 +33,7 @@ async def get_state(
 @router.get("/sensors")
 async def get_sensors(ctx: Ctx) -> dict:
     """Every sensor with its pose on the arm and its latest reading."""
-    snap = ctx.service.snapshot()
+    snap = await ctx.fresh_snapshot()
     return {"t": snap.t, "sensors": snap.to_public(detail=False)["sensors"]}
 
 

@@ -32,7 +32,8 @@ NewObstacle = Annotated[AddCircle | AddPolygon | AddWall, Field(discriminator="t
 @router.get("/obstacles", responses={})
 async def list_obstacles(ctx: Ctx) -> dict:
     """Obstacles where they are now, with their clearance from the arm (m)."""
-    return {"obstacles": ctx.service.snapshot().to_public(detail=False)["obstacles"]}
+    snap = await ctx.fresh_snapshot()
+    return {"obstacles": snap.to_public(detail=False)["obstacles"]}
 
 
 @router.post("/obstacles")

@@ -88,11 +88,21 @@ class LiveService:
         """
         ack, seq = self.queue(command)
         if seq is not None and self.running:
-            controller = self.controller
-            deadline = time.monotonic() + self.apply_wait_s
-            while controller.applied < seq and time.monotonic() < deadline:
-                time.sleep(APPLY_POLL_S)
+            self.wait_applied(seq)
         return ack
+
+    def wait_applied(self, seq: int) -> bool:
+        """Wait (at most ``apply_wait_s``) until the loop has applied command ``seq`` of
+        the current controller; True if it has."""
+        controller = self.controller
+        deadline = time.monotonic() + self.apply_wait_s
+        while controller.applied < seq and time.monotonic() < deadline:
+            time.sleep(APPLY_POLL_S)
+        return controller.applied >= seq
+
+    def fresh_snapshot(self, timeout_s: float = 0.0) -> Snapshot:
+        """As :meth:`snapshot`: in one process a snapshot read after an ack shows it."""
+        return self.controller.snapshot()
 
     def queue(self, command: Command) -> tuple[Ack, int | None]:
         """Check and queue ``command`` without waiting: its Ack, and for an accepted

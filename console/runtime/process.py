@@ -9,7 +9,8 @@ workstation):
 
 * commands: the parent sends ``("submit", command)`` and waits for the child's ``Ack``;
   the child answers from a thread of its own once the loop has applied an accepted
-  command and a snapshot showing it is published (a read after the ack sees it);
+  command, and publishes a snapshot showing it right after; the parent's
+  :meth:`ProcessService.fresh_snapshot` waits for that one (read your writes);
 * snapshots: ``publish_hz`` times a second the loop thread asks (from a gap between
   cycles) a publisher thread to build the newest snapshot and write it, pickled, into a
   shared-memory latest-value slot (:class:`LatestSlot`) while the loop sleeps; after a
@@ -29,15 +30,18 @@ import threading
 import time
 from pathlib import Path
 
-from console.protocol import Ack, Command
+from console.protocol import Ack, Command, LoadScenario
 from console.runtime.controller import ControllerConfig
-from console.runtime.live import APPLY_POLL_S
 from console.runtime.realtime import RealtimeSettings
 from console.runtime.scenario import SCENARIO_DIR, scenario_names
 from console.runtime.slot import LatestSlot
 from console.runtime.snapshot import Snapshot
 
 DEFAULT_REALTIME = RealtimeSettings()
+
+
+FRESH_WAIT_S = 0.25  # longest fresh_snapshot() waits for a publication (s)
+FRESH_POLL_S = 5e-4  # how often it looks (s)
 
 
 class _Publisher:
@@ -91,17 +95,11 @@ class _Publisher:
             self.slot.write(pickle.dumps(snap, protocol=pickle.HIGHEST_PROTOCOL))
             self.covered = (controller, snap.applied)
 
-    def publish_covering(self, seq: int | None, timeout_s: float) -> None:
-        """Make sure the slot shows the accepted command numbered ``seq`` (None: a scenario
-        just loaded): wait (at most ``timeout_s``) for the loop to apply it, then publish
-        from this thread unless a publication already covers it. Called by the command
-        thread, so an ack never waits for the next periodic publication."""
-        service = self.service
-        controller = service.controller
-        if seq is not None:
-            deadline = time.monotonic() + timeout_s
-            while controller.applied < seq and time.monotonic() < deadline:
-                time.sleep(APPLY_POLL_S)
+    def publish_covering(self, seq: int | None) -> None:
+        """Publish from the calling thread (the command thread, right after an ack) unless
+        a publication already shows command ``seq`` (None: publish regardless, e.g. after
+        a scenario load)."""
+        controller = self.service.controller
         with self._lock:
             covered = self.covered
             if seq is not None and covered[0] is controller and covered[1] >= seq:
@@ -132,9 +130,15 @@ def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, read
                 break
             if kind == "submit":
                 ack, seq = service.queue(payload)
-                if ack.ok and service.running:  # ack once a published snapshot shows it
-                    publisher.publish_covering(seq, service.apply_wait_s)
-                commands.send(ack)
+                if not (ack.ok and service.running):
+                    commands.send((ack, None))
+                elif seq is None:  # a scenario load: its first snapshot is out before the ack
+                    publisher.publish_covering(None)
+                    commands.send((ack, None))
+                else:  # ack once applied; the snapshot showing it follows at once
+                    applied = service.wait_applied(seq)
+                    commands.send((ack, seq if applied else None))
+                    publisher.publish_covering(seq)
             elif kind == "scenarios":
                 commands.send(service.scenario_names())
             elif kind == "status":
@@ -173,6 +177,7 @@ class ProcessService:
         self._slot: LatestSlot | None = None
         self._seq = 0
         self._latest: Snapshot | None = None
+        self._acked = 0
 
     def start(self) -> None:
         with self._lock:
@@ -215,6 +220,24 @@ class ProcessService:
             self.start()
         return self._read()  # type: ignore[return-value]
 
+    @property
+    def acked(self) -> int:
+        """The highest command number acked as applied: a snapshot with ``applied`` below
+        it is older than a command some client was told is done (see
+        :meth:`fresh_snapshot`)."""
+        return self._acked
+
+    def fresh_snapshot(self, timeout_s: float = FRESH_WAIT_S) -> Snapshot:
+        """The newest snapshot, waiting (at most ``timeout_s``) until it shows every
+        command acked so far: read your writes. The child publishes right after each ack,
+        so the wait is a publication (about a millisecond) at most."""
+        snap = self.snapshot()
+        deadline = time.monotonic() + timeout_s
+        while snap.applied < self._acked and time.monotonic() < deadline:
+            time.sleep(FRESH_POLL_S)
+            snap = self.snapshot()
+        return snap
+
     def _ask(self, kind: str, payload=None):
         if self._proc is None or not self._proc.is_alive():
             self.start()
@@ -223,7 +246,15 @@ class ProcessService:
             return self._cmd.recv()
 
     def submit(self, command: Command) -> Ack:
-        return self._ask("submit", command)
+        """As :meth:`LiveService.submit`: an accepted command is acked once applied; the
+        snapshot showing it is published right after (:meth:`fresh_snapshot` waits for it,
+        :meth:`snapshot` never waits)."""
+        ack, seq = self._ask("submit", command)
+        if isinstance(command, LoadScenario) and ack.ok:
+            self._acked = 0  # a new controller counts from 0; its snapshot is out already
+        elif seq is not None:
+            self._acked = max(self._acked, seq)
+        return ack
 
     def scenario_names(self) -> list[str]:
         return scenario_names(self.scenario_dir)

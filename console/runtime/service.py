@@ -29,9 +29,15 @@ class ControlService(Protocol):
         Domain checks happen here (e.g. an unreachable via point is refused with ``ok``
         False and a message naming it) so nothing invalid reaches the loops. Commands are
         applied at the start of the next fast cycle, in submission order; while the loops
-        run, an accepted command's Ack is returned once a snapshot shows it, so a read
-        after the Ack sees the command applied.
+        run, an accepted command's Ack is returned once the loop has applied it, and
+        :meth:`fresh_snapshot` read after the Ack shows it.
         """
+        ...
+
+    def fresh_snapshot(self, timeout_s: float = 0.25) -> Snapshot:
+        """The newest snapshot once it shows every command acked so far (read your writes;
+        waits at most ``timeout_s``). A service may also expose ``acked``, the number of
+        the last command acked, so an async caller can poll :meth:`snapshot` instead."""
         ...
 
     def scenario_names(self) -> list[str]:
