@@ -1,6 +1,8 @@
 """Request dependencies as ``Annotated`` aliases: context, token, rate limit, lease.
 
 Order on a mutating route: token (401) → rate limit (429) → lease (409) → body (422).
+The dependencies are ``async`` (none of them waits): FastAPI runs a plain ``def``
+dependency in a worker thread, four thread hops per command for no work.
 """
 
 from __future__ import annotations
@@ -20,14 +22,14 @@ LEASE_HEADER = "X-Lease-Id"
 _bearer = HTTPBearer(auto_error=False, description="the operator token")
 
 
-def get_context(request: Request) -> ConsoleContext:
+async def get_context(request: Request) -> ConsoleContext:
     return request.app.state.console
 
 
 Ctx = Annotated[ConsoleContext, Depends(get_context)]
 
 
-def require_token(
+async def require_token(
     ctx: Ctx, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 ) -> None:
     """401 unless ``Authorization: Bearer <operator token>``."""
@@ -68,12 +70,14 @@ LeaseHeader = Annotated[
 ]
 
 
-def rate_limit(ctx: Ctx, request: Request, _: Annotated[None, Depends(require_token)]) -> None:
+async def rate_limit(
+    ctx: Ctx, request: Request, _: Annotated[None, Depends(require_token)]
+) -> None:
     """Token (401), then the client's command rate (429)."""
     enforce_rate(ctx, request)
 
 
-def require_lease(
+async def require_lease(
     ctx: Ctx, _: Annotated[None, Depends(rate_limit)], lease_id: LeaseHeader = None
 ) -> LeaseGrant:
     """Token (401), rate (429), then the live operator lease in ``X-Lease-Id`` (409)."""
