@@ -5,6 +5,8 @@ through the server after a line-socket ack (tests/test_line_server.py)."""
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 from console.protocol import AddViaPoints, ClearViaPoints, RemoveViaPoint, ViaPoint
@@ -42,3 +44,28 @@ def test_a_refused_command_is_acked_at_once_and_changes_nothing(running):
     ack = svc.submit(AddViaPoints(points=[ViaPoint(x=6.0, y=0.5)]))
     assert not ack.ok and "not reachable" in ack.message
     assert svc.fresh_snapshot().via_points.shape[0] == before
+
+
+def test_a_loop_that_crashes_latches_a_fault_and_refuses_commands(capfd):
+    svc = LiveService()
+
+    def broken(t):
+        raise RuntimeError("injected fault in the fast tick")
+
+    svc.start()
+    try:
+        svc.scheduler.loops[1].tick = broken  # the fast loop's tick
+        deadline = time.monotonic() + 5.0
+        while not svc.crashed and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert "injected fault" in svc.crashed
+        snap = svc.snapshot()
+        assert snap.mode == "fault"
+        assert [f.name for f in snap.faults] == ["loop_crashed"]
+        assert "injected fault" in snap.faults[0].message
+        ack = svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.7)]))
+        assert not ack.ok and "control loops have stopped" in ack.message
+        assert svc.snapshot().via_points.shape == (0, 3)
+        assert "RuntimeError" in capfd.readouterr().err  # the traceback is printed
+    finally:
+        svc.stop()

@@ -459,6 +459,12 @@ class Controller:
             self.faults[key] = Fault(name, source, message, self.t, bays)
             self._enter_hold()
 
+    def halt(self, name: str, message: str) -> None:
+        """Latch fault ``name`` from outside the loops (which have stopped) and publish a
+        snapshot that shows it; the arm is commanded to hold its measured legs."""
+        self.latch(name, "runtime", message)
+        self._publish()
+
     def _enter_hold(self) -> None:
         if self._hold is None:
             measured = self.testbed.axes.measured_lengths()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import gc
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from pathlib import Path
 
@@ -59,6 +60,7 @@ class LiveService:
         # (job, period s, wanted or None): see Scheduler.add_idle
         self.idle_jobs: list[tuple[Callable[[], None], float, Callable[[], bool] | None]] = []
         self.realtime_status = ""
+        self.crashed = ""  # why the loop thread ended, if a tick raised
         self.apply_wait_s = APPLY_WAIT_S
         self._lock = threading.Lock()
         self._submit_lock = threading.Lock()
@@ -108,6 +110,10 @@ class LiveService:
         """Check and queue ``command`` without waiting: its Ack, and for an accepted
         command its sequence number (a snapshot with ``applied >= seq`` shows it; None for
         a refused command or a scenario load)."""
+        if self.crashed:
+            message = f"the control loops have stopped ({self.crashed}); restart the console"
+            return Ack(id=command.id, command=command.type, ok=False, message=message,
+                       t=self.clock.now()), None  # fmt: skip
         if isinstance(command, LoadScenario):
             return self._load(command), None
         controller = self.controller
@@ -162,8 +168,17 @@ class LiveService:
         for job, every, wanted in self.idle_jobs:
             scheduler.add_idle(job, every, wanted)
         scheduler.rebase(self.clock.now())
-        while scheduler is self.scheduler and not scheduler._stop:
-            scheduler.run_until()
+        try:
+            while scheduler is self.scheduler and not scheduler._stop:
+                scheduler.run_until()
+        except Exception as exc:  # a bug in a tick: say so, hold, refuse what follows
+            self.crashed = f"{type(exc).__name__}: {exc}"
+            traceback.print_exc()
+            self.controller.halt(
+                "loop_crashed",
+                f"the control loops stopped after an internal error ({self.crashed}); "
+                "the arm holds where it is; restart the console",
+            )
 
     def _load(self, command: LoadScenario) -> Ack:
         t = self.clock.now()

@@ -40,6 +40,7 @@ from console.runtime.snapshot import Snapshot
 DEFAULT_REALTIME = RealtimeSettings()
 
 
+PUBLISH_FALLBACK_S = 0.25  # the publisher's own period when the loop does not kick it (s)
 FRESH_WAIT_S = 0.25  # longest fresh_snapshot() waits for a publication (s)
 FRESH_POLL_S = 5e-4  # how often it looks (s)
 
@@ -79,7 +80,9 @@ class _Publisher:
 
     def _run(self) -> None:
         while True:
-            self._kicked.wait()
+            # Kicked by the loop; without kicks (the loop has stopped) it still publishes
+            # every PUBLISH_FALLBACK_S, so a latched fault reaches the server.
+            self._kicked.wait(PUBLISH_FALLBACK_S)
             self._kicked.clear()
             if self._stop:
                 return
