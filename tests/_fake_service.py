@@ -189,3 +189,15 @@ class FakeService:
             timing=timing,
             settings=dict(self._settings),
         )
+
+
+def unthrottled_app(token: str, **settings):
+    """(service, app): a FakeService behind an app whose lease never goes stale and whose
+    rate limit never bites, for tests that send thousands of generated requests."""
+    from console.api import create_app
+    from console.settings import ConsoleSettings
+
+    service = FakeService(rate_hz=0)
+    base = dict(token=token, line_enabled=False, lease_timeout_s=3600.0, rate_limit_hz=1e6,
+                rate_limit_burst=100_000)  # fmt: skip
+    return service, create_app(service, ConsoleSettings(**{**base, **settings}))

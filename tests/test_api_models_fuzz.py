@@ -24,16 +24,14 @@ from typing import Literal, get_args, get_origin
 
 import pytest
 from _bounds import BOUNDS, assert_in_bounds, numbers
-from _fake_service import FakeService
+from _fake_service import unthrottled_app
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel, TypeAdapter, ValidationError
 
 from console import protocol
-from console.api import create_app
 from console.api.routes_world import NewObstacle
-from console.settings import ConsoleSettings
 
 EXAMPLES_PER_MODEL = 360
 EXAMPLES_PER_UNION = 500
@@ -269,18 +267,7 @@ ROUTES: dict[str, tuple[str, str]] = {
 
 @pytest.fixture(scope="module")
 def server():
-    service = FakeService(rate_hz=0)
-    app = create_app(
-        service,
-        ConsoleSettings(
-            token=TOKEN,
-            line_enabled=False,
-            lease_timeout_s=3600.0,
-            rate_limit_hz=1e6,
-            rate_limit_burst=100_000,
-            ws_max_message_bytes=256 * 1024,
-        ),
-    )
+    service, app = unthrottled_app(TOKEN, ws_max_message_bytes=256 * 1024)
     with TestClient(app) as client:
         r = client.post("/api/lease", headers={"Authorization": f"Bearer {TOKEN}"})
         headers = {

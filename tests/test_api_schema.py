@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import schemathesis
 from _bounds import assert_in_bounds
-from _fake_service import FakeService
+from _fake_service import unthrottled_app
 from hypothesis import HealthCheck, settings
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import (
@@ -21,9 +21,7 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
-from console.api import create_app
 from console.protocol import Rearm
-from console.settings import ConsoleSettings
 
 TOKEN = "schema-test-token"
 #: Generated requests per operation (31 operations, valid and invalid modes).
@@ -40,17 +38,7 @@ CHECKS = [
 ]
 SETTINGS = {"suppress_health_check": list(HealthCheck), "deadline": None}
 
-service = FakeService(rate_hz=0)
-app = create_app(
-    service,
-    ConsoleSettings(
-        token=TOKEN,
-        line_enabled=False,
-        lease_timeout_s=3600.0,  # never stale during the run, however loaded the machine
-        rate_limit_hz=1e6,
-        rate_limit_burst=100_000,
-    ),
-)
+service, app = unthrottled_app(TOKEN)  # the lease never goes stale, however loaded
 ctx = app.state.console
 schema = schemathesis.openapi.from_asgi("/openapi.json", app)
 _lease: list[str | None] = [None]
