@@ -232,6 +232,9 @@ def test_pipelined_commands_reach_the_service_in_order_on_the_control_lane():
     assert replies[n]["error"] == "malformed_json"
     assert [c.id for c in service.commands] == [f"c{i}" for i in range(n)]
     assert set(service.threads) == {"control-lane"}
+    with TestClient(create_app(service, settings)) as client:  # health says what it got
+        lane = client.get("/api/health").json()["control_lane"]
+    assert lane == "nice -10" or lane.startswith("nice -10 refused")
 
 
 def test_turn_budget_lets_the_loop_poll_sockets_between_chunks_of_sends():

@@ -40,8 +40,9 @@ async def get_sensors(ctx: Ctx) -> dict:
 @router.get("/health")
 async def get_health(ctx: Ctx) -> dict:
     """Liveness and a one-line summary: mode, e-stop, fault count, loop rates, clients,
-    viewers dropped as stalled, arm holds after a lost lease, and the server's asyncio task
-    and thread counts (for leak checks)."""
+    viewers dropped as stalled, arm holds after a lost lease, what the control lane's
+    thread got from the OS, and the server's asyncio task and thread counts (for leak
+    checks)."""
     snap = ctx.service.snapshot()
     lease = ctx.lease.status()
     return {
@@ -57,6 +58,7 @@ async def get_health(ctx: Ctx) -> dict:
         "viewers_dropped": ctx.clients.sum("state", "dropped"),
         "lease_held": lease.held,
         "lease_holds": ctx.holds,
+        "control_lane": ctx.lane.status if ctx.lane is not None else "not running",
         "tasks": len(asyncio.all_tasks()),
         "threads": threading.active_count(),
     }
