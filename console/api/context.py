@@ -19,7 +19,7 @@ import anyio.to_thread
 from console.api.lease import LeaseManager
 from console.api.ratelimit import RateLimiter
 from console.protocol import Ack, Command, Jog, Pause
-from console.runtime.service import ControlService
+from console.runtime.service import FRESH_POLL_S, FRESH_WAIT_S, ControlService
 from console.runtime.snapshot import Snapshot
 from console.settings import ConsoleSettings
 
@@ -249,9 +249,6 @@ class ClientRegistry:
             return live + self.totals[f"{kind}.{attr}"]
 
 
-#: Longest a REST read waits for the snapshot showing an acked command (s), and its poll.
-FRESH_WAIT_S = 0.25
-FRESH_POLL_S = 5e-4
 #: Niceness asked for the control lane's thread (Linux; refused without the privilege).
 LANE_NICE = -10
 

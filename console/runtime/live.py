@@ -57,8 +57,7 @@ class LiveService:
             clock = WallClock() if realtime is None else WallClock(spin_s=realtime.spin_s)
         self.clock = clock
         self.scenario_dir = Path(scenario_dir)
-        # (job, period s, wanted or None): see Scheduler.add_idle
-        self.idle_jobs: list[tuple[Callable[[], None], float, Callable[[], bool] | None]] = []
+        self.idle_jobs: list[tuple[Callable[[], None], float]] = []  # (job, period s)
         self.realtime_status = ""
         self.crashed = ""  # why the loop thread ended, if a tick raised
         self.apply_wait_s = APPLY_WAIT_S
@@ -165,8 +164,8 @@ class LiveService:
             # freezing them keeps the cyclic collector's pauses out of the real-time loops.
             gc.collect()
             gc.freeze()
-        for job, every, wanted in self.idle_jobs:
-            scheduler.add_idle(job, every, wanted)
+        for job, every in self.idle_jobs:
+            scheduler.add_idle(job, every)
         scheduler.rebase(self.clock.now())
         try:
             while scheduler is self.scheduler and not scheduler._stop:

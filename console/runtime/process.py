@@ -34,6 +34,7 @@ from console.protocol import Ack, Command, LoadScenario
 from console.runtime.controller import ControllerConfig
 from console.runtime.realtime import RealtimeSettings
 from console.runtime.scenario import SCENARIO_DIR, scenario_names
+from console.runtime.service import FRESH_POLL_S, FRESH_WAIT_S
 from console.runtime.slot import LatestSlot
 from console.runtime.snapshot import Snapshot
 
@@ -41,21 +42,17 @@ DEFAULT_REALTIME = RealtimeSettings()
 
 
 PUBLISH_FALLBACK_S = 0.25  # the publisher's own period when the loop does not kick it (s)
-FRESH_WAIT_S = 0.25  # longest fresh_snapshot() waits for a publication (s)
-FRESH_POLL_S = 5e-4  # how often it looks (s)
 
 
 class _Publisher:
-    """Writes the child's newest snapshot into the slot from a thread of its own, and
-    remembers what it covered, so the command thread can ack a command once a published
-    snapshot shows it.
+    """Writes the child's newest snapshot into the slot, and remembers which command it
+    covered last, so the command thread can skip a publication that one already made.
 
     Building and pickling a snapshot takes about a millisecond, more than any gap between
     the 1 kHz servo cycles, so the loop thread only *asks* for a publication
     (:meth:`kick`, from an idle gap, every ``1/publish_hz`` s); the publisher thread then
-    does the work while the loop sleeps. The command thread publishes itself as soon as a
-    command is applied (:meth:`publish_covering`).
-    One lock keeps the slot to one writer at a time.
+    does the work while the loop sleeps. The command thread publishes itself right after
+    it acks a command (:meth:`publish_covering`). One lock keeps the slot to one writer.
     """
 
     def __init__(self, service, slot: LatestSlot) -> None:
@@ -117,7 +114,7 @@ def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, read
     publisher = _Publisher(service, LatestSlot(slot_path))
     publisher.publish()
     publisher.start()
-    service.idle_jobs.append((publisher.kick, 1.0 / publish_hz, None))
+    service.idle_jobs.append((publisher.kick, 1.0 / publish_hz))
     service.start()
     deadline = time.monotonic() + 2.0
     while realtime is not None and not service.realtime_status and time.monotonic() < deadline:

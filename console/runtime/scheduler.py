@@ -89,7 +89,6 @@ class Loop:
 class _Idle:
     fn: Callable[[], None]
     every_s: float
-    wanted: Callable[[], bool] | None = None  # True: run at the next gap, period or not
     last: float = -math.inf
     cost: float = 0.0  # what it is expected to take (s): see _Idle.took
     recent: list[float] = field(default_factory=list)  # its last durations (s)
@@ -155,14 +154,11 @@ class Scheduler:
         if self.wall:
             self.add_idle(self._update_timing, timing_every / fast_hz)
 
-    def add_idle(
-        self, fn: Callable[[], None], every_s: float, wanted: Callable[[], bool] | None = None
-    ) -> None:
+    def add_idle(self, fn: Callable[[], None], every_s: float) -> None:
         """Wall clock: run ``fn()`` about every ``every_s`` seconds, between cycles, when
-        there is time for it (its cost is measured), and sooner whenever ``wanted()`` is
-        true (checked before every cycle: keep it cheap). Ignored on a virtual clock."""
+        there is time for it (its cost is measured). Ignored on a virtual clock."""
         if self.wall:
-            self._idle.append(_Idle(fn, float(every_s), wanted))
+            self._idle.append(_Idle(fn, float(every_s)))
 
     def rebase(self, t0: float) -> None:
         """Restart every loop's due times from ``t0`` (s), e.g. when a wall-clock thread
@@ -240,7 +236,7 @@ class Scheduler:
         for job in self._idle:
             t = self.clock.now()
             since = t - job.last
-            if since < job.every_s and (job.wanted is None or not job.wanted()):
+            if since < job.every_s:
                 continue
             # Wait for a gap it fits in; a job that found none for 5 of its periods runs.
             if due - t < self.idle_min_s + 1.2 * job.cost and since < 5.0 * job.every_s:

@@ -14,6 +14,9 @@ from typing import Protocol
 from console.protocol import Ack, Command
 from console.runtime.snapshot import Snapshot
 
+FRESH_WAIT_S = 0.25  # longest a read after an ack waits for the snapshot showing it (s)
+FRESH_POLL_S = 5e-4  # how often it looks (s)
+
 
 class ControlService(Protocol):
     """The controller seen from the server. Every method is thread-safe; only
@@ -34,7 +37,7 @@ class ControlService(Protocol):
         """
         ...
 
-    def fresh_snapshot(self, timeout_s: float = 0.25) -> Snapshot:
+    def fresh_snapshot(self, timeout_s: float = FRESH_WAIT_S) -> Snapshot:
         """The newest snapshot once it shows every command acked so far (read your writes;
         waits at most ``timeout_s``). A service may also expose ``acked``, the number of
         the last command acked, so an async caller can poll :meth:`snapshot` instead."""
