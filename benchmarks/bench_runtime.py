@@ -4,9 +4,12 @@
 
 Measured, each for --duration seconds of wall time, on the idle arm:
 
-1. Baselines: a bare 1 kHz loop doing no work on the WallClock, as a normal thread that
-   only sleeps (what the OS alone costs) and with the loop thread's real-time settings
-   (``SCHED_FIFO`` if permitted, spin before due times).
+1. Baselines: the platform's own floor, ``cyclictest`` (Debian's ``rt-tests``: a C thread
+   at ``SCHED_FIFO`` 90 with locked memory waking every 1 ms; skipped with a note when it is
+   not installed or not permitted), run before and after the loops so that the figures
+   bracket them in time; and a bare 1 kHz loop doing no work on the WallClock, as a normal
+   thread that only sleeps (what the OS alone costs) and with the loop thread's real-time
+   settings (``SCHED_FIFO`` if permitted, spin before due times).
 2. The control loops in their own process (``ProcessService``, as the server runs them),
    without OS settings (a normal thread, sleep only, automatic garbage collection) and
    with the default ``RealtimeSettings``.
@@ -27,6 +30,7 @@ import asyncio
 import os
 import queue
 import re
+import shutil
 import signal
 import statistics
 import subprocess
@@ -85,6 +89,36 @@ def bare_loop(seconds: float, realtime: RealtimeSettings | None) -> np.ndarray:
     th.start()
     th.join()
     return out[0]
+
+
+def cyclictest(seconds: float) -> np.ndarray | str:
+    """Lateness (s) of ``cyclictest`` at 1 kHz for ``seconds``, from its µs histogram; or
+    why it could not run."""
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        return "cyclictest not installed (apt-get install rt-tests)"
+    loops = int(seconds * 1000)
+    cmd = [exe, "-m", "-p", "90", "-i", "1000", "-l", str(loops), "-q", "-h", "20000"]
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 30)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"cyclictest failed ({exc})"
+    bins = [line.split() for line in out.stdout.splitlines() if line[:1].isdigit()]
+    if out.returncode != 0 or not bins:
+        return f"cyclictest failed (exit {out.returncode}: {out.stderr.strip()[:120]})"
+    us = np.array([int(b[0]) for b in bins], dtype=float)
+    counts = np.array([int(b[1]) for b in bins])
+    late = np.repeat(us, counts) * 1e-6
+    over = re.search(r"# Max Latencies:\s*(\d+)", out.stdout)
+    if over and int(over.group(1)) * 1e-6 > late.max():  # beyond the histogram: keep the max
+        late = np.append(late, int(over.group(1)) * 1e-6)
+    return late
+
+
+def lateness_row(label: str, late: np.ndarray) -> list[str]:
+    p99 = np.percentile(late, 99)
+    return [label, "1000 Hz", format_time(np.percentile(late, 50)), format_time(p99),
+            format_time(late.max()), "-", format_ratio(p99 / TARGET_P99_S)]  # fmt: skip
 
 
 class Windows:
@@ -247,14 +281,20 @@ def main() -> None:
     headers = ["loop", "achieved", "late p50", "late p99 (worst window)", "late max",
                "overruns", "p99 / target"]  # fmt: skip
     rows: list[list[str]] = []
+    notes: list[str] = []
+
+    def floor(when: str) -> None:
+        late = cyclictest(min(d, 10.0))
+        if isinstance(late, str):
+            notes.append(f"platform floor {when}: {late}")
+        else:
+            rows.append(lateness_row(f"cyclictest (C), {when}", late))
+
     if "bare" not in skip:
+        floor("before")
         for label, rt in (("bare 1 kHz, sleep only", None),
                           ("bare 1 kHz, real-time settings", RealtimeSettings())):  # fmt: skip
-            late = bare_loop(min(d, 10.0), rt)
-            p99 = np.percentile(late, 99)
-            rows.append([label, "1000 Hz", format_time(np.percentile(late, 50)),
-                         format_time(p99), format_time(late.max()), "-",
-                         format_ratio(p99 / TARGET_P99_S)])  # fmt: skip
+            rows.append(lateness_row(label, bare_loop(min(d, 10.0), rt)))
     status = ""
     io_lines: list[str] = []
     if "process" not in skip:
@@ -280,8 +320,12 @@ def main() -> None:
         finally:
             server.close()
             server_status = server.status
+    if "bare" not in skip:
+        floor("after")
     title = f"Wall clock, idle arm, {d:g} s per row (servo 1 kHz, fast 500 Hz, slow 16 ms)"
     print_table(headers, rows, title=title)
+    for line in notes:
+        print(line)
     if status:
         print(f"loop thread: {status}")
     for line in io_lines:

@@ -72,6 +72,12 @@ class WallClock:
     def now(self) -> float:
         return time.perf_counter() - self._t0
 
+    @property
+    def origin(self) -> float:
+        """The ``time.perf_counter()`` value at this clock's zero (the same monotonic clock
+        in every process of the machine)."""
+        return self._t0
+
     def sleep_until(self, t: float, spin_s: float | None = None) -> None:
         """Sleep until ``t``; the last ``spin_s`` seconds (default the clock's setting) are
         spent spinning for precision."""

@@ -318,6 +318,9 @@ class Controller:
         # Wall clock: called between the stages of a tick to run a servo cycle that fell
         # due meanwhile (Scheduler.run_servo_if_due); None on a virtual clock.
         self.between_stages = None
+        # Wall clock with the servo in its own process (console.runtime.servo_process):
+        # no servo_tick is scheduled here, and each fast cycle picks up the servo's faults.
+        self.servo_remote = False
         self._near_bays: np.ndarray | None = None
         self._fsm_id_array = self._fsm_ids()
         self._snapshot: tuple[_Frame, Snapshot] | None = None
@@ -487,7 +490,8 @@ class Controller:
 
     # -- ticks (loop thread) ------------------------------------------------------------
     def servo_tick(self, t: float) -> None:
-        """Advance the actuators' position servo to time ``t`` (s)."""
+        """Advance the actuators' position servo to time ``t`` (s); with the servo in its
+        own process (``servo_remote``) only check that it runs and latch its faults."""
         self.testbed.axes.update(t)
         for fault in self.testbed.axes.faults:
             self.latch(
@@ -500,6 +504,8 @@ class Controller:
         dt = max(t - self._last_fast, 0.0)
         self._last_fast = self.t = t
         self.cycle += 1
+        if self.servo_remote:
+            self.servo_tick(t)
         with self._lock:
             inbox, self._inbox = list(self._inbox), deque()
         for cmd, t_cmd in inbox:

@@ -22,6 +22,7 @@ from console.runtime.realtime import RealtimeSettings
 from console.runtime.scenario import SCENARIO_DIR, ScenarioError, load_scenario, scenario_names
 from console.runtime.scenario_build import controller_config
 from console.runtime.scheduler import Scheduler
+from console.runtime.servo_process import ServoProcess
 from console.runtime.snapshot import Snapshot
 
 APPLY_WAIT_S = 0.5  # longest submit() waits for the loop to apply an accepted command (s)
@@ -42,6 +43,10 @@ class LiveService:
     realtime : RealtimeSettings, optional
         OS settings for the wall-clock loop thread (real-time priority, garbage collection
         in idle time); default none (a normal thread, start-up objects frozen).
+    servo_process : bool
+        Wall clock: run the actuator servo in a process of its own
+        (:mod:`console.runtime.servo_process`, the paper's servo processor) instead of
+        between the stages of the fast and slow ticks. Ignored on a virtual clock.
     """
 
     def __init__(
@@ -51,8 +56,12 @@ class LiveService:
         *,
         scenario_dir: Path = SCENARIO_DIR,
         realtime: RealtimeSettings | None = None,
+        servo_process: bool = False,
     ):
         self.realtime = realtime
+        self.servo_process = bool(servo_process)
+        self._servo: ServoProcess | None = None
+        self._servo_axes = None  # the axes a stopped servo process handed back
         if clock is None:
             clock = WallClock() if realtime is None else WallClock(spin_s=realtime.spin_s)
         self.clock = clock
@@ -68,13 +77,16 @@ class LiveService:
 
     def _install(self, config: ControllerConfig) -> None:
         controller = Controller(config, t0=self.clock.now())
+        self._stop_servo()
         scheduler = Scheduler(
             controller, self.clock, servo_hz=config.servo_hz, fast_hz=config.fast_hz,
             slow_period=config.sonar_interval_s,
         )  # fmt: skip
-        if scheduler.wall:
-            controller.between_stages = scheduler.run_servo_if_due
         self.controller, self.scheduler = controller, scheduler
+        if self.servo_process and isinstance(self.clock, WallClock):
+            self._start_servo(controller.testbed.axes)
+        elif scheduler.wall:
+            controller.between_stages = scheduler.run_servo_if_due
 
     # -- ControlService -----------------------------------------------------------------
     def snapshot(self) -> Snapshot:
@@ -135,6 +147,13 @@ class LiveService:
             return
         with self._lock:
             if self._thread is None or not self._thread.is_alive():
+                if self.controller.servo_remote and self._servo is None:
+                    if self._servo_axes is None:
+                        raise RuntimeError(
+                            "the servo process did not hand its axes back "
+                            "when it stopped; load a scenario to restart"
+                        )
+                    self._start_servo(self._servo_axes)
                 self._thread = threading.Thread(target=self._run, name="control-loops", daemon=True)
                 self._thread.start()
 
@@ -144,6 +163,20 @@ class LiveService:
         self.scheduler.stop()
         if thread is not None:
             thread.join(timeout=5.0)
+        self._stop_servo()
+
+    def _stop_servo(self) -> None:
+        servo, self._servo = self._servo, None
+        if servo is not None:
+            self._servo_axes = servo.stop()
+
+    def _start_servo(self, axes) -> None:
+        controller = self.controller
+        self._servo = ServoProcess(axes, 1.0 / controller.config.servo_hz, self.clock.origin,
+                                   self.realtime)  # fmt: skip
+        controller.testbed.axes = self._servo.axes
+        controller.servo_remote = True
+        self.scheduler.servo_timing = self._servo.timing
 
     # -- helpers ------------------------------------------------------------------------
     def advance(self, duration: float) -> Snapshot:
@@ -156,7 +189,11 @@ class LiveService:
     def _run(self) -> None:
         scheduler = self.scheduler
         if self.realtime is not None:
-            self.realtime_status = self.realtime.apply_to_current_thread()
+            status = self.realtime.apply_to_current_thread()
+            servo = self._servo
+            if servo is not None:
+                status += f"; servo process: {servo.status() or 'normal thread'}"
+            self.realtime_status = status
             for job, every in self.realtime.idle_collections():
                 scheduler.add_idle(job, every)
         else:

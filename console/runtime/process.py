@@ -107,10 +107,11 @@ class _Publisher:
         self.publish()
 
 
-def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, ready) -> None:
+def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, servo, ready) -> None:
     from console.runtime.live import LiveService
 
-    service = LiveService(config, scenario_dir=scenario_dir, realtime=realtime)
+    service = LiveService(config, scenario_dir=scenario_dir, realtime=realtime,
+                          servo_process=servo)  # fmt: skip
     publisher = _Publisher(service, LatestSlot(slot_path))
     publisher.publish()
     publisher.start()
@@ -154,9 +155,11 @@ def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, read
 
 class ProcessService:
     """Implements :class:`console.runtime.service.ControlService` with the loops in a child
-    process. Parameters as :class:`LiveService`; ``publish_hz`` is the snapshot rate and
+    process. Parameters as :class:`LiveService`; ``publish_hz`` is the snapshot rate,
     ``realtime`` the OS settings of the child's loop thread (default: ask for
-    ``SCHED_FIFO``, spin before due times, collect garbage between cycles)."""
+    ``SCHED_FIFO``, spin before due times, collect garbage between cycles) and
+    ``servo_process`` runs the actuator servo in a process of its own beside it (default;
+    :mod:`console.runtime.servo_process`)."""
 
     def __init__(
         self,
@@ -165,12 +168,14 @@ class ProcessService:
         scenario_dir: Path = SCENARIO_DIR,
         publish_hz: float = 30.0,
         realtime: RealtimeSettings | None = DEFAULT_REALTIME,
+        servo_process: bool = True,
     ):
         self._ctx = mp.get_context("spawn")
         self.config = ControllerConfig.testbed() if config is None else config
         self.scenario_dir = Path(scenario_dir)
         self.publish_hz = float(publish_hz)
         self.realtime = realtime
+        self.servo_process = bool(servo_process)
         self._lock = threading.Lock()
         self._read_lock = threading.Lock()
         self._proc = None
@@ -190,7 +195,7 @@ class ProcessService:
             self._proc = self._ctx.Process(
                 target=_child, name="control-loops", daemon=True,
                 args=(self.config, self.scenario_dir, child_cmd, str(self._slot.path),
-                      self.publish_hz, self.realtime, ready),
+                      self.publish_hz, self.realtime, self.servo_process, ready),
             )  # fmt: skip
             self._proc.start()
             child_cmd.close()

@@ -127,11 +127,14 @@ class Scheduler:
     idle_min_s : float
         Idle work starts only with at least this much time (s) plus its known cost left
         before the next due cycle.
+    servo_timing : callable, optional
+        Set when the servo runs elsewhere (wall clock: :mod:`console.runtime.servo_process`):
+        the servo loop is then never run here, and this returns its statistics.
     """
 
     def __init__(self, controller, clock: Clock, *, servo_hz, fast_hz, slow_period,
                  timing_every: int = 250, overrun_margin: float = 1.0, window: int = 2000,
-                 idle_min_s: float = 1e-4):  # fmt: skip
+                 idle_min_s: float = 1e-4, servo_timing=None):  # fmt: skip
         if not overrun_margin > 0.0:
             raise ValueError(f"Expected `overrun_margin` > 0 periods, got {overrun_margin!r}")
         self.controller = controller
@@ -148,6 +151,7 @@ class Scheduler:
         self.overrun_margin = float(overrun_margin)
         self.idle_min_s = float(idle_min_s)
         self.wall = not isinstance(clock, VirtualClock)
+        self.servo_timing = servo_timing
         self._idle: list[_Idle] = []
         self._timing = controller.timing
         self._stop = False
@@ -177,11 +181,13 @@ class Scheduler:
         """Run every loop due before ``t_end`` (s), waiting on the clock between cycles."""
         clock = self.clock
         servo, fast, slow = self.loops
+        local_servo = self.servo_timing is None
         while not self._stop:
-            loop, due = servo, servo.due  # ties: servo, fast, slow
-            d = fast.due
-            if d < due:
-                loop, due = fast, d
+            loop, due = fast, fast.due  # ties: servo, fast, slow
+            if local_servo:
+                d = servo.due
+                if d <= due:
+                    loop, due = servo, d
             d = slow.due
             if d < due:
                 loop, due = slow, d
@@ -197,7 +203,7 @@ class Scheduler:
         between its stages, so the 1 kHz servo is not held up by a whole fast cycle)."""
         servo = self.loops[0]
         due = servo.due
-        if self.clock.now() >= due:
+        if self.servo_timing is None and self.clock.now() >= due:
             self._cycle(servo, due)
 
     def _cycle(self, loop: Loop, due: float) -> None:
@@ -248,5 +254,7 @@ class Scheduler:
             job.last = t
 
     def timings(self) -> tuple[LoopTiming, ...]:
-        """Statistics of every loop."""
-        return tuple(lp.timing() for lp in self.loops)
+        """Statistics of every loop (servo, fast, slow)."""
+        servo, fast, slow = self.loops
+        first = servo.timing() if self.servo_timing is None else self.servo_timing()
+        return first, fast.timing(), slow.timing()

@@ -1,0 +1,141 @@
+"""The actuator servo in a process of its own (console.runtime.servo_process): it follows
+commands, latches and clears faults, hands its axes back when stopped, and a dead servo
+process is reported, by the axes and by the control loops (a latched `loop_crashed`)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from console.protocol import Jog
+from console.runtime.clock import WallClock
+from console.runtime.live import LiveService
+from console.runtime.servo_process import ServoProcess
+from console.testbed.actuators import ActuatorSpec, LeadScrewAxes
+
+SPEC = ActuatorSpec.from_leg_limits([0.40] * 3, [0.60] * 3, n_axes=6, adc_bits=16)
+START = np.full(6, 0.50)
+LSB = float(SPEC.lsb.max())  # m
+
+
+def wait_for(predicate, timeout: float = 10.0, poll: float = 0.01) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll)
+    return predicate()
+
+
+@pytest.fixture
+def servo():
+    clock = WallClock()
+    axes = LeadScrewAxes(SPEC, initial=START, t0=clock.now(), seed=3)
+    link = ServoProcess(axes, 1e-3, clock.origin)
+    yield link
+    link.stop()
+
+
+def test_the_servo_process_moves_the_axes_to_their_targets(servo):
+    axes = servo.axes
+    target = START + np.array([5e-3, -5e-3, 2e-3, 0.0, 1e-2, -1e-2])
+    assert axes.command(target)
+    # The true positions settle on the targets (within the servo's deadband of a few LSB).
+    assert wait_for(lambda: np.abs(axes.true_lengths - target).max() < 5 * LSB)
+    assert np.abs(axes.measured_lengths() - target).max() < 10 * LSB
+    np.testing.assert_array_equal(axes.targets, target)
+    assert axes.faults == ()
+    t_before = axes.t
+    assert wait_for(lambda: axes.t > t_before)  # the child keeps stepping by itself
+    assert servo.timing().cycles > 0
+
+
+def test_a_jammed_axis_stalls_and_a_clear_frees_it(servo):
+    axes = servo.axes
+    axes.block(2)
+    target = START.copy()
+    target[2] += 0.02
+    axes.command(target)
+    wait = SPEC.stall_time_s + 5.0
+    assert wait_for(lambda: len(axes.faults) == 1, timeout=wait)
+    (fault,) = axes.faults
+    assert fault.axis == 2 and fault.cause.value == "stall"
+    assert axes.faulted[2] and not axes.faulted[[0, 1, 3, 4, 5]].any()
+    axes.block(2, False)
+    axes.clear_faults()
+    assert axes.faults == ()  # a clear not yet done by the child hides the stale faults
+    assert wait_for(lambda: not axes.faulted.any())
+    assert axes.faults == ()
+
+
+def test_a_non_finite_command_is_refused_and_latched(servo):
+    axes = servo.axes
+    bad = START.copy()
+    bad[4] = np.nan
+    assert axes.command(bad) is False
+    assert wait_for(lambda: [f.axis for f in axes.faults] == [4])
+    with pytest.raises(ValueError, match="shape"):
+        axes.command(START[:3])
+
+
+def test_stopping_hands_back_the_axes_as_they_were():
+    clock = WallClock()
+    link = ServoProcess(LeadScrewAxes(SPEC, initial=START, t0=clock.now()), 1e-3, clock.origin)
+    target = START + 3e-3
+    link.axes.command(target)
+    assert wait_for(lambda: np.abs(link.axes.true_lengths - target).max() < 5 * LSB)
+    last = link.axes.state
+    back = link.stop()
+    assert isinstance(back, LeadScrewAxes)
+    assert back.t >= last.t
+    np.testing.assert_allclose(back.true_lengths, target, atol=5 * LSB)
+    np.testing.assert_array_equal(back.targets, target)
+
+
+def test_a_dead_servo_process_is_reported(servo):
+    servo._proc.kill()
+    servo._proc.wait(timeout=5.0)
+    with pytest.raises(RuntimeError, match="servo process has stopped"):
+        servo.axes.update(0.0)
+
+
+def test_wrong_period_is_refused():
+    with pytest.raises(ValueError, match="period"):
+        ServoProcess(LeadScrewAxes(SPEC, initial=START), 0.0, 0.0)
+
+
+@pytest.fixture
+def live():
+    svc = LiveService(servo_process=True)
+    svc.start()
+    yield svc
+    svc.stop()
+
+
+def test_the_loops_drive_the_arm_through_the_servo_process(live):
+    assert live.controller.servo_remote
+    before = live.controller.testbed.axes.true_lengths
+    for _ in range(20):  # a jog must be re-sent to persist
+        assert live.submit(Jog(vx=0.05)).ok
+        time.sleep(0.02)
+    assert wait_for(lambda: live.snapshot().end_pose[0] > 0.005)
+    moved = live.controller.testbed.axes.true_lengths
+    assert np.abs(moved - before).max() > 1e-4
+    # The snapshot's servo statistics are the servo process's own.
+    assert wait_for(lambda: live.snapshot().timing[0].cycles > 0)
+    servo = live.snapshot().timing[0]
+    assert servo.name == "servo" and servo.rate_hz > 0.0 and servo.period == 1e-3
+    # A restart continues from where the servo process left the axes.
+    live.stop()
+    live.start()
+    np.testing.assert_allclose(live.controller.testbed.axes.true_lengths, moved, atol=1e-3)
+
+
+def test_a_dead_servo_process_stops_the_loops_with_a_fault(live):
+    live._servo._proc.kill()
+    assert wait_for(lambda: bool(live.crashed))
+    assert "servo process has stopped" in live.crashed
+    snap = live.snapshot()
+    assert snap.mode == "fault" and [f.name for f in snap.faults] == ["loop_crashed"]
