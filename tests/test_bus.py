@@ -367,7 +367,7 @@ class Unbatched:
         self._m = module
         self.name = module.name
 
-    present = property(lambda self: self._m.present)
+    present = property(lambda self: self._m.present, lambda self, v: setattr(self._m, "present", v))
     decodes = property(lambda self: self._m.decodes)
     select = property(lambda self: self._m.select)
     deselect = property(lambda self: self._m.deselect)
@@ -398,6 +398,215 @@ def test_one_call_transaction_matches_the_strobe_by_strobe_protocol():
             after = (bus.read_status(), module.irq_release_time(0.5))
             runs.append((answer, state, after, physics.ir_calls, physics.echo_calls))
         assert runs[0] == runs[1], (address, command, second)
+
+
+# -- the direct IR read ------------------------------------------------------------------
+class CountingModule(InterfaceModule):
+    """A module whose deselect() is observable (it keeps the direct IR read)."""
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self.deselects = 0
+
+    def deselect(self):
+        self.deselects += 1
+        super().deselect()
+
+
+class OwnTransact(InterfaceModule):
+    """A module with its own one-call transaction: no direct IR read."""
+
+    def transact(self, address, command, second, t):
+        return super().transact(address, command, second, t)
+
+
+class RaisingPhysics(FakePhysics):
+    """Raises once, on the first IR read of ``sensor`` at or after ``after`` s."""
+
+    def __init__(self, sensor, after, **kw):
+        super().__init__(**kw)
+        self.sensor, self.after, self.raised = sensor, after, False
+
+    def ir_detect(self, sensor_id, t):
+        if sensor_id == self.sensor and t >= self.after and not self.raised:
+            self.raised = True
+            raise RuntimeError("sensor physics failed")
+        return super().ir_detect(sensor_id, t)
+
+
+SWITCH_BOARD = ModuleConfig("sw", 31, infrared=(60,), switches=(61, 62))
+WITH_SWITCHES = BusConfig((*BusConfig.testbed().modules, SWITCH_BOARD))
+
+
+class TransactOnly(Unbatched):
+    """A module offering its one-call ``transact`` but not the direct IR read."""
+
+    transact = property(lambda self: self._m.transact)
+
+
+def twin_rigs(
+    claimed=WITH_SWITCHES,
+    wired=WITH_SWITCHES,
+    module_cls=CountingModule,
+    reference=Unbatched,
+    **physics,
+):
+    """The same hardware twice: modules on the bus as they are (IR reads go the direct way)
+    and wrapped in ``reference`` (default: seen only through the BusDevice protocol, every
+    read strobe by strobe)."""
+    physics_cls = RaisingPhysics if "sensor" in physics else FakePhysics
+    rigs = []
+    for wrap in (None, reference):
+        phys = physics_cls(**physics)
+        modules = [module_cls(m, phys, SonarSpec()) for m in wired.modules]
+        bus = SensorBus()
+        for m in modules:
+            bus.attach(m if wrap is None else wrap(m), drives_irq=bool(m.config.ultrasonic))
+            if 61 in m.config.switches:
+                m.set_switch(61, True)
+        rigs.append((BusDriver(bus, claimed), phys, modules))
+    return rigs
+
+
+def rig_state(driver, physics, modules):
+    """Everything a direct read could leave differently from the strobe-level protocol."""
+    bus, selected = driver.bus, driver.bus._selected
+    return (
+        [(m._slot, m._value, m._out, m._done, getattr(m, "deselects", 0)) for m in modules],
+        None if selected is None else selected.name,
+        bus._data,
+        bus.read_status(),
+        bus.levels(0.0),
+        list(physics.ir_calls),
+        list(physics.echo_calls),
+        dict(driver.latest),
+        (driver._us_k, driver._ir_k, driver._bus_free),
+        list(driver._pending),
+    )
+
+
+def test_the_direct_ir_read_is_taken_only_where_the_module_reads_directly():
+    direct, _ = twin_rigs()
+    table = direct[0].bus.direct_ir
+    ir_addresses = {ch.address for ch in WITH_SWITCHES.channels if ch.kind is SensorKind.IR}
+    assert {a for a, e in enumerate(table) if e is not None} == ir_addresses
+    assert all(table[ch.address][1] == ch for ch in WITH_SWITCHES.channels if ch.kind == "ir")
+    for cls in (GarbledModule, OwnTransact):  # a subclass that changes the protocol
+        rig, _ = twin_rigs(module_cls=cls)
+        assert all(e is None for e in rig[0].bus.direct_ir)
+
+
+def test_poll_reads_ir_directly_only_on_healthy_untraced_wires_and_present_modules():
+    # Record the transactions that go through bus.exchange (the faithful path): sonars and
+    # switches always, IR reads only where the direct read does not apply.
+    (driver, physics, modules), _ = twin_rigs()
+    bus, exchanged = driver.bus, []
+    exchange = bus.exchange
+    bus.exchange = lambda a, c, s, t: (exchanged.append(a), exchange(a, c, s, t))[1]
+    ir = {ch.address for ch in WITH_SWITCHES.channels if ch.kind is SensorKind.IR}
+    steps = [
+        (0.01, lambda: None, set()),
+        (0.02, lambda: bus.remove("bay3"), set(modules[1].config.addresses) & ir),
+        (0.03, lambda: (bus.reinsert("bay3"), bus.stick("S2", 0)), ir),
+        (0.04, lambda: (bus.release("S2"), setattr(bus, "trace", [])), ir),
+        (0.05, lambda: setattr(bus, "trace", None), set()),
+    ]
+    for now, inject, via_exchange in steps:
+        inject()
+        exchanged.clear()
+        n_ir = len(physics.ir_calls)
+        items = driver.poll(now)
+        assert len(physics.ir_calls) > n_ir and readings(items)
+        assert set(exchanged) & ir == via_exchange, now
+        assert set(exchanged) - ir  # the sonars and switches
+
+
+def test_direct_ir_reads_equal_the_strobe_level_protocol_through_faults():
+    # Both rigs go through the same fault injections; after every poll the items, the bus
+    # and module state, the physics calls (order and times) and the driver agree.
+    direct, strobed = twin_rigs(detect={1, 5, 13, 60})
+    steps = [
+        (0.0105, lambda bus: None),
+        (0.0302, lambda bus: bus.remove("bay3")),
+        (0.0411, lambda bus: bus.reinsert("bay3")),
+        (0.0523, lambda bus: bus.stick("S1", 1)),
+        (0.0601, lambda bus: bus.release("S1")),
+        (0.0702, lambda bus: bus.stick("STB0", 0)),
+        (0.0803, lambda bus: (bus.release("STB0"), bus.stick("D2", 1))),
+        (0.0901, lambda bus: (bus.release("D2"), setattr(bus, "trace", []))),
+        (0.1004, lambda bus: setattr(bus, "trace", None)),
+        (0.1002, lambda bus: bus.remove("sw")),  # no time passes: nothing is due
+        (0.1205, lambda bus: bus.reinsert("sw")),
+    ]
+    for k, (now, inject) in enumerate(steps):
+        got = []
+        for driver, physics, modules in (direct, strobed):
+            inject(driver.bus)
+            traced = driver.bus.trace
+            items = driver.poll(now) if now > driver._bus_free else []
+            got.append((items, rig_state(driver, physics, modules), traced))
+        assert got[0] == got[1], k
+        assert got[0][0] or k == 9
+    kinds = {type(x) for x in direct[0].poll(0.13)} | {
+        x.cause for x in rig_state(*direct)[7].values() if isinstance(x, SensorFault)
+    }
+    assert Reading in kinds
+
+
+def test_direct_ir_reads_equal_the_one_call_transaction_when_the_physics_raises():
+    # A sample that raises leaves the module as transact() does (as it was: the strobe by
+    # strobe protocol would have selected the slot first), the bus selected, the counters
+    # before the failed read; the next poll goes on from there.
+    direct, strobed = twin_rigs(sensor=6, after=0.004, detect={6}, reference=TransactOnly)
+    assert strobed[0].bus.direct_ir == (None,) * 256
+    for now in (0.003, 0.0071, 0.012):
+        got = []
+        for driver, physics, modules in (direct, strobed):
+            try:
+                outcome = driver.poll(now)
+            except RuntimeError as exc:
+                outcome = str(exc)
+            got.append((outcome, rig_state(driver, physics, modules)))
+        assert got[0] == got[1], now
+        assert (got[0][0] == "sensor physics failed") == (now == 0.0071)
+        if now == 0.0071:  # the module still holds its last completed read (sensor 5)
+            bay3 = direct[2][1]
+            assert (bay3._slot.sensor_id, bay3._done) == (5, True)
+    assert readings(direct[0].poll(0.02), 6)[-1].detected is True
+    # IR-only wires, the physics raising on the very first transaction: D0-D7 already hold
+    # the second command byte, as after exchange()
+    ir_only = BusConfig((ModuleConfig("m", 0, infrared=(0, 1)),))
+    direct, reference = twin_rigs(ir_only, ir_only, sensor=0, after=0.0, reference=TransactOnly)
+    got = []
+    for driver, physics, modules in (direct, reference):
+        with pytest.raises(RuntimeError, match="sensor physics failed"):
+            driver.poll(0.0)
+        got.append(rig_state(driver, physics, modules))
+    assert got[0] == got[1]
+    assert got[0][2] == CMD_READ_INVERTED and got[0][0][0][:4] == (None, None, None, False)
+
+
+def test_a_switch_channel_on_a_wired_ir_slot_reads_the_same_either_way():
+    # IR-only wires: the very first transaction is a direct read (and leaves D0-D7 as the
+    # strobe-level protocol does); the driver's labels, the module's sensor ids.
+    claimed = BusConfig((ModuleConfig("m", 0, switches=(70, 71)),))
+    wired = BusConfig((ModuleConfig("m", 0, infrared=(0, 1)),))
+    direct, strobed = twin_rigs(claimed, wired, detect={1})
+    assert direct[0].bus.direct_ir[:3] == (*((direct[2][0], ch) for ch in wired.channels), None)
+    for now in (0.0, 0.02):
+        got = [(d.poll(now), rig_state(d, p, m)) for d, p, m in (direct, strobed)]
+        assert got[0] == got[1], now
+    items = readings(got[0][0])
+    assert {r.kind for r in items} == {SensorKind.SWITCH}
+    assert [r.detected for r in items if r.sensor_id == 71][:3] == [True] * 3
+    assert [p for p, _ in direct[1].ir_calls[:2]] == [0, 1]  # the physics' own sensor ids
+
+
+def test_readings_equal_their_constructor_value():
+    r = readings(BusDriver.testbed(FakePhysics(detect={0})).poll(0.001))[0]
+    same = Reading(0, SensorKind.IR, r.t, r.t_start, ReadingStatus.OK, None, True)
+    assert type(r) is Reading and r == same and hash(r) == hash(same) and repr(r) == repr(same)
+    assert dataclasses.astuple(r) == dataclasses.astuple(same)
 
 
 def test_readings_are_immutable():

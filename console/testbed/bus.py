@@ -64,6 +64,13 @@ N_ADDRESSES = 256
 STATUS_IDLE = 0b1111
 """What the status lines read when no module drives them (pull-ups)."""
 
+# The command bytes of the modules' status protocol (documented, and re-exported, by
+# console.testbed.modules); defined here because SensorBus.read_ir_direct stands for a
+# whole IR read and leaves its last byte on D0-D7.
+CMD_READ = 0x00
+CMD_READ_INVERTED = 0x01
+CMD_TRIGGER = 0x02
+
 DATA_LINES = tuple(f"D{i}" for i in range(8))
 STATUS_LINES = tuple(f"S{i}" for i in range(4))
 STROBE_LINES = ("STB0", "STB1")
@@ -142,7 +149,12 @@ class BusDevice(Protocol):
     A device may also offer ``transact(address, command, second, t) -> (int, int)``:
     :meth:`select`, then :meth:`command` ``command`` and ``second`` each followed by a
     :meth:`status_output` sample (``None`` read as :data:`STATUS_IDLE`), in one call with
-    the same outcome; :meth:`SensorBus.exchange` then uses it on healthy wires.
+    the same outcome; :meth:`SensorBus.exchange` then uses it on healthy wires. A device
+    with ``transact`` may further offer ``direct_ir_slot(address)`` (a slot token, or None)
+    and ``read_ir_direct(slot, t) -> int``: an IR read (``CMD_READ``,
+    ``CMD_READ_INVERTED``) of that slot, equal to ``transact`` on its direct path,
+    returning the first nibble (0 or 1); :meth:`SensorBus.read_ir_direct` then uses it (see
+    :class:`console.testbed.modules.InterfaceModule`).
     """
 
     name: str
@@ -208,6 +220,7 @@ class SensorBus:
         self._chain: list[BusDevice] = []
         self._table: list[BusDevice | None] = [None] * N_ADDRESSES
         self._transact: list = [None] * N_ADDRESSES  # the decoder's ``transact``, if any
+        self._direct_ir: list = [None] * N_ADDRESSES  # (device, IR slot) or None; see direct_ir
         self._irq_sources: list[BusDevice] = []
         self._data = 0
         self._selected: BusDevice | None = None
@@ -242,12 +255,50 @@ class SensorBus:
                 "exactly one module may answer each address"
             )
         transact = getattr(device, "transact", None)
+        direct = getattr(device, "direct_ir_slot", None) if transact is not None else None
+        if direct is not None and not hasattr(device, "read_ir_direct"):
+            direct = None
         for a in mine:
             self._table[a] = device
             self._transact[a] = transact
+            slot = None if direct is None else direct(a)
+            self._direct_ir[a] = None if slot is None else (device, slot)
         self._chain.append(device)
         if drives_irq:
             self._irq_sources.append(device)
+
+    @property
+    def direct_ir(self) -> tuple:
+        """Per address (0-255): ``(device, slot)`` where :meth:`read_ir_direct` applies, the
+        decoding device and the slot its ``direct_ir_slot`` returned; None elsewhere."""
+        return tuple(self._direct_ir)
+
+    def read_ir_direct(self, address: int, t: float) -> int | None:
+        """An IR read of ``address`` at time ``t`` (s) in one call, where it can be: the
+        first status nibble (0 or 1; the second is its complement ``value ^ 0xF``), or None
+        when the direct path does not apply (nothing happened: use :meth:`exchange`).
+
+        It applies while the decoding device offers a direct read there (:attr:`direct_ir`),
+        is present, no wire is held by :meth:`stick` and :attr:`trace` is off. It is then
+        :meth:`exchange` ``(address, CMD_READ, CMD_READ_INVERTED, t)``: the previously
+        selected other device is deselected, the device selected, D0-D7 left holding
+        ``CMD_READ_INVERTED``, the device's ``read_ir_direct`` called once (it samples the
+        physics once and leaves the device as its ``transact`` does). If that raises, the
+        bus is left selected on the device, as :meth:`exchange` leaves it.
+        """
+        direct = self._direct_ir[address]
+        if direct is None or self._faulty or self.trace is not None:
+            return None
+        device, slot = direct
+        if not device.present:
+            return None
+        selected = self._selected
+        if selected is not device:  # STB0: the address is latched (as in exchange)
+            if selected is not None:
+                selected.deselect()
+            self._selected = device
+        self._data = CMD_READ_INVERTED
+        return device.read_ir_direct(slot, t)
 
     def decoder_of(self, address: int) -> BusDevice | None:
         """The device whose comparator matches ``address`` (ignores presence)."""
@@ -404,8 +455,13 @@ class SensorBus:
         """Earliest time >= ``t`` (s) with IRQ low; ``inf`` if it is stuck high."""
         if self._irq_stuck is not None:
             return float("inf") if self._irq_stuck else t
-        times = [d.irq_release_time(t) for d in self._irq_sources if d.present]
-        return max(times, default=t)
+        best = None  # the latest release; the first of equal ones (as max()); t if none
+        for d in self._irq_sources:
+            if d.present:
+                e = d.irq_release_time(t)
+                if best is None or e > best:
+                    best = e
+        return t if best is None else best
 
     def irq_rise_after(self, t0: float, t1: float) -> float | None:
         """Earliest rising edge of IRQ in [t0, t1) (s), or None (no edge, or line stuck)."""

@@ -36,7 +36,12 @@ distance. Counter overflow is "no echo" (a valid reading).
 Emulation: :meth:`BusDriver.poll` runs every transaction scheduled up to ``now`` at its
 scheduled time and returns what completed by ``now``; time comes in only as arguments
 (from a :class:`console.runtime.clock.Clock` in the loops), so the same code runs on the
-virtual and the wall clock.
+virtual and the wall clock. An IR read is the bus's most frequent transaction; ``poll``
+asks the bus for it in one call (:meth:`console.testbed.bus.SensorBus.read_ir_direct`,
+which applies where the wires are healthy and untraced and the addressed module is present
+and reads the slot directly) and builds the :class:`Reading` itself; everything else
+(faults, traces, modules that change the protocol) goes through
+:meth:`SensorBus.exchange <console.testbed.bus.SensorBus.exchange>`, with the same outcome.
 """
 
 from __future__ import annotations
@@ -271,6 +276,7 @@ class BusDriver:
                 f"than the next sonar at {schedule.sonar_interval_s * 1e3:.3f} ms: an echo could "
                 "be credited to the wrong sonar; raise `counter_hz` or `sonar_interval_s`"
             )
+        self._binary_ids = tuple((ch.sensor_id, ch.kind, ch.address) for ch in self._binary)
         self._ir_spacing = schedule.ir_period_s / max(len(self._binary), 1)
         if self._binary and self._ir_spacing < schedule.transaction_s:
             raise ValueError(
@@ -332,12 +338,15 @@ class BusDriver:
 
         Calls must not go back in time: items already returned are not returned again.
         """
-        sonars, binary = self._sonars, self._binary
+        sonars, binary, binary_ids = self._sonars, self._binary, self._binary_ids
         t0, us_dt, ir_dt = self._t0, self.schedule.sonar_interval_s, self._ir_spacing
         busy = self.schedule.transaction_s
         inf = math.inf
         n_us, n_bin = len(sonars), len(binary)
         fire, read = self._fire, self._read_binary
+        read_direct = self.bus.read_ir_direct
+        append = self._pending.append
+        ok = ReadingStatus.OK
         # The counters and the bus-free time live in locals for the loop and are stored
         # back however it ends (a transaction that raises leaves them as before it).
         us_k, ir_k, bus_free = self._us_k, self._ir_k, self._bus_free
@@ -352,14 +361,33 @@ class BusDriver:
                     fire(sonars[us_k % n_us], start)
                     us_k += 1
                     t_us = t0 + us_k * us_dt
+                    bus_free = start + busy
                 else:
                     start = t_ir if t_ir > bus_free else bus_free
                     if start > now:
                         break
-                    read(binary[ir_k % n_bin], start, start + busy)
+                    t_end = start + busy  # the transaction's end
+                    i = ir_k % n_bin
+                    sensor_id, kind, address = binary_ids[i]
+                    # The bus's one-call IR read where it applies (bus.read_ir_direct: the
+                    # same state as bus.exchange); its answer is always well formed.
+                    value = read_direct(address, start)
+                    if value is None:
+                        read(binary[i], start, t_end)  # the faithful path
+                    else:  # as _read_binary: _new_reading(...), without the call
+                        r = _ReadingShell()
+                        r.sensor_id = sensor_id
+                        r.kind = kind
+                        r.t = t_end
+                        r.t_start = start
+                        r.status = ok
+                        r.distance = None
+                        r.detected = value == 1
+                        r.__class__ = Reading
+                        append(r)
                     ir_k += 1
                     t_ir = t0 + ir_k * ir_dt
-                bus_free = start + busy
+                    bus_free = t_end
         finally:
             self._us_k, self._ir_k, self._bus_free = us_k, ir_k, bus_free
         pending = self._pending
@@ -370,8 +398,9 @@ class BusDriver:
         while k and pending[k - 1].t > now:
             k -= 1
         done, self._pending = pending[:k], pending[k:]
-        # In order, so the newest of a sensor's items wins.
-        self._latest.update(zip(map(_sensor_of, done), done, strict=True))
+        latest = self._latest
+        for item in done:  # in order, so the newest of a sensor's items wins
+            latest[item.sensor_id] = item
         return done
 
     # -- transactions --------------------------------------------------------------------
@@ -448,42 +477,54 @@ class BusDriver:
         t = max(t, idle)
         self._counter.start(t)
         first, second = self._exchange(ch, CMD_TRIGGER, t)
-        fault = self._check(ch, first, second, t + self.schedule.transaction_s, (ACK_RANGING,))
-        if fault is not None:
-            self._pending.append(fault)
-            return
+        # A well-formed acknowledgement (then its complement) passes _check; skip the call.
+        if not (first == ACK_RANGING and second == ACK_RANGING ^ 0xF):
+            done = t + self.schedule.transaction_s
+            fault = self._check(ch, first, second, done, (ACK_RANGING,))
+            if fault is not None:
+                self._pending.append(fault)
+                return
         overflow = self._counter.overflow_time
         edge = bus.irq_rise_after(t, overflow)
         ticks = None if edge is None else self._counter.latch(edge)
         if ticks is None:
-            reading = Reading(ch.sensor_id, ch.kind, overflow, t, ReadingStatus.NO_ECHO)
+            status, t_end, distance = ReadingStatus.NO_ECHO, overflow, None
         else:
+            status, t_end = ReadingStatus.OK, edge
             distance = self.sonar.distance_from_ticks(ticks)  # d = c t / 2
-            reading = Reading(ch.sensor_id, ch.kind, edge, t, ReadingStatus.OK, distance)
-        self._pending.append(reading)
+        self._pending.append(_new_reading(ch.sensor_id, ch.kind, t_end, t, status, distance, None))
 
 
-_READING_SETTERS = tuple(
-    Reading.__dict__[f].__set__
-    for f in ("sensor_id", "kind", "t", "t_start", "status", "distance", "detected")
-)
+class _ReadingShell:
+    """A mutable twin of :class:`Reading`: the same slots in the same order, no ``__init__``.
+
+    The driver builds a reading (one per bus transaction) by storing the fields into a
+    shell and then re-labelling it ``Reading`` (``__class__`` assignment, allowed between
+    classes of identical slot layout): the same value as ``Reading(...)``, at a fraction
+    of the frozen ``__init__``'s cost. A shell never leaves this module.
+    """
+
+    __slots__ = Reading.__slots__
 
 
 def _new_reading(sensor_id, kind, t, t_start, status, distance, detected) -> Reading:
-    """``Reading(...)`` for the driver's own, already well-typed values, built through the
-    slot descriptors: the same value, at about half the cost of the frozen ``__init__``
-    (a read happens every bus transaction)."""
-    s0, s1, s2, s3, s4, s5, s6 = _READING_SETTERS
-    r = object.__new__(Reading)
-    s0(r, sensor_id)
-    s1(r, kind)
-    s2(r, t)
-    s3(r, t_start)
-    s4(r, status)
-    s5(r, distance)
-    s6(r, detected)
+    """``Reading(...)`` for the driver's own, already well-typed values (see
+    :class:`_ReadingShell`)."""
+    r = _ReadingShell()
+    r.sensor_id = sensor_id
+    r.kind = kind
+    r.t = t
+    r.t_start = t_start
+    r.status = status
+    r.distance = distance
+    r.detected = detected
+    r.__class__ = Reading
     return r
 
 
+# The shell's layout must be the Reading's, or the re-labelling raises: check it once.
+assert _new_reading(0, SensorKind.IR, 0.0, 0.0, ReadingStatus.OK, None, True) == Reading(
+    0, SensorKind.IR, 0.0, 0.0, ReadingStatus.OK, None, True
+)
+
 _time_of = attrgetter("t")  # (Reading | SensorFault) -> completion time (s)
-_sensor_of = attrgetter("sensor_id")  # (Reading | SensorFault) -> sensor id

@@ -37,13 +37,19 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-from console.testbed.bus import N_ADDRESSES, STATUS_IDLE, SensorBus
+from console.testbed.bus import (
+    CMD_READ,
+    CMD_READ_INVERTED,
+    CMD_TRIGGER,
+    N_ADDRESSES,
+    STATUS_IDLE,
+    SensorBus,
+)
 from console.testbed.physics import SensorPhysics
 from console.testbed.sonar import SonarRanger, SonarSpec
 
-CMD_READ = 0x00
-CMD_READ_INVERTED = 0x01
-CMD_TRIGGER = 0x02
+# CMD_READ, CMD_READ_INVERTED and CMD_TRIGGER (the protocol's command bytes, below) are
+# defined in console.testbed.bus and importable from here.
 ACK_RANGING = 0b1010
 """Status nibble of an ultrasonic slot that has just fired."""
 
@@ -381,10 +387,8 @@ class InterfaceModule:
             and ch.kind is SensorKind.IR
             and self._direct
         ):
-            value = 1 if self._physics.ir_detect(ch.sensor_id, t) else 0
-            inverted = ~value & 0xF
-            self._slot, self._value, self._out, self._done = ch, value, inverted, True
-            return value, inverted
+            value = self.read_ir_direct(ch, t)
+            return value, value ^ 0xF  # == ~value & 0xF: the second nibble
         self.select(address, t)
         self.command(command, t)
         first = self.status_output()
@@ -392,15 +396,58 @@ class InterfaceModule:
         out = self.status_output()
         return (STATUS_IDLE if first is None else first), (STATUS_IDLE if out is None else out)
 
+    def direct_ir_slot(self, address: int) -> Channel | None:
+        """The IR slot at ``address`` when a read there (``CMD_READ``, ``CMD_READ_INVERTED``)
+        takes :meth:`transact`'s direct path, else None (not an IR slot, or a subclass
+        overrides :meth:`select`, :meth:`command`, :meth:`status_output` or
+        :meth:`transact`).
+
+        :meth:`SensorBus.attach` records these slots; for them the bus's
+        :meth:`SensorBus.read_ir_direct` hands the read to :meth:`read_ir_direct`.
+        """
+        ch = self._slots[address - self._lo] if self._lo <= address < self._hi else None
+        if ch is None or ch.kind is not SensorKind.IR or not self._direct:
+            return None
+        if getattr(self.transact, "__func__", None) is not InterfaceModule.transact:
+            return None
+        return ch
+
+    def read_ir_direct(self, slot: Channel, t: float) -> int:
+        """An IR read of ``slot`` at time ``t`` (s): :meth:`transact` with ``CMD_READ``,
+        ``CMD_READ_INVERTED`` on its direct path. Returns the first nibble, 0 or 1 (the
+        second is its complement ``value ^ 0xF``).
+
+        ``slot`` must be one that :meth:`direct_ir_slot` returned (not checked: this is
+        the bus's fast path). Samples ``ir_detect(slot.sensor_id, t)`` once and leaves the
+        module in the state of the strobe-by-strobe exchange (:meth:`select`, two
+        :meth:`command` calls): ``slot`` selected, the value latched, the inverted nibble
+        driven, the transaction done. If the physics raises, the module is left as it was.
+        """
+        value = 1 if self._physics.ir_detect(slot.sensor_id, t) else 0
+        self._slot = slot
+        self._value = value
+        self._out = value ^ 0xF  # == ~value & 0xF
+        self._done = True
+        return value
+
     def irq_asserted(self, t: float) -> bool:
         return any(r.irq_asserted(t) for r in self.rangers.values())
 
     def irq_rise_after(self, t0: float, t1: float) -> float | None:
-        edges = [e for r in self.rangers.values() if (e := r.irq_rise_after(t0, t1)) is not None]
-        return min(edges, default=None)
+        best = None  # the earliest edge; the first of equal ones (as min())
+        for r in self.rangers.values():
+            e = r.irq_rise_after(t0, t1)
+            if e is not None and (best is None or e < best):
+                best = e
+        return best
 
     def irq_release_time(self, t: float) -> float:
-        return max((r.irq_release_time(t) for r in self.rangers.values()), default=t)
+        best = None  # the latest release; the first of equal ones (as max()); t if none
+        for r in self.rangers.values():
+            e = r.irq_release_time(t)
+            if best is None or e > best:
+                best = e
+        return t if best is None else best
 
 
 def build_bus(
