@@ -488,7 +488,7 @@ class SensorArray:
         self._set("_nan", np.full(len(sp), np.nan))  # the IR distance, shared read-only
 
     def _set(self, name: str, arr: np.ndarray) -> None:
-        arr = arr.reshape(-1) if arr.ndim < 2 else arr
+        arr = arr.reshape(-1) if arr.ndim < 1 else arr  # (a 1-D array stays the owner)
         arr.setflags(write=False)
         object.__setattr__(self, name, arr)
 

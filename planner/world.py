@@ -40,7 +40,10 @@ centre direction and (2) with the ray–circle entry root t = c / (b + sqrt(b² 
 b = v·(centre − a), c = |centre − a|² − r² (the stable form of b − sqrt(b² − c)).
 
 A broad phase over all (sensor, obstacle) pairs drops those whose bounding circle is out
-of range or outside the cone's half-planes; the candidates of the surviving pairs are then
+of range or outside the cone's half-planes, and the zero-thickness walls (whose bounding
+circle is as long as the wall) whose *line* is out of range — an exact shortcut: such a
+pair has no candidate within range, by a margin far above rounding (``_broad_phase``,
+:data:`LINE_SKIP_MARGIN`); the candidates of the surviving pairs are then
 evaluated at once as flat numpy arrays (see ``_cone_kernel``). The distance-only query of
 the fast loop (``_cone_distance``) evaluates a small narrow phase pair by pair on Python
 floats instead, with the same operations and the same bits (``_cone_distance_scalar``).
@@ -277,6 +280,21 @@ class Linear:
         t_end = math.inf if self.stop_time is None else self.stop_time
         return self.start + self.velocity * (min(max(t, self.start_time), t_end) - self.start_time)
 
+    @cached_property
+    def _floats(self) -> tuple[float, float, float, float, float, float]:
+        """(start x, y, velocity x, y, start time, stop time or inf) as Python floats."""
+        t_end = math.inf if self.stop_time is None else self.stop_time
+        sx, sy = self.start.tolist()
+        vx, vy = self.velocity.tolist()
+        return sx, sy, vx, vy, self.start_time, t_end
+
+    def _offset(self, t: float) -> tuple[float, float]:
+        """:meth:`at` for a checked float ``t``, on Python floats: the same operations
+        (start + velocity · elapsed, per component), so the same bits."""
+        sx, sy, vx, vy, t0, t1 = self._floats
+        dt = min(max(t, t0), t1) - t0
+        return sx + vx * dt, sy + vy * dt
+
     @property
     def is_static(self) -> bool:
         return False
@@ -393,6 +411,15 @@ class MovingObstacle:
 # -- packed geometry ----------------------------------------------------------------------
 
 
+LINE_SKIP_MARGIN = 1e-9
+"""Relative rounding margin (dimensionless) of the broad phase's wall-line test: a pair is
+dropped only if the apex is farther from the wall's line than the range R by more than
+``LINE_SKIP_MARGIN · (1 + 1.5 R + |p0| + |d| + 1.5 (|b| + r))`` (1-norms of the edge start,
+edge vector and bounding circle, m), orders of magnitude above the ~1e-15 relative
+rounding of the narrow phase's candidates and of the test itself, so dropping the pair
+changes no result (see :func:`_broad_phase`)."""
+
+
 class _Geometry(NamedTuple):
     """All obstacles as flat arrays (obstacle index = position in the world's list).
 
@@ -412,6 +439,9 @@ class _Geometry(NamedTuple):
     grp_owner: np.ndarray  # (ng,) obstacle index
     grp_count: np.ndarray  # (ng,) edges per group
     grp_solid: np.ndarray  # (ng,) bool: has an inside (polygon, thick wall)
+    grp_start: np.ndarray  # (ng,) first edge index of each group
+    grp_single: bool  # every group has one edge (zero-thickness walls only)
+    grp_any_solid: bool  # some group has an inside
     obs_circle: np.ndarray  # (n,) circle index, −1 for polygons / walls
     obs_edge_start: np.ndarray  # (n,) first edge index (0 for circles)
     obs_edge_count: np.ndarray  # (n,) number of edges (0 for circles)
@@ -421,28 +451,56 @@ class _Geometry(NamedTuple):
     bound_rows: np.ndarray  # (2, 2n): [[x..., −y...], [y..., x...]] of the centres
     obs_py: tuple  # (n,) of (edge start, edge count, solid, bounding radius); count 0: circle
     edge_py: tuple  # (ne,) of (d_x, d_y, 1 / |d|²)
+    line_obs: np.ndarray  # (nl,) obstacle index of each zero-thickness wall
+    line_nrm: np.ndarray  # (2, n) unit normal n̂ of each such wall's line, 0 for others
+    line_c: np.ndarray  # (n,) p0·n̂ (m): the line is {p : p·n̂ = line_c}; 0 for others
+    line_slack: np.ndarray  # (n,) rounding slack of the line test (m), inf for others
 
     def translated(self, offsets: np.ndarray) -> _Geometry:
-        """Every obstacle j moved by offsets[j] (n, 2)."""
+        """Every obstacle j moved by offsets[j] (n, 2).
+
+        A pure shift: the positions (centres, edge starts, bounding centres and their
+        projection rows, wall lines) move by ``+ offsets[j]``; the translation-invariant
+        fields (radii, edge vectors, counts, their Python-float copies) are shared.
+        """
         bc = self.bound_c + offsets
+        line_c, line_slack = self.line_c, self.line_slack
+        if self.line_obs.size and np.count_nonzero(offsets[self.line_obs]):  # a wall moved
+            nrm = self.line_nrm  # the lines move by off·n̂; p0 and b by |off| at most
+            line_c = line_c + (offsets[:, 0] * nrm[0] + offsets[:, 1] * nrm[1])
+            line_slack = line_slack + (2.5 * LINE_SKIP_MARGIN) * np.abs(offsets).sum(axis=1)
+            line_slack.setflags(write=False)
         return self._replace(
             circ_c=self.circ_c + offsets[self.circ_owner],
             edge_p0=self.edge_p0 + offsets[self.edge_owner],
             bound_c=bc,
             bound_rows=_bound_rows(bc),
+            line_c=line_c,
+            line_slack=line_slack,
         )
 
 
 def _bound_rows(bc: np.ndarray) -> np.ndarray:
-    """u @ rows = [b·u for each centre b, b·u⊥ for each b] with u⊥ = (u_y, −u_x)."""
-    return np.block([[bc[:, 0], -bc[:, 1]], [bc[:, 1], bc[:, 0]]])
+    """u @ rows = [b·u for each centre b, b·u⊥ for each b] with u⊥ = (u_y, −u_x).
+
+    ``bc`` (n, 2) centres; returns the C-contiguous (2, 2n) [[x..., −y...], [y..., x...]].
+    """
+    n = bc.shape[0]
+    rows = np.empty((2, 2 * n))
+    x, y = bc[:, 0], bc[:, 1]
+    rows[0, :n] = x
+    np.negative(y, out=rows[0, n:])
+    rows[1, :n] = y
+    rows[1, n:] = x
+    return rows
 
 
 def _pack(shapes: tuple[Obstacle, ...]) -> _Geometry:
     n = len(shapes)
     cc, cr, co = [], [], []
     p0, dd, eo = [], [], []
-    go, gn, gs = [], [], []
+    go, gn, gs, gst = [], [], [], []
+    lines = []  # zero-thickness walls
     obs_circle = np.full(n, -1, dtype=np.intp)
     obs_start = np.zeros(n, dtype=np.intp)
     obs_count = np.zeros(n, dtype=np.intp)
@@ -472,16 +530,38 @@ def _pack(shapes: tuple[Obstacle, ...]) -> _Geometry:
         go.append(j)
         gn.append(len(starts))
         gs.append(solid)
+        gst.append(n_edges)
+        if not solid:
+            lines.append(j)
         obs_start[j], obs_count[j], obs_solid[j] = n_edges, len(starts), solid
         n_edges += len(starts)
         mid = 0.5 * (verts.min(axis=0) + verts.max(axis=0))
         bc[j], br[j] = mid, float(np.max(np.hypot(*(verts - mid).T)))
     e2 = np.zeros((0, 2))
     edge_d = np.concatenate(dd) if dd else e2
-    edge_inv_len2 = 1.0 / np.sum(edge_d * edge_d, axis=1)
+    edge_p0 = np.concatenate(p0) if p0 else e2
+    edge_inv_len2 = 1.0 / np.sum(edge_d * edge_d, axis=1) if dd else np.zeros(0)
     obs_py = tuple(
         zip(obs_start.tolist(), obs_count.tolist(), obs_solid.tolist(), br.tolist(), strict=True)
     )
+    # Zero-thickness walls: the line through each one's single edge (see _broad_phase).
+    line_obs = np.array(lines, dtype=np.intp)
+    line_nrm = np.zeros((2, n))
+    line_c = np.zeros(n)
+    line_slack = np.full(n, np.inf)
+    if line_obs.size:
+        le = obs_start[line_obs]
+        ld, lp = edge_d[le], edge_p0[le]
+        nrm = np.stack([-ld[:, 1], ld[:, 0]]) / np.hypot(ld[:, 0], ld[:, 1])
+        line_nrm[:, line_obs] = nrm
+        line_c[line_obs] = lp[:, 0] * nrm[0] + lp[:, 1] * nrm[1]
+        # |p0| + |d| + 1.5 (|b| + r) (1-norms, m) bounds the coordinates of the edge and of
+        # any apex passing the range test |b − a| <= R + r (the R term is in _broad_phase).
+        scale = np.abs(lp).sum(axis=1) + np.abs(ld).sum(axis=1)
+        scale += 1.5 * (np.abs(bc[line_obs]).sum(axis=1) + br[line_obs])
+        line_slack[line_obs] = LINE_SKIP_MARGIN * (1.0 + scale)
+    br.setflags(write=False)  # derived thresholds are memoised on identity (_reaches)
+    line_slack.setflags(write=False)
     edge_py = tuple(
         (x, y, il) for (x, y), il in zip(edge_d.tolist(), edge_inv_len2.tolist(), strict=True)
     )
@@ -489,13 +569,16 @@ def _pack(shapes: tuple[Obstacle, ...]) -> _Geometry:
         circ_c=np.array(cc, dtype=float).reshape(-1, 2),
         circ_r=np.array(cr, dtype=float),
         circ_owner=np.array(co, dtype=np.intp),
-        edge_p0=np.concatenate(p0) if p0 else e2,
+        edge_p0=edge_p0,
         edge_d=edge_d,
         edge_inv_len2=edge_inv_len2,
         edge_owner=np.array(eo, dtype=np.intp),
         grp_owner=np.array(go, dtype=np.intp),
         grp_count=np.array(gn, dtype=np.intp),
         grp_solid=np.array(gs, dtype=bool),
+        grp_start=np.array(gst, dtype=np.intp),
+        grp_single=all(c == 1 for c in gn),
+        grp_any_solid=any(gs),
         obs_circle=obs_circle,
         obs_edge_start=obs_start,
         obs_edge_count=obs_count,
@@ -505,6 +588,10 @@ def _pack(shapes: tuple[Obstacle, ...]) -> _Geometry:
         bound_rows=_bound_rows(bc),
         obs_py=obs_py,
         edge_py=edge_py,
+        line_obs=line_obs,
+        line_nrm=line_nrm,
+        line_c=line_c,
+        line_slack=line_slack,
     )
 
 
@@ -595,21 +682,78 @@ class _Broad(NamedTuple):
     d2: np.ndarray
 
 
+_REACH_MEMO: dict = {}
+_REACH_MEMO_SIZE = 8
+"""Entries kept by :func:`_reaches` (a speed setting: a fast loop asks with the same few
+sensor arrays and obstacle geometries every cycle)."""
+_REACH_MEMO_MAX_PAIRS = 4096
+"""Largest sensors × obstacles query whose thresholds :func:`_reaches` keeps (bounds the
+memo's memory; for larger queries recomputing them is a small part of the work)."""
+
+
+def _frozen(arr: np.ndarray) -> bool:
+    """Whether ``arr`` can never change: read-only and owning its data (not a view)."""
+    return not arr.flags.writeable and arr.base is None
+
+
+def _reaches(g: _Geometry, max_range: np.ndarray):
+    """Thresholds of the broad phase for ranges ``max_range`` (k,) (m) on geometry ``g``.
+
+    Returns (R + r)² (k, n) (m², range test on the bounding circles) and
+    R (1 + 1.5 margin) + slack (k, n) (m, the wall-line test; None without such walls).
+    Memoised on the identity of the arrays they derive from when those can never change
+    (read-only and owning their data, as a sensor array's and a packed geometry's are).
+    """
+    r, slack = g.bound_r, g.line_slack
+    key = (id(max_range), id(r), id(slack))
+    hit = _REACH_MEMO.get(key)
+    if hit is not None and hit[0] is max_range and hit[1] is r and hit[2] is slack:
+        return hit[3], hit[4]
+    reach = max_range[:, None] + r
+    reach2 = reach * reach
+    line = None
+    if g.line_obs.size:
+        line = (max_range * (1.0 + 1.5 * LINE_SKIP_MARGIN))[:, None] + slack
+    if (
+        reach2.size <= _REACH_MEMO_MAX_PAIRS
+        and _frozen(max_range)
+        and _frozen(r)
+        and _frozen(slack)
+    ):
+        if len(_REACH_MEMO) >= _REACH_MEMO_SIZE:
+            _REACH_MEMO.clear()
+        _REACH_MEMO[key] = (max_range, r, slack, reach2, line)
+    return reach2, line
+
+
 def _broad_phase(g: _Geometry, apex, axis, cos_a, sin_a, max_range) -> _Broad | None:
-    """Pairs whose bounding circle can meet the cone (see :func:`_cone_kernel`), or None."""
+    """Pairs whose bounding circle can meet the cone (see :func:`_cone_kernel`), or None.
+
+    A zero-thickness wall (edge p0 + t d) is also dropped when the apex a lies farther
+    than the range from the wall's *line* (|a·n̂ − p0·n̂| > R + slack, see
+    :data:`LINE_SKIP_MARGIN`): its bounding circle is as long as the wall, but every
+    candidate of the narrow phase is then beyond the range, the edge's nearest point
+    (|q| >= the line distance) as well as its ray crossings (|s| = |cross(w, d)| / |cross(v,
+    d)| >= |cross(w, d)| / |d| for a unit ray v, whatever the angle), up to rounding far
+    below the margin; so the results do not change, bit for bit.
+    """
     k = apex.shape[0]
     n = g.bound_r.shape[0]
     if k == 0 or n == 0:
         return None
-    ux, uy = axis[:, 0], axis[:, 1]
-    ax_, ay_ = apex[:, 0], apex[:, 1]
     proj = axis @ g.bound_rows  # (k, 2n): b·u, then b·u⊥
-    along = proj[:, :n] - (ux * ax_ + uy * ay_)[:, None]  # (b − a)·u, (k, n)
-    lat = proj[:, n:] - (uy * ax_ - ux * ay_)[:, None]  # (b − a)·u⊥
+    m = axis * apex  # (u_x a_x, u_y a_y)
+    along = proj[:, :n] - (m[:, 0] + m[:, 1])[:, None]  # (b − a)·u, (k, n)
+    m = axis[:, ::-1] * apex  # (u_y a_x, u_x a_y)
+    lat = proj[:, n:] - (m[:, 0] - m[:, 1])[:, None]  # (b − a)·u⊥
     d2 = along * along + lat * lat
+    reach2, line_reach = _reaches(g, max_range)
+    keep = d2 <= reach2
+    if line_reach is not None:  # zero-thickness walls: the apex's distance to the line
+        keep &= np.abs(apex @ g.line_nrm - g.line_c) <= line_reach  # true for the others
+    if not keep.any():  # nothing in range: the cone tests would drop nothing more
+        return None
     r = g.bound_r
-    reach = max_range[:, None] + r
-    keep = d2 <= reach * reach
     keep &= along >= -r
     keep &= np.abs(lat) * cos_a[:, None] - along * sin_a[:, None] <= r
     si, oj = np.nonzero(keep)
@@ -721,6 +865,12 @@ fixed cost of ~80 array operations dominates (the two cost about the same at ~10
 testbed's 20-44 IR). A speed setting only: both paths give the same bits."""
 
 
+SCALAR_EDGE_LIST = 400
+"""Most edges in a world for which :func:`_cone_distance_scalar` converts every edge start
+to Python floats once per query rather than each surviving pair's edges (a speed setting:
+the same values either way)."""
+
+
 def _cone_distance(
     g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol, *, scalar_max=SCALAR_MAX_WORK
 ) -> np.ndarray:
@@ -777,6 +927,8 @@ def _cone_distance_scalar(g, apex, axis, cos_a, sin_a, max_range, tol, broad, oj
     CA, SA = cos_a.tolist(), sin_a.tolist()
     along, lat, d2 = broad.along, broad.lat, broad.d2
     obs, edges, p0 = g.obs_py, g.edge_py, g.edge_p0
+    if p0.shape[0] <= SCALAR_EDGE_LIST:  # all edge starts as floats at once
+        p0 = p0.tolist()
     t_lo, t_hi = -tol, 1.0 + tol
     inside_of = set()  # sensors inside a solid polygon: +0 whatever else is found
     zero_cross = {}  # sensor → [sign of its last zero crossing of v+, of v−] (rare)
@@ -814,7 +966,8 @@ def _cone_distance_scalar(g, apex, axis, cos_a, sin_a, max_range, tol, broad, oj
         x, y = uy * ca, ux * sa
         v1y, v2y = x - y, x + y
         inside = solid
-        for e, (px, py) in enumerate(p0[e0 : e0 + ne].tolist(), e0):
+        starts = p0[e0 : e0 + ne]
+        for e, (px, py) in enumerate(starts if type(starts) is list else starts.tolist(), e0):
             dx, dy, inv_len2 = edges[e]
             wx, wy = px - ax_, py - ay_  # edge start − apex
             t = -(wx * dx + wy * dy) * inv_len2
@@ -912,7 +1065,12 @@ def _cone_kernel(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
 
 
 def _distance_kernel(g: _Geometry, pts: np.ndarray):
-    """Signed distance (k,) (m, negative inside) and owner (k,) (−1 for an empty world)."""
+    """Signed distance (k,) (m, negative inside) and owner (k,) (−1 for an empty world).
+
+    pts (k, 2) query points (m). Circles: |p − c| − ρ; edge groups: the nearest edge
+    point (edge parameter clipped to [0, 1]), negated when p is left of every edge of a
+    solid group. Per point, the smallest over obstacles (the first on ties).
+    """
     k = pts.shape[0]
     cols, owners = [], []
     if g.circ_r.size:
@@ -924,15 +1082,21 @@ def _distance_kernel(g: _Geometry, pts: np.ndarray):
         dx, dy = g.edge_d[None, :, 0], g.edge_d[None, :, 1]
         wx = g.edge_p0[None, :, 0] - pts[:, 0:1]
         wy = g.edge_p0[None, :, 1] - pts[:, 1:2]
-        t = np.clip(-(wx * dx + wy * dy) * g.edge_inv_len2, 0.0, 1.0)
+        # t in [0, 1] (min/max rather than clip: they differ only in the sign of a zero t,
+        # which |·| below does not see)
+        t = np.minimum(np.maximum(-(wx * dx + wy * dy) * g.edge_inv_len2, 0.0), 1.0)
         de = np.hypot(wx + t * dx, wy + t * dy)
-        starts = np.cumsum(g.grp_count) - g.grp_count
-        dg = np.minimum.reduceat(de, starts, axis=1)
-        inside = (np.minimum.reduceat(wx * dy - wy * dx, starts, axis=1) >= 0.0) & g.grp_solid
-        cols.append(np.where(inside, -dg, dg))
+        # one edge per group: the group minimum is that edge's (and no group is solid)
+        dg = de if g.grp_single else np.minimum.reduceat(de, g.grp_start, axis=1)
+        if g.grp_any_solid:
+            cross = np.minimum.reduceat(wx * dy - wy * dx, g.grp_start, axis=1)
+            dg = np.where((cross >= 0.0) & g.grp_solid, -dg, dg)
+        cols.append(dg)
         owners.append(g.grp_owner)
     if not cols:
         return np.full(k, np.inf), np.full(k, -1, dtype=np.intp)
+    if len(cols) == 1 and cols[0].shape[1] == 1:  # one obstacle: nothing to choose
+        return cols[0][:, 0], np.full(k, owners[0][0], dtype=np.intp)
     cand = np.concatenate(cols, axis=1)
     j = np.argmin(cand, axis=1)
     return cand[np.arange(k), j], np.concatenate(owners)[j]
@@ -964,8 +1128,16 @@ class PlacedWorld:
 
     @classmethod
     def of(cls, *shapes: Obstacle, t: float = 0.0) -> PlacedWorld:
-        """A snapshot of the given shapes as they are (no motion)."""
-        return World.static(*shapes).at(t)
+        """A snapshot of the given shapes as they are (no motion).
+
+        The snapshot ``World.static(*shapes).at(t)`` is, without evaluating motion laws:
+        every offset is the static +0.
+        """
+        world = World.static(*shapes)  # validates the shapes and their ids
+        t = _time("t", t)
+        off = np.zeros((len(world.obstacles), 2))
+        off.setflags(write=False)
+        return cls(t, world._shapes, off, world._home.translated(off))
 
     @cached_property
     def obstacles(self) -> tuple[Obstacle, ...]:
@@ -979,6 +1151,11 @@ class PlacedWorld:
     def ids(self) -> tuple[str, ...]:
         """Obstacle ids in index order."""
         return tuple(o.id for o in self.home)
+
+    @cached_property
+    def _ids_or_none(self) -> tuple[str | None, ...]:
+        """``ids`` then None, so that index −1 (no obstacle) looks up None."""
+        return (*self.ids, None)
 
     def distance(self, point):
         """Signed distance to the nearest obstacle (negative inside a solid obstacle).
@@ -999,8 +1176,13 @@ class PlacedWorld:
         if not single and (p.ndim != 2 or p.shape[1] != 2):
             raise ValueError(f"Expected `point` to have shape (2,) or (k, 2), got {p.shape}")
         d, j = _distance_kernel(self._geometry, p.reshape(-1, 2))
-        ids = tuple(self.ids[i] if i >= 0 else None for i in j.tolist())
-        return (float(d[0]), ids[0]) if single else (d, ids)
+        if single:
+            i = int(j[0])
+            return float(d[0]), (self.ids[i] if i >= 0 else None)
+        ids = self.ids
+        if len(ids) == 1:  # every point's nearest is the one obstacle
+            return d, ids * d.shape[0]
+        return d, tuple(map(self._ids_or_none.__getitem__, j.tolist()))
 
     def cone_query(self, apex, axis, half_angle, max_range, *, tol: float = 1e-9) -> ConeHits:
         """Nearest obstacle point inside each of k beam cones (exact; see module docstring).
@@ -1113,8 +1295,13 @@ class World:
         return tuple(o.id for o in self.obstacles)
 
     @cached_property
+    def _shapes(self) -> tuple[Obstacle, ...]:
+        """The obstacles' home shapes, in world order."""
+        return tuple(o.shape for o in self.obstacles)
+
+    @cached_property
     def _home(self) -> _Geometry:
-        return _pack(tuple(o.shape for o in self.obstacles))
+        return _pack(self._shapes)
 
     @cached_property
     def _static_offsets(self) -> np.ndarray:
@@ -1125,23 +1312,27 @@ class World:
         return off
 
     @cached_property
-    def _moving(self) -> tuple[tuple[int, MotionLaw], ...]:
-        return tuple((i, o.motion) for i, o in enumerate(self.obstacles) if not o.motion.is_static)
+    def _moving(self) -> tuple[tuple[int, object], ...]:
+        """(index, offset function of t) of each moving obstacle (Linear: on floats)."""
+        return tuple(
+            (i, o.motion._offset if isinstance(o.motion, Linear) else o.motion.at)
+            for i, o in enumerate(self.obstacles)
+            if not o.motion.is_static
+        )
 
     def offsets(self, t: float) -> np.ndarray:
         """Offsets (n, 2) m of every obstacle at time ``t`` (s), in world order."""
         t = _time("t", t)
         off = self._static_offsets.copy()
-        for i, motion in self._moving:
-            off[i] = motion.at(t)
+        for i, offset in self._moving:
+            off[i] = offset(t)
         return off
 
     def at(self, t: float) -> PlacedWorld:
         """The snapshot of every obstacle placed by its motion law at time ``t`` (s)."""
         off = self.offsets(t)
         off.setflags(write=False)
-        home = tuple(o.shape for o in self.obstacles)
-        return PlacedWorld(float(t), home, off, self._home.translated(off))
+        return PlacedWorld(float(t), self._shapes, off, self._home.translated(off))
 
     def index(self, obstacle_id: str) -> int:
         """Position of obstacle ``obstacle_id`` in world order (ValueError if unknown)."""

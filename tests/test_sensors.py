@@ -369,3 +369,33 @@ def test_measure_validates_inputs():
         arr.measure(world, pos[:3], ax[:3], np.random.default_rng(0))
     with pytest.raises(ValueError, match="PlacedWorld"):
         arr.measure(World(), pos, ax, np.random.default_rng(0))
+
+
+def test_emulated_physics_reads_the_same_whatever_the_order_of_kinds():
+    # The testbed's kinds are contiguous (IR, then US: rows are slices); interleaved, the
+    # rows are index arrays. Per sensor id, both must read the same bits, every cycle.
+    from console.testbed.emulated import EmulatedPhysics
+
+    specs = layout(L)
+    ir = [sp for sp in specs if sp.kind == "ir"]
+    us = [sp for sp in specs if sp.kind == "us"]
+    mixed = [sp for pair in zip(ir, us, strict=False) for sp in pair]
+    mixed += ir[len(us) :]
+    world = PlacedWorld.of(
+        Circle("c", (0.2, 1.2), 0.08), Wall("w", (-0.25, 0.0), (-0.25, 5.0)),
+        Wall("far", (2.0, 0.0), (2.0, 5.0)),
+    )  # fmt: skip
+    bent = Backbone.from_shape_functions(lambda s: 0.1 * np.sin(s), L)
+    blocked = EmulatedPhysics(SensorArray(tuple(ir + us)), 0.15, seed=4)
+    scattered = EmulatedPhysics(SensorArray(tuple(mixed)), 0.15, seed=4)
+    assert isinstance(blocked._groups[0][1], slice)
+    assert not isinstance(scattered._groups[0][1], slice)
+    for backbone, sonar in ((STRAIGHT, True), (bent, False), (bent, True)):
+        blocked.update(backbone, world, ultrasonic=sonar)
+        scattered.update(backbone, world, ultrasonic=sonar)
+        for sp in specs:
+            i, j = blocked._index[sp.id], scattered._index[sp.id]
+            for name in ("positions", "axes", "distance", "detected"):
+                a, b = getattr(blocked, name)[i], getattr(scattered, name)[j]
+                assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), (sp.id, name)
+    assert blocked.detected.any()  # the scene is seen at all

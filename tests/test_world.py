@@ -326,13 +326,20 @@ def test_cone_query_agrees_with_dense_boundary_sampling(scene):
         placed = next(o for o in obs if o.id == hit.obstacle_id)
         pts, h = boundary_samples(placed)
         assert np.min(np.hypot(*(pts - p).T)) <= h + 1e-9
-        # No sampled point in the cone is nearer; and the samples come close to it.
+        # No sampled point in the cone is nearer; and the samples come close to it (unless
+        # the cone is too narrow where it meets the obstacle to hold any sample: then the
+        # checks above, a genuine obstacle point in the cone and in range, are all there is).
         assert best >= hit.distance - 1e-9
-        assert best <= hit.distance + 2 * best_h + 1e-9
+        assert best <= hit.distance + 2 * best_h + 1e-9 or not np.isfinite(best)
 
 
 def cone_distances(world, apex, axis, half, max_range, scalar_max):
-    """The fast loop's distance-only query, on the Python-float or the array path."""
+    """The fast loop's distance-only query, on the Python-float or the array path.
+
+    Its axes must be unit vectors: they are normalised here exactly as ``cone_query``
+    normalises its own, so that both see the same bits.
+    """
+    axis = axis / np.hypot(axis[:, 0], axis[:, 1])[:, None]
     return _cone_distance(
         world._geometry, apex, axis, np.cos(half), np.sin(half), max_range, 1e-9,
         scalar_max=scalar_max,
@@ -541,3 +548,157 @@ def test_bad_cone_arguments(kwargs, match):
 def test_axis_is_normalised():
     w = PlacedWorld.of(Circle("c", (0, 1), 0.1))
     assert w.nearest_in_cone(ORIGIN, (0.0, 5.0), ALPHA, 2.5).distance == pytest.approx(0.9)
+
+
+# -- the broad phase's exact shortcuts ----------------------------------------------------
+
+
+def without_line_test(world):
+    """The world's geometry with the wall-line test of the broad phase switched off."""
+    return world._geometry._replace(line_obs=np.zeros(0, dtype=np.intp))
+
+
+def wall_scenes(seed, n_cases):
+    """Zero-thickness walls against cones set up at the test's edges: apexes on a wall's
+    line or its extension, at the range ± a few ulps from it, rays along the wall."""
+    rng = np.random.default_rng(seed)
+    for _ in range(n_cases):
+        a = rng.uniform(-2.0, 2.0, 2)
+        d = rng.uniform(-1.5, 1.5, 2)
+        v = np.array([0.3, 0.0])
+        walls = [Wall("w", a, a + d), Wall("v", a + v, a + v + (0.0, 1.0))]
+        walls.append(Circle("c", rng.uniform(-2.0, 2.0, 2), 0.1))
+        t = rng.uniform(-1.0, 2.0, 8)
+        t[1:5] = rng.uniform(0.1, 0.9, 4)  # feet on the wall: just in or out of range
+        nrm = np.array([-d[1], d[0]]) / np.hypot(*d)
+        R = rng.uniform(0.05, 1.0, 8)
+        off = R * np.array([0.0, 1.0, -1.0, 1.0 + 1e-15, 1.0 - 1e-15, 2.0, 1e-12, 0.5])
+        apex = a + t[:, None] * d + off[:, None] * nrm
+        ang = rng.uniform(-np.pi, np.pi, 8)
+        axis = np.c_[np.sin(ang), np.cos(ang)]
+        axis[0] = d / np.hypot(*d)  # along the wall, from its line
+        axis[[1, 3, 4]] = -nrm  # at the wall, from the range ± an ulp or so
+        axis[2] = nrm
+        axis = axis / np.hypot(axis[:, 0], axis[:, 1])[:, None]
+        half = rng.uniform(0.0, 0.5, 8)
+        half[0] = 0.0
+        yield walls, apex, axis, half, R
+
+
+def test_wall_line_test_of_the_broad_phase_changes_no_result():
+    # The reference is the same query with the test switched off; every path and every
+    # output (distances with their zero signs, owners, points) must keep its bits.
+    from planner.world import _cone_kernel
+
+    for walls, apex, axis, half, R in wall_scenes(3, 60):
+        world = PlacedWorld.of(*walls)
+        g, g_ref = world._geometry, without_line_test(world)
+        c, s = np.cos(half), np.sin(half)
+        for scalar_max in (10**9, -1):
+            got = _cone_distance(g, apex, axis, c, s, R, 1e-9, scalar_max=scalar_max)
+            ref = _cone_distance(g_ref, apex, axis, c, s, R, 1e-9, scalar_max=scalar_max)
+            assert got.tobytes() == ref.tobytes()
+        for got, ref in zip(
+            _cone_kernel(g, apex, axis, c, s, R, 1e-9),
+            _cone_kernel(g_ref, apex, axis, c, s, R, 1e-9),
+            strict=True,
+        ):
+            assert got.tobytes() == ref.tobytes()
+
+
+def test_wall_line_test_follows_moving_walls():
+    # A moving wall's line moves with it: placed at each time, the skip must agree with
+    # the reference, and a sensor just within range of the moved wall must see it.
+    wall = Wall("w", (1.0, 0.0), (1.0, 2.0))
+    world = World.of((wall, Linear((0.0, 0.0), (-0.5, 0.0))))
+    apex = np.array([[0.0, 1.0], [0.0, 0.5]])
+    axis = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    c, s, R = np.full(2, math.cos(ALPHA)), np.full(2, math.sin(ALPHA)), np.full(2, 0.3)
+    for t in (0.0, 1.0, 1.5, 2.0, 2.5):
+        placed = world.at(t)
+        got = _cone_distance(placed._geometry, apex, axis, c, s, R, 1e-9)
+        ref = _cone_distance(without_line_test(placed), apex, axis, c, s, R, 1e-9)
+        assert got.tobytes() == ref.tobytes()
+        gap = 1.0 - 0.5 * t  # the wall's x at time t
+        want = gap if 0.0 <= gap <= 0.3 else np.inf
+        assert got[0] == pytest.approx(want, abs=1e-12)
+
+
+def test_bound_rows_hold_centre_coordinates_for_the_frame_projection():
+    from planner.world import _bound_rows
+
+    bc = np.array([[1.0, -2.0], [0.5, 3.0], [-0.0, 0.25]])
+    want = np.array([[1.0, 0.5, -0.0, 2.0, -3.0, -0.25], [-2.0, 3.0, 0.25, 1.0, 0.5, -0.0]])
+    rows = _bound_rows(bc)
+    assert rows.tobytes() == want.tobytes() and rows.flags.c_contiguous
+
+
+@pytest.mark.parametrize(
+    "shape",
+    [
+        Circle("s", (0.3, -0.2), 0.25),
+        Wall("s", (-0.5, 0.1), (0.7, 0.4)),
+        Wall("s", (-0.5, 0.1), (0.7, 0.4), thickness=0.1),
+        ConvexPolygon("s", QUAD),
+    ],
+)
+def test_distance_to_one_obstacle_is_its_distance_in_any_world(shape):
+    # One obstacle needs no choice between obstacles; with a far one added, the general
+    # path must give the same bits, and every point's id is the obstacle's.
+    rng = np.random.default_rng(11)
+    pts = np.vstack([rng.uniform(-1.0, 1.0, (40, 2)), QUAD, [[0.1, 0.05], [-0.5, 0.1]]])
+    d, ids = PlacedWorld.of(shape).distance(pts)
+    far = Circle("far", (1e3, 1e3), 1.0)
+    d2, ids2 = PlacedWorld.of(far, shape).distance(pts)
+    assert d.tobytes() == d2.tobytes()
+    assert ids == ids2 == ("s",) * len(pts)
+    one, one_id = PlacedWorld.of(shape).distance(pts[3])
+    assert one == d[3] and one_id == "s"
+    # Independent reference: nearest boundary point (segments, or the circle), signed.
+    for p, got in zip(pts, d, strict=True):
+        assert got == pytest.approx(signed_distance(shape, p), abs=1e-12)
+
+
+def signed_distance(shape, p) -> float:
+    """Signed distance by hand: circle |p − c| − r; otherwise the nearest point of the
+    outline's segments, negative inside a solid shape (left of every CCW edge)."""
+    if isinstance(shape, Circle):
+        return math.hypot(*(p - shape.center)) - shape.radius
+    if isinstance(shape, Wall):
+        verts = shape.outline()
+        solid = shape.thickness > 0.0
+    else:
+        verts, solid = shape.vertices, True
+    segs = list(zip(verts, np.roll(verts, -1, axis=0), strict=True)) if solid else [verts]
+    best, inside = math.inf, solid
+    for a, b in segs:
+        d = b - a
+        t = min(max(float(np.dot(p - a, d) / np.dot(d, d)), 0.0), 1.0)
+        best = min(best, math.hypot(*(a + t * d - p)))
+        inside &= d[0] * (p[1] - a[1]) - d[1] * (p[0] - a[0]) >= 0.0
+    return -best if inside else best
+
+
+def test_distance_of_an_empty_world_has_no_owner():
+    d, ids = PlacedWorld.of().distance(np.zeros((3, 2)))
+    assert np.all(np.isinf(d)) and ids == (None, None, None)
+
+
+def test_broad_phase_thresholds_follow_a_range_array_changed_in_place():
+    # Thresholds are kept only for arrays that can never change: a caller's writable
+    # ranges (or a read-only view of them) changed in place must be seen at once.
+    world = PlacedWorld.of(Circle("c", (0.0, 1.0), 0.1), Wall("w", (0.5, 0.0), (0.5, 2.0)))
+    apex, axis = np.array([[0.0, 0.0], [0.0, 1.5]]), np.array([[0.0, 1.0], [1.0, 0.0]])
+    c, s = np.full(2, math.cos(ALPHA)), np.full(2, math.sin(ALPHA))
+    base = np.array([0.5, 0.3])
+    view = base[:]
+    view.setflags(write=False)
+    for R in (base, view):
+        base[:] = (0.5, 0.3)
+        assert _cone_distance(world._geometry, apex, axis, c, s, R, 1e-9) == pytest.approx(
+            [np.inf, np.inf]
+        )
+        base[:] = (1.0, 0.6)
+        assert _cone_distance(world._geometry, apex, axis, c, s, R, 1e-9) == pytest.approx(
+            [0.9, 0.5]
+        )

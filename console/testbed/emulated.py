@@ -47,7 +47,10 @@ class EmulatedPhysics:
             rows = np.flatnonzero(np.array(sensors.kinds) == kind)
             if rows.size:
                 group = SensorArray(tuple(sensors.specs[r] for r in rows))
-                self._groups.append((kind, rows, group, self._offset[rows, None]))
+                offset = self._offset[rows, None]
+                if rows[-1] - rows[0] + 1 == rows.size:  # contiguous: a slice is cheaper
+                    rows = slice(int(rows[0]), int(rows[-1]) + 1)
+                self._groups.append((kind, rows, group, offset))
         k = len(sensors)
         self.positions = np.zeros((k, 2))
         self.axes = np.zeros((k, 2))
