@@ -21,6 +21,42 @@ from planner._checks import arc_lengths, count, finite_array, positive
 from planner.modes import ModalShape
 from planner.pose import Pose
 
+try:  # the compiled kernels behind np.interp, without its Python dispatch (same results)
+    from numpy._core.multiarray import interp as _interp
+    from numpy._core.multiarray import interp_complex as _interp_complex
+except ImportError:  # pragma: no cover - numpy < 2
+    try:
+        from numpy.core.multiarray import interp as _interp
+        from numpy.core.multiarray import interp_complex as _interp_complex
+    except ImportError:
+        _interp = _interp_complex = np.interp
+"""``_interp(x, xp, fp, None, None)`` is ``np.interp(x, xp, fp)`` for float64 ``fp``, and
+``_interp_complex`` the same for complex ``fp``: linear interpolation, clamped at the ends."""
+
+
+class _cached:
+    """A lock-free ``functools.cached_property`` for the frozen result dataclasses.
+
+    On first access the value is computed and stored in the instance ``__dict__``, which then
+    shadows this (non-data) descriptor, exactly as ``functools.cached_property``; unlike it
+    (before Python 3.12) no lock is taken. The cached values are pure functions of the
+    frozen fields, so two threads racing on a first access only compute the value twice.
+    """
+
+    def __init__(self, fn):
+        self.fn = fn
+        self.name = fn.__name__
+        self.__doc__ = fn.__doc__
+
+    def __set_name__(self, owner, name):
+        self.name = name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        value = obj.__dict__[self.name] = self.fn(obj)
+        return value
+
 
 def tangent(theta) -> np.ndarray:
     """Unit tangent u = (sin θ, cos θ); θ of shape (*,) → (*, 2)."""
@@ -42,6 +78,23 @@ def _sample(name: str, fn, s: np.ndarray) -> np.ndarray:
     if out.shape not in ((), s.shape):
         raise ValueError(f"Expected `{name}(s)` to have shape ({s.size},), got {out.shape}")
     return np.broadcast_to(out, s.shape)
+
+
+def _chord_stretch(points: np.ndarray, s: np.ndarray, ds: np.ndarray | None) -> np.ndarray:
+    """Node stretch of a polyline on parameter s: l = |Δp| / Δs per segment, each interior
+    node the mean of its two segments', the ends their own; (n+1, 2), (n+1,) → (n+1,).
+
+    ``ds`` is ``s[1:] - s[:-1]`` if the caller holds it, else None.
+    """
+    seg = points[1:] - points[:-1]
+    seg_l = np.hypot(seg[:, 0], seg[:, 1])
+    seg_l /= s[1:] - s[:-1] if ds is None else ds
+    st = np.empty(s.size)
+    st[0], st[-1] = seg_l[0], seg_l[-1]
+    mid = st[1:-1]
+    np.add(seg_l[1:], seg_l[:-1], out=mid)
+    mid *= 0.5
+    return st
 
 
 def cumulative_trapezoid(f: np.ndarray, h: float) -> np.ndarray:
@@ -122,8 +175,7 @@ class Backbone:
         """Construct without validation or copies, for hot loops whose arrays are known good
         (float64, right shapes, finite, s increasing, stretch > 0) and never mutated later."""
         obj = object.__new__(cls)
-        for name, arr in (("s", s), ("points", points), ("theta", theta), ("stretch", stretch)):
-            object.__setattr__(obj, name, arr)
+        obj.__dict__.update(s=s, points=points, theta=theta, stretch=stretch)
         return obj
 
     # -- named constructors -------------------------------------------------------------
@@ -210,18 +262,34 @@ class Backbone:
         return cls(s_arr, pts, th, st)
 
     @classmethod
-    def _through(cls, points: np.ndarray, s: np.ndarray, theta: np.ndarray) -> Backbone:
+    def _through(
+        cls, points: np.ndarray, s: np.ndarray, theta: np.ndarray, ds: np.ndarray | None = None
+    ) -> Backbone:
         """:meth:`from_points` with ``s`` and ``theta`` given, without checks (hot loops).
 
         ``points`` (n+1, 2), ``s`` (n+1,) increasing, ``theta`` (n+1,): all finite float64,
-        consecutive points distinct; none of them mutated afterwards.
+        consecutive points distinct; none of them mutated afterwards. ``ds`` (n,), optional,
+        is ``s[1:] - s[:-1]`` when the caller already holds it (the same values).
+
+        The stretch, |Δp| / Δs per segment averaged at the nodes as in :meth:`from_points`,
+        is computed on first access (:meth:`__getattr__`): the fast loops that build these
+        curves read the points and angles only.
         """
-        seg = points[1:] - points[:-1]
-        seg_l = np.hypot(seg[:, 0], seg[:, 1]) / (s[1:] - s[:-1])
-        st = np.empty(s.size)
-        st[0], st[-1] = seg_l[0], seg_l[-1]
-        st[1:-1] = 0.5 * (seg_l[1:] + seg_l[:-1])
-        return cls._trusted(s, points, theta, st)
+        obj = object.__new__(cls)
+        obj.__dict__.update(s=s, points=points, theta=theta, _ds=ds)
+        return obj
+
+    def __getattr__(self, name: str):
+        """``stretch`` of a curve made by :meth:`_through`, on first access.
+
+        Only called when the normal lookup fails, i.e. for that field before it is computed
+        (and for names that do not exist: AttributeError as usual).
+        """
+        d = self.__dict__
+        if name == "stretch" and "_ds" in d:
+            st = d["stretch"] = _chord_stretch(d["points"], d["s"], d["_ds"])
+            return st
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     @classmethod
     def _integrate(cls, s: np.ndarray, theta: np.ndarray, stretch: np.ndarray) -> Backbone:

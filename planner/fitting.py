@@ -21,17 +21,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
 from planner._checks import finite_array, positive
-from planner.backbone import Backbone
+from planner.backbone import Backbone, _cached, _interp, _interp_complex
 from planner.mechanism import (
     ChainState,
     VGTSpec,
     _bay_forward_c,
-    _bay_quality,
+    _bay_quality_c,
     _compose_c,
     _world_legs_c,
     _zview,
@@ -46,7 +45,10 @@ class FitResult:
     The fit computes the fields; the reports (``clamped``, ``usage``, ``demand``,
     ``quality``, ``singular``, ``realisable``, ``position_error``, ``angle_error``) are
     derived from them on first access and cached, so a fast loop that only needs the
-    commands and the realised shape does not pay for them.
+    commands and the realised shape does not pay for them. A result of :func:`fit_backbone`
+    also computes ``relative`` and ``frames`` (the forward kinematics of the commands) on
+    first access, with the same operations as the eager fit: a loop that only sends the
+    commands does not chain the bays.
 
     Attributes
     ----------
@@ -76,24 +78,37 @@ class FitResult:
             arr.setflags(write=False)
 
     @classmethod
-    def _of(cls, spec, target, legs_ideal, legs, relative, frames) -> FitResult:
+    def _of(cls, spec, target, legs_ideal, legs, base) -> FitResult:
         """Construct from freshly computed arrays (owned by the result), skipping the
-        dataclass machinery; the arrays are made read-only as in ``__init__``."""
+        dataclass machinery; the arrays are made read-only as in ``__init__``. ``relative``
+        and ``frames`` are left to :meth:`__getattr__`, chained from ``base`` (3,), the
+        base plate frame (read-only, never mutated)."""
         obj = object.__new__(cls)
-        obj.__dict__.update(
-            spec=spec,
-            target=target,
-            legs_ideal=legs_ideal,
-            legs=legs,
-            relative=relative,
-            frames=frames,
-        )
-        obj.__post_init__()
+        obj.__dict__.update(spec=spec, target=target, legs_ideal=legs_ideal, legs=legs, _base=base)
+        target.setflags(write=False)
+        legs_ideal.setflags(write=False)
+        legs.setflags(write=False)
         return obj
 
-    @cached_property
+    def __getattr__(self, name: str):
+        """``relative`` and ``frames`` of a result made by :meth:`_of`, on first access.
+
+        Only called when the normal lookup fails, i.e. for those two fields before they are
+        computed (and for names that do not exist: AttributeError as usual).
+        """
+        d = self.__dict__
+        if name in ("relative", "frames") and "_base" in d:
+            rel, rz = _bay_forward_c(d["legs"], d["spec"]._consts)
+            frames = _compose_c(d["_base"], rel, rz)
+            rel.setflags(write=False)
+            frames.setflags(write=False)
+            d["relative"], d["frames"] = rel, frames
+            return d[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    @_cached
     def _quality(self) -> tuple[np.ndarray, np.ndarray]:
-        return _bay_quality(self.legs, self.spec.plate_width)
+        return _bay_quality_c(self.legs, self.spec._consts)
 
     @property
     def quality(self) -> np.ndarray:
@@ -108,33 +123,39 @@ class FitResult:
         """
         return self._quality[1]
 
-    @cached_property
+    @_cached
     def clamped(self) -> np.ndarray:
         """Legs whose ideal length lay outside the command range, bool (n, 3)."""
         return self.legs != self.legs_ideal
 
-    @cached_property
+    @_cached
     def usage(self) -> np.ndarray:
         """Stroke usage of the commands |leg − mid| / half_stroke, (n, 3): 0 mid, 1 a limit."""
-        return np.abs(self.legs - self.spec.leg_mid) / self.spec.half_stroke
+        u = self.legs - self.spec.leg_mid
+        np.abs(u, out=u)
+        u /= self.spec.half_stroke
+        return u
 
-    @cached_property
+    @_cached
     def demand(self) -> np.ndarray:
         """Stroke usage the ideal legs would need, (n, 3) (> 1: beyond a limit)."""
-        return np.abs(self.legs_ideal - self.spec.leg_mid) / self.spec.half_stroke
+        u = self.legs_ideal - self.spec.leg_mid
+        np.abs(u, out=u)
+        u /= self.spec.half_stroke
+        return u
 
-    @cached_property
+    @_cached
     def singular(self) -> np.ndarray:
         """Realised bays with quality below ``spec.singular_quality``, bool (n,)."""
         return self.quality < self.spec.singular_quality
 
-    @cached_property
+    @_cached
     def position_error(self) -> np.ndarray:
         """|realised − target| plate position per station, (n+1,) (m)."""
         d = self.frames[:, :2] - self.target[:, :2]
         return np.hypot(d[:, 0], d[:, 1])
 
-    @cached_property
+    @_cached
     def angle_error(self) -> np.ndarray:
         """|realised − target| plate angle per station, wrapped to [0, π], (n+1,) (rad)."""
         return np.abs(wrap_angle(self.frames[:, 2] - self.target[:, 2]))
@@ -211,7 +232,7 @@ def fit_backbone(
             f"Expected `backbone` to have parameter length spec.length = {spec.length:g} m, "
             f"got {backbone.length:g} m"
         )
-    b = None if base is None else finite_array("base", base, (3,))
+    b = None if base is None else finite_array("base", base, (3,)).copy()  # kept by the fit
     return _fit(backbone, spec, b)
 
 
@@ -225,9 +246,9 @@ def _fit(backbone: Backbone, spec: VGTSpec, base: np.ndarray | None) -> FitResul
         pts = np.ascontiguousarray(pts)
     target = np.empty((s.shape[0], 3))
     tz = _zview(target)
-    tz[:] = np.interp(s, bs, _zview(pts))  # linear, as Backbone.at
+    tz[:] = _interp_complex(s, bs, _zview(pts), None, None)  # linear, as Backbone.at
     theta = target[:, 2]
-    theta[:] = np.interp(s, bs, backbone.theta)
+    theta[:] = _interp(s, bs, backbone.theta, None, None)
     if base is None:
         base = target[0]
         ideal = _world_legs_c(tz, theta, c)
@@ -237,5 +258,5 @@ def _fit(backbone: Backbone, spec: VGTSpec, base: np.ndarray | None) -> FitResul
         ideal = _world_legs_c(_zview(start), start[:, 2], c)
     legs = np.maximum(ideal, spec.command_min)
     np.minimum(legs, spec.command_max, out=legs)
-    real, rz = _bay_forward_c(legs, c)
-    return FitResult._of(spec, target, ideal, legs, real, _compose_c(base, real, rz))
+    base.setflags(write=False)
+    return FitResult._of(spec, target, ideal, legs, base)  # frames chained on first access

@@ -52,10 +52,11 @@ from typing import NamedTuple
 import numpy as np
 
 from planner._checks import count, finite_array, non_negative, positive
-from planner.backbone import Backbone
+from planner.backbone import Backbone, _cached
 from planner.pose import Pose
 
 _SQRT3 = math.sqrt(3.0)
+_min_reduce = np.minimum.reduce
 
 LEG_NAMES = ("left", "right", "diagonal")
 """Order of the three legs of a bay (the last axis of every legs array)."""
@@ -207,6 +208,12 @@ class VGTSpec:
         return _read_only(np.linspace(0.0, self.length, self.n_bays + 1))
 
     @cached_property
+    def _station_steps(self) -> np.ndarray:
+        """Station spacings s_{i+1} − s_i, shape (n_bays,) (m)."""
+        s = self.stations
+        return _read_only(s[1:] - s[:-1])
+
+    @cached_property
     def nominal_legs(self) -> np.ndarray:
         """Legs of the straight bay (left, right, diagonal), shape (3,) (m)."""
         h = self.bay_height
@@ -344,12 +351,14 @@ class _Consts(NamedTuple):
     ww: np.ndarray  # w²
     half: np.ndarray  # 0.5
     zero: np.ndarray  # 0.0
+    ww4: np.ndarray  # 4 w² (as (4 w) w)
+    sqrt3: np.ndarray  # √3
 
 
 @lru_cache(maxsize=32)
 def _kernel_consts(w: float) -> _Consts:
     """The kernel scalars for plate width ``w`` (m), cached per width."""
-    vals = (w, 0.5 * w, 0.5 / w, w * w, 0.5, 0.0)
+    vals = (w, 0.5 * w, 0.5 / w, w * w, 0.5, 0.0, 4.0 * w * w, _SQRT3)
     return _Consts(*(_read_only(np.array(v)) for v in vals))
 
 
@@ -419,13 +428,24 @@ def _bay_quality(legs: np.ndarray, w: float) -> tuple[np.ndarray, np.ndarray]:
     Triangle 1 has sides (w, l2, l3), triangle 2 (l3, l1, w); for sides (a, b, c),
     16A² = 4a²c² − (a² + c² − b²)², and q = √3 sqrt(16A²) / (a² + b² + c²).
     """
+    return _bay_quality_c(legs, _kernel_consts(w))
+
+
+def _bay_quality_c(legs: np.ndarray, c: _Consts) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_bay_quality` with cached scalars (the same operations in the same order)."""
     sq = legs * legs
     s2 = sq[:, 2:3]
-    t = s2 + w * w
-    u = t - sq[:, 1::-1]  # columns: triangle 1 (− l2²), triangle 2 (− l1²)
-    h16 = (4.0 * w * w) * s2 - u * u  # 16 A²
-    q = np.sqrt(np.maximum(h16, 0.0)) * _SQRT3 / (t + sq[:, 1::-1])
-    return np.minimum(q[:, 0], q[:, 1]), h16.min(axis=1) >= 0.0
+    t = s2 + c.ww
+    sr = sq[:, 1::-1]  # columns: triangle 1 (l2²), triangle 2 (l1²)
+    u = t - sr
+    u *= u
+    h16 = np.subtract(c.ww4 * s2, u, out=u)  # 16 A² = 4w² l3² − (l3² + w² − l²)²
+    q = np.maximum(h16, c.zero)
+    np.sqrt(q, out=q)
+    q *= c.sqrt3
+    t = t + sr  # a² + b² + c²
+    q /= t
+    return np.minimum(q[:, 0], q[:, 1]), _min_reduce(h16, axis=1) >= c.zero
 
 
 def _world_legs(frames: np.ndarray, w: float) -> np.ndarray:
@@ -677,7 +697,18 @@ class ChainState:
         for arr in (self.legs, self.relative, self.frames):
             arr.setflags(write=False)
 
-    @cached_property
+    @classmethod
+    def _of(cls, spec, legs, relative, frames) -> ChainState:
+        """Construct from freshly computed arrays (owned by the state), skipping the
+        dataclass machinery; the arrays are made read-only as in ``__init__``."""
+        obj = object.__new__(cls)
+        obj.__dict__.update(spec=spec, legs=legs, relative=relative, frames=frames)
+        legs.setflags(write=False)
+        relative.setflags(write=False)
+        frames.setflags(write=False)
+        return obj
+
+    @_cached
     def _quality(self) -> tuple[np.ndarray, np.ndarray]:
         return _bay_quality(self.legs, self.spec.plate_width)
 
@@ -721,15 +752,37 @@ class ChainState:
         Node angles are the plate angles; the stretch is chord / station spacing.
         """
         f = self.frames
-        return Backbone._through(np.ascontiguousarray(f[:, :2]), self.spec.stations, f[:, 2].copy())
+        spec = self.spec
+        return Backbone._through(
+            np.ascontiguousarray(f[:, :2]), spec.stations, f[:, 2].copy(), spec._station_steps
+        )
 
 
 def _chain(spec: VGTSpec, legs: np.ndarray, base: np.ndarray) -> ChainState:
     rel, rc = _bay_forward_c(legs, spec._consts)
-    return ChainState(spec, legs, rel, _compose_c(base, rel, rc))
+    return ChainState._of(spec, legs, rel, _compose_c(base, rel, rc))
 
 
-def chain_forward(legs, spec: VGTSpec, *, base=(0.0, 0.0, 0.0), strict: bool = False) -> ChainState:
+_ORIGIN = (0.0, 0.0, 0.0)
+"""The default base frame of :func:`chain_forward` (x m, y m, θ rad)."""
+_ORIGIN_ARRAY = _read_only(np.zeros(3))
+_min_all = np.minimum.reduce
+_max_all = np.maximum.reduce
+
+
+def _owned_legs(legs, n_bays: int) -> np.ndarray | None:
+    """A C-contiguous copy of ``legs`` when it is already a valid (n_bays, 3) float64 array
+    (every entry finite and > 0), else None (then the checked path reports the problem)."""
+    if type(legs) is not np.ndarray or legs.dtype != np.float64 or legs.shape != (n_bays, 3):
+        return None
+    arr = legs.copy()
+    # min > 0 and max < inf: every entry finite and positive (NaN fails the min comparison)
+    if _min_all(arr, axis=None) > 0.0 and _max_all(arr, axis=None) < math.inf:
+        return arr
+    return None
+
+
+def chain_forward(legs, spec: VGTSpec, *, base=_ORIGIN, strict: bool = False) -> ChainState:
     """Forward kinematics of the whole arm: legs → plate frames, end pose, truss.
 
     Parameters
@@ -744,9 +797,11 @@ def chain_forward(legs, spec: VGTSpec, *, base=(0.0, 0.0, 0.0), strict: bool = F
         Raise :class:`BaySingularity` if any bay is singular (default: report only).
     """
     spec = _spec(spec)
-    arr, _ = _legs(legs, spec, (spec.n_bays, 3))
-    b = finite_array("base", base, (3,))
-    state = _chain(spec, arr.copy(), b)
+    arr = _owned_legs(legs, spec.n_bays)
+    if arr is None:
+        arr = _legs(legs, spec, (spec.n_bays, 3))[0].copy()
+    b = _ORIGIN_ARRAY if base is _ORIGIN else finite_array("base", base, (3,))
+    state = _chain(spec, arr, b)
     if strict:
         _raise_if_singular(state.singular, state.quality)
     return state

@@ -48,17 +48,21 @@ Amplitude models
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 
 from planner._checks import arc_lengths, count, finite_array, non_negative, positive
-from planner.backbone import Backbone
+from planner.backbone import Backbone, _cached, _interp, normal
 from planner.response import ResponseFunction
 
 Hold = Literal["position", "pose"]
 HOLDS: tuple[str, ...] = ("position", "pose")
+
+_min_all = np.minimum.reduce
+_max_all = np.maximum.reduce
 
 
 def smoothstep(t) -> np.ndarray:
@@ -110,8 +114,9 @@ def _segment_rotation(v: np.ndarray, w: np.ndarray) -> np.ndarray:
 
     Exactly 0 when w == v: the cross term v_y v_x − v_x v_y cancels bit for bit.
     """
-    cross = v[:, 1] * w[:, 0] - v[:, 0] * w[:, 1]
-    dot = v[:, 0] * w[:, 0] + v[:, 1] * w[:, 1]
+    vx, vy, wx, wy = v[:, 0], v[:, 1], w[:, 0], w[:, 1]
+    cross = vy * wx - vx * wy
+    dot = vx * wx + vy * wy
     return np.arctan2(cross, dot)
 
 
@@ -150,17 +155,39 @@ class PSMResult:
         """Number of segments."""
         return self.segments.shape[0]
 
+    @classmethod
+    def _of(cls, planner: PSMPlanner, dp, pts, seg, stretch, max_stretch, active) -> PSMResult:
+        """Construct from the arrays :meth:`PSMPlanner.deform` just made (read-only), skipping
+        the dataclass machinery; keeps the planner's reference segments v_i and steps Δs for
+        the lazy reports (the same values they would recompute)."""
+        obj = object.__new__(cls)
+        obj.__dict__.update(
+            reference=planner.reference,
+            displacement=dp,
+            points=pts,
+            segments=seg,
+            segment_stretch=stretch,
+            max_stretch=max_stretch,
+            active=active,
+            _ref_segments=planner._v,
+            _ref_steps=planner._ds,
+        )
+        return obj
+
     @property
     def min_stretch(self) -> float:
         """min_i |v'_i| / |v_i| (dimensionless)."""
         return float(self.segment_stretch.min())
 
-    @functools.cached_property
+    @_cached
     def segment_rotation(self) -> np.ndarray:
         """Rotation of each segment from the reference (rad, clockwise), shape (n,)."""
-        return _segment_rotation(np.diff(self.reference.points, axis=0), self.segments)
+        v = self.__dict__.get("_ref_segments")
+        if v is None:  # built by the dataclass constructor, not by a planner
+            v = np.diff(self.reference.points, axis=0)
+        return _segment_rotation(v, self.segments)
 
-    @functools.cached_property
+    @_cached
     def theta(self) -> np.ndarray:
         """Deformed node tangent angles (rad), shape (n+1,).
 
@@ -171,17 +198,22 @@ class PSMResult:
         rot = self.segment_rotation
         r = np.empty(rot.size + 1)
         r[0], r[-1] = rot[0], rot[-1]
-        r[1:-1] = 0.5 * (rot[1:] + rot[:-1])
-        return self.reference.theta + r
+        mid = r[1:-1]
+        np.add(rot[1:], rot[:-1], out=mid)
+        mid *= 0.5
+        r += self.reference.theta  # θ'_i = θ_i + r_i
+        return r
 
-    @functools.cached_property
+    @_cached
     def backbone(self) -> Backbone:
         """The deformed backbone on the reference parameter s (built on first access).
 
         Its ``stretch`` is |Δp'| / Δs per segment (relative to the parameter, as everywhere in
         :class:`Backbone`); ``segment_stretch`` is relative to the reference chords instead.
         """
-        return Backbone._through(self.points, self.reference.s, self.theta)
+        return Backbone._through(
+            self.points, self.reference.s, self.theta, self.__dict__.get("_ref_steps")
+        )
 
     def segments_outside(self, min_stretch: float, max_stretch: float) -> np.ndarray:
         """Indices (0-based, segment i joins nodes i and i+1) whose stretch leaves the limits.
@@ -261,10 +293,27 @@ class PSMPlanner:
         taper = response.half_width if taper_length is None else taper_length
         taper = non_negative("taper_length", taper)
 
-        s = np.linspace(float(reference.s[0]), length, n + 1)
-        frames = reference.at(s)
-        stretch = np.interp(s, reference.s, reference.stretch)
-        self.reference = Backbone(s, frames.points, frames.theta, stretch)
+        s0 = float(reference.s[0])
+        if s0 < 0.0:  # the resampled nodes would leave [0, L]: the check names them
+            arc_lengths("s", np.linspace(s0, length, n + 1), length)
+        if hold in HOLDS and base_hold in HOLDS:  # the amplitude-free part, memoised
+            s, ds, weights = _cached_weights(s0, length, n, s_k.tobytes(), response, hold,
+                                             base_hold, taper)  # fmt: skip
+        else:  # an invalid hold: raises as end_taper does
+            s, ds, weights = _resampled_weights(s0, length, n, s_k, response, hold, base_hold,
+                                                taper)  # fmt: skip
+        # The reference resampled at s, linearly as Backbone.at (s lies in [0, L] already).
+        rs, rp = reference.s, reference.points
+        points = np.stack([_interp(s, rs, rp[:, 0], None, None),
+                           _interp(s, rs, rp[:, 1], None, None)], axis=-1)  # fmt: skip
+        theta = _interp(s, rs, reference.theta, None, None)
+        stretch = _interp(s, rs, reference.stretch, None, None)
+        if _min_all(stretch) > 0.0:  # finite and positive, as interpolated from the reference
+            for arr in (points, theta, stretch):
+                arr.setflags(write=False)
+            self.reference = Backbone._trusted(s, points, theta, stretch)
+        else:  # pragma: no cover - rounding of a near-zero stretch; the check reports it
+            self.reference = Backbone(s, points, theta, stretch)
         self.sensor_s = s_k
         self.sensor_side = side
         self.response = response
@@ -272,16 +321,17 @@ class PSMPlanner:
         self.base_hold = base_hold
         self.taper_length = taper
 
-        tau = end_taper(s, hold=hold, base_hold=base_hold, taper_length=taper)
-        self._weights = np.ascontiguousarray(response(s[:, None] - s_k[None, :]) * tau[:, None])
-        self._directions = -side[:, None] * reference.at(s_k).normals
-        self._p = self.reference.points
-        self._v = np.diff(self._p, axis=0)
+        self._weights = weights
+        self._ds = ds
+        normals = normal(_interp(s_k, rs, reference.theta, None, None))  # n(s_k), as Backbone.at
+        self._directions = -side[:, None] * normals
+        self._p = points
+        self._v = np.diff(points, axis=0)
         seg_len = np.hypot(self._v[:, 0], self._v[:, 1])
         if np.any(seg_len <= 0.0):
             raise ValueError("Expected `reference` to have no zero-length segments when resampled")
         self._inv_len = 1.0 / seg_len
-        for arr in (self.sensor_s, self.sensor_side, self._weights, self._directions):
+        for arr in (self.sensor_s, self.sensor_side, self._directions, self._v, self._inv_len):
             arr.flags.writeable = False
 
     @property
@@ -324,23 +374,53 @@ class PSMPlanner:
             a = np.asarray(amplitudes, dtype=float)
         except (TypeError, ValueError):
             self._raise_bad_amplitudes(amplitudes)
-        if a.shape != self.sensor_s.shape or not (a.min() >= 0.0 and a.max() < np.inf):
+        if a.shape != self.sensor_s.shape or not (_min_all(a) >= 0.0 and _max_all(a) < math.inf):
             self._raise_bad_amplitudes(amplitudes)  # (NaN fails both comparisons)
         dp = self._weights @ (a[:, None] * self._directions)  # LSRF sum along n(s_k)
         pts = self._p + dp  # p' = p + δp, (3.4.1)
-        seg = self._v + (dp[1:] - dp[:-1])  # v'_i = v_i + δp_i − δp_{i−1}, (3.4.5)-(3.4.6)
-        stretch = np.hypot(seg[:, 0], seg[:, 1]) * self._inv_len
-        max_stretch = stretch.max()
+        seg = dp[1:] - dp[:-1]
+        seg += self._v  # v'_i = v_i + δp_i − δp_{i−1}, (3.4.5)-(3.4.6)
+        stretch = np.hypot(seg[:, 0], seg[:, 1])
+        stretch *= self._inv_len
+        max_stretch = float(_max_all(stretch))
         active = a > 0.0
         for arr in (dp, pts, seg, stretch, active):
-            arr.flags.writeable = False
-        return PSMResult(self.reference, dp, pts, seg, stretch, float(max_stretch), active)
+            arr.setflags(write=False)
+        return PSMResult._of(self, dp, pts, seg, stretch, max_stretch, active)
 
     def _raise_bad_amplitudes(self, amplitudes):
         a = finite_array("amplitudes", amplitudes, self.sensor_s.shape)
         if np.any(a < 0.0):
             raise ValueError(f"Expected `amplitudes` to be >= 0 m, got min {a.min():g}")
         raise AssertionError("unreachable: amplitudes passed every check")  # pragma: no cover
+
+
+def _resampled_weights(s0, length, n, s_k, response, hold, base_hold, taper):
+    """The amplitude- and curve-independent part of a :class:`PSMPlanner`.
+
+    Returns the nodes s = linspace(s0, L, n+1) (m), their steps Δs (n,) (m) and the response
+    weights f(s_i − s_k) τ_i, (n+1, k) (dimensionless), all read-only.
+    """
+    s = np.linspace(s0, length, n + 1)
+    if not (s[1:] > s[:-1]).all():
+        raise ValueError("Expected `s` to be strictly increasing")
+    tau = end_taper(s, hold=hold, base_hold=base_hold, taper_length=taper)
+    weights = np.ascontiguousarray(response(s[:, None] - s_k[None, :]) * tau[:, None])
+    ds = s[1:] - s[:-1]
+    for arr in (s, ds, weights):
+        arr.setflags(write=False)
+    return s, ds, weights
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_weights(s0, length, n, s_k_bytes, response, hold, base_hold, taper):
+    """:func:`_resampled_weights` memoised on its (hashable) inputs, ``s_k`` as float64 bytes.
+
+    A controller rebuilds its planner whenever the FSM moves the reference, with the same
+    sensors, response and grid every time: only the reference part is recomputed then.
+    """
+    s_k = np.frombuffer(s_k_bytes, dtype=np.float64)
+    return _resampled_weights(s0, length, n, s_k, response, hold, base_hold, taper)
 
 
 # -- amplitude models ---------------------------------------------------------------------
@@ -362,6 +442,15 @@ class PSMState:
             raise ValueError(f"Expected `amplitudes` to be >= 0 m, got min {a.min():g}")
         a.setflags(write=False)
         object.__setattr__(self, "amplitudes", a)
+
+    @classmethod
+    def _of(cls, amplitudes: np.ndarray) -> PSMState:
+        """Construct from a fresh float64 (k,) array known finite and ≥ 0 (owned by the
+        state), without the checks and the copy; the array is made read-only."""
+        obj = object.__new__(cls)
+        amplitudes.setflags(write=False)
+        obj.__dict__["amplitudes"] = amplitudes
+        return obj
 
     @classmethod
     def zeros(cls, k: int) -> PSMState:
@@ -445,7 +534,8 @@ def update_ir_push(
     model = IRPushModel() if model is None else model
     if not isinstance(state, PSMState):
         raise ValueError(f"Expected `state` to be a PSMState, got {type(state).__name__}")
-    dt = non_negative("dt", dt)
+    if not (type(dt) is float and 0.0 <= dt < math.inf):  # the common case passes as it is
+        dt = non_negative("dt", dt)
     det = np.asarray(detected)
     if det.shape != state.amplitudes.shape or det.dtype != bool:
         raise ValueError(
@@ -467,7 +557,10 @@ def update_ir_push(
                 f"got {keep.dtype} {keep.shape}"
             )
         relaxed = np.where(keep, a, relaxed)
-    return PSMState(np.where(det, grown, relaxed))
+    out = np.where(det, grown, relaxed)
+    if type(model) is IRPushModel and out.dtype == np.float64:
+        return PSMState._of(out)  # finite, ≥ 0: min(cap, ·), max(0, ·) or A e^{−dt/τ} of A ≥ 0
+    return PSMState(out)
 
 
 def ultrasonic_amplitude(distance, safety_distance: float, gain: float = 1.0, cap=None):

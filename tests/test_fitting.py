@@ -185,3 +185,34 @@ def test_bad_input_names_the_argument(kwargs, name):
     args.update(kwargs)
     with pytest.raises(ValueError, match=f"`{name}`"):
         fit_backbone(**args)
+
+
+# -- lazily chained frames ---------------------------------------------------------------
+@pytest.mark.parametrize("base", [None, (0.02, -0.01, 0.03)])
+def test_fit_frames_on_first_access_equal_the_chain_of_the_commands(base):
+    """``relative`` and ``frames`` of a fit are computed when first read: they equal the
+    forward kinematics of the clamped commands chained from the base (chain_forward)."""
+    fit = fit_backbone(arc_backbone(1.5), SPEC, base=None if base is None else np.array(base))
+    assert "frames" not in fit.__dict__  # not computed yet
+    start = fit.target[0] if base is None else np.array(base)
+    chain = chain_forward(fit.legs, SPEC, base=start)
+    assert fit.frames.tobytes() == chain.frames.tobytes()
+    assert fit.relative.tobytes() == chain.relative.tobytes()
+    assert fit.frames is fit.frames  # cached
+    assert not fit.frames.flags.writeable and not fit.relative.flags.writeable
+    with pytest.raises(AttributeError, match="no_such_field"):
+        fit.no_such_field  # noqa: B018
+
+
+def test_fit_keeps_its_own_copy_of_the_base():
+    base = np.array([0.02, -0.01, 0.03])
+    fit = fit_backbone(arc_backbone(1.5), SPEC, base=base)
+    base[:] = 9.0  # mutated before the frames are first read
+    np.testing.assert_array_equal(fit.frames[0], [0.02, -0.01, 0.03])
+
+
+def test_fit_result_built_directly_keeps_its_fields():
+    fit = fit_backbone(arc_backbone(1.0), SPEC)
+    copy = FitResult(fit.spec, fit.target, fit.legs_ideal, fit.legs, fit.relative, fit.frames)
+    assert copy.frames is fit.frames and copy.relative is fit.relative
+    assert copy.end_pose == fit.end_pose

@@ -12,6 +12,7 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
+from planner.backbone import Backbone
 from planner.mechanism import (
     LEG_NAMES,
     BaySingularity,
@@ -377,3 +378,32 @@ def test_stroke_usage_and_clamp():
 def test_bad_input_names_the_argument(call, name):
     with pytest.raises(ValueError, match=f"`{name}`|{name}"):
         call()
+
+
+# -- the unchecked fast path of chain_forward --------------------------------------------
+def test_chain_forward_fast_path_equals_the_checked_path():
+    """An owned float64 (n, 3) array takes the fast path; a list and a Fortran-ordered or
+    float32 array go through the checked conversion: the same chain bit for bit."""
+    rng = np.random.default_rng(3)
+    legs = SPEC.nominal_legs + rng.uniform(-0.05, 0.05, (SPEC.n_bays, 3))
+    fast = chain_forward(legs, SPEC)
+    for other in (legs.tolist(), np.asfortranarray(legs)):
+        slow = chain_forward(other, SPEC, base=[0.0, 0.0, 0.0])
+        assert slow.frames.tobytes() == fast.frames.tobytes()
+        assert slow.relative.tobytes() == fast.relative.tobytes()
+    assert not np.shares_memory(fast.legs, legs)  # the state owns a copy
+    assert not fast.legs.flags.writeable and not fast.frames.flags.writeable
+    bb = fast.backbone()
+    ref = Backbone.from_points(fast.frames[:, :2], s=SPEC.stations, theta=fast.frames[:, 2])
+    assert bb.points.tobytes() == ref.points.tobytes()
+    np.testing.assert_allclose(bb.stretch, ref.stretch, rtol=1e-15)  # lazily computed
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 0.0, -0.3])
+def test_chain_forward_fast_path_rejects_bad_legs(bad):
+    legs = np.tile(SPEC.nominal_legs, (SPEC.n_bays, 1))
+    legs[4, 2] = bad
+    with pytest.raises(ValueError, match="`legs`"):
+        chain_forward(legs, SPEC)
+    with pytest.raises(ValueError, match="`legs`"):
+        chain_forward(legs.astype(np.float32), SPEC)

@@ -402,3 +402,66 @@ def test_held_ir_push_is_kept_while_the_others_relax_or_grow():
     np.testing.assert_allclose(new, [0.07, 0.05, 0.04])  # grow 0.2·0.1, keep, relax 0.1·0.1
     with pytest.raises(ValueError, match="held"):
         update_ir_push(state, detected, 0.1, model, np.array([1, 0, 0]))
+
+
+# -- fast internal paths -----------------------------------------------------------------
+def test_planners_of_different_references_share_nothing_but_the_static_weights():
+    """The response weights depend on the sensors and the grid only (memoised); the
+    directions and the resampled reference follow each reference."""
+    rng = np.random.default_rng(11)
+    rf = ResponseFunction.triangle(W_DEFAULT)
+    side = np.where(np.arange(31) % 2 == 0, 1.0, -1.0)
+    for _ in range(3):
+        ref = random_reference(rng, 80)
+        p = PSMPlanner(ref, SENSORS, side, rf, n=60)
+        s, pts, th = resample(ref, 60)
+        np.testing.assert_allclose(p.reference.points, pts, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(p.reference.theta, th, rtol=0, atol=1e-15)
+        want_w = lobe("triangle", s[:, None] - SENSORS[None, :], W_DEFAULT)
+        want_w *= taper(s, "pose", "position", W_DEFAULT)[:, None]
+        np.testing.assert_allclose(p.weights, want_w, rtol=0, atol=1e-12)
+        th_k = np.interp(SENSORS, ref.s, ref.theta)
+        want_d = -side[:, None] * np.column_stack([np.cos(th_k), -np.sin(th_k)])
+        np.testing.assert_allclose(p.directions, want_d, rtol=0, atol=1e-15)
+        for arr in (p.reference.s, p.reference.points, p.reference.theta, p.reference.stretch):
+            assert not arr.flags.writeable
+
+
+def test_reference_with_negative_start_is_still_rejected():
+    s = np.linspace(-0.5, 1.0, 21)
+    ref = Backbone(s, np.column_stack([np.zeros(21), s]), np.zeros(21), np.ones(21))
+    with pytest.raises(ValueError, match="`s`"):
+        PSMPlanner(ref, [0.5], [1.0], ResponseFunction.triangle(0.2))
+
+
+def test_result_built_directly_derives_the_same_shape_as_the_planner_result():
+    p = _planner()
+    r = p.deform([0.07])
+    fields = {f.name: getattr(r, f.name) for f in dataclasses.fields(r)}
+    direct = type(r)(**fields)
+    assert direct.segment_rotation.tobytes() == r.segment_rotation.tobytes()
+    assert direct.theta.tobytes() == r.theta.tobytes()
+    ref = Backbone.from_points(r.points, s=r.reference.s, theta=r.theta)
+    for bb in (direct.backbone, r.backbone):
+        assert bb.points.tobytes() == ref.points.tobytes()
+        np.testing.assert_allclose(bb.stretch, ref.stretch, rtol=1e-15)
+
+
+@pytest.mark.parametrize("dt", [0.01, np.float64(0.01), 1, 0.0])
+def test_ir_push_result_is_a_valid_read_only_state(dt):
+    model = IRPushModel(growth_rate=0.2, cap=0.1, relax_rate=0.05)
+    state = PSMState(np.array([0.0, 0.02, 0.1, 0.03]))
+    out = update_ir_push(state, np.array([True, True, False, False]), dt, model)
+    a, g, r = state.amplitudes, 0.2 * float(dt), 0.05 * float(dt)
+    want = [min(0.1, a[0] + g), min(0.1, a[1] + g), max(0.0, a[2] - r), max(0.0, a[3] - r)]
+    want = [0.0 if (i >= 2 and w < 1e-4) else w for i, w in enumerate(want)]
+    np.testing.assert_allclose(out.amplitudes, want, rtol=0, atol=1e-15)
+    assert isinstance(out, PSMState) and not out.amplitudes.flags.writeable
+
+
+def test_ir_push_with_a_model_subclass_is_checked():
+    class Wild(IRPushModel):
+        pass
+
+    out = update_ir_push(PSMState.zeros(1), np.array([True]), 0.01, Wild())
+    assert out.amplitudes[0] == pytest.approx(0.002)
