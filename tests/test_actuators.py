@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -201,3 +203,146 @@ def test_bad_inputs_are_refused():
         ActuatorSpec(min_length=0.6, max_length=0.4)
     with pytest.raises(ValueError, match="axis"):
         axes.block(30)
+
+
+class ReferenceAxes:
+    """The servo of the module docstring written out plainly (new arrays every sub-step),
+    to check the buffered, branch-skipping :class:`LeadScrewAxes` bit for bit."""
+
+    def __init__(self, spec, initial, seed):
+        self.s, self.rng = spec, np.random.default_rng(seed)
+        self.lo, self.hi, self.lsb = spec.lower, spec.upper, spec.lsb
+        self.x = np.array(initial, dtype=float)
+        self.v, self.vc, self.vr, self.over = (np.zeros(spec.n_axes) for _ in range(4))
+        self.r, self.target, self.vff = self.x.copy(), self.x.copy(), np.zeros(spec.n_axes)
+        self.t = self.t_cmd = 0.0
+        self.blocked = np.zeros(spec.n_axes, dtype=bool)
+        self.faulted = np.zeros(spec.n_axes, dtype=bool)
+        self.faults = []
+        self.code = self.convert()
+
+    def convert(self):
+        q = (self.x - self.lo) * (1.0 / self.lsb)
+        if self.s.adc_noise_lsb > 0.0:
+            q = q + self.s.adc_noise_lsb * self.rng.standard_normal(self.s.n_axes)
+        return np.maximum(np.minimum(np.rint(q), (1 << self.s.adc_bits) - 1), 0.0)
+
+    def command(self, arr):
+        arr = np.asarray(arr, dtype=float)
+        if not np.isfinite(arr).all():
+            for i in np.flatnonzero(~np.isfinite(arr) & ~self.faulted):
+                vr = self.vr[i]
+                self.latch(i, self.t, self.r[i] + vr * abs(vr) / (2.0 * self.s.a_max))
+            return False
+        new = np.where(self.faulted, self.target, arr)
+        if self.t > self.t_cmd:
+            vff = (new - self.target) / (self.t - self.t_cmd)
+            self.vff = np.clip(vff, -self.s.v_max, self.s.v_max)
+        self.t_cmd, self.target = self.t, new
+        return True
+
+    def latch(self, i, t, hold_at, stall=False):
+        self.faulted[i] = True
+        self.faults.append((int(i), t))
+        if stall:
+            self.r[i], self.vr[i] = hold_at, 0.0
+        self.target[i] = min(max(hold_at, self.lo[i]), self.hi[i])
+
+    def update(self, t):
+        if t == self.t:
+            return
+        steps = max(1, math.ceil((t - self.t) / self.s.max_step_s - 1e-9))
+        h = (t - self.t) / steps
+        for k in range(steps):
+            self.step(h, self.t + (k + 1) * h)
+        self.t = t
+
+    def step(self, h, t_end):
+        s, lo, hi, vmax, dv = self.s, self.lo, self.hi, self.s.v_max, self.s.a_max * h
+        e = self.target - self.r
+        v_des = np.copysign(np.minimum(np.sqrt(2.0 * s.a_max * np.abs(e)), vmax), e)
+        if t_end - self.t_cmd <= s.feedforward_s:
+            v_des = np.clip(v_des + self.vff, -vmax, vmax)
+        vr = self.vr + np.clip(v_des - self.vr, -dv, dv)
+        r = self.r + vr * h
+        arrive = (np.abs(e) <= np.abs(vr) * h) & (np.abs(vr) <= dv)
+        r[arrive], vr[arrive] = self.target[arrive], 0.0
+        self.r = np.clip(r, lo, hi)
+        vr[self.r != r] = 0.0
+        self.vr, self.code = vr, self.convert()
+        xm = lo + self.code * self.lsb
+        ef = self.r - xm
+        ef[np.abs(ef) <= s.deadband_lsb * self.lsb] = 0.0
+        vc_des = np.clip(vr + s.kp * ef, -vmax, vmax)
+        self.vc = self.vc + np.clip(vc_des - self.vc, -dv, dv)
+        v = self.v + (self.vc - self.v) * (-math.expm1(-h / s.tau_s))
+        v[self.blocked] = 0.0
+        x = self.x + v * h
+        self.x = np.clip(x, lo, hi)
+        v[self.x != x] = 0.0
+        self.v = v
+        self.over = (self.over + h) * (np.abs(self.r - xm) > s.stall_error_m)
+        for i in np.flatnonzero((self.over >= s.stall_time_s - 1e-12) & ~self.faulted):
+            self.latch(i, t_end, float(xm[i]), stall=True)
+
+
+def bits(a):
+    return np.asarray(a, dtype=float).view(np.int64)
+
+
+@pytest.mark.parametrize("near_stops", [False, True], ids=["mid", "near_stops"])
+@pytest.mark.parametrize(
+    "spec",
+    [
+        ActuatorSpec(),
+        ActuatorSpec(adc_noise_lsb=0.0, feedforward_s=0.0),
+        ActuatorSpec(stall_error_m=5e-4, stall_time_s=0.02, min_length=0.0, max_length=0.2),
+    ],
+    ids=["default", "quiet", "stalls"],
+)
+def test_fast_step_equals_the_plain_servo_bit_for_bit(spec, near_stops):
+    # Rests (every reference on its target), moves, runs into and rests at the hard stops,
+    # jams, stalls, non-finite targets, uneven time steps.
+    rng = np.random.default_rng(11)
+    lo, hi = spec.lower, spec.upper
+    if near_stops:
+        initial = np.where(rng.random(30) < 0.5, lo + rng.uniform(0, 2e-3, 30), hi - 2e-3)
+        initial[:3], initial[3:6] = lo[:3], hi[3:6]
+    else:
+        initial = 0.5 * (lo + hi) + rng.uniform(-0.02, 0.02, 30)
+    fast, ref = LeadScrewAxes(spec, initial, seed=5), ReferenceAxes(spec, initial, seed=5)
+    t, rests, skips = 0.0, 0, 0
+    for k in range(3000):
+        phase = (k // 500) % 2  # alternately busy and quiet
+        if phase and k % 500 == 0:  # every target into the stroke: the references come to rest
+            assert fast.command(np.clip(fast.targets, lo, hi)) == ref.command(
+                np.clip(ref.target, lo, hi)
+            )
+        elif rng.random() < (0.3 if phase == 0 else 0.002):
+            cmd = fast.true_lengths + rng.normal(0, 2e-3, 30) * (rng.random(30) < 0.4)
+            if rng.random() < 0.1:
+                cmd[rng.integers(30)] = rng.uniform(-0.1, 0.8)  # beyond a stop
+            if rng.random() < 0.1:
+                cmd = fast.targets  # the same again
+            if rng.random() < 0.02:
+                cmd[rng.integers(30)] = np.nan
+            assert fast.command(cmd) == ref.command(cmd)
+        if k in (700, 1600):
+            fast.block(k % 30)
+            ref.blocked[k % 30] = True
+        if k == 2200:
+            fast.block(700 % 30, False)
+            ref.blocked[700 % 30] = False
+        t += rng.choice([1e-3, 1e-3 * (1 + 1e-12), 2e-3, 1.3e-3, 0.0])
+        fast.update(t)
+        ref.update(t)
+        rests += fast._ref_rest
+        skips += fast._room > 0.0  # the next sub-step skips clipping at the stops
+        assert np.array_equal(bits(fast.true_lengths), bits(ref.x)), k
+        assert np.array_equal(bits(fast.true_velocities), bits(ref.v)), k
+        assert np.array_equal(fast.adc_codes(), ref.code.astype(np.int64)), k
+        assert np.array_equal(bits(fast.targets), bits(ref.target)), k
+        assert [(f.axis, f.t) for f in fast.faults] == ref.faults, k
+    assert rests > 100  # the resting-reference path was taken
+    assert skips > 1000 if not near_stops else skips < 2000  # clipping skipped, or not
+    assert fast.faults  # and faults happened

@@ -32,6 +32,14 @@ motion only.
 
 Time enters only as the argument of :meth:`LeadScrewAxes.update`; long intervals are
 split into sub-steps of at most ``max_step_s``.
+
+The sub-step runs ~1000 times per second of emulated time, so it is written for speed
+without changing a bit of the result: ufuncs write into preallocated buffers; step 1 is
+skipped while every reference rests on its target (it would change nothing); the clips
+at the hard stops are skipped while every r and x is further from its stops than it can
+travel (2 v_max h per sub-step: |vr| and |v| never exceed v_max beyond rounding, being
+clipped or convex combinations of clipped values); stall times are not updated while all
+are 0 and no axis is over the bound.
 """
 
 from __future__ import annotations
@@ -45,6 +53,12 @@ import numpy as np
 from planner._checks import count, finite_array, non_negative, positive
 
 N_AXES = 30
+
+# ufuncs bound once: the servo step calls them ~60 times on 30-element arrays
+_add, _sub, _mul, _min, _max = np.add, np.subtract, np.multiply, np.minimum, np.maximum
+_abs, _sqrt, _copysign, _rint = np.abs, np.sqrt, np.copysign, np.rint
+_le, _ge, _ne, _and = np.less_equal, np.greater_equal, np.not_equal, np.logical_and
+_count, _copyto, _putmask = np.count_nonzero, np.copyto, np.putmask
 
 
 class ActuatorFaultCause(StrEnum):
@@ -180,6 +194,64 @@ class ActuatorSpec:
         return self.stroke / ((1 << self.adc_bits) - 1)
 
 
+class _StepBuffers:
+    """Scratch arrays and constants of :meth:`LeadScrewAxes._step`, shape (n_axes,) unless
+    stated (``bounds``, ``within``: (2, n_axes)).
+
+    The constants are the spec's scalars broadcast to arrays (an array operand is cheaper
+    for a ufunc than a Python float); ``hv``, ``dv``, ``ndv`` and ``lag`` depend on the
+    sub-step h and are selected by :meth:`set_step`.
+    """
+
+    __slots__ = (
+        "abs_e", "abs_ef", "bounds", "dv", "e", "ef", "full_scale", "h", "hv", "kp", "lag",
+        "m1", "m2", "ndv", "noise", "noise_lsb", "nvmax", "per_h", "r_spare", "room_backoff",
+        "tmp", "two_a", "vmax", "within", "x_spare", "xm", "zero",
+    )  # fmt: skip
+
+    def __init__(self, spec: ActuatorSpec):
+        n = spec.n_axes
+        # constants
+        self.vmax = np.full(n, spec.v_max)  # m/s
+        self.nvmax = np.full(n, -spec.v_max)
+        self.two_a = np.full(n, 2.0 * spec.a_max)  # m/s²
+        self.kp = np.full(n, spec.kp)  # 1/s
+        # deadband (m) and stall bound (m) on |r - x_m|, rows of one array
+        self.bounds = np.stack([spec.deadband_lsb * spec.lsb, np.full(n, spec.stall_error_m)])
+        self.noise_lsb = np.full(n, spec.adc_noise_lsb)  # LSB
+        self.full_scale = np.full(n, float((1 << spec.adc_bits) - 1))  # largest code
+        self.zero = np.zeros(n)
+        # per sub-step h (set_step)
+        self.h = math.nan  # the h (s) that hv, dv, ndv and lag hold
+        self.hv = self.dv = self.ndv = self.lag = self.zero
+        self.per_h: dict[float, tuple[np.ndarray, ...]] = {}
+        self.room_backoff = 1  # sub-steps to wait after a room measurement found little
+        # scratch
+        self.e, self.abs_e, self.tmp = np.empty(n), np.empty(n), np.empty(n)  # m, m, any
+        self.noise = np.empty(n)  # LSB
+        self.xm, self.ef, self.abs_ef = np.empty(n), np.empty(n), np.empty(n)  # m
+        self.r_spare, self.x_spare = np.empty(n), np.empty(n)  # m: swapped with _r, _x
+        self.m1, self.m2 = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+        self.within = np.empty((2, n), dtype=bool)  # |r - x_m| <= bounds
+
+    def set_step(self, h: float, spec: ActuatorSpec, *, keep: int = 64) -> None:
+        """Point ``hv``, ``dv``, ``ndv``, ``lag`` at the constants of sub-step ``h`` (s).
+
+        The virtual clock's steps differ by an ulp or so from call to call; the constants of
+        the last ``keep`` distinct values of h are kept (then all are dropped and rebuilt).
+        """
+        consts = self.per_h.get(h)
+        if consts is None:
+            if len(self.per_h) >= keep:
+                self.per_h.clear()
+            n, dv = spec.n_axes, spec.a_max * h
+            consts = (np.full(n, h), np.full(n, dv), np.full(n, -dv))
+            consts += (np.full(n, -math.expm1(-h / spec.tau_s)),)  # 1 - e^{-h/τ}
+            self.per_h[h] = consts
+        self.h = h
+        self.hv, self.dv, self.ndv, self.lag = consts
+
+
 class LeadScrewAxes:
     """The emulated actuators: state of all axes and their servo, advanced in time.
 
@@ -222,7 +294,6 @@ class LeadScrewAxes:
         self._rng = np.random.default_rng(seed)
         self._lo, self._hi, self._lsb = spec.lower, spec.upper, spec.lsb
         self._inv_lsb = 1.0 / self._lsb
-        self._deadband = spec.deadband_lsb * self._lsb
         self._t = float(t0)
         self._x = x  # true leg lengths (m)
         self._v = np.zeros(n)  # true velocities (m/s)
@@ -233,11 +304,18 @@ class LeadScrewAxes:
         self._t_cmd = float(t0)  # time of the last command (s)
         self._vff = np.zeros(n)  # commanded velocity estimate for feed-forward (m/s)
         self._over = np.zeros(n)  # time the following error has been over the bound (s)
+        self._over_any = False  # some entry of _over is non-zero
+        self._ref_rest = True  # r = target and vr = 0 on every axis
+        self._room = -math.inf  # least distance (m) of any r, x from its stops, or less
+        self._room_wait = 0  # sub-steps until _room is measured again
+        self._vff_any = False  # some entry of _vff is non-zero
         self._blocked = np.zeros(n, dtype=bool)
+        self._any_blocked = False
         self._faulted = np.zeros(n, dtype=bool)
         self._faults: list[ActuatorFault] = []
-        self._full_scale = (1 << spec.adc_bits) - 1
-        self._code = self._convert()
+        self._work = _StepBuffers(spec)
+        self._code = np.empty(n)  # ADC codes, rewritten in place by _convert
+        self._convert()
 
     # -- commands and hooks -----------------------------------------------------------
     def command(self, targets) -> bool:
@@ -272,6 +350,9 @@ class LeadScrewAxes:
         if self._t > self._t_cmd:
             vff = (new - self._target) / (self._t - self._t_cmd)
             self._vff = np.clip(vff, -self.spec.v_max, self.spec.v_max)
+            self._vff_any = bool(_count(self._vff))
+        if self._ref_rest and _count(new != self._target):
+            self._ref_rest = False
         self._t_cmd = self._t
         self._target = new
         return True
@@ -279,12 +360,14 @@ class LeadScrewAxes:
     def block(self, axis: int, blocked: bool = True) -> None:
         """Test hook: jam (or free) ``axis`` so that it cannot move."""
         self._blocked[self._axis(axis)] = bool(blocked)
+        self._any_blocked = bool(self._blocked.any())
 
     def clear_faults(self) -> None:
         """Forget latched faults; faulted axes hold where they are until commanded."""
         self._faults.clear()
         self._faulted[:] = False
         self._over[:] = 0.0
+        self._over_any = False
 
     # -- time --------------------------------------------------------------------------
     def update(self, t: float) -> None:
@@ -301,70 +384,180 @@ class LeadScrewAxes:
         self._t = float(t)
 
     def _step(self, h: float, t_end: float) -> None:
-        s = self.spec
-        lo, hi, vmax, dv = self._lo, self._hi, s.v_max, s.a_max * h
-        mn, mx = np.minimum, np.maximum
-        # 1. reference generator (velocity / acceleration limited, braking in time)
-        e = self._target - self._r
-        abs_e = np.abs(e)
-        v_des = np.copysign(mn(np.sqrt(2.0 * s.a_max * abs_e), vmax), e)
-        if t_end - self._t_cmd <= s.feedforward_s:
-            v_des = mx(mn(v_des + self._vff, vmax), -vmax)
-        dvr = v_des - self._vr
-        vr = self._vr + mx(mn(dvr, dv, out=dvr), -dv, out=dvr)
-        r = self._r + vr * h
-        abs_vr = np.abs(vr)
-        arrive = (abs_e <= abs_vr * h) & (abs_vr <= dv)
-        if np.count_nonzero(arrive):
-            r[arrive] = self._target[arrive]
-            vr[arrive] = 0.0
-        r_in = mx(mn(r, hi), lo)
-        vr[r_in != r] = 0.0  # the reference rests at a stroke end
-        self._r, self._vr = r_in, vr
+        # The arithmetic is that of the module docstring, element by element in the same
+        # order, written into preallocated buffers (``out=``) with array operands: a ufunc on
+        # 30 elements costs mostly its call, so fewer calls and no temporaries is what counts.
+        s, w = self.spec, self._work
+        if h != w.h:
+            w.set_step(h, s)
+        lo, hi, vmax, nvmax, dv, ndv, tmp = self._lo, self._hi, w.vmax, w.nvmax, w.dv, w.ndv, w.tmp
+        # 1. reference generator; when every reference rests on its target (vr = 0,
+        # r = target) and no feed-forward is due, the step would leave r and vr as they are
+        ref_rests = self._ref_rest and not (
+            self._vff_any and t_end - self._t_cmd <= s.feedforward_s
+        )
+        # hard stops: while every r and x is further from its stops than they can travel,
+        # clipping them is the identity and is skipped
+        travel = 2.0 * s.v_max * h  # > |vr| h, |v| h (v_max up to rounding, see docstring)
+        self._room -= travel
+        clip = self._room <= 0.0
+        if not ref_rests:
+            self._advance_reference(t_end, clip)
+        r, vr = self._r, self._vr
         # 2. potentiometer read-back
-        self._code = self._convert()
-        xm = lo + self._code * self._lsb
+        self._convert()
+        xm = w.xm
+        _mul(self._code, self._lsb, out=xm)
+        _add(lo, xm, out=xm)
         # 3. servo velocity command, slew-limited
-        ef = r_in - xm
-        ef[np.abs(ef) <= self._deadband] = 0.0
-        vc_des = mx(mn(vr + s.kp * ef, vmax), -vmax)
-        dvc = vc_des - self._vc
-        self._vc = self._vc + mx(mn(dvc, dv, out=dvc), -dv, out=dvc)
+        ef, abs_ef, within = w.ef, w.abs_ef, w.within
+        _sub(r, xm, out=ef)
+        _abs(ef, out=abs_ef)
+        _le(abs_ef, w.bounds, out=within)  # [inside the deadband; inside the stall bound]
+        _putmask(ef, within[0], 0.0)
+        _mul(ef, w.kp, out=tmp)
+        if not ref_rests:  # vr = +0 otherwise, and +0 + y is y for every y here (y != -0)
+            _add(vr, tmp, out=tmp)
+        _min(tmp, vmax, out=tmp)
+        _max(tmp, nvmax, out=tmp)
+        vc = self._vc
+        _sub(tmp, vc, out=tmp)
+        _min(tmp, dv, out=tmp)
+        _max(tmp, ndv, out=tmp)
+        _add(vc, tmp, out=vc)
         # 4. motor first-order lag (exact discretisation)
-        v = self._v + (self._vc - self._v) * (-math.expm1(-h / s.tau_s))
-        v[self._blocked] = 0.0
+        v = self._v
+        _sub(vc, v, out=tmp)
+        _mul(tmp, w.lag, out=tmp)
+        _add(v, tmp, out=v)
+        if self._any_blocked:
+            _putmask(v, self._blocked, 0.0)
         # 5. lead screw with hard stops
-        x = self._x + v * h
-        x_in = mx(mn(x, hi), lo)
-        v[x_in != x] = 0.0  # stopped by the hard stop
-        self._x, self._v = x_in, v
-        # 6. stall detection on the following error
-        over = np.abs(r_in - xm) > s.stall_error_m
-        self._over = (self._over + h) * over
-        stalled = (self._over >= s.stall_time_s - 1e-12) & ~self._faulted
-        if np.count_nonzero(stalled):
-            for axis in np.flatnonzero(stalled):
-                err = float(self._r[axis] - xm[axis])
-                self._latch(
-                    int(axis),
-                    ActuatorFaultCause.STALL,
-                    f"stall: following error {err * 1e3:.2f} mm beyond "
-                    f"{s.stall_error_m * 1e3:g} mm for {s.stall_time_s:g} s",
-                    t=t_end,
-                    hold_at=float(xm[axis]),
-                )
+        x, m = self._x, w.m1
+        _mul(v, w.hv, out=tmp)
+        _add(x, tmp, out=x)
+        if clip:
+            x_in = w.x_spare
+            _min(x, hi, out=x_in)
+            _max(x_in, lo, out=x_in)
+            _ne(x_in, x, out=m)
+            if _count(m):
+                _putmask(v, m, 0.0)  # stopped by the hard stop
+            self._x, w.x_spare = x_in, x
+            self._measure_room(travel)
+        # 6. stall detection on the following error |r - x_m|; the times are all exactly 0
+        # while no axis is over the bound, so they need no update then
+        over_now = s.n_axes - _count(within[1])
+        if over_now or self._over_any:
+            over = self._over
+            _add(over, w.hv, out=over)
+            _putmask(over, within[1], 0.0)
+            self._over_any = over_now > 0
+            _ge(over, s.stall_time_s - 1e-12, out=m)
+            if _count(m):
+                self._stall(m, xm, t_end)
+
+    def _measure_room(self, travel: float) -> None:
+        """Set ``_room``, the least distance (m) of any r or x from its stops.
+
+        Close to a stop the distance would be used up at once; the measurement is then
+        repeated only after a wait that doubles each time (up to 64 sub-steps).
+        """
+        if self._room_wait:
+            self._room_wait -= 1
+            return
+        w, tmp, lo, hi = self._work, self._work.tmp, self._lo, self._hi
+        room = math.inf
+        for a in (self._r, self._x):
+            _sub(a, lo, out=tmp)
+            room = min(room, float(tmp.min()))
+            _sub(hi, a, out=tmp)
+            room = min(room, float(tmp.min()))
+        if room > 2.0 * travel:
+            self._room, w.room_backoff = room, 1
+        else:
+            self._room_wait, w.room_backoff = w.room_backoff, min(2 * w.room_backoff, 64)
+
+    def _advance_reference(self, t_end: float, clip: bool) -> None:
+        """Step 1 of the servo step: move r and vr (in place) toward the targets; clip r
+        into the stroke if ``clip``."""
+        s, w = self.spec, self._work
+        target, r, vr = self._target, self._r, self._vr
+        vmax, nvmax, dv, ndv, tmp = w.vmax, w.nvmax, w.dv, w.ndv, w.tmp
+        e, abs_e, m1, m2 = w.e, w.abs_e, w.m1, w.m2
+        # desired speed min(v_max, sqrt(2 a_max |e|)) toward the target, plus feed-forward
+        _sub(target, r, out=e)
+        _abs(e, out=abs_e)
+        _mul(abs_e, w.two_a, out=tmp)
+        _sqrt(tmp, out=tmp)
+        _min(tmp, vmax, out=tmp)
+        _copysign(tmp, e, out=tmp)
+        if t_end - self._t_cmd <= s.feedforward_s:
+            _add(tmp, self._vff, out=tmp)
+            _min(tmp, vmax, out=tmp)
+            _max(tmp, nvmax, out=tmp)
+        # acceleration limit, then r += vr h (unclipped into r: the old r is not needed)
+        _sub(tmp, vr, out=tmp)
+        _min(tmp, dv, out=tmp)
+        _max(tmp, ndv, out=tmp)
+        _add(vr, tmp, out=vr)
+        _mul(vr, w.hv, out=tmp)
+        _add(r, tmp, out=r)
+        # arrival: |e| <= |vr| h and |vr| <= a_max h (|vr h| is |vr| h exactly)
+        _abs(tmp, out=tmp)
+        _le(abs_e, tmp, out=m1)
+        _abs(vr, out=tmp)
+        _le(tmp, dv, out=m2)
+        _and(m1, m2, out=m1)
+        arrived = _count(m1)
+        if arrived:
+            _copyto(r, target, where=m1)
+            _putmask(vr, m1, 0.0)
+        clipped = 0
+        if clip:
+            r_in = w.r_spare
+            _min(r, self._hi, out=r_in)
+            _max(r_in, self._lo, out=r_in)
+            _ne(r_in, r, out=m1)
+            clipped = _count(m1)
+            if clipped:
+                _putmask(vr, m1, 0.0)  # the reference rests at a stroke end
+            self._r, w.r_spare = r_in, r
+        # every axis arrived and none clipped: r = target and vr = 0 everywhere
+        self._ref_rest = arrived == s.n_axes and not clipped
+
+    def _stall(self, over_time: np.ndarray, xm: np.ndarray, t_end: float) -> None:
+        """Latch stall faults on the axes ``over_time`` (bool, shape (n_axes,)) flags."""
+        s = self.spec
+        for axis in np.flatnonzero(over_time & ~self._faulted):
+            err = float(self._r[axis] - xm[axis])
+            self._latch(
+                int(axis),
+                ActuatorFaultCause.STALL,
+                f"stall: following error {err * 1e3:.2f} mm beyond "
+                f"{s.stall_error_m * 1e3:g} mm for {s.stall_time_s:g} s",
+                t=t_end,
+                hold_at=float(xm[axis]),
+            )
 
     def _convert(self) -> np.ndarray:
-        """ADC codes (whole numbers held as floats), shape (n_axes,)."""
-        s = self.spec
-        q = (self._x - self._lo) * self._inv_lsb
+        """ADC codes (whole numbers held as floats), shape (n_axes,), into ``self._code``."""
+        s, q = self.spec, self._code
+        _sub(self._x, self._lo, out=q)
+        _mul(q, self._inv_lsb, out=q)
         if s.adc_noise_lsb > 0.0:
-            q += s.adc_noise_lsb * self._rng.standard_normal(q.shape)
-        np.rint(q, out=q)
-        return np.maximum(np.minimum(q, self._full_scale, out=q), 0.0, out=q)
+            noise = self._work.noise
+            self._rng.standard_normal(out=noise)
+            _mul(noise, self._work.noise_lsb, out=noise)
+            _add(q, noise, out=q)
+        _rint(q, out=q)
+        _min(q, self._work.full_scale, out=q)
+        return _max(q, self._work.zero, out=q)
 
     def _latch(self, axis, cause, detail, *, t=None, hold_at=None) -> None:
         self._faulted[axis] = True
+        self._ref_rest = False
+        self._room = -math.inf  # r may be set to x_m, possibly an ulp beyond a stop
         self._faults.append(ActuatorFault(axis, self._t if t is None else t, cause, detail))
         if hold_at is None:  # stop where the reference can brake to
             vr = self._vr[axis]
