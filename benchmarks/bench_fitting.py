@@ -7,7 +7,9 @@ five-mode Fourier backbone on 200 segments (every leg inside its stroke) and a s
 curved one (most legs clamped). One fit = frames at the 11 stations → 30 legs → clamp →
 forward kinematics of the commands chained → realised frames and end pose. The reports
 (stroke usage, clamp mask, bay quality, station errors) are derived lazily by
-``FitResult``; the "fit + reports" column times the fit plus reading all of them.
+``FitResult``; the "fit + reports" column times the fit plus reading all of them. A fit
+whose realised frames are never read (the fast loop sends only the commands) chains the
+bays only when asked: the "commands only" column times that.
 
 Baselines, measured in the same run:
 
@@ -130,7 +132,8 @@ def main():
         if not fit.any_clamped:  # least squares reaches the exact fit only inside strokes
             _, frames_ls = lstsq_fit(bb, spec)
             np.testing.assert_allclose(frames_ls, fit.frames, atol=1e-8)
-        t_fit = median_time(lambda bb=bb: fit_backbone(bb, spec))
+        t_fit = median_time(lambda bb=bb: fit_backbone(bb, spec).frames)
+        t_cmd = median_time(lambda bb=bb: fit_backbone(bb, spec).legs)
         t_rep = median_time(lambda bb=bb: reports(fit_backbone(bb, spec)))
         t_chain = median_time(lambda fit=fit: chain_forward(fit.legs, spec))
         t_loop = median_time(lambda bb=bb: loop_fit(bb, spec))
@@ -138,6 +141,7 @@ def main():
             name,
             f"{int(fit.clamped.sum())}/30",
             format_time(t_fit),
+            format_time(t_cmd),
             format_time(t_rep),
             format_time(t_chain),
             format_time(t_loop),
@@ -160,6 +164,7 @@ def main():
             "backbone",
             "clamped",
             "fit",
+            "commands only",
             "fit + reports",
             "chain FK",
             "loop",

@@ -42,12 +42,12 @@ from console.runtime.snapshot import LoopTiming
 from console.testbed.actuators import ActuatorFault, LeadScrewAxes
 
 START_WAIT_S = 30.0  # longest the parent waits for the child's first state (s)
-STOP_WAIT_S = 2.0  # longest it waits for the child to stop when asked (s)
+STOP_WAIT_S = 5.0  # longest it waits for the child to stop when asked (s)
 WINDOW = 2000  # lateness samples kept for the statistics (2 s at 1 kHz)
 TIMING_EVERY = 250  # cycles between two updates of the statistics
 PARENT_CHECK_EVERY = 100  # cycles between two checks that the parent is alive
 GC_EVERY_S = 0.05  # the child's young-generation collections, after a cycle's work (s)
-SLOT_BYTES = 1 << 16
+SLOT_BYTES = 1 << 20  # room for the pickled axes handed back at stop
 
 
 @dataclass(frozen=True)
