@@ -20,6 +20,12 @@ START = np.full(6, 0.50)
 LSB = float(SPEC.lsb.max())  # m
 
 
+def settled(axes, target) -> bool:
+    """On the target within the servo's deadband (a few LSB), and at rest."""
+    near = np.abs(axes.true_lengths - target).max() < 5 * LSB
+    return bool(near and np.abs(axes.true_velocities).max() < 1e-5)
+
+
 def wait_for(predicate, timeout: float = 10.0, poll: float = 0.01) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -42,8 +48,7 @@ def test_the_servo_process_moves_the_axes_to_their_targets(servo):
     axes = servo.axes
     target = START + np.array([5e-3, -5e-3, 2e-3, 0.0, 1e-2, -1e-2])
     assert axes.command(target)
-    # The true positions settle on the targets (within the servo's deadband of a few LSB).
-    assert wait_for(lambda: np.abs(axes.true_lengths - target).max() < 5 * LSB)
+    assert wait_for(lambda: settled(axes, target))
     assert np.abs(axes.measured_lengths() - target).max() < 10 * LSB
     np.testing.assert_array_equal(axes.targets, target)
     assert axes.faults == ()
@@ -85,7 +90,7 @@ def test_stopping_hands_back_the_axes_as_they_were():
     link = ServoProcess(LeadScrewAxes(SPEC, initial=START, t0=clock.now()), 1e-3, clock.origin)
     target = START + 3e-3
     link.axes.command(target)
-    assert wait_for(lambda: np.abs(link.axes.true_lengths - target).max() < 5 * LSB)
+    assert wait_for(lambda: settled(link.axes, target))
     last = link.axes.state
     back = link.stop()
     assert isinstance(back, LeadScrewAxes)

@@ -208,13 +208,16 @@ class LiveService:
             while scheduler is self.scheduler and not scheduler._stop:
                 scheduler.run_until()
         except Exception as exc:  # a bug in a tick: say so, hold, refuse what follows
-            self.crashed = f"{type(exc).__name__}: {exc}"
+            why = f"{type(exc).__name__}: {exc}"
             traceback.print_exc()
-            self.controller.halt(
-                "loop_crashed",
-                f"the control loops stopped after an internal error ({self.crashed}); "
-                "the arm holds where it is; restart the console",
-            )
+            try:
+                self.controller.halt(
+                    "loop_crashed",
+                    f"the control loops stopped after an internal error ({why}); "
+                    "the arm holds where it is; restart the console",
+                )
+            finally:  # set once the snapshot shows the fault
+                self.crashed = why
 
     def _load(self, command: LoadScenario) -> Ack:
         t = self.clock.now()
