@@ -11,8 +11,9 @@ Measured, each for --duration seconds of wall time, on the idle arm:
    thread that only sleeps (what the OS alone costs) and with the loop thread's real-time
    settings (``SCHED_FIFO`` if permitted, spin before due times).
 2. The control loops in their own process (``ProcessService``, as the server runs them),
-   without OS settings (a normal thread, sleep only, automatic garbage collection) and
-   with the default ``RealtimeSettings``.
+   without OS settings (a normal thread, sleep only, automatic garbage collection), with
+   the default ``RealtimeSettings``, and with the actuator servo in a process of its own
+   (``servo_process=True``), each with the command acks' latency.
 3. A real operator server (subprocess, the live service) read through ``/api/metrics``:
    idle, then with --viewers websocket clients on ``/ws/state?hz=30&detail=true``.
 4. The §5 scenario on the virtual clock: simulated seconds per wall second.
@@ -298,11 +299,13 @@ def main() -> None:
     status = ""
     io_lines: list[str] = []
     if "process" not in skip:
-        for label, rt in (("process, no OS settings", None),
-                          ("process, RealtimeSettings()", RealtimeSettings())):  # fmt: skip
-            svc = ProcessService(realtime=rt)
+        configs = (("process, no OS settings", None, False),
+                   ("process, RealtimeSettings()", RealtimeSettings(), False),
+                   ("process + servo process", RealtimeSettings(), True))  # fmt: skip
+        for label, rt, servo in configs:
+            svc = ProcessService(realtime=rt, servo_process=servo)
             svc.start()
-            if rt is not None:
+            if servo:
                 status = svc.realtime_status()
             w = sample_service(svc, d)
             io_lines.append(f"{label}: {service_io(svc)}")

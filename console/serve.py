@@ -59,12 +59,14 @@ def build_service(settings: ConsoleSettings) -> ControlService:
     from console.runtime.scenario_build import controller_config
 
     realtime = DEFAULT_REALTIME if settings.realtime else None
+    servo = settings.servo_process
     if settings.scenario is None:
-        return ProcessService(realtime=realtime)
+        return ProcessService(realtime=realtime, servo_process=servo)
     path = Path(settings.scenario)
     if not path.is_file():
         path = SCENARIO_DIR / f"{settings.scenario}.toml"
-    return ProcessService(controller_config(load_scenario(path)), realtime=realtime)
+    config = controller_config(load_scenario(path))
+    return ProcessService(config, realtime=realtime, servo_process=servo)
 
 
 def _base_url(settings: ConsoleSettings, port: int) -> str:

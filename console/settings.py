@@ -53,6 +53,12 @@ class ConsoleSettings(BaseSettings):
         Ask the OS for real-time scheduling of the control loops' thread (``SCHED_FIFO``,
         else a lower niceness; spinning the last 0.3 ms before each cycle): what is
         granted is printed at start. False: a normal thread (late wake-ups under load).
+    servo_process : bool
+        Run the emulated actuator servo in a process of its own
+        (``CONSOLE_SERVO_PROCESS``; :mod:`console.runtime.servo_process`). Its 1 kHz
+        cycles then start on time (p99 lateness about 0.1 ms instead of about 1 ms), but
+        it takes a third of a core at real-time priority: on two cores command acks and
+        viewers get slower, so it is off by default.
     lease_timeout_s : float
         The operator lease goes stale after this long without a heartbeat (s).
     rate_limit_hz, rate_limit_burst : float, int
@@ -100,6 +106,7 @@ class ConsoleSettings(BaseSettings):
     token: str = Field(default_factory=_generate_token, min_length=1, max_length=256)
     scenario: str | None = None
     realtime: bool = True
+    servo_process: bool = False
     lease_timeout_s: PositiveSeconds = 1.0
     rate_limit_hz: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1e6)] = 100.0
     rate_limit_burst: Annotated[int, Field(ge=1, le=100_000)] = 50

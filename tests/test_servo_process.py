@@ -9,9 +9,10 @@ import time
 import numpy as np
 import pytest
 
-from console.protocol import Jog
+from console.protocol import AddViaPoints, Jog, ViaPoint
 from console.runtime.clock import WallClock
 from console.runtime.live import LiveService
+from console.runtime.process import ProcessService
 from console.runtime.servo_process import ServoProcess
 from console.testbed.actuators import ActuatorSpec, LeadScrewAxes
 
@@ -144,3 +145,28 @@ def test_a_dead_servo_process_stops_the_loops_with_a_fault(live):
     assert "servo process has stopped" in live.crashed
     snap = live.snapshot()
     assert snap.mode == "fault" and [f.name for f in snap.faults] == ["loop_crashed"]
+
+
+def test_the_process_service_runs_the_servo_process_when_asked():
+    svc = ProcessService(realtime=None, servo_process=True)
+    svc.start()
+    try:
+        assert svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.7)])).ok
+        assert svc.fresh_snapshot().via_points.shape == (1, 3)
+        # The snapshot's servo statistics come from the servo process: its cycles count up.
+        assert wait_for(lambda: svc.snapshot().timing[0].cycles > 0)
+        first = svc.snapshot().timing[0].cycles
+        assert wait_for(lambda: svc.snapshot().timing[0].cycles > first)
+    finally:
+        svc.stop()
+
+
+def test_the_setting_reaches_the_service(monkeypatch):
+    from console.serve import build_service
+    from console.settings import ConsoleSettings
+
+    monkeypatch.setenv("CONSOLE_SERVO_PROCESS", "true")
+    assert build_service(ConsoleSettings()).servo_process is True
+    monkeypatch.setenv("CONSOLE_SERVO_PROCESS", "maybe")
+    with pytest.raises(ValueError, match="servo_process"):
+        ConsoleSettings()

@@ -158,8 +158,9 @@ class ProcessService:
     process. Parameters as :class:`LiveService`; ``publish_hz`` is the snapshot rate,
     ``realtime`` the OS settings of the child's loop thread (default: ask for
     ``SCHED_FIFO``, spin before due times, collect garbage between cycles) and
-    ``servo_process`` runs the actuator servo in a process of its own beside it (default;
-    :mod:`console.runtime.servo_process`)."""
+    ``servo_process`` runs the actuator servo in a process of its own beside it
+    (:mod:`console.runtime.servo_process`; see ``ConsoleSettings.servo_process`` for the
+    trade-off)."""
 
     def __init__(
         self,
@@ -168,7 +169,7 @@ class ProcessService:
         scenario_dir: Path = SCENARIO_DIR,
         publish_hz: float = 30.0,
         realtime: RealtimeSettings | None = DEFAULT_REALTIME,
-        servo_process: bool = True,
+        servo_process: bool = False,
     ):
         self._ctx = mp.get_context("spawn")
         self.config = ControllerConfig.testbed() if config is None else config
