@@ -130,7 +130,7 @@ def test_the_loops_drive_the_arm_through_the_servo_process(live):
     moved = live.controller.testbed.axes.true_lengths
     assert np.abs(moved - before).max() > 1e-4
     # The snapshot's servo statistics are the servo process's own.
-    assert wait_for(lambda: live.snapshot().timing[0].cycles > 0)
+    assert wait_for(lambda: bool(live.snapshot().timing) and live.snapshot().timing[0].cycles > 0)
     servo = live.snapshot().timing[0]
     assert servo.name == "servo" and servo.rate_hz > 0.0 and servo.period == 1e-3
     # A restart continues from where the servo process left the axes.
@@ -153,10 +153,16 @@ def test_the_process_service_runs_the_servo_process_when_asked():
     try:
         assert svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.7)])).ok
         assert svc.fresh_snapshot().via_points.shape == (1, 3)
-        # The snapshot's servo statistics come from the servo process: its cycles count up.
-        assert wait_for(lambda: svc.snapshot().timing[0].cycles > 0)
-        first = svc.snapshot().timing[0].cycles
-        assert wait_for(lambda: svc.snapshot().timing[0].cycles > first)
+
+        # The snapshot's servo statistics come from the servo process: its cycles count up
+        # (the first snapshots carry no statistics yet).
+        def cycles() -> int:
+            timing = svc.snapshot().timing
+            return timing[0].cycles if timing else 0
+
+        assert wait_for(lambda: cycles() > 0)
+        first = cycles()
+        assert wait_for(lambda: cycles() > first)
     finally:
         svc.stop()
 

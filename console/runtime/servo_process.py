@@ -36,6 +36,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from console.runtime.clock import WallClock
 from console.runtime.realtime import RealtimeSettings
 from console.runtime.slot import LatestSlot
 from console.runtime.snapshot import LoopTiming
@@ -81,16 +82,6 @@ class ServoState:
     status: str
 
 
-def _sleep_until(deadline: float, spin: float) -> None:
-    clock = time.perf_counter
-    while True:
-        remaining = deadline - clock()
-        if remaining <= 0.0:
-            return
-        if remaining > spin:
-            time.sleep(remaining - spin)
-
-
 def serve(start: ServoStart) -> None:
     """The child's loop: step the axes every ``start.period`` until told to stop."""
     axes, period, origin = start.axes, start.period, start.origin
@@ -101,6 +92,7 @@ def serve(start: ServoStart) -> None:
     gc.collect()
     gc.freeze()
     gc.disable()
+    wall = WallClock(spin_s=spin)
     clock = time.perf_counter
     late = np.zeros(WINDOW)
     cycles = overruns = clears = 0
@@ -113,7 +105,7 @@ def serve(start: ServoStart) -> None:
     k = 0
     while True:
         due = t_start + k * period
-        _sleep_until(due, spin)
+        wall.sleep_until(due - wall.origin)
         now = clock()
         seq, data = commands.read(seen)
         if data is not None:
