@@ -2,7 +2,9 @@
 
 "One processor is dedicated to the closed loop feedback control of the actuator positions.
 The other processor is dedicated to processing of sensor data and real time computation
-of the PSM algorithms" (§4.1). On the wall clock the emulated servo runs that way: a child
+of the PSM algorithms" (§4.1). On the wall clock the emulated servo can run that way
+(``LiveService(servo_process=True)``, ``CONSOLE_SERVO_PROCESS``; off by default, since on
+two cores its spinning real-time process slows command acks and viewers): a child
 process steps :class:`LeadScrewAxes` at ``servo_hz``, so no fast or slow tick, garbage
 collection or snapshot publication of the control loops ever delays a servo cycle (in one
 thread the servo could only run between the stages of those ticks). On a virtual clock
