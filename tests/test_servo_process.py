@@ -86,6 +86,18 @@ def test_a_non_finite_command_is_refused_and_latched(servo):
         axes.command(START[:3])
 
 
+def test_a_clear_after_a_refused_command_does_not_send_it_again(servo):
+    axes = servo.axes
+    bad = START.copy()
+    bad[1] = np.inf
+    assert axes.command(bad) is False
+    assert wait_for(lambda: [f.axis for f in axes.faults] == [1])
+    axes.clear_faults()  # re-sends the standing command record: its targets are not re-applied
+    assert wait_for(lambda: axes.state.clears == 1)
+    time.sleep(0.05)  # dozens of servo cycles
+    assert axes.faults == () and not axes.faulted.any()
+
+
 def test_stopping_hands_back_the_axes_as_they_were():
     clock = WallClock()
     link = ServoProcess(LeadScrewAxes(SPEC, initial=START, t0=clock.now()), 1e-3, clock.origin)

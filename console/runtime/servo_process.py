@@ -13,8 +13,9 @@ the servo stays a loop of the scheduler, deterministic as before.
 Two latest-value slots (:class:`LatestSlot`) connect the processes; only the newest value
 of each matters, and neither side ever waits for the other:
 
-* commands (control → servo): target legs (m, shape (n_axes,)), how many fault clears were
-  asked so far, the jammed-axis mask (test hook), and stop;
+* commands (control → servo): target legs (m, shape (n_axes,)) and how many commands were
+  sent (each is applied once), how many fault clears were asked so far, the jammed-axis
+  mask (test hook), and stop;
 * state (servo → control), after every cycle: time (s), measured legs (m), true legs (m)
   and velocities (m/s), targets (m), the faulted mask, the latched faults, how many clears
   were done, and the servo loop's timing.
@@ -42,7 +43,7 @@ from console.runtime.clock import WallClock
 from console.runtime.realtime import RealtimeSettings
 from console.runtime.slot import LatestSlot
 from console.runtime.snapshot import LoopTiming
-from console.testbed.actuators import ActuatorFault, LeadScrewAxes
+from console.testbed.actuators import ActuatorFault, LeadScrewAxes, check_axis, check_targets
 
 START_WAIT_S = 30.0  # longest the parent waits for the child's first state (s)
 STOP_WAIT_S = 5.0  # longest it waits for the child to stop when asked (s)
@@ -97,7 +98,7 @@ def serve(start: ServoStart) -> None:
     wall = WallClock(spin_s=spin)
     clock = time.perf_counter
     late = np.zeros(WINDOW)
-    cycles = overruns = clears = 0
+    cycles = overruns = clears = applied = 0
     seen = 0
     blocked = np.zeros(axes.spec.n_axes, dtype=bool)
     timing = LoopTiming("servo", period, 0.0, 0, 0, 0.0, 0.0, 0.0)
@@ -112,7 +113,7 @@ def serve(start: ServoStart) -> None:
         seq, data = commands.read(seen)
         if data is not None:
             seen = seq
-            targets, asked_clears, mask, stop = pickle.loads(data)
+            targets, commanded, asked_clears, mask, stop = pickle.loads(data)
             if stop:  # hand the axes back: a later start continues from here
                 state.write(pickle.dumps(axes, protocol=pickle.HIGHEST_PROTOCOL))
                 return
@@ -123,8 +124,9 @@ def serve(start: ServoStart) -> None:
                 for axis in np.flatnonzero(mask != blocked):
                     axes.block(int(axis), bool(mask[axis]))
                 blocked = mask
-            if targets is not None:
+            if commanded > applied:  # a clear or a jam re-sends the targets: not again
                 axes.command(targets)
+                applied = commanded
         axes.update(now - origin)
         late[cycles % WINDOW] = max(now - due, 0.0)
         cycles += 1
@@ -171,6 +173,7 @@ class RemoteAxes:
         self._state = first
         self._seq = 0
         self._targets: np.ndarray | None = None
+        self._commanded = 0  # commands sent: the child applies each one once
         self._clears = 0
         self._blocked = np.zeros(spec.n_axes, dtype=bool)
 
@@ -179,24 +182,16 @@ class RemoteAxes:
         """As :meth:`LeadScrewAxes.command`; the child applies it at its next cycle.
         Returns False (the child latches the non-finite axes) when any entry is
         non-finite."""
-        n = self.spec.n_axes
-        try:
-            arr = np.array(targets, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"Expected `targets` to be numeric, got {type(targets)}") from exc
-        if arr.shape != (n,):
-            raise ValueError(f"Expected `targets` to have shape ({n},), got {arr.shape}")
+        arr = check_targets(targets, self.spec.n_axes).copy()
         self._targets = arr
+        self._commanded += 1
         self._send()
         return bool(np.isfinite(arr).all())
 
     def block(self, axis: int, blocked: bool = True) -> None:
         """Test hook: jam (or free) ``axis`` (applied by the child at its next cycle)."""
-        n = self.spec.n_axes
-        if isinstance(axis, bool) or not isinstance(axis, int | np.integer) or not 0 <= axis < n:
-            raise ValueError(f"Expected `axis` to be an int in 0..{n - 1}, got {axis!r}")
         self._blocked = self._blocked.copy()
-        self._blocked[int(axis)] = bool(blocked)
+        self._blocked[check_axis(axis, self.spec.n_axes)] = bool(blocked)
         self._send()
 
     def clear_faults(self) -> None:
@@ -205,7 +200,7 @@ class RemoteAxes:
         self._send()
 
     def _send(self) -> None:
-        self._link.send((self._targets, self._clears, self._blocked, False))
+        self._link.send((self._targets, self._commanded, self._clears, self._blocked, False))
 
     # -- time and read-back --------------------------------------------------------------
     def update(self, t: float) -> None:
@@ -332,7 +327,7 @@ class ServoProcess:
         axes = None
         if self._proc.poll() is None:
             try:
-                self.send((None, 0, np.zeros(0, dtype=bool), True))
+                self.send((None, 0, 0, np.zeros(0, dtype=bool), True))
                 self._proc.wait(timeout=STOP_WAIT_S)
                 _, data = self._state.read(0)
                 last = pickle.loads(data) if data is not None else None

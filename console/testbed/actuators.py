@@ -68,6 +68,25 @@ class ActuatorFaultCause(StrEnum):
     NON_FINITE_COMMAND = "non_finite_command"
 
 
+def check_targets(targets, n_axes: int) -> np.ndarray:
+    """``targets`` as a float array of shape (n_axes,) (m; non-finite entries kept: the
+    axes latch those). Raises ValueError naming what is wrong."""
+    try:
+        arr = np.asarray(targets, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"Expected `targets` to be numeric, got {type(targets)}") from exc
+    if arr.shape != (n_axes,):
+        raise ValueError(f"Expected `targets` to have shape ({n_axes},), got {arr.shape}")
+    return arr
+
+
+def check_axis(axis, n_axes: int) -> int:
+    """``axis`` as an int in 0..n_axes - 1; raises ValueError otherwise."""
+    if isinstance(axis, bool) or not isinstance(axis, int | np.integer) or not 0 <= axis < n_axes:
+        raise ValueError(f"Expected `axis` to be an int in 0..{n_axes - 1}, got {axis!r}")
+    return int(axis)
+
+
 @dataclass(frozen=True)
 class ActuatorFault:
     """A latched actuator fault: axis index (3 bay + leg), time (s), cause, explanation."""
@@ -330,13 +349,7 @@ class LeadScrewAxes:
         ValueError
             If ``targets`` does not have shape (n_axes,) or is not numeric.
         """
-        n = self.spec.n_axes
-        try:
-            arr = np.asarray(targets, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"Expected `targets` to be numeric, got {type(targets)}") from exc
-        if arr.shape != (n,):
-            raise ValueError(f"Expected `targets` to have shape ({n},), got {arr.shape}")
+        arr = check_targets(targets, self.spec.n_axes)
         bad = ~np.isfinite(arr)
         if bad.any():
             for axis in np.flatnonzero(bad & ~self._faulted):
@@ -567,10 +580,7 @@ class LeadScrewAxes:
         self._target[axis] = min(max(hold_at, self._lo[axis]), self._hi[axis])
 
     def _axis(self, axis: int) -> int:
-        n = self.spec.n_axes
-        if isinstance(axis, bool) or not isinstance(axis, int | np.integer) or not 0 <= axis < n:
-            raise ValueError(f"Expected `axis` to be an int in 0..{n - 1}, got {axis!r}")
-        return int(axis)
+        return check_axis(axis, self.spec.n_axes)
 
     # -- read-back ---------------------------------------------------------------------
     @property
