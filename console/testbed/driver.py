@@ -346,6 +346,7 @@ class BusDriver:
         fire, read = self._fire, self._read_binary
         read_direct = self.bus.read_ir_direct
         append = self._pending.append
+        new_reading = _new_reading
         ok = ReadingStatus.OK
         # The counters and the bus-free time live in locals for the loop and are stored
         # back however it ends (a transaction that raises leaves them as before it).
@@ -374,17 +375,8 @@ class BusDriver:
                     value = read_direct(address, start)
                     if value is None:
                         read(binary[i], start, t_end)  # the faithful path
-                    else:  # as _read_binary: _new_reading(...), without the call
-                        r = _ReadingShell()
-                        r.sensor_id = sensor_id
-                        r.kind = kind
-                        r.t = t_end
-                        r.t_start = start
-                        r.status = ok
-                        r.distance = None
-                        r.detected = value == 1
-                        r.__class__ = Reading
-                        append(r)
+                    else:  # the reading _read_binary makes of a well-formed answer
+                        append(new_reading(sensor_id, kind, t_end, start, ok, None, value == 1))
                     ir_k += 1
                     t_ir = t0 + ir_k * ir_dt
                     bus_free = t_end
