@@ -156,7 +156,9 @@ def test_control_errors_keep_the_connection_usable(env):
         assert ack["ok"] and ack["id"] == "v1"
         auto = ask(ws, {"type": "execute"})
         assert auto["ok"] and auto["id"]  # the server names commands sent without an id
-    assert [c.type for c in service.commands] == ["via_points", "via_points", "execute"]
+        # Checked before the socket closes: a dropped lease holder's socket pauses the
+        # trajectory (a 'pause' the server may submit as soon as it sees the close).
+        assert [c.type for c in service.commands] == ["via_points", "via_points", "execute"]
 
 
 def test_lease_is_exclusive_and_released_on_disconnect(env):
