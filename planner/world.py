@@ -1064,14 +1064,13 @@ def _cone_kernel(g: _Geometry, apex, axis, cos_a, sin_a, max_range, tol):
     return dist, owner, point
 
 
-def _distance_kernel(g: _Geometry, pts: np.ndarray):
-    """Signed distance (k,) (m, negative inside) and owner (k,) (−1 for an empty world).
+def _distance_columns(g: _Geometry, pts: np.ndarray):
+    """Signed distances of pts (k, 2) (m) to each circle and each edge group.
 
-    pts (k, 2) query points (m). Circles: |p − c| − ρ; edge groups: the nearest edge
-    point (edge parameter clipped to [0, 1]), negated when p is left of every edge of a
-    solid group. Per point, the smallest over obstacles (the first on ties).
+    Returns a list of (k, m) column blocks and the matching list of (m,) obstacle
+    indices: circles |p − c| − ρ; edge groups the nearest edge point (edge parameter
+    clipped to [0, 1]), negated when p is left of every edge of a solid group.
     """
-    k = pts.shape[0]
     cols, owners = [], []
     if g.circ_r.size:
         dx = pts[:, 0:1] - g.circ_c[None, :, 0]
@@ -1093,6 +1092,14 @@ def _distance_kernel(g: _Geometry, pts: np.ndarray):
             dg = np.where((cross >= 0.0) & g.grp_solid, -dg, dg)
         cols.append(dg)
         owners.append(g.grp_owner)
+    return cols, owners
+
+
+def _distance_kernel(g: _Geometry, pts: np.ndarray):
+    """Signed distance (k,) (m, negative inside) and owner (k,) (−1 for an empty world) of
+    pts (k, 2) (m): per point, the smallest over obstacles (the first on ties)."""
+    k = pts.shape[0]
+    cols, owners = _distance_columns(g, pts)
     if not cols:
         return np.full(k, np.inf), np.full(k, -1, dtype=np.intp)
     if len(cols) == 1 and cols[0].shape[1] == 1:  # one obstacle: nothing to choose
@@ -1183,6 +1190,27 @@ class PlacedWorld:
         if len(ids) == 1:  # every point's nearest is the one obstacle
             return d, ids * d.shape[0]
         return d, tuple(map(self._ids_or_none.__getitem__, j.tolist()))
+
+    def obstacle_distances(self, points) -> np.ndarray:
+        """Signed distance of every point to every obstacle (negative inside a solid one).
+
+        Parameters
+        ----------
+        points : array_like, shape (k, 2)
+            Query points (x, y) in m.
+
+        Returns
+        -------
+        ndarray, shape (k, n)
+            Column j is the distance (m) to obstacle j (world order, see :attr:`ids`);
+            ``distance(points)`` is its row-wise minimum. n = 0 for an empty world.
+        """
+        p = finite_array("points", points, (None, 2))
+        cols, owners = _distance_columns(self._geometry, p)
+        out = np.empty((p.shape[0], len(self.home)))
+        for block, owner in zip(cols, owners, strict=True):
+            out[:, owner] = block
+        return out
 
     def cone_query(self, apex, axis, half_angle, max_range, *, tol: float = 1e-9) -> ConeHits:
         """Nearest obstacle point inside each of k beam cones (exact; see module docstring).

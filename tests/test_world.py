@@ -326,11 +326,14 @@ def test_cone_query_agrees_with_dense_boundary_sampling(scene):
         placed = next(o for o in obs if o.id == hit.obstacle_id)
         pts, h = boundary_samples(placed)
         assert np.min(np.hypot(*(pts - p).T)) <= h + 1e-9
-        # No sampled point in the cone is nearer; and the samples come close to it (unless
-        # the cone is too narrow where it meets the obstacle to hold any sample: then the
-        # checks above, a genuine obstacle point in the cone and in range, are all there is).
+        # No sampled point in the cone is nearer; and the samples come close to it, unless
+        # the cone is narrower where it meets the obstacle than twice the sample spacing h
+        # (near the apex): it may hold no sample there, and the nearest samples in it may lie
+        # far beyond (then the checks above, a genuine obstacle point in the cone and in
+        # range, are all there is).
         assert best >= hit.distance - 1e-9
-        assert best <= hit.distance + 2 * best_h + 1e-9 or not np.isfinite(best)
+        narrow = hit.distance * math.tan(alpha) < 2.0 * h
+        assert best <= hit.distance + 2 * best_h + 1e-9 or not np.isfinite(best) or narrow
 
 
 def cone_distances(world, apex, axis, half, max_range, scalar_max):
@@ -682,6 +685,37 @@ def signed_distance(shape, p) -> float:
 def test_distance_of_an_empty_world_has_no_owner():
     d, ids = PlacedWorld.of().distance(np.zeros((3, 2)))
     assert np.all(np.isinf(d)) and ids == (None, None, None)
+
+
+def test_obstacle_distances_give_each_obstacle_its_own_column():
+    shapes = (
+        Circle("c", (0.3, -0.2), 0.25),
+        Wall("w", (-0.5, 0.1), (0.7, 0.4)),
+        ConvexPolygon("q", QUAD),
+        Wall("t", (-0.9, -0.6), (0.2, -0.8), thickness=0.1),
+        Circle("c2", (-0.4, 0.6), 0.1),
+    )
+    world = PlacedWorld.of(*shapes)
+    rng = np.random.default_rng(5)
+    pts = np.vstack([rng.uniform(-1.0, 1.0, (30, 2)), QUAD, [[0.1, 0.05]]])
+    got = world.obstacle_distances(pts)
+    assert got.shape == (len(pts), len(shapes))
+    for j, shape in enumerate(shapes):  # world order, each against its hand-made distance
+        want = [signed_distance(shape, p) for p in pts]
+        np.testing.assert_allclose(got[:, j], want, rtol=0.0, atol=1e-12)
+        alone, _ = PlacedWorld.of(shape).distance(pts)
+        assert got[:, j].tobytes() == alone.tobytes()  # as if it were alone
+    d, _ = world.distance(pts)
+    assert got.min(axis=1).tobytes() == d.tobytes()
+
+
+def test_obstacle_distances_of_an_empty_world_and_bad_points():
+    assert PlacedWorld.of().obstacle_distances(np.zeros((3, 2))).shape == (3, 0)
+    world = PlacedWorld.of(Circle("c", (0.0, 0.0), 1.0))
+    with pytest.raises(ValueError, match="points"):
+        world.obstacle_distances([0.0, 1.0])
+    with pytest.raises(ValueError, match="points"):
+        world.obstacle_distances([[0.0, math.nan]])
 
 
 def test_broad_phase_thresholds_follow_a_range_array_changed_in_place():

@@ -12,7 +12,7 @@ import numpy as np
 
 from console.protocol import AddViaPoints, Execute
 from console.runtime.clock import VirtualClock
-from console.runtime.controller import placed_alone, truss_samples
+from console.runtime.controller import truss_samples
 from console.runtime.live import LiveService
 from console.runtime.recorder import FORMAT, Recorder, cycle_record
 from console.runtime.scenario import Event, ScenarioModel, parse_scenario
@@ -134,9 +134,12 @@ def run_scenario(
             samples["target"].append(f.target.copy())
             samples["psm"].append(float(f.psm_amplitudes.max(initial=0.0)))
             pts = truss_samples(chain.segments())
-            samples["clearance"].append(
-                {s.id: float(np.min(placed_alone(s).distance(pts)[0])) for s in f.placed.obstacles}
-            )
+            placed = f.placed
+            if placed.home:
+                lowest = placed.obstacle_distances(pts).min(axis=0).tolist()
+                samples["clearance"].append(dict(zip(placed.ids, lowest, strict=True)))
+            else:
+                samples["clearance"].append({})
             if f.cycle % (sample_every * 50) == 0:
                 samples["modified"].append((f.t, f.modified.copy(), f.reference.copy()))
 
