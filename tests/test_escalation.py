@@ -89,3 +89,63 @@ def test_redistributed_arm_clears_the_obstacle_and_holds_the_end(redistributed):
     assert redistributed.max_end_displacement < 5e-3
     x, y, _ = redistributed.final_end_pose
     assert abs(x) < 1e-4 and abs(y - 4.88) < 1e-4
+
+
+def test_a_held_push_reuses_its_deformation_and_changes_nothing(monkeypatch):
+    # The PSM's scaled deformation is kept while the pushes and the reference stand
+    # still; a run that recomputes it every cycle must give the same cycles, bit for bit,
+    # through the saturated (bisection) pushes and the escalation flags. The obstacle comes
+    # in 4x faster to 8 cm (the edge of the IR range) and the push grows 10x faster than
+    # above: the push saturates within 5 s, then clears the detection and is held.
+    from console.runtime.controller import Controller
+    from console.testbed.actuators import LeadScrewAxes
+
+    text = SHORT_STROKES.replace("velocity = [-0.05, 0.0]", "velocity = [-0.2, 0.0]")
+    text = text.replace("stop_time = 13.0", "stop_time = 3.85") + (
+        '[[events]]\nt = 0.0\ncommand = { type = "planner_settings", psm_push_rate = 0.05 }\n'
+    )
+
+    def records(recompute: bool):
+        calls = {"asked": 0, "computed": 0, "sent": 0, "unsent": 0}
+        keep, scaled = Controller._deform_within_strokes, Controller._deform_scaled
+        tick, command = Controller.fast_tick, LeadScrewAxes.command
+
+        def sent(self, targets):
+            calls["sent"] += 1
+            return command(self, targets)
+
+        def ticked(self, t):
+            before = calls["sent"]
+            tick(self, t)
+            # a deformed shape goes out every cycle: the servo's velocity feed-forward is
+            # estimated from consecutive commands
+            deforming = self._modified is not self.reference and not self.holding
+            calls["unsent"] += deforming and calls["sent"] == before
+
+        def asked(self, amps):
+            calls["asked"] += 1
+            if recompute:
+                self._deformed = None
+            return keep(self, amps)
+
+        def computed(self, planner, amps):
+            calls["computed"] += 1
+            return scaled(self, planner, amps)
+
+        monkeypatch.setattr(Controller, "_deform_within_strokes", asked)
+        monkeypatch.setattr(Controller, "_deform_scaled", computed)
+        monkeypatch.setattr(Controller, "fast_tick", ticked)
+        monkeypatch.setattr(LeadScrewAxes, "command", sent)
+        out = []
+        summary = run_scenario(text, duration=8.0, cycle_sink=out.append)
+        monkeypatch.undo()
+        return out, summary, calls
+
+    kept, kept_summary, kept_calls = records(recompute=False)
+    anew, anew_summary, anew_calls = records(recompute=True)
+    assert anew_summary.escalations == kept_summary.escalations
+    assert kept_summary.escalations > 0  # the saturated path was exercised
+    assert anew_calls["computed"] == anew_calls["asked"] > 0
+    assert kept_calls["computed"] < kept_calls["asked"] - 100  # the kept result was used
+    assert kept_calls["unsent"] == anew_calls["unsent"] == 0
+    assert kept == anew

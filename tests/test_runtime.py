@@ -375,3 +375,31 @@ def test_an_arm_at_rest_keeps_its_reference_and_a_new_target_rebuilds_it():
     moved = svc.controller.reference
     assert moved is not ref
     assert np.max(np.abs(moved.points - ref.points)) > 1e-6
+
+
+def test_a_held_psm_push_is_computed_once_and_sent_every_cycle():
+    # While a push is held (ir_hold_s after its detection cleared) its deformed shape is
+    # computed once, and its legs still go out every fast cycle: the servo estimates its
+    # velocity feed-forward from consecutive commands, as if each cycle computed it anew.
+    from planner.psm import PSMState
+
+    svc = service()
+    ctl = svc.controller
+    svc.advance(0.2)
+    assert not ctl._psm_active.any()
+    amps = np.zeros(ctl._ir_idx.size)
+    amps[3] = 0.001  # a 1 mm push at one IR sensor, no obstacle in sight
+    ctl.psm_state = PSMState(amps)
+    ctl._ir_last_detect[3] = ctl.t  # as if it had detected just now
+    sent, computed = [], []
+    axes, deform = ctl.testbed.axes, ctl._deform_scaled
+    command = axes.command
+    axes.command = lambda targets: sent.append(ctl.cycle) or command(targets)
+    ctl._deform_scaled = lambda planner, a: computed.append(ctl.cycle) or deform(planner, a)
+    start = ctl.cycle
+    svc.advance(0.4)  # 200 fast cycles, well inside the 1 s hold
+    assert ctl.cycle - start == 200
+    assert computed == [start + 1]
+    assert ctl._psm_active[3] and ctl.psm_state.amplitudes[3] == 0.001
+    assert sorted(set(sent)) == list(range(start + 1, ctl.cycle + 1))
+    assert not ctl._rate_limited  # the shape was reached: the later sends repeat its legs

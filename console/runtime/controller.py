@@ -80,7 +80,6 @@ from planner.world import (
     Circle,
     ConvexPolygon,
     MovingObstacle,
-    PlacedWorld,
     Static,
     Wall,
     World,
@@ -306,6 +305,8 @@ class Controller:
         self._curve_cmd: Backbone | None = self.reference
         self._rate_limited = False
         self._psm_saturated = False
+        self._deformed = None  # the last PSM result: (planner, pushes' bytes, result)
+        self._resend = False  # send the commanded legs even if the goal is unchanged
         # Usage the fitted legs may reach before clamping (the stroke margin) would bend the
         # realised arm off the planned curve, scaled by the escalation threshold.
         margin = spec.stroke_margin / float(np.min(spec.half_stroke))
@@ -704,10 +705,27 @@ class Controller:
         in [0, 1] (bisection, ``psm_scale_steps`` halvings) whose fit needs no leg beyond
         ``escalation_usage`` of its stroke; the deformation is smaller but still holds the
         end pose exactly, and :meth:`_escalate` asks the FSM for the rest.
-        Returns (backbone, fit, scale).
+        Returns (backbone, fit, scale). The result is a function of the reference (its
+        planner) and the pushes alone, and pushes often hold still (``ir_hold_s``): the
+        last result is kept and given again, the same objects, while both are unchanged.
         """
-        limit = self._usage_limit
         planner = self._psm_planner()
+        key = amps.tobytes()
+        last = self._deformed
+        if last is not None and last[0] is planner and last[1] == key:
+            if last[2][2] < 1.0:  # scaled down: the bisection saturated (see below)
+                self._psm_saturated = True
+            # Sent again, as a shape computed anew would be: the servo estimates its
+            # feed-forward velocity from consecutive commands (see _command_shape).
+            self._resend = last[2][0] is not self.reference
+            return last[2]
+        result = self._deform_scaled(planner, amps)
+        self._deformed = (planner, key, result)
+        return result
+
+    def _deform_scaled(self, planner: PSMPlanner, amps: np.ndarray):
+        """:meth:`_deform_within_strokes` computed anew (the bisection over the scale)."""
+        limit = self._usage_limit
         self._servo_due()
         curve = planner.deform(amps).backbone
         fit = fit_backbone(curve, self.spec)
@@ -748,7 +766,8 @@ class Controller:
         hold the end pose, and so does every blend, so the arm stays on end-holding shapes
         while it moves (a straight line in leg space would not).
         """
-        if goal is self._curve_cmd and not self._rate_limited:
+        resend, self._resend = self._resend, False
+        if goal is self._curve_cmd and not self._rate_limited and not resend:
             return  # already there: the axes hold their last target
         goal_legs = fit.legs.reshape(-1)
         if not np.all(np.isfinite(goal_legs)):
@@ -1017,12 +1036,11 @@ def _build_snapshot(f: _Frame) -> Snapshot:
     truss = chain.segments()
     obstacles = []
     min_clear = math.inf
-    samples = truss_samples(truss)
-    for shape in f.placed.obstacles:
-        c, _ = placed_alone(shape).distance(samples)
-        c = float(np.min(c))
-        min_clear = min(min_clear, c)
-        obstacles.append(_obstacle_state(shape, f.world, c))
+    if f.placed.home:
+        lowest = f.placed.obstacle_distances(truss_samples(truss)).min(axis=0).tolist()
+        for shape, c in zip(f.placed.obstacles, lowest, strict=True):
+            min_clear = min(min_clear, c)
+            obstacles.append(_obstacle_state(shape, f.world, c))
     return Snapshot(
         t=f.t,
         cycle=f.cycle,
@@ -1076,26 +1094,6 @@ def _limit(d: np.ndarray, max_dist: float, max_angle: float) -> np.ndarray:
     if abs(d[2]) > max_angle:
         scale = min(scale, max_angle / abs(d[2]))
     return d * scale
-
-
-class _PlacedAlone:
-    """One-obstacle worlds for clearances, built once per shape object: a static obstacle
-    is the same shape every cycle, and a moving one is placed anew only when it moves."""
-
-    def __init__(self, keep: int = 256) -> None:
-        self.keep = keep
-        self._cache: dict[int, tuple[object, PlacedWorld]] = {}
-
-    def __call__(self, shape) -> PlacedWorld:
-        hit = self._cache.get(id(shape))
-        if hit is None or hit[0] is not shape:
-            if len(self._cache) >= self.keep:
-                self._cache.clear()
-            hit = self._cache[id(shape)] = (shape, PlacedWorld.of(shape))
-        return hit[1]
-
-
-placed_alone = _PlacedAlone()
 
 
 def truss_samples(truss: np.ndarray, per_segment: int = 4) -> np.ndarray:
