@@ -16,7 +16,8 @@ Measured, each for --duration seconds of wall time, on the idle arm:
    (``servo_process=True``), each with the command acks' latency.
 3. A real operator server (subprocess, the live service) read through ``/api/metrics``:
    idle, then with --viewers websocket clients on ``/ws/state?hz=30&detail=true``.
-4. The §5 scenario on the virtual clock: simulated seconds per wall second.
+4. The §5 scenario on the virtual clock: simulated seconds per wall second; then a second
+   run with the emulation's parts timed, for the split of a fast cycle's time.
 
 Loop statistics cover a sliding window of the last 2000 cycles of each loop (2 s of the
 1 kHz servo); they are sampled every 2 s: p50 is the median of the windows' p50, p99 the
@@ -348,6 +349,51 @@ def main() -> None:
               f"{s.fast_cycles / s.wall_time:.0f}", format_ratio(s.speed / TARGET_SPEED)]],
             title="Virtual clock",
         )  # fmt: skip
+        split = cycle_split(path, args.scenario_seconds)
+        budget = 2e-3 / TARGET_SPEED  # per 2 ms fast cycle at the target speed
+        print_table(
+            ["part", "per fast cycle", "share", "/ the 20x budget"],
+            [[name, format_time(v), f"{v / split['whole run']:.0%}", f"{v / budget:.2f}"]
+             for name, v in split.items()],
+            title=f"Virtual clock: where a fast cycle's time goes (a second run, timed parts); "
+            f"20x real time leaves {format_time(budget)} per 2 ms cycle",
+        )  # fmt: skip
+
+
+def cycle_split(path, seconds: float) -> dict[str, float]:
+    """Mean wall time per fast cycle (s) of the emulation's parts in a §5 run: the sensor
+    physics, the bus poll and the servo, each timed around its call; the rest is the
+    planner, the controller, the scheduler and the runner's samples."""
+    from console.testbed.actuators import LeadScrewAxes
+    from console.testbed.driver import BusDriver
+    from console.testbed.emulated import EmulatedPhysics
+
+    parts = {"emulated sensor physics": (EmulatedPhysics, "update"),
+             "bus poll (20 IR reads)": (BusDriver, "poll"),
+             "servo (2 steps)": (LeadScrewAxes, "update")}  # fmt: skip
+    spent = dict.fromkeys(parts, 0.0)
+    originals = {}
+    for name, (cls, attr) in parts.items():
+        originals[name] = fn = getattr(cls, attr)
+
+        def timed(*a, _fn=fn, _name=name, **k):
+            t0 = time.perf_counter()
+            try:
+                return _fn(*a, **k)
+            finally:
+                spent[_name] += time.perf_counter() - t0
+
+        setattr(cls, attr, timed)
+    try:
+        s = run_scenario(path.read_text(), source=str(path), duration=seconds)
+    finally:
+        for name, (cls, attr) in parts.items():
+            setattr(cls, attr, originals[name])
+    n = s.fast_cycles
+    out = {name: v / n for name, v in spent.items()}
+    out["planner, controller, scheduler, runner"] = s.wall_time / n - sum(out.values())
+    out["whole run"] = s.wall_time / n
+    return out
 
 
 if __name__ == "__main__":
