@@ -4,7 +4,12 @@ process is reported, by the axes and by the control loops (a latched `loop_crash
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -188,3 +193,54 @@ def test_the_setting_reaches_the_service(monkeypatch):
     monkeypatch.setenv("CONSOLE_SERVO_PROCESS", "maybe")
     with pytest.raises(ValueError, match="servo_process"):
         ConsoleSettings()
+
+
+def test_the_slots_have_no_file_once_both_sides_hold_them(servo):
+    # Deleted as soon as the child has them open: a killed process leaves no file behind,
+    # and the commands and the state still flow.
+    assert not servo._commands.path.exists() and not servo._state.path.exists()
+    target = START + 3e-3
+    assert servo.axes.command(target)
+    assert wait_for(lambda: settled(servo.axes, target))
+
+
+def test_a_killed_server_leaves_no_shared_memory_behind(tmp_path):
+    shm = Path("/dev/shm") if Path("/dev/shm").is_dir() else Path(tempfile.gettempdir())
+    before = set(shm.glob("snakebed-slot-*"))
+    script = (
+        "import sys, time\n"
+        "from console.runtime.process import ProcessService\n"
+        "if __name__ == '__main__':\n"
+        "    svc = ProcessService(realtime=None, servo_process=True)\n"
+        "    svc.start()\n"
+        "    assert svc.snapshot().timing is not None\n"
+        "    print(svc._proc.pid, flush=True)\n"
+        "    time.sleep(60)\n"
+    )
+    path = tmp_path / "server.py"
+    path.write_text(script)
+    proc = subprocess.Popen([sys.executable, str(path)], stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(proc.stdout.readline())
+        assert set(shm.glob("snakebed-slot-*")) <= before  # running: no file of its own
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    # Its control process sees the pipe close and stops (and with it the servo process).
+    assert wait_for(lambda: not _running(child), timeout=20.0)
+    assert set(shm.glob("snakebed-slot-*")) <= before
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f"/proc/{pid}").exists() and "zombie" not in _state(pid)
+
+
+def _state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/status").read_text().lower()
+    except OSError:
+        return "zombie"

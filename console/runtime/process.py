@@ -207,6 +207,7 @@ class ProcessService:
                     self._proc = None
                     self._slot.close(unlink=True)
                     raise RuntimeError(f"the control process failed to start (exit code {code})")
+            self._slot.unlink()  # the child has it open (it signals ready after)
         deadline = time.monotonic() + 10.0
         while self._read() is None and time.monotonic() < deadline:
             time.sleep(0.005)

@@ -291,6 +291,8 @@ class ServoProcess:
                 raise RuntimeError(f"the servo process failed to start (exit code {code})")
             time.sleep(0.005)
             seq, first = self.read(0)
+        for slot in (self._commands, self._state):  # the child has both open: it wrote
+            slot.unlink()
         self.axes = RemoteAxes(self, axes.spec, first)
         self.axes._seq = seq
 

@@ -8,8 +8,10 @@ control loops when the server is slow). Layout of the mapped file::
     16  CRC-32 of the payload (uint64)
     24  payload
 
-A reader copies the payload between two reads of the sequence number and accepts it when
-both are equal and even and the CRC matches (seqlock), so a torn read is never returned.
+The creating side deletes the file as soon as the other side has opened it
+(:meth:`LatestSlot.unlink`). A reader copies the payload between two reads of the
+sequence number and accepts it when both are equal and even and the CRC matches
+(seqlock), so a torn read is never returned.
 """
 
 from __future__ import annotations
@@ -79,6 +81,12 @@ class LatestSlot:
             if _HEADER.unpack_from(mm, 0)[0] == seq and zlib.crc32(data) == crc:
                 return seq, data
         return after, None
+
+    def unlink(self) -> None:
+        """Delete the backing file once the other side has it open: both mappings stay
+        valid, and the memory goes when the last process unmaps it or dies, so a killed
+        process leaves nothing behind in /dev/shm."""
+        self.path.unlink(missing_ok=True)
 
     def close(self, unlink: bool = False) -> None:
         """Unmap; ``unlink`` also deletes the backing file (the creating side)."""
