@@ -12,8 +12,10 @@ Measured, each for --duration seconds of wall time, on the idle arm:
    settings (``SCHED_FIFO`` if permitted, spin before due times).
 2. The control loops in their own process (``ProcessService``, as the server runs them),
    without OS settings (a normal thread, sleep only, automatic garbage collection), with
-   the default ``RealtimeSettings``, and with the actuator servo in a process of its own
-   (``servo_process=True``), each with the command acks' latency.
+   the default ``RealtimeSettings``, the same with the slow loop's planning in the loop
+   thread (``slow_thread=False``) instead of on its own thread, and with the actuator
+   servo in a process of its own (``servo_process=True``), each with the command acks'
+   latency.
 3. A real operator server (subprocess, the live service) read through ``/api/metrics``:
    idle, then with --viewers websocket clients on ``/ws/state?hz=30&detail=true``.
 4. The §5 scenario on the virtual clock: simulated seconds per wall second; then a second
@@ -300,11 +302,12 @@ def main() -> None:
     status = ""
     io_lines: list[str] = []
     if "process" not in skip:
-        configs = (("process, no OS settings", None, False),
-                   ("process, RealtimeSettings()", RealtimeSettings(), False),
-                   ("process + servo process", RealtimeSettings(), True))  # fmt: skip
-        for label, rt, servo in configs:
-            svc = ProcessService(realtime=rt, servo_process=servo)
+        configs = (("process, no OS settings", None, False, True),
+                   ("process, RealtimeSettings()", RealtimeSettings(), False, True),
+                   ("  … slow planning in place", RealtimeSettings(), False, False),
+                   ("process + servo process", RealtimeSettings(), True, True))  # fmt: skip
+        for label, rt, servo, slow_thread in configs:
+            svc = ProcessService(realtime=rt, servo_process=servo, slow_thread=slow_thread)
             svc.start()
             if servo:
                 status = svc.realtime_status()

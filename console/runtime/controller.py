@@ -224,6 +224,39 @@ class _Jog:
     t: float = -math.inf
 
 
+@dataclass(frozen=True)
+class _SlowJob:
+    """The inputs of one slow-loop planning (see :meth:`Controller._plan_slow`)."""
+
+    t: float
+    generation: int
+    target: Pose
+    state: FSMState
+    distances: np.ndarray  # (n_fsm_points,) m: sonar ranges, escalated IR points, inf
+    fsm_config: FSMConfig
+    fsm_enabled: bool
+    fit: object  # the commanded shape's last FitResult
+    psm_deforming: bool
+    reference_a: np.ndarray  # the factors the current reference was built from
+
+
+@dataclass(frozen=True)
+class _SlowResult:
+    """What one slow-loop planning gives: the rest shape placed on the target, then the
+    FSM's state and active points and the new reference (None: unchanged), or a fault."""
+
+    generation: int
+    positioned: FSMState
+    state: FSMState | None = None
+    active: np.ndarray | None = None
+    reference: Backbone | None = None
+    fault: tuple[str, str, str] | None = None
+
+
+def _nothing() -> None:
+    return None
+
+
 class Controller:
     """The controller of one emulated testbed. Ticks are called by a scheduler.
 
@@ -322,6 +355,11 @@ class Controller:
         # Wall clock with the servo in its own process (console.runtime.servo_process):
         # no servo_tick is scheduled here, and each fast cycle picks up the servo's faults.
         self.servo_remote = False
+        # Wall clock: a SlowWorker that plans the slow loop on its own thread (None: the
+        # slow tick plans in place); results planned before a hold began or ended are
+        # dropped (the generation counts the holds).
+        self.slow_worker = None
+        self._slow_generation = 0
         self._near_bays: np.ndarray | None = None
         self._fsm_id_array = self._fsm_ids()
         self._snapshot: tuple[_Frame, Snapshot] | None = None
@@ -471,6 +509,7 @@ class Controller:
 
     def _enter_hold(self) -> None:
         if self._hold is None:
+            self._slow_generation += 1
             measured = self.testbed.axes.measured_lengths()
             self._hold = np.where(np.isfinite(measured), measured, self._legs_cmd)
             self._legs_cmd = self._hold.copy()
@@ -483,6 +522,7 @@ class Controller:
 
     def _leave_hold(self) -> None:
         if self._hold is not None:
+            self._slow_generation += 1
             self._hold = None
             # Re-plan from where the arm is: the target becomes the realised end pose.
             frames = self._chain().frames
@@ -512,6 +552,10 @@ class Controller:
         for cmd, t_cmd in inbox:
             self._apply(cmd, t_cmd)
         self._applied += len(inbox)
+        if self.slow_worker is not None:
+            result = self.slow_worker.take()
+            if result is not None:
+                self._apply_slow(result)
         chain = self._chain()
         placed = self._placed_world(t)
         self._servo_due()
@@ -560,14 +604,27 @@ class Controller:
             self.on_cycle()
 
     def slow_tick(self, t: float) -> None:
-        """Task planner + FSM: move the end-pose target, update the reference backbone."""
+        """Task planner + FSM: move the end-pose target, update the reference backbone.
+
+        The planning itself (:meth:`_plan_slow`) runs in place, or with a
+        :attr:`slow_worker` on its thread: then its result is applied by the first fast
+        tick after it is done, and a slow tick that finds it still busy is skipped.
+        """
         self.t = t
-        if self.holding:
+        worker = self.slow_worker
+        if self.holding or (worker is not None and worker.busy):
+            if worker is not None and not self.holding:
+                worker.skipped += 1
             return
-        dt = self.config.sonar_interval_s
-        self._task(t, dt)
-        self._position_rest_shape()
-        self._servo_due()
+        self._task(t, self.config.sonar_interval_s)
+        job = self._slow_job(t)
+        if worker is None:
+            self._apply_slow(self._plan_slow(job, self._servo_due))
+        else:
+            worker.submit(job)
+
+    def _slow_job(self, t: float) -> _SlowJob:
+        """What the FSM plans from, gathered in the loop thread (values no tick mutates)."""
         distances = np.full(self._fsm_sides.size, np.inf)
         n_us = self._us_side_idx.size
         if self.fsm_enabled:
@@ -578,28 +635,60 @@ class Controller:
                     distances[j] = r.distance
             escalated = self._escalated_until >= t
             distances[n_us:][escalated] = self.config.ir_fsm_distance
+        return _SlowJob(
+            t=t, generation=self._slow_generation, target=self.target,
+            state=self.fsm_state, distances=distances, fsm_config=self.fsm_config,
+            fsm_enabled=self.fsm_enabled, fit=self._fit,
+            psm_deforming=bool(self._psm_active.any()) and self._modified is not self.reference,
+            reference_a=self._reference_a,
+        )  # fmt: skip
+
+    def _plan_slow(self, job: _SlowJob, between=None) -> _SlowResult:
+        """The slow loop's planning: the rest shape on the target (IK), the FSM step and
+        the stroke redistribution, and the new reference backbone if it moved.
+
+        Reads only ``job`` and what never changes after construction (kinematics, spec,
+        configuration), so it may run on another thread; ``between`` (in place only) runs a
+        servo cycle that fell due between two stages.
+        """
+        between = between or _nothing
+        positioned = self._position_rest_shape(job.state, job.target)
+        between()
         try:
             step = fsm_step(
-                self.kin, self.fsm_state, self.target, distances, self._fsm_sides,
-                self.fsm_config,
+                self.kin, positioned, job.target, job.distances, self._fsm_sides,
+                job.fsm_config,
             )  # fmt: skip
         except ValueError as exc:
-            self.latch("solver_error", "fsm", f"FSM step refused its input: {exc}")
-            return
+            fault = ("solver_error", "fsm", f"FSM step refused its input: {exc}")
+            return _SlowResult(job.generation, positioned, fault=fault)
         if not np.all(np.isfinite(step.state.a)):
-            self.latch("solver_nan", "fsm", "FSM produced a non-finite shape; arm held")
-            return
-        self._servo_due()
-        state = self._redistribute(step) if self.fsm_enabled else step.state
-        self._servo_due()
-        self.fsm_state = state
-        self._fsm_active = step.active
-        moved = float(np.max(np.abs(state.a - self._reference_a)))
+            fault = ("solver_nan", "fsm", "FSM produced a non-finite shape; arm held")
+            return _SlowResult(job.generation, positioned, fault=fault)
+        between()
+        state = self._redistribute(step, job, between) if job.fsm_enabled else step.state
+        between()
+        reference = None
+        moved = float(np.max(np.abs(state.a - job.reference_a)))
         if moved > self.config.reference_tolerance:
             reference = self.kin.backbone(state.a)
-            self._servo_due()
-            self._reference_a = state.a
-            self._set_reference(reference)
+            between()
+        return _SlowResult(job.generation, positioned, state, step.active, reference)
+
+    def _apply_slow(self, result: _SlowResult) -> None:
+        """Take the slow loop's result (loop thread); one planned before a hold was
+        entered or left is dropped."""
+        if result.generation != self._slow_generation or self.holding:
+            return
+        self.fsm_state = result.positioned
+        if result.fault is not None:
+            self.latch(*result.fault)
+            return
+        self.fsm_state = result.state
+        self._fsm_active = result.active
+        if result.reference is not None:
+            self._reference_a = result.state.a
+            self._set_reference(result.reference)
 
     # -- pieces -------------------------------------------------------------------------
     def _servo_due(self) -> None:
@@ -607,21 +696,21 @@ class Controller:
         if self.between_stages is not None:
             self.between_stages()
 
-    def _redistribute(self, step) -> FSMState:
+    def _redistribute(self, step, job: _SlowJob, between) -> FSMState:
         """Descend the stroke cost of the commanded shape in the FSM's null space.
 
         The PSM's share of each leg's usage (the modified shape's fit against the
         reference's) is held fixed while the reference shape is redistributed.
         """
         cfg = self.config
-        if cfg.stroke_gain == 0.0 or float(self._fit.demand.max()) <= cfg.stroke_start:
+        if cfg.stroke_gain == 0.0 or float(job.fit.demand.max()) <= cfg.stroke_start:
             return step.state  # the commanded shape's last fit has no leg above the start
         extra = fit = None
-        if self._psm_active.any() and self._modified is not self.reference:
+        if job.psm_deforming:
             # the fit at the FSM's shape, for the PSM's share and the cost alike
             fit = fit_backbone(self.kin.backbone(step.previous_a), self.spec)
-            extra = signed_demand(self._fit) - signed_demand(fit)
-        self._servo_due()
+            extra = signed_demand(job.fit) - signed_demand(fit)
+        between()
         h, grad = stroke_cost_gradient(
             self.kin, step.previous_a, self.spec, cfg.stroke_start, extra=extra,
             fit=fit,
@@ -631,7 +720,7 @@ class Controller:
         state = null_space_descent(step, grad, cfg.stroke_gain, max_step=cfg.stroke_max_step)
         return state if np.all(np.isfinite(state.a)) else step.state
 
-    def _position_rest_shape(self) -> None:
+    def _position_rest_shape(self, state: FSMState, target: Pose) -> FSMState:
         """Place the FSM's rest shape on the end-pose target with the modal IK (2.8).
 
         As in the paper's FSM example, the end-point is placed first (IK, (3.3.1)) and the
@@ -639,20 +728,18 @@ class Controller:
         shape-change limits keep large target moves well-behaved (the FSM's own one-step
         positioning is meant for the small corrections in between).
         """
-        state = self.fsm_state
         rest = state.rest_pose
-        target = self.target
         if rest is not None and all(  # as np.allclose(rest, target, atol=1e-9), on 3 floats
             abs(float(r) - v) <= 1e-9 + 1e-5 * abs(v)
             for r, v in zip(rest, (target.x, target.y, target.theta), strict=True)
         ):
-            return
+            return state
         result = solve_ik(
-            self._check_kin, self.target, state.a_rest, tolerance=1e-9,
+            self._check_kin, target, state.a_rest, tolerance=1e-9,
             max_iterations=self.config.ik_iterations,
         )  # fmt: skip
         rest_pose = result.end_pose if result.converged else None
-        self.fsm_state = FSMState(result.a, state.offset, result.a + state.offset, rest_pose)
+        return FSMState(result.a, state.offset, result.a + state.offset, rest_pose)
 
     def _placed_world(self, t: float):
         """The world at ``t``. A world whose obstacles are all static is placed once; one

@@ -1,7 +1,8 @@
 """The control service: a controller and its scheduler on a clock, behind a thread-safe API.
 
 On the wall clock the three loops run in one dedicated thread (the paper's real-time
-computer), apart from the server's event loop; the server only reads snapshots and
+computer), apart from the server's event loop, and the slow loop's planning on a thread of
+its own (:mod:`console.runtime.slow_worker`); the server only reads snapshots and
 submits commands. On a virtual clock nothing runs by itself: :meth:`LiveService.advance`
 steps the loops, deterministically, for tests and headless runs.
 """
@@ -23,6 +24,7 @@ from console.runtime.scenario import SCENARIO_DIR, ScenarioError, load_scenario,
 from console.runtime.scenario_build import controller_config
 from console.runtime.scheduler import Scheduler
 from console.runtime.servo_process import ServoProcess
+from console.runtime.slow_worker import SlowWorker
 from console.runtime.snapshot import Snapshot
 
 APPLY_WAIT_S = 0.5  # longest submit() waits for the loop to apply an accepted command (s)
@@ -47,6 +49,10 @@ class LiveService:
         Wall clock: run the actuator servo in a process of its own
         (:mod:`console.runtime.servo_process`, the paper's servo processor) instead of
         between the stages of the fast and slow ticks. Ignored on a virtual clock.
+    slow_thread : bool
+        Wall clock: plan the slow loop (IK, FSM) on a thread of its own
+        (:mod:`console.runtime.slow_worker`), so that a slow tick never holds up the fast
+        loop. Ignored on a virtual clock.
     """
 
     def __init__(
@@ -57,9 +63,11 @@ class LiveService:
         scenario_dir: Path = SCENARIO_DIR,
         realtime: RealtimeSettings | None = None,
         servo_process: bool = False,
+        slow_thread: bool = True,
     ):
         self.realtime = realtime
         self.servo_process = bool(servo_process)
+        self.slow_thread = bool(slow_thread)
         self._servo: ServoProcess | None = None
         self._servo_axes = None  # the axes a stopped servo process handed back
         if clock is None:
@@ -154,6 +162,9 @@ class LiveService:
                             "when it stopped; load a scenario to restart"
                         )
                     self._start_servo(self._servo_axes)
+                controller = self.controller
+                if self.slow_thread and controller.slow_worker is None:
+                    controller.slow_worker = SlowWorker(controller._plan_slow)
                 self._thread = threading.Thread(target=self._run, name="control-loops", daemon=True)
                 self._thread.start()
 
@@ -164,6 +175,9 @@ class LiveService:
         if thread is not None:
             thread.join(timeout=5.0)
         self._stop_servo()
+        worker, self.controller.slow_worker = self.controller.slow_worker, None
+        if worker is not None:
+            worker.stop()
 
     def _stop_servo(self) -> None:
         servo, self._servo = self._servo, None

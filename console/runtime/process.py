@@ -107,11 +107,12 @@ class _Publisher:
         self.publish()
 
 
-def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, servo, ready) -> None:
+def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, servo, slow_thread,
+           ready) -> None:  # fmt: skip
     from console.runtime.live import LiveService
 
     service = LiveService(config, scenario_dir=scenario_dir, realtime=realtime,
-                          servo_process=servo)  # fmt: skip
+                          servo_process=servo, slow_thread=slow_thread)  # fmt: skip
     publisher = _Publisher(service, LatestSlot(slot_path))
     publisher.publish()
     publisher.start()
@@ -160,7 +161,7 @@ class ProcessService:
     ``SCHED_FIFO``, spin before due times, collect garbage between cycles) and
     ``servo_process`` runs the actuator servo in a process of its own beside it
     (:mod:`console.runtime.servo_process`; see ``ConsoleSettings.servo_process`` for the
-    trade-off)."""
+    trade-off) and ``slow_thread`` plans the slow loop on a thread of its own."""
 
     def __init__(
         self,
@@ -170,8 +171,10 @@ class ProcessService:
         publish_hz: float = 30.0,
         realtime: RealtimeSettings | None = DEFAULT_REALTIME,
         servo_process: bool = False,
+        slow_thread: bool = True,
     ):
         self._ctx = mp.get_context("spawn")
+        self.slow_thread = bool(slow_thread)
         self.config = ControllerConfig.testbed() if config is None else config
         self.scenario_dir = Path(scenario_dir)
         self.publish_hz = float(publish_hz)
@@ -196,7 +199,8 @@ class ProcessService:
             self._proc = self._ctx.Process(
                 target=_child, name="control-loops", daemon=True,
                 args=(self.config, self.scenario_dir, child_cmd, str(self._slot.path),
-                      self.publish_hz, self.realtime, self.servo_process, ready),
+                      self.publish_hz, self.realtime, self.servo_process, self.slow_thread,
+                      ready),
             )  # fmt: skip
             self._proc.start()
             child_cmd.close()

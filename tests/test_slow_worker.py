@@ -1,0 +1,158 @@
+"""The slow loop's planning on a thread of its own (console.runtime.slow_worker)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from console.protocol import AddViaPoints, EStop, Execute, Rearm, ViaPoint
+from console.runtime.clock import VirtualClock, WallClock
+from console.runtime.controller import Controller, ControllerConfig
+from console.runtime.live import LiveService
+from console.runtime.slow_worker import SlowWorker
+
+
+def wait_for(predicate, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not predicate() and time.monotonic() < deadline:
+        time.sleep(0.001)
+    return predicate()
+
+
+def test_one_job_at_a_time_each_result_taken_once():
+    gate = threading.Event()
+    worker = SlowWorker(lambda job: (gate.wait(5.0), job * 2)[1])
+    try:
+        assert not worker.busy and worker.take() is None
+        assert worker.submit(21)
+        assert worker.busy
+        assert not worker.submit(5) and worker.skipped == 1  # busy: refused, counted
+        assert worker.take() is None  # still planning
+        gate.set()
+        assert wait_for(lambda: worker._result is not None)
+        assert worker.take() == 42
+        assert worker.take() is None and not worker.busy
+        assert worker.submit(1)
+        assert wait_for(lambda: worker._result is not None) and worker.take() == 2
+    finally:
+        worker.stop()
+
+
+def test_an_error_in_planning_reaches_the_loop_thread():
+    worker = SlowWorker(lambda job: 1 / job)
+    try:
+        worker.submit(0)
+        assert wait_for(lambda: worker._error is not None)
+        with pytest.raises(ZeroDivisionError):
+            worker.take()
+        assert not worker.busy  # and it plans again
+        worker.submit(4)
+        assert wait_for(lambda: worker._result is not None) and worker.take() == 0.25
+    finally:
+        worker.stop()
+
+
+class HandWorker:
+    """A SlowWorker whose jobs are planned when the test says so (deterministic)."""
+
+    def __init__(self, plan):
+        self.plan, self.jobs, self.done, self.skipped = plan, [], [], 0
+
+    @property
+    def busy(self) -> bool:
+        return bool(self.jobs or self.done)
+
+    def submit(self, job) -> bool:
+        self.jobs.append(job)
+        return True
+
+    def finish(self) -> None:
+        self.done.append(self.plan(self.jobs.pop()))
+
+    def take(self):
+        return self.done.pop() if self.done else None
+
+
+def virtual(world=None) -> LiveService:
+    return LiveService(ControllerConfig.testbed(world), VirtualClock())
+
+
+def test_a_result_is_applied_by_the_next_fast_cycle_and_busy_slow_ticks_are_skipped():
+    svc = virtual()
+    ctl = svc.controller
+    hand = ctl.slow_worker = HandWorker(ctl._plan_slow)
+    svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.7, theta=0.1)]))
+    svc.submit(Execute())
+    svc.advance(0.017)  # one slow tick (t = 0 and 16 ms): one job, the second skipped
+    assert len(hand.jobs) == 1 and hand.skipped == 1
+    before = ctl.reference
+    hand.finish()
+    svc.advance(0.002)  # the next fast cycle applies it
+    assert ctl.reference is not before and not hand.busy
+    # Planning every slow tick, the arm reaches the via point (in place: 437 slow ticks).
+    for _ in range(1000):
+        svc.advance(0.016)
+        if hand.jobs:
+            hand.finish()
+        if ctl.task_mode == "idle":
+            break
+    end = svc.snapshot().end_pose
+    assert ctl.task_mode == "idle" and np.hypot(end[0] - 0.3, end[1] - 4.7) < 5e-3
+
+
+def test_a_result_planned_across_a_hold_is_dropped():
+    svc = virtual()
+    ctl = svc.controller
+    hand = ctl.slow_worker = HandWorker(ctl._plan_slow)
+    svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.7, theta=0.1)]))
+    svc.submit(Execute())
+    svc.advance(0.017)
+    assert len(hand.jobs) == 1
+    svc.submit(EStop())
+    svc.advance(0.002)
+    svc.submit(Rearm())
+    svc.advance(0.002)
+    assert not ctl.holding
+    state, reference = ctl.fsm_state, ctl.reference
+    hand.finish()  # planned for the arm as it was before the e-stop
+    svc.advance(0.002)
+    assert ctl.fsm_state is state and ctl.reference is reference  # dropped
+    assert not hand.busy
+
+
+def slow_plans(monkeypatch, seconds: float) -> None:
+    """Make every slow-loop planning take ``seconds`` longer (the lock is released)."""
+    plan = Controller._plan_slow
+
+    def slow(self, job, between=None):
+        time.sleep(seconds)
+        return plan(self, job, between)
+
+    monkeypatch.setattr(Controller, "_plan_slow", slow)
+
+
+@pytest.mark.parametrize("slow_thread", [True, False])
+def test_a_long_planning_holds_up_the_fast_loop_only_in_place(monkeypatch, slow_thread):
+    # Each planning takes 30 ms (15 fast periods). On its own thread the fast loop keeps
+    # its 500 Hz; planned in place, every slow tick costs the fast loop its cycles.
+    slow_plans(monkeypatch, 0.03)
+    svc = LiveService(ControllerConfig.testbed(), WallClock(), slow_thread=slow_thread)
+    svc.start()
+    try:
+        svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.7, theta=0.1)]))
+        svc.submit(Execute())
+        time.sleep(0.3)
+        fast_loop, slow_loop = svc.scheduler.loops[1:]
+        fast0, slow0 = fast_loop.cycles, slow_loop.cycles
+        time.sleep(1.0)
+        fast, slow = fast_loop.cycles - fast0, slow_loop.cycles - slow0
+    finally:
+        svc.stop()
+    if slow_thread:
+        assert fast > 0.8 * 500  # nearly all of its cycles (30 ms stalls would skip 15)
+    else:
+        assert fast < 0.5 * 500  # the fast loop waits behind each planning
+    assert slow > 5
