@@ -15,7 +15,8 @@ Measured, each for --duration seconds of wall time, on the idle arm:
    the default ``RealtimeSettings``, the same with the slow loop's planning in the loop
    thread (``slow_thread=False``) instead of on its own thread, and with the actuator
    servo in a process of its own (``servo_process=True``), each with the command acks'
-   latency.
+   latency; and, planning on its thread and in place, with the arm moving from side to
+   side through via points (the IK and the FSM at work every slow tick).
 3. A real operator server (subprocess, the live service) read through ``/api/metrics``:
    idle, then with --viewers websocket clients on ``/ws/state?hz=30&detail=true``.
 4. The §5 scenario on the virtual clock: simulated seconds per wall second; then a second
@@ -49,7 +50,7 @@ os.environ["OPENBLAS_NUM_THREADS"] = "1"
 import numpy as np
 from _timing import format_ratio, format_time, print_table
 
-from console.protocol import PlannerSettings
+from console.protocol import AddViaPoints, Execute, PlannerSettings, ViaPoint
 from console.runtime.clock import WallClock
 from console.runtime.process import ProcessService
 from console.runtime.realtime import RealtimeSettings
@@ -64,6 +65,7 @@ SERVER = (
     "from console.serve import serve; from console.settings import ConsoleSettings;"
     "sys.exit(serve(ConsoleSettings(port=0, line_port=0, max_state_clients=1000)))"
 )
+SWEEP = [ViaPoint(x=x, y=4.6, theta=0.5 * x) for x in (0.4, -0.4)] * 3  # side to side
 TARGET_P99_S = 200e-6
 TARGET_SPEED = 20.0
 SAMPLE_S = 2.0
@@ -153,10 +155,15 @@ class Windows:
         return rows
 
 
-def sample_service(svc: ProcessService, seconds: float) -> Windows:
+def sample_service(svc: ProcessService, seconds: float, moving: bool = False) -> Windows:
+    """Loop statistics every SAMPLE_S; with ``moving`` the arm executes via points from
+    side to side all along (IK and the FSM at work every slow tick)."""
     w = Windows()
     t_end = time.monotonic() + seconds
     while time.monotonic() < t_end:
+        if moving and svc.snapshot().mode == "idle":
+            svc.submit(AddViaPoints(points=SWEEP))
+            svc.submit(Execute())
         time.sleep(SAMPLE_S)
         for lt in svc.snapshot().timing:
             w.add(lt.name, lt.rate_hz, lt.lateness_p50, lt.lateness_p99, lt.lateness_max,
@@ -302,17 +309,21 @@ def main() -> None:
     status = ""
     io_lines: list[str] = []
     if "process" not in skip:
-        configs = (("process, no OS settings", None, False, True),
-                   ("process, RealtimeSettings()", RealtimeSettings(), False, True),
-                   ("  … slow planning in place", RealtimeSettings(), False, False),
-                   ("process + servo process", RealtimeSettings(), True, True))  # fmt: skip
-        for label, rt, servo, slow_thread in configs:
+        rt = RealtimeSettings()
+        configs = (("process, no OS settings", None, False, True, False),
+                   ("process, RealtimeSettings()", rt, False, True, False),
+                   ("  … slow planning in place", rt, False, False, False),
+                   ("  … arm moving", rt, False, True, True),
+                   ("  … arm moving, slow planning in place", rt, False, False, True),
+                   ("process + servo process", rt, True, True, False))  # fmt: skip
+        for label, rt, servo, slow_thread, moving in configs:
             svc = ProcessService(realtime=rt, servo_process=servo, slow_thread=slow_thread)
             svc.start()
             if servo:
                 status = svc.realtime_status()
-            w = sample_service(svc, d)
-            io_lines.append(f"{label}: {service_io(svc)}")
+            w = sample_service(svc, d, moving)
+            if not moving:
+                io_lines.append(f"{label}: {service_io(svc)}")
             svc.stop()
             rows += w.table_rows(label)
     viewer_rate = None
@@ -329,7 +340,7 @@ def main() -> None:
             server_status = server.status
     if "bare" not in skip:
         floor("after")
-    title = f"Wall clock, idle arm, {d:g} s per row (servo 1 kHz, fast 500 Hz, slow 16 ms)"
+    title = f"Wall clock, {d:g} s per row, arm idle unless said (servo 1 kHz, fast 500 Hz)"
     print_table(headers, rows, title=title)
     for line in notes:
         print(line)
