@@ -29,7 +29,7 @@ def test_one_job_at_a_time_each_result_taken_once():
         assert not worker.busy and worker.take() is None
         assert worker.submit(21)
         assert worker.busy
-        assert not worker.submit(5) and worker.skipped == 1  # busy: refused, counted
+        assert not worker.submit(5)  # busy: refused
         assert worker.take() is None  # still planning
         gate.set()
         assert wait_for(lambda: worker._result is not None)
@@ -76,17 +76,20 @@ class HandWorker:
         return self.done.pop() if self.done else None
 
 
-def virtual(world=None) -> LiveService:
-    return LiveService(ControllerConfig.testbed(world), VirtualClock())
-
-
-def test_a_result_is_applied_by_the_next_fast_cycle_and_busy_slow_ticks_are_skipped():
-    svc = virtual()
+def executing_by_hand():
+    """A virtual service whose slow loop plans by hand, executing one via point, after
+    its first two slow ticks (t = 0 and 16 ms): one job, the second tick skipped."""
+    svc = LiveService(ControllerConfig.testbed(), VirtualClock())
     ctl = svc.controller
     hand = ctl.slow_worker = HandWorker(ctl._plan_slow)
     svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.7, theta=0.1)]))
     svc.submit(Execute())
-    svc.advance(0.017)  # one slow tick (t = 0 and 16 ms): one job, the second skipped
+    svc.advance(0.017)
+    return svc, ctl, hand
+
+
+def test_a_result_is_applied_by_the_next_fast_cycle_and_busy_slow_ticks_are_skipped():
+    svc, ctl, hand = executing_by_hand()
     assert len(hand.jobs) == 1 and hand.skipped == 1
     before = ctl.reference
     hand.finish()
@@ -104,12 +107,7 @@ def test_a_result_is_applied_by_the_next_fast_cycle_and_busy_slow_ticks_are_skip
 
 
 def test_a_result_planned_across_a_hold_is_dropped():
-    svc = virtual()
-    ctl = svc.controller
-    hand = ctl.slow_worker = HandWorker(ctl._plan_slow)
-    svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.7, theta=0.1)]))
-    svc.submit(Execute())
-    svc.advance(0.017)
+    svc, ctl, hand = executing_by_hand()
     assert len(hand.jobs) == 1
     svc.submit(EStop())
     svc.advance(0.002)

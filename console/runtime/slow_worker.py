@@ -39,7 +39,7 @@ class SlowWorker:
         self._error: BaseException | None = None
         self._busy = False
         self._stop = False
-        self.skipped = 0  # slow ticks that found the worker busy
+        self.skipped = 0  # slow ticks that found the worker busy (counted by the controller)
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
@@ -49,10 +49,9 @@ class SlowWorker:
         return self._busy
 
     def submit(self, job) -> bool:
-        """Hand ``job`` over; False (and counted in :attr:`skipped`) while busy."""
+        """Hand ``job`` over; False (refused) while busy or stopped."""
         with self._cv:
             if self._busy or self._stop:
-                self.skipped += 1
                 return False
             self._busy, self._job = True, job
             self._cv.notify()
