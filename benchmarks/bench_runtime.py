@@ -309,13 +309,13 @@ def main() -> None:
     status = ""
     io_lines: list[str] = []
     if "process" not in skip:
-        rt = RealtimeSettings()
+        settings = RealtimeSettings()
         configs = (("process, no OS settings", None, False, True, False),
-                   ("process, RealtimeSettings()", rt, False, True, False),
-                   ("  … slow planning in place", rt, False, False, False),
-                   ("  … arm moving", rt, False, True, True),
-                   ("  … arm moving, slow planning in place", rt, False, False, True),
-                   ("process + servo process", rt, True, True, False))  # fmt: skip
+                   ("process, RealtimeSettings()", settings, False, True, False),
+                   ("  … slow planning in place", settings, False, False, False),
+                   ("  … arm moving", settings, False, True, True),
+                   ("  … arm moving, slow planning in place", settings, False, False, True),
+                   ("process + servo process", settings, True, True, False))  # fmt: skip
         for label, rt, servo, slow_thread, moving in configs:
             svc = ProcessService(realtime=rt, servo_process=servo, slow_thread=slow_thread)
             svc.start()

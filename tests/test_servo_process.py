@@ -81,22 +81,24 @@ def test_a_jammed_axis_stalls_and_a_clear_frees_it(servo):
     assert axes.faults == ()
 
 
+def refuse(axes, axis: int, value: float) -> None:
+    """Command ``value`` on ``axis`` (the rest at START): refused, and latched there."""
+    bad = START.copy()
+    bad[axis] = value
+    assert axes.command(bad) is False
+    assert wait_for(lambda: [f.axis for f in axes.faults] == [axis])
+
+
 def test_a_non_finite_command_is_refused_and_latched(servo):
     axes = servo.axes
-    bad = START.copy()
-    bad[4] = np.nan
-    assert axes.command(bad) is False
-    assert wait_for(lambda: [f.axis for f in axes.faults] == [4])
+    refuse(axes, 4, np.nan)
     with pytest.raises(ValueError, match="shape"):
         axes.command(START[:3])
 
 
 def test_a_clear_after_a_refused_command_does_not_send_it_again(servo):
     axes = servo.axes
-    bad = START.copy()
-    bad[1] = np.inf
-    assert axes.command(bad) is False
-    assert wait_for(lambda: [f.axis for f in axes.faults] == [1])
+    refuse(axes, 1, np.inf)
     axes.clear_faults()  # re-sends the standing command record: its targets are not re-applied
     assert wait_for(lambda: axes.state.clears == 1)
     time.sleep(0.05)  # dozens of servo cycles

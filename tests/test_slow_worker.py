@@ -125,9 +125,9 @@ def slow_plans(monkeypatch, seconds: float) -> None:
     """Make every slow-loop planning take ``seconds`` longer (the lock is released)."""
     plan = Controller._plan_slow
 
-    def slow(self, job, between=None):
+    def slow(self, job, *between):
         time.sleep(seconds)
-        return plan(self, job, between)
+        return plan(self, job, *between)
 
     monkeypatch.setattr(Controller, "_plan_slow", slow)
 

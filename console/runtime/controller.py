@@ -80,6 +80,7 @@ from planner.world import (
     Circle,
     ConvexPolygon,
     MovingObstacle,
+    PlacedWorld,
     Static,
     Wall,
     World,
@@ -228,7 +229,6 @@ class _Jog:
 class _SlowJob:
     """The inputs of one slow-loop planning (see :meth:`Controller._plan_slow`)."""
 
-    t: float
     generation: int
     target: Pose
     state: FSMState
@@ -339,7 +339,6 @@ class Controller:
         self._rate_limited = False
         self._psm_saturated = False
         self._deformed = None  # the last PSM result: (planner, pushes' bytes, result)
-        self._resend = False  # send the commanded legs even if the goal is unchanged
         # Usage the fitted legs may reach before clamping (the stroke margin) would bend the
         # realised arm off the planned curve, scaled by the escalation threshold.
         margin = spec.stroke_margin / float(np.min(spec.half_stroke))
@@ -611,10 +610,11 @@ class Controller:
         tick after it is done, and a slow tick that finds it still busy is skipped.
         """
         self.t = t
+        if self.holding:
+            return
         worker = self.slow_worker
-        if self.holding or (worker is not None and worker.busy):
-            if worker is not None and not self.holding:
-                worker.skipped += 1
+        if worker is not None and worker.busy:
+            worker.skipped += 1
             return
         self._task(t, self.config.sonar_interval_s)
         job = self._slow_job(t)
@@ -636,14 +636,14 @@ class Controller:
             escalated = self._escalated_until >= t
             distances[n_us:][escalated] = self.config.ir_fsm_distance
         return _SlowJob(
-            t=t, generation=self._slow_generation, target=self.target,
+            generation=self._slow_generation, target=self.target,
             state=self.fsm_state, distances=distances, fsm_config=self.fsm_config,
             fsm_enabled=self.fsm_enabled, fit=self._fit,
             psm_deforming=bool(self._psm_active.any()) and self._modified is not self.reference,
             reference_a=self._reference_a,
         )  # fmt: skip
 
-    def _plan_slow(self, job: _SlowJob, between=None) -> _SlowResult:
+    def _plan_slow(self, job: _SlowJob, between=_nothing) -> _SlowResult:
         """The slow loop's planning: the rest shape on the target (IK), the FSM step and
         the stroke redistribution, and the new reference backbone if it moved.
 
@@ -651,7 +651,6 @@ class Controller:
         configuration), so it may run on another thread; ``between`` (in place only) runs a
         servo cycle that fell due between two stages.
         """
-        between = between or _nothing
         positioned = self._position_rest_shape(job.state, job.target)
         between()
         try:
@@ -802,9 +801,6 @@ class Controller:
         if last is not None and last[0] is planner and last[1] == key:
             if last[2][2] < 1.0:  # scaled down: the bisection saturated (see below)
                 self._psm_saturated = True
-            # Sent again, as a shape computed anew would be: the servo estimates its
-            # feed-forward velocity from consecutive commands (see _command_shape).
-            self._resend = last[2][0] is not self.reference
             return last[2]
         result = self._deform_scaled(planner, amps)
         self._deformed = (planner, key, result)
@@ -852,9 +848,12 @@ class Controller:
         points and angles are blended between the last commanded curve and the goal. Both
         hold the end pose, and so does every blend, so the arm stays on end-holding shapes
         while it moves (a straight line in leg space would not).
+
+        A deformed goal (not the reference) is sent every cycle, even when it is the same
+        shape as before (a held push, see :meth:`_deform_within_strokes`): the servo
+        estimates its feed-forward velocity from consecutive commands.
         """
-        resend, self._resend = self._resend, False
-        if goal is self._curve_cmd and not self._rate_limited and not resend:
+        if goal is self._curve_cmd and goal is self.reference and not self._rate_limited:
             return  # already there: the axes hold their last target
         goal_legs = fit.legs.reshape(-1)
         if not np.all(np.isfinite(goal_legs)):
@@ -1123,11 +1122,9 @@ def _build_snapshot(f: _Frame) -> Snapshot:
     truss = chain.segments()
     obstacles = []
     min_clear = math.inf
-    if f.placed.home:
-        lowest = f.placed.obstacle_distances(truss_samples(truss)).min(axis=0).tolist()
-        for shape, c in zip(f.placed.obstacles, lowest, strict=True):
-            min_clear = min(min_clear, c)
-            obstacles.append(_obstacle_state(shape, f.world, c))
+    for shape, c in zip(f.placed.obstacles, clearances(f.placed, truss), strict=True):
+        min_clear = min(min_clear, c)
+        obstacles.append(_obstacle_state(shape, f.world, c))
     return Snapshot(
         t=f.t,
         cycle=f.cycle,
@@ -1188,6 +1185,12 @@ def truss_samples(truss: np.ndarray, per_segment: int = 4) -> np.ndarray:
     w = np.linspace(0.0, 1.0, per_segment + 1)[None, :, None]
     pts = truss[:, None, 0, :] * (1.0 - w) + truss[:, None, 1, :] * w
     return pts.reshape(-1, 2)
+
+
+def clearances(placed: PlacedWorld, truss: np.ndarray) -> list[float]:
+    """Each obstacle's clearance (m, world order) to the truss (n_seg, 2, 2): the least
+    signed distance over :func:`truss_samples` (negative: inside a solid obstacle)."""
+    return placed.obstacle_distances(truss_samples(truss)).min(axis=0).tolist()
 
 
 def _shape_of(cmd, oid: str):

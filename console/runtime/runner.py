@@ -12,7 +12,7 @@ import numpy as np
 
 from console.protocol import AddViaPoints, Execute
 from console.runtime.clock import VirtualClock
-from console.runtime.controller import truss_samples
+from console.runtime.controller import clearances
 from console.runtime.live import LiveService
 from console.runtime.recorder import FORMAT, Recorder, cycle_record
 from console.runtime.scenario import Event, ScenarioModel, parse_scenario
@@ -133,13 +133,8 @@ def run_scenario(
             samples["end"].append(chain.frames[-1].copy())
             samples["target"].append(f.target.copy())
             samples["psm"].append(float(f.psm_amplitudes.max(initial=0.0)))
-            pts = truss_samples(chain.segments())
-            placed = f.placed
-            if placed.home:
-                lowest = placed.obstacle_distances(pts).min(axis=0).tolist()
-                samples["clearance"].append(dict(zip(placed.ids, lowest, strict=True)))
-            else:
-                samples["clearance"].append({})
+            lowest = clearances(f.placed, chain.segments())
+            samples["clearance"].append(dict(zip(f.placed.ids, lowest, strict=True)))
             if f.cycle % (sample_every * 50) == 0:
                 samples["modified"].append((f.t, f.modified.copy(), f.reference.copy()))
 
