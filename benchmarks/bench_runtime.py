@@ -54,8 +54,8 @@ from console.protocol import AddViaPoints, Execute, PlannerSettings, ViaPoint
 from console.runtime.clock import WallClock
 from console.runtime.process import ProcessService
 from console.runtime.realtime import RealtimeSettings
-from console.runtime.runner import run_scenario
-from console.runtime.scenario import SCENARIO_DIR
+from console.headless.runner import run_scenario
+from console.headless.scenario import SCENARIO_DIR
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOKEN = "bench-token-0123456789abcdef"

@@ -43,8 +43,8 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from console.runtime.runner import run_scenario
-    from console.runtime.scenario import SCENARIO_DIR, ScenarioError
+    from console.headless.runner import run_scenario
+    from console.headless.scenario import SCENARIO_DIR, ScenarioError
 
     path = Path(args.scenario)
     if not path.exists() and not path.suffix:
@@ -73,7 +73,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from console.runtime.runner import replay
+    from console.headless.runner import replay
 
     try:
         result = replay(args.recording)

@@ -54,19 +54,21 @@ def build_service(settings: ConsoleSettings) -> ControlService:
     The control loops run in their own process (:class:`ProcessService`) so that the
     server's work never delays them through the interpreter lock.
     """
+    from console.headless.library import ScenarioLibrary
+    from console.headless.scenario import SCENARIO_DIR, load_scenario
+    from console.headless.scenario_build import controller_config
     from console.runtime.process import DEFAULT_REALTIME, ProcessService
-    from console.runtime.scenario import SCENARIO_DIR, load_scenario
-    from console.runtime.scenario_build import controller_config
 
     realtime = DEFAULT_REALTIME if settings.realtime else None
     servo = settings.servo_process
     if settings.scenario is None:
-        return ProcessService(realtime=realtime, servo_process=servo)
+        return ProcessService(realtime=realtime, servo_process=servo, scenarios=ScenarioLibrary())
     path = Path(settings.scenario)
     if not path.is_file():
         path = SCENARIO_DIR / f"{settings.scenario}.toml"
     config = controller_config(load_scenario(path))
-    return ProcessService(config, realtime=realtime, servo_process=servo)
+    return ProcessService(config, realtime=realtime, servo_process=servo,
+                          scenarios=ScenarioLibrary())  # fmt: skip
 
 
 def _base_url(settings: ConsoleSettings, port: int) -> str:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from console.api.lease import LeaseError, LeaseManager
+from console.control.lease import LeaseError, LeaseManager
 from console.api.ratelimit import RateLimiter, TokenBucket
 from console.serve import banner, check_bind
 from console.settings import ConsoleSettings

@@ -18,7 +18,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from console.api import create_app
-from console.api.lease import LeaseManager
+from console.control.lease import LeaseManager
 from console.protocol import MAX_COORD_M
 from console.settings import ConsoleSettings
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import pytest
 
-from console.runtime.runner import run_scenario
+from console.headless.runner import run_scenario
 
 SHORT_STROKES = """
 [scenario]

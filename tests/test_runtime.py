@@ -11,7 +11,7 @@ from console.protocol import AddCircle, AddViaPoints, EStop, Execute, Rearm, Res
 from console.runtime.clock import VirtualClock
 from console.runtime.controller import Controller, ControllerConfig
 from console.runtime.live import LiveService
-from console.runtime.runner import replay, run_scenario
+from console.headless.runner import replay, run_scenario
 from planner.world import Circle, Linear, MovingObstacle, World
 
 SHORT = """

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from console.runtime.runner import run_scenario
-from console.runtime.scenario import SCENARIO_DIR, ScenarioError, load_scenario, parse_scenario
+from console.headless.runner import run_scenario
+from console.headless.scenario import SCENARIO_DIR, ScenarioError, load_scenario, parse_scenario
 
 SHIPPED = sorted(SCENARIO_DIR.glob("*.toml"))
 

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import pytest
 
-from console.runtime.runner import run_scenario
-from console.runtime.scenario import SCENARIO_DIR
+from console.headless.runner import run_scenario
+from console.headless.scenario import SCENARIO_DIR
 
 
 @pytest.fixture(scope="module")

@@ -20,7 +20,7 @@ from fastapi.testclient import TestClient
 from test_line_server import Line
 
 from console.api import create_app
-from console.api.lease import LeaseManager
+from console.control.lease import LeaseManager
 from console.protocol import COMMAND_TYPES
 from console.runtime.clock import VirtualClock
 from console.runtime.controller import ControllerConfig

@@ -16,20 +16,21 @@ from dataclasses import dataclass, field
 
 import anyio.to_thread
 
-from console.api.lease import LeaseManager
 from console.api.ratelimit import RateLimiter
-from console.protocol import Ack, Command, Jog, Pause
+from console.control.lease import LeaseManager
+from console.control.submit import submit_wire
+from console.protocol import Ack, Command, Pause
 from console.runtime.service import FRESH_POLL_S, FRESH_WAIT_S, ControlService
 from console.runtime.snapshot import Snapshot
 from console.settings import ConsoleSettings
 
 #: Controller modes in which a lost lease must stop the arm, and the command that does it:
-#: a trajectory pauses (``resume`` continues it), homing freezes its target (a zero jog,
-#: which the jog watchdog then ends). A jog needs nothing: its watchdog stops it within
-#: 300 ms of the last jog command, and any accepted command refreshes the lease.
+#: a trajectory pauses (``resume`` continues it), homing stops where it is (pause). A jog
+#: needs nothing: its watchdog stops it within 300 ms of the last jog command, and any
+#: accepted command refreshes the lease.
 HOLD_COMMANDS: dict[str, Callable[[str], Command]] = {
     "executing": lambda cid: Pause(id=cid),
-    "homing": lambda cid: Jog(id=cid, vx=0.0, vy=0.0, omega=0.0),
+    "homing": lambda cid: Pause(id=cid),
 }
 
 
@@ -411,7 +412,7 @@ class ConsoleContext:
         thread) and never stalls the event loop. Callers await it, so commands from one
         connection reach the service in the order they were sent.
         """
-        ack = await self._call_service(self.service.submit, command)
+        ack = await self._call_service(submit_wire, self.service, command)
         self.count(transport, "ok" if ack.ok else "refused")
         return ack
 
@@ -430,7 +431,7 @@ class ConsoleContext:
         with self._count_lock:
             self.holds += 1
             command = hold(f"lease-lost-{self.holds}")
-        ack = await self._call_service(self.service.submit, command)
+        ack = await self._call_service(submit_wire, self.service, command)
         self.count("lease", "hold" if ack.ok else "hold_refused")
         return [ack]
 

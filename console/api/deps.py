@@ -13,7 +13,7 @@ from fastapi import Depends, Header, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from console.api.context import ConsoleContext
-from console.api.lease import LeaseError, LeaseGrant
+from console.control.lease import LeaseError, LeaseGrant
 from console.api.security import token_matches
 
 #: Header carrying the lease id on REST requests.

@@ -9,7 +9,7 @@ from fastapi import APIRouter, HTTPException, Request, status
 
 from console.api.commands import Detail
 from console.api.deps import Authenticated, Ctx, LeaseHeader, Limited, enforce_lease
-from console.api.lease import LeaseError
+from console.control.lease import LeaseError
 from console.protocol import LeaseInfo
 
 router = APIRouter(prefix="/api", tags=["lease"])

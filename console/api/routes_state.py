@@ -7,8 +7,9 @@ import threading
 import time
 from typing import Annotated
 
+import anyio.to_thread
 from fastapi import APIRouter, Query
-from fastapi.responses import PlainTextResponse, Response
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
 
 from console.api.deps import Ctx
 from console.api.metrics import render_metrics
@@ -37,18 +38,25 @@ async def get_sensors(ctx: Ctx) -> dict:
     return {"t": snap.t, "sensors": snap.to_public(detail=False)["sensors"]}
 
 
-@router.get("/health")
-async def get_health(ctx: Ctx) -> dict:
-    """Liveness and a one-line summary: mode, e-stop, fault count, loop rates, clients,
-    viewers dropped as stalled, arm holds after a lost lease, what the control lane's
-    thread got from the OS, and the server's asyncio task and thread counts (for leak
-    checks)."""
+@router.get(
+    "/health",
+    responses={503: {"description": "the control loops are dead or stalled, or latched in a "
+                     "fault that needs a restart; `reasons` says which"}},
+)
+async def get_health(ctx: Ctx) -> JSONResponse:
+    """Whether the controller is alive (200) or not (503, with the reasons), and a summary:
+    safety state, mode, e-stop, fault count, loop rates, clients, viewers dropped as
+    stalled, arm holds after a lost lease, what the control lane's thread got from the
+    OS, and the server's asyncio task and thread counts (for leak checks)."""
+    health = await anyio.to_thread.run_sync(ctx.service.health)
     snap = ctx.service.snapshot()
     lease = ctx.lease.status()
-    return {
-        "status": "ok",
+    body = {
+        "status": health["status"],
+        "reasons": health["reasons"],
         "t": snap.t,
         "cycle": snap.cycle,
+        "safety": snap.safety,
         "mode": snap.mode,
         "estop": snap.estop,
         "faults": len(snap.faults),
@@ -62,6 +70,7 @@ async def get_health(ctx: Ctx) -> dict:
         "tasks": len(asyncio.all_tasks()),
         "threads": threading.active_count(),
     }
+    return JSONResponse(body, status_code=200 if health["status"] == "ok" else 503)
 
 
 @router.get("/clients")

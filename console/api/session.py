@@ -15,7 +15,7 @@ import json
 from pydantic import BaseModel, ValidationError
 
 from console.api.context import ConsoleContext
-from console.api.lease import LeaseError
+from console.control.lease import LeaseError
 from console.api.security import token_matches
 from console.protocol import (
     CONTROL_MESSAGE,

@@ -16,19 +16,29 @@ import traceback
 from collections.abc import Callable
 from pathlib import Path
 
-from console.protocol import Ack, Command, LoadScenario
+from console.runtime import commands as c
 from console.runtime.clock import Clock, VirtualClock, WallClock
 from console.runtime.controller import Controller, ControllerConfig
 from console.runtime.realtime import RealtimeSettings
-from console.runtime.scenario import SCENARIO_DIR, ScenarioError, load_scenario, scenario_names
-from console.runtime.scenario_build import controller_config
 from console.runtime.scheduler import Scheduler
+from console.runtime.safety import EStopLane
 from console.runtime.servo_process import ServoProcess
 from console.runtime.slow_worker import SlowWorker
 from console.runtime.snapshot import Snapshot
 
-APPLY_WAIT_S = 0.5  # longest submit() waits for the loop to apply an accepted command (s)
-APPLY_POLL_S = 2e-4  # how often it looks (s)
+APPLY_WAIT_S = 0.5  # longest submit() waits for the loop to handle a command (s)
+STALL_S = 1.0  # a running loop whose fast-cycle count has not moved for this long is stalled (s)
+
+
+class _NoScenarios:
+    def names(self) -> list[str]:
+        return []
+
+    def config(self, name: str):
+        raise ValueError(f"no scenario {name!r}: this service loads none")
+
+
+NO_SCENARIOS = _NoScenarios()
 
 
 class LiveService:
@@ -40,8 +50,10 @@ class LiveService:
         Controller configuration; default the testbed in an empty world.
     clock : Clock, optional
         Default a :class:`WallClock` (loops in a thread after :meth:`start`).
-    scenario_dir : Path
-        Where ``load_scenario`` looks for ``NAME.toml``.
+    scenarios : ScenarioSource, optional
+        What ``load_scenario`` may load: ``names()`` and ``config(name)`` (a
+        ``ControllerConfig``, or ValueError saying why not), e.g.
+        :class:`console.headless.library.ScenarioLibrary`; default none.
     realtime : RealtimeSettings, optional
         OS settings for the wall-clock loop thread (real-time priority, garbage collection
         in idle time); default none (a normal thread, start-up objects frozen).
@@ -53,6 +65,9 @@ class LiveService:
         Wall clock: plan the slow loop (IK, FSM) on a thread of its own
         (:mod:`console.runtime.slow_worker`), so that a slow tick never holds up the fast
         loop. Ignored on a virtual clock.
+    estop_buffer : buffer, optional
+        Memory of the e-stop lane's two counters (shared with a parent process that
+        requests e-stops directly, see :class:`~console.runtime.process.ProcessService`).
     """
 
     def __init__(
@@ -60,11 +75,14 @@ class LiveService:
         config: ControllerConfig | None = None,
         clock: Clock | None = None,
         *,
-        scenario_dir: Path = SCENARIO_DIR,
+        scenarios=None,
         realtime: RealtimeSettings | None = None,
         servo_process: bool = False,
         slow_thread: bool = True,
+        estop_buffer=None,
     ):
+        self.lane = EStopLane(estop_buffer)
+        self.estop_hook = None  # called (loop thread) once an e-stop request is applied
         self.realtime = realtime
         self.servo_process = bool(servo_process)
         self.slow_thread = bool(slow_thread)
@@ -73,18 +91,19 @@ class LiveService:
         if clock is None:
             clock = WallClock() if realtime is None else WallClock(spin_s=realtime.spin_s)
         self.clock = clock
-        self.scenario_dir = Path(scenario_dir)
+        self.scenarios = NO_SCENARIOS if scenarios is None else scenarios
         self.idle_jobs: list[tuple[Callable[[], None], float]] = []  # (job, period s)
         self.realtime_status = ""
         self.crashed = ""  # why the loop thread ended, if a tick raised
         self.apply_wait_s = APPLY_WAIT_S
-        self._lock = threading.Lock()
-        self._submit_lock = threading.Lock()
+        self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
+        self._seen = (-1, 0.0)  # (fast cycle, monotonic time it was first seen): stalls
         self._install(ControllerConfig.testbed() if config is None else config)
 
     def _install(self, config: ControllerConfig) -> None:
-        controller = Controller(config, t0=self.clock.now())
+        controller = Controller(config, t0=self.clock.now(), lane=self.lane)
+        controller.latch.on_estop = self._estop_applied
         self._stop_servo()
         scheduler = Scheduler(
             controller, self.clock, servo_hz=config.servo_hz, fast_hz=config.fast_hz,
@@ -94,52 +113,89 @@ class LiveService:
         if self.servo_process and isinstance(self.clock, WallClock):
             self._start_servo(controller.testbed.axes)
         elif scheduler.wall:
-            controller.between_stages = scheduler.run_servo_if_due
+            controller.set_stage_hook(scheduler.run_servo_if_due)
 
     # -- ControlService -----------------------------------------------------------------
     def snapshot(self) -> Snapshot:
         return self.controller.snapshot()
 
-    def submit(self, command: Command) -> Ack:
-        """Check and queue ``command``; while the loops run, return once it is applied.
+    def submit(self, command: c.Command) -> c.Reply:
+        """Check and apply ``command``; the reply says accepted or why not.
 
-        An accepted command's ack comes after the fast cycle that applied it, so a snapshot
-        read after the ack shows it (waiting at most ``apply_wait_s``: a loop that has
-        stopped never blocks a caller). Refused commands and virtual clocks never wait.
+        The pure part of the check (via points' reachability) runs here; the rest, and the
+        apply, run in the loop thread (at the next fast cycle), so the reply comes once the
+        command took effect and a snapshot read after it shows it (waiting at most
+        ``apply_wait_s``: a command the loops do not take by then is withdrawn and refused).
+        While no loop runs (virtual clock, or not started) it is handled at once. An e-stop
+        takes its own lane: it never waits behind another command.
         """
-        ack, seq = self.queue(command)
-        if seq is not None and self.running:
-            self.wait_applied(seq)
-        return ack
-
-    def wait_applied(self, seq: int) -> bool:
-        """Wait (at most ``apply_wait_s``) until the loop has applied command ``seq`` of
-        the current controller; True if it has."""
+        t = self.clock.now()
+        if self.crashed:
+            why = f"the control loops have stopped ({self.crashed}); restart the console"
+            return c.Reply.refused(command, why, t)
+        if isinstance(command, c.EStop):
+            return self._estop(command, t)
+        if isinstance(command, c.LoadScenario):
+            return self._load(command)
         controller = self.controller
-        deadline = time.monotonic() + self.apply_wait_s
-        while controller.applied < seq and time.monotonic() < deadline:
-            time.sleep(APPLY_POLL_S)
-        return controller.applied >= seq
+        why, command = controller.prepare(command)
+        if why:
+            return c.Reply.refused(command, why, t)
+        if not self.running:
+            with self._lock:
+                if not self.running:
+                    return controller.apply_now(command, t)
+        pending = controller.enqueue(command, t)
+        if pending.done.wait(self.apply_wait_s) or (
+            not controller.cancel(pending) and pending.done.wait(self.apply_wait_s)
+        ):
+            return pending.reply
+        why = (f"not handled within {self.apply_wait_s:g} s: the control loops are not "
+               "cycling; nothing was changed")  # fmt: skip
+        return c.Reply.refused(command, why, t)
+
+    def _estop_applied(self) -> None:
+        hook = self.estop_hook
+        if hook is not None:
+            hook()
+
+    def _estop(self, command: c.EStop, t: float) -> c.Reply:
+        seq = self.lane.request()
+        if not self.running:
+            with self._lock:
+                if not self.running:
+                    self.controller.latch.poll_lane()
+        if self.lane.wait_applied(seq, self.apply_wait_s):
+            return c.Reply.accepted(command, t, "e-stop latched: the arm holds; re-arm to move")
+        why = (f"e-stop requested but not confirmed by the control loops within "
+               f"{self.apply_wait_s:g} s; it latches as soon as they run")  # fmt: skip
+        return c.Reply.refused(command, why, t)
 
     def fresh_snapshot(self, timeout_s: float = 0.0) -> Snapshot:
-        """As :meth:`snapshot`: in one process a snapshot read after an ack shows it."""
+        """As :meth:`snapshot`: in one process a snapshot read after a reply shows it."""
         return self.controller.snapshot()
 
-    def queue(self, command: Command) -> tuple[Ack, int | None]:
-        """Check and queue ``command`` without waiting: its Ack, and for an accepted
-        command its sequence number (a snapshot with ``applied >= seq`` shows it; None for
-        a refused command or a scenario load)."""
+    def health(self) -> dict:
+        """Whether the control loops are alive and cycling: ``status`` ok or unhealthy,
+        the ``reasons`` when unhealthy, and what the newest frame says."""
+        frame = self.controller.frame
+        reasons = []
         if self.crashed:
-            message = f"the control loops have stopped ({self.crashed}); restart the console"
-            return Ack(id=command.id, command=command.type, ok=False, message=message,
-                       t=self.clock.now()), None  # fmt: skip
-        if isinstance(command, LoadScenario):
-            return self._load(command), None
-        controller = self.controller
-        with self._submit_lock:
-            ack = controller.submit(command, now=self.clock.now())
-            seq = controller.queued
-        return ack, (seq if ack.ok else None)
+            reasons.append(f"the control loops stopped: {self.crashed}; restart the console")
+        elif isinstance(self.clock, WallClock) and self._thread is not None:
+            if not self.running:
+                reasons.append("the control loop thread is not running")
+            else:
+                now = time.monotonic()
+                cycle, since = self._seen
+                if frame.cycle != cycle:
+                    self._seen = (frame.cycle, now)
+                elif now - since > STALL_S:
+                    reasons.append(
+                        f"the control loops are stalled: fast cycle {cycle} has not advanced "
+                        f"for {now - since:.1f} s"
+                    )
+        return _health(reasons, frame.cycle, frame.t, frame.safety, frame.faults)
 
     @property
     def running(self) -> bool:
@@ -148,7 +204,7 @@ class LiveService:
         return thread is not None and thread.is_alive()
 
     def scenario_names(self) -> list[str]:
-        return scenario_names(self.scenario_dir)
+        return self.scenarios.names()
 
     def start(self) -> None:
         if isinstance(self.clock, VirtualClock):
@@ -162,9 +218,8 @@ class LiveService:
                             "when it stopped; load a scenario to restart"
                         )
                     self._start_servo(self._servo_axes)
-                controller = self.controller
-                if self.slow_thread and controller.slow_worker is None:
-                    controller.slow_worker = SlowWorker(controller._plan_slow)
+                if self.slow_thread:
+                    self.controller.attach_slow_worker(SlowWorker)
                 self._thread = threading.Thread(target=self._run, name="control-loops", daemon=True)
                 self._thread.start()
 
@@ -175,7 +230,7 @@ class LiveService:
         if thread is not None:
             thread.join(timeout=5.0)
         self._stop_servo()
-        worker, self.controller.slow_worker = self.controller.slow_worker, None
+        worker = self.controller.detach_slow_worker()
         if worker is not None:
             worker.stop()
 
@@ -188,8 +243,7 @@ class LiveService:
         controller = self.controller
         self._servo = ServoProcess(axes, 1.0 / controller.config.servo_hz, self.clock.origin,
                                    self.realtime)  # fmt: skip
-        controller.testbed.axes = self._servo.axes
-        controller.servo_remote = True
+        controller.use_remote_servo(self._servo.axes)
         self.scheduler.servo_timing = self._servo.timing
 
     # -- helpers ------------------------------------------------------------------------
@@ -233,21 +287,32 @@ class LiveService:
             finally:  # set once the snapshot shows the fault
                 self.crashed = why
 
-    def _load(self, command: LoadScenario) -> Ack:
+    def _load(self, command: c.LoadScenario) -> c.Reply:
         t = self.clock.now()
-        path = self.scenario_dir / f"{command.name}.toml"
-        if not path.is_file():
-            known = self.scenario_names()
-            message = f"no scenario {command.name!r}; known: {known}"
-            return Ack(id=command.id, command=command.type, ok=False, t=t, message=message)
+        safety = self.controller.frame.safety
+        if safety in ("estopped", "faulted"):
+            why = ("the e-stop is latched: re-arm before loading a scenario" if safety == "estopped"
+                   else "faults are latched: reset them before loading a scenario")  # fmt: skip
+            return c.Reply.refused(command, why, t)
         try:
-            config = controller_config(load_scenario(path))
-        except ScenarioError as exc:
-            return Ack(id=command.id, command=command.type, ok=False, t=t, message=str(exc))
-        running = self._thread is not None
-        self.stop()
-        self._install(config)
-        if running:
-            self.start()
-        return Ack(id=command.id, command=command.type, ok=True, t=t,
-                   message=f"scenario {command.name!r} loaded")  # fmt: skip
+            config = self.scenarios.config(command.name)
+        except ValueError as exc:
+            return c.Reply.refused(command, str(exc), t)
+        with self._lock:
+            running = self._thread is not None
+            self.stop()
+            self._install(config)
+            if running:
+                self.start()
+        return c.Reply.accepted(command, t, f"scenario {command.name!r} loaded")
+
+
+def _health(reasons: list[str], cycle: int, t: float, safety: str, faults) -> dict:
+    return {
+        "status": "unhealthy" if reasons else "ok",
+        "reasons": reasons,
+        "cycle": cycle,
+        "t": t,
+        "safety": safety,
+        "faults": [f"{f.name} ({f.source})" for f in faults],
+    }

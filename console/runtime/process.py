@@ -7,10 +7,13 @@ interpreter lock and delays the 1 kHz servo and 500 Hz fast loop by milliseconds
 server talks to it over a pipe and shared memory (the paper's sockets to the
 workstation):
 
-* commands: the parent sends ``("submit", command)`` and waits for the child's ``Ack``;
-  the child answers from a thread of its own once the loop has applied an accepted
-  command, and publishes a snapshot showing it right after; the parent's
+* commands: the parent sends ``("submit", command)`` and waits for the child's ``Reply``;
+  the child answers from a thread of its own once the loop has handled the command, and
+  publishes a snapshot showing it right after; the parent's
   :meth:`ProcessService.fresh_snapshot` waits for that one (read your writes);
+* e-stop: its own lane, two counters in shared memory (:class:`EStopLane`) that the
+  parent increments and the child's servo and fast ticks read first; it never waits
+  behind the command pipe or a command being checked;
 * snapshots: ``publish_hz`` times a second the loop thread asks (from a gap between
   cycles) a publisher thread to build the newest snapshot and write it, pickled, into a
   shared-memory latest-value slot (:class:`LatestSlot`) while the loop sleeps; after a
@@ -30,10 +33,11 @@ import threading
 import time
 from pathlib import Path
 
-from console.protocol import Ack, Command, LoadScenario
+from console.runtime import commands as c
 from console.runtime.controller import ControllerConfig
+from console.runtime.live import STALL_S, _health
 from console.runtime.realtime import RealtimeSettings
-from console.runtime.scenario import SCENARIO_DIR, scenario_names
+from console.runtime.safety import EStopLane
 from console.runtime.service import FRESH_POLL_S, FRESH_WAIT_S
 from console.runtime.slot import LatestSlot
 from console.runtime.snapshot import Snapshot
@@ -107,13 +111,15 @@ class _Publisher:
         self.publish()
 
 
-def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, servo, slow_thread,
-           ready) -> None:  # fmt: skip
+def _child(config, scenarios, commands, slot_path, publish_hz, realtime, servo, slow_thread,
+           estop_buffer, ready) -> None:  # fmt: skip
     from console.runtime.live import LiveService
 
-    service = LiveService(config, scenario_dir=scenario_dir, realtime=realtime,
-                          servo_process=servo, slow_thread=slow_thread)  # fmt: skip
+    service = LiveService(config, scenarios=scenarios, realtime=realtime,
+                          servo_process=servo, slow_thread=slow_thread,
+                          estop_buffer=estop_buffer)  # fmt: skip
     publisher = _Publisher(service, LatestSlot(slot_path))
+    service.estop_hook = publisher.kick  # the snapshot showing an e-stop goes out at once
     publisher.publish()
     publisher.start()
     service.idle_jobs.append((publisher.kick, 1.0 / publish_hz))
@@ -131,16 +137,12 @@ def _child(config, scenario_dir, commands, slot_path, publish_hz, realtime, serv
             except (EOFError, OSError):
                 break
             if kind == "submit":
-                ack, seq = service.queue(payload)
-                if not (ack.ok and service.running):
-                    commands.send((ack, None))
-                elif seq is None:  # a scenario load: its first snapshot is out before the ack
+                reply = service.submit(payload)
+                commands.send(reply)
+                if reply.ok and isinstance(payload, c.LoadScenario):
                     publisher.publish_covering(None)
-                    commands.send((ack, None))
-                else:  # ack once applied; the snapshot showing it follows at once
-                    applied = service.wait_applied(seq)
-                    commands.send((ack, seq if applied else None))
-                    publisher.publish_covering(seq)
+                elif reply.seq is not None:
+                    publisher.publish_covering(reply.seq)
             elif kind == "scenarios":
                 commands.send(service.scenario_names())
             elif kind == "status":
@@ -167,7 +169,7 @@ class ProcessService:
         self,
         config: ControllerConfig | None = None,
         *,
-        scenario_dir: Path = SCENARIO_DIR,
+        scenarios=None,
         publish_hz: float = 30.0,
         realtime: RealtimeSettings | None = DEFAULT_REALTIME,
         servo_process: bool = False,
@@ -176,7 +178,7 @@ class ProcessService:
         self._ctx = mp.get_context("spawn")
         self.slow_thread = bool(slow_thread)
         self.config = ControllerConfig.testbed() if config is None else config
-        self.scenario_dir = Path(scenario_dir)
+        self.scenarios = scenarios
         self.publish_hz = float(publish_hz)
         self.realtime = realtime
         self.servo_process = bool(servo_process)
@@ -187,6 +189,10 @@ class ProcessService:
         self._seq = 0
         self._latest: Snapshot | None = None
         self._acked = 0
+        self._estop_buffer = self._ctx.RawArray("q", 2)
+        self.lane = EStopLane(self._estop_buffer)  # the e-stop's own lane into the child
+        self._estops_acked = 0
+        self._seen = (-1, 0.0)  # (fast cycle, monotonic time first seen): stalls
 
     def start(self) -> None:
         with self._lock:
@@ -198,9 +204,9 @@ class ProcessService:
             ready = self._ctx.Event()
             self._proc = self._ctx.Process(
                 target=_child, name="control-loops", daemon=True,
-                args=(self.config, self.scenario_dir, child_cmd, str(self._slot.path),
+                args=(self.config, self.scenarios, child_cmd, str(self._slot.path),
                       self.publish_hz, self.realtime, self.servo_process, self.slow_thread,
-                      ready),
+                      self._estop_buffer, ready),
             )  # fmt: skip
             self._proc.start()
             child_cmd.close()
@@ -244,7 +250,9 @@ class ProcessService:
         so the wait is a publication (about a millisecond) at most."""
         snap = self.snapshot()
         deadline = time.monotonic() + timeout_s
-        while snap.applied < self._acked and time.monotonic() < deadline:
+        while (snap.applied < self._acked or snap.estops < self._estops_acked) and (
+            time.monotonic() < deadline
+        ):
             time.sleep(FRESH_POLL_S)
             snap = self.snapshot()
         return snap
@@ -256,19 +264,57 @@ class ProcessService:
             self._cmd.send((kind, payload))
             return self._cmd.recv()
 
-    def submit(self, command: Command) -> Ack:
-        """As :meth:`LiveService.submit`: an accepted command is acked once applied; the
-        snapshot showing it is published right after (:meth:`fresh_snapshot` waits for it,
-        :meth:`snapshot` never waits)."""
-        ack, seq = self._ask("submit", command)
-        if isinstance(command, LoadScenario) and ack.ok:
+    def submit(self, command: c.Command) -> c.Reply:
+        """As :meth:`LiveService.submit`: the reply comes once the child's loop handled the
+        command; the snapshot showing it is published right after (:meth:`fresh_snapshot`
+        waits for it, :meth:`snapshot` never waits). An e-stop goes through the shared
+        lane, never through the command pipe."""
+        if isinstance(command, c.EStop):
+            return self._estop(command)
+        reply = self._ask("submit", command)
+        if isinstance(command, c.LoadScenario) and reply.ok:
             self._acked = 0  # a new controller counts from 0; its snapshot is out already
-        elif seq is not None:
-            self._acked = max(self._acked, seq)
-        return ack
+        elif reply.seq is not None:
+            self._acked = max(self._acked, reply.seq)
+        return reply
+
+    def _estop(self, command: c.EStop) -> c.Reply:
+        t = self._latest.t if self._latest is not None else 0.0
+        if self._proc is None or not self._proc.is_alive():
+            self.start()
+        seq = self.lane.request()
+        if self.lane.wait_applied(seq, 0.5):
+            self._estops_acked = max(self._estops_acked, seq)
+            return c.Reply.accepted(command, t, "e-stop latched: the arm holds; re-arm to move")
+        why = ("e-stop requested but not confirmed by the control process within 0.5 s; "
+               "it latches as soon as its loops run")  # fmt: skip
+        return c.Reply.refused(command, why, t)
+
+    def health(self) -> dict:
+        """As :meth:`LiveService.health`, seen from the parent: the child process alive,
+        its published fast-cycle count advancing, no fault that needs a restart."""
+        proc = self._proc
+        reasons = []
+        if proc is None or not proc.is_alive():
+            code = None if proc is None else proc.exitcode
+            reasons.append(f"the control process is not running (exit code {code})")
+        snap = self._read()
+        if snap is None:
+            return _health(reasons or ["no snapshot published yet"], -1, 0.0, "unknown", ())
+        now = time.monotonic()
+        cycle, since = self._seen
+        if snap.cycle != cycle:
+            self._seen = (snap.cycle, now)
+        elif now - since > STALL_S and not reasons:
+            reasons.append(f"the control loops are stalled: fast cycle {cycle} has not "
+                           f"advanced for {now - since:.1f} s")  # fmt: skip
+        crashed = [f for f in snap.faults if f.name == "loop_crashed"]
+        if crashed:
+            reasons.append(crashed[0].message)
+        return _health(reasons, snap.cycle, snap.t, snap.safety, snap.faults)
 
     def scenario_names(self) -> list[str]:
-        return scenario_names(self.scenario_dir)
+        return [] if self.scenarios is None else self.scenarios.names()
 
     def realtime_status(self) -> str:
         """What the child's loop thread obtained from the OS (priority, pinning, spin)."""

@@ -2,7 +2,8 @@
 
 Transports (REST, websocket, line socket, the browser view) only ever talk to a
 :class:`ControlService`: they read the newest :class:`Snapshot` and submit typed commands
-from :mod:`console.protocol`. The implementation is :class:`console.runtime.live.LiveService`
+(:mod:`console.runtime.commands`; the edges map wire messages to them, see
+:mod:`console.control.wire`). The implementation is :class:`console.runtime.live.LiveService`
 (the controller on the wall clock in its own thread); tests can run the same class on a
 virtual clock and step it by hand.
 """
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from console.protocol import Ack, Command
+from console.runtime.commands import Command, Reply
 from console.runtime.snapshot import Snapshot
 
 FRESH_WAIT_S = 0.25  # longest a read after an ack waits for the snapshot showing it (s)
@@ -26,7 +27,7 @@ class ControlService(Protocol):
         """The newest snapshot (one per fast cycle); never blocks on the loops."""
         ...
 
-    def submit(self, command: Command) -> Ack:
+    def submit(self, command: Command) -> Reply:
         """Hand a validated command to the controller; the Ack says accepted or why not.
 
         Domain checks happen here (e.g. an unreachable via point is refused with ``ok``
@@ -41,6 +42,12 @@ class ControlService(Protocol):
         """The newest snapshot once it shows every command acked so far (read your writes;
         waits at most ``timeout_s``). A service may also expose ``acked``, the number of
         the last command acked, so an async caller can poll :meth:`snapshot` instead."""
+        ...
+
+    def health(self) -> dict:
+        """``status`` (ok / unhealthy), ``reasons`` when unhealthy (a loop dead, stalled, or
+        latched in a fault that needs a restart), and the newest frame's cycle, time,
+        safety state and faults."""
         ...
 
     def scenario_names(self) -> list[str]:

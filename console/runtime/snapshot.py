@@ -120,6 +120,11 @@ class Snapshot:
         The e-stop is latched.
     faults : tuple[Fault, ...]
         Latched faults.
+    safety : str
+        The safety latch: ``armed`` (the planners move the arm), ``held`` (re-armed, holding
+        until a motion command: execute, resume, home or jog), ``estopped`` or ``faulted``.
+    estops : int
+        E-stop requests applied so far (a snapshot with ``estops >= n`` shows the n-th).
     end_pose : ndarray, shape (3,)
         Realised end pose (x, y, θ) from the measured legs.
     end_target : ndarray, shape (3,)
@@ -161,6 +166,8 @@ class Snapshot:
     mode: str
     estop: bool
     faults: tuple[Fault, ...]
+    safety: str
+    estops: int
     end_pose: np.ndarray
     end_target: np.ndarray
     end_error: np.ndarray
@@ -195,6 +202,7 @@ class Snapshot:
             "cycle": self.cycle,
             "mode": self.mode,
             "estop": self.estop,
+            "safety": self.safety,
             "faults": [
                 {
                     "name": f.name,

@@ -4,7 +4,7 @@ The view is a client of the service like any transport: it reads snapshots and s
 typed commands from :mod:`console.protocol`. A redraw thread draws the newest snapshot at
 the stream rate (only what changed is sent). Each browser gets its own panel; the console
 as a whole holds at most the one operator lease of the shared
-:class:`~console.api.lease.LeaseManager` (pass the API's, ``app.state.console.lease``, so
+:class:`~console.control.lease.LeaseManager` (pass the API's, ``app.state.console.lease``, so
 REST, websocket, line socket and browser all compete for the same lease). A browser
 takes it with "Take control"; while it is connected the redraw thread heartbeats it;
 closing the tab or "Release control" gives it back. Without the lease a browser only
@@ -28,7 +28,8 @@ import time
 from collections import deque
 from typing import Any, TextIO
 
-from console.api.lease import LeaseError, LeaseManager
+from console.control.lease import LeaseError, LeaseManager
+from console.control.submit import submit_wire
 from console.protocol import (
     Ack,
     AddCircle,
@@ -383,7 +384,7 @@ class ConsoleView:
                 message="this browser does not hold the operator lease: take control first",
             )  # fmt: skip
         else:
-            ack = self.service.submit(cmd)
+            ack = submit_wire(self.service, cmd)
         if not ack.ok:
             try:
                 client.add_notification(

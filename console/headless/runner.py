@@ -10,13 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
+from console.control.wire import to_domain
 from console.protocol import AddViaPoints, Execute
 from console.runtime.clock import VirtualClock
-from console.runtime.controller import clearances
 from console.runtime.live import LiveService
-from console.runtime.recorder import FORMAT, Recorder, cycle_record
-from console.runtime.scenario import Event, ScenarioModel, parse_scenario
-from console.runtime.scenario_build import controller_config
+from console.runtime.publisher import clearances
+from console.headless.recorder import FORMAT, Recorder, cycle_record
+from console.headless.scenario import Event, ScenarioModel, parse_scenario
+from console.headless.scenario_build import controller_config
 from planner.mechanism import chain_forward
 
 
@@ -113,20 +114,19 @@ def run_scenario(
         events = list(inputs)
     start_pose = chain_forward(ctl.testbed.axes.true_lengths.reshape(-1, 3), ctl.spec).frames[-1]
     samples = {"t": [], "end": [], "target": [], "clearance": [], "psm": [], "modified": []}
-    state = {"psm": 0, "fsm": 0, "slow": 0, "usage": 0.0}
+    state = {"psm": 0, "usage": 0.0}
 
-    def on_cycle():
+    def on_frame(f):
         if recorder is not None or cycle_sink is not None:
-            rec = cycle_record(ctl)
+            rec = cycle_record(f)
             if recorder is not None:
                 recorder.write(rec)
             if cycle_sink is not None:
                 cycle_sink(rec)
-        f = ctl._frame
         state["psm"] += bool(f.psm_active)
-        if ctl._fit is not state.get("fit"):  # the fit is refreshed only when it changes
-            state["fit"] = ctl._fit
-            state["usage"] = max(state["usage"], float(np.abs(ctl._fit.usage).max()))
+        if f.fit is not state.get("fit"):  # the fit is refreshed only when it changes
+            state["fit"] = f.fit
+            state["usage"] = max(state["usage"], float(np.abs(f.fit.usage).max()))
         if f.cycle % sample_every == 0:
             chain = chain_forward(f.true_legs.reshape(-1, 3), ctl.spec)
             samples["t"].append(f.t)
@@ -138,15 +138,7 @@ def run_scenario(
             if f.cycle % (sample_every * 50) == 0:
                 samples["modified"].append((f.t, f.modified.copy(), f.reference.copy()))
 
-    ctl.on_cycle = on_cycle
-    slow_tick = ctl.slow_tick
-
-    def counted_slow(t):
-        slow_tick(t)
-        state["slow"] += 1
-        state["fsm"] += bool(ctl._fsm_active.any())
-
-    service.scheduler.loops[2].tick = counted_slow  # the scheduler holds the loop's tick
+    ctl.subscribe(on_frame)
     if recorder is not None:
         recorder.write({"type": "header", "format": FORMAT, "scenario": text, "source": source,
                         "duration": t_end, "seed": model.scenario.seed})  # fmt: skip
@@ -160,7 +152,7 @@ def run_scenario(
             nxt = min(t + step, t_end)
             while k < len(events) and events[k].t <= nxt:
                 service.scheduler.run_until(events[k].t)
-                ack = service.submit(events[k].command)
+                ack = service.submit(to_domain(events[k].command))
                 if recorder is not None:
                     recorder.write({"type": "input", "t": clock.now(), "ok": ack.ok,
                                     "command": events[k].command.model_dump()})  # fmt: skip
@@ -202,8 +194,8 @@ def _summarise(model, ctl, samples, state, start_pose, t_end, wall) -> RunSummar
         min_clearance=clear,
         psm_active_fraction=state["psm"] / max(ctl.cycle, 1),
         psm_max_push=max(samples["psm"], default=0.0),
-        fsm_active_fraction=state["fsm"] / max(state["slow"], 1),
-        escalations=len(ctl.escalations),
+        fsm_active_fraction=ctl.fsm_active_cycles / max(ctl.slow_cycles, 1),
+        escalations=len(ctl.shape.escalator.escalations),
         faults=[f"{f.name} ({f.source})" for f in snap.faults],
         max_stroke_usage=state["usage"],
         mode=snap.mode,
@@ -224,7 +216,7 @@ class ReplayResult:
 def replay(path: str | Path) -> ReplayResult:
     """Re-run a recording's scenario with its recorded inputs and compare every cycle."""
     from console.protocol import COMMAND
-    from console.runtime.recorder import read_recording
+    from console.headless.recorder import read_recording
 
     rec = read_recording(path)
     inputs = [Event(t=i["t"], command=COMMAND.validate_python(i["command"])) for i in rec.inputs]

@@ -23,9 +23,8 @@ from typing import IO
 FORMAT = "snakebed-recording/1"
 
 
-def cycle_record(controller) -> dict:
-    """The ``cycle`` line of the controller's newest fast cycle."""
-    f = controller._frame
+def cycle_record(f) -> dict:
+    """The ``cycle`` line of one fast cycle's :class:`~console.runtime.publisher.Frame`."""
     return {
         "type": "cycle",
         "t": f.t,

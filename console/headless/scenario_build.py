@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from console.runtime.controller import ControllerConfig
-from console.runtime.scenario import ScenarioError, ScenarioModel, build_world
+from console.headless.scenario import ScenarioError, ScenarioModel, build_world
 from planner.mechanism import VGTSpec
 from planner.sensors import SensorArray
 

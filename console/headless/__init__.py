@@ -1,0 +1,2 @@
+"""Headless runs: scenario files (an edge: their events use the API's wire schema), runs on
+the virtual clock with a summary, recordings and their replay."""

@@ -1,0 +1,203 @@
+"""One handler per command type: its check and its apply, together, in the loop thread.
+
+A handler returns '' when it applied the command, or the reason it refused it (then it
+changed nothing). Motion commands (execute, resume, home, jog) ask the safety latch
+first: refused while e-stopped or faulted; accepted while held after a re-arm, they end
+the hold. Nothing here raises for a command the edge accepted: a value the planner's own
+validation rejects becomes a refusal naming it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+
+from console.runtime import commands as c
+from console.runtime.command_book import MAX_QUEUED_VIA_POINTS
+from console.runtime.world_edits import fresh_id, move_obstacle_to
+from planner.world import MovingObstacle, Static
+
+
+class CommandHandlers:
+    """The handlers of one controller.
+
+    Parameters
+    ----------
+    book : CommandBook
+    latch : SafetyLatch
+    task : TaskPlanner
+    shape : ShapeCommander
+    on_reset : callable
+        Called when faults are reset (the controller clears its fault sources).
+    """
+
+    def __init__(self, book, latch, task, shape, on_reset: Callable[[], None]):
+        self.book, self.latch, self.task, self.shape = book, latch, task, shape
+        self._on_reset = on_reset
+        self._table: dict[type, Callable[[c.Command, float], str]] = {
+            c.AddViaPoints: self.via_points,
+            c.ClearViaPoints: self.clear_via_points,
+            c.RemoveViaPoint: self.remove_via_point,
+            c.MoveViaPoint: self.move_via_point,
+            c.Execute: self.execute,
+            c.Pause: self.pause,
+            c.Resume: self.resume,
+            c.Home: self.home,
+            c.Jog: self.jog,
+            c.EStop: self.estop,
+            c.Rearm: self.rearm,
+            c.ResetFaults: self.reset_faults,
+            c.ChangeSettings: self.settings,
+            c.AddObstacle: self.add_obstacle,
+            c.MoveObstacle: self.move_obstacle,
+            c.RemoveObstacle: self.remove_obstacle,
+        }
+
+    def handle(self, command: c.Command, t: float) -> str:
+        """Check and apply ``command`` given at time ``t`` (s): '' or why it was refused."""
+        handler = self._table.get(type(command))
+        if handler is None:
+            return f"the controller does not handle {command.kind!r} commands"
+        return handler(command, t)
+
+    # -- via points -----------------------------------------------------------------------
+    def via_points(self, cmd: c.AddViaPoints, t: float) -> str:
+        if len(cmd.targets) != len(cmd.points):
+            return "via points were not checked for reachability"
+        book = self.book
+        kept = 0 if cmd.replace else len(book.via)
+        if kept + len(cmd.targets) > MAX_QUEUED_VIA_POINTS:
+            return (f"the queue holds at most {MAX_QUEUED_VIA_POINTS} via points "
+                    f"({kept} queued, {len(cmd.targets)} more sent)")  # fmt: skip
+        if cmd.replace:
+            book.via, book.via_index = [], 0
+        book.via.extend(cmd.targets)
+        return ""
+
+    def clear_via_points(self, cmd, t: float) -> str:
+        self.book.via, self.book.via_index = [], 0
+        self.task.via_cleared()
+        return ""
+
+    def _no_via(self, index: int) -> str:
+        n = len(self.book.via)
+        return "" if index < n else f"no via point {index}: {n} queued"
+
+    def remove_via_point(self, cmd: c.RemoveViaPoint, t: float) -> str:
+        if why := self._no_via(cmd.index):
+            return why
+        book = self.book
+        del book.via[cmd.index]
+        if cmd.index < book.via_index:
+            book.via_index -= 1
+        return ""
+
+    def move_via_point(self, cmd: c.MoveViaPoint, t: float) -> str:
+        if why := self._no_via(cmd.index):
+            return why
+        if cmd.target is None:
+            return "the via point was not checked for reachability"
+        self.book.via[cmd.index] = cmd.target
+        return ""
+
+    # -- motion -------------------------------------------------------------------------
+    def _motion(self) -> str:
+        """'' when a motion command may run (and then a re-armed arm is released)."""
+        why = self.latch.refuse_motion()
+        if not why:
+            self.latch.release()
+        return why
+
+    def execute(self, cmd, t: float) -> str:
+        if not self.book.via:
+            return "nothing to execute: queue via points first"
+        if why := self._motion():
+            return why
+        self.task.execute()
+        return ""
+
+    def pause(self, cmd, t: float) -> str:
+        self.task.pause()
+        return ""
+
+    def resume(self, cmd, t: float) -> str:
+        if why := self._motion():
+            return why
+        self.task.resume()
+        return ""
+
+    def home(self, cmd, t: float) -> str:
+        if why := self._motion():
+            return why
+        self.task.home()
+        return ""
+
+    def jog(self, cmd: c.Jog, t: float) -> str:
+        if why := self._motion():
+            return why
+        self.task.jog(np.array([cmd.vx, cmd.vy, cmd.omega]), t)
+        return ""
+
+    # -- safety -------------------------------------------------------------------------
+    def estop(self, cmd, t: float) -> str:
+        self.latch.trip_estop()
+        return ""
+
+    def rearm(self, cmd, t: float) -> str:
+        return self.latch.rearm()
+
+    def reset_faults(self, cmd, t: float) -> str:
+        self.latch.reset_faults()
+        self._on_reset()
+        return ""
+
+    # -- settings and world -------------------------------------------------------------
+    def settings(self, cmd: c.ChangeSettings, t: float) -> str:
+        book, shape = self.book, self.shape
+        fsm_config, ir_push = book.fsm_config, shape.ir_push
+        try:  # the planner's own validation decides; nothing is changed if it refuses
+            if cmd.fsm_push_gain is not None:
+                fsm_config = replace(fsm_config, push_gain=cmd.fsm_push_gain)
+            if cmd.safety_distance is not None:
+                fsm_config = replace(fsm_config, safe_distance=cmd.safety_distance)
+            if cmd.psm_push_rate is not None:
+                ir_push = replace(ir_push, growth_rate=max(cmd.psm_push_rate, 1e-6))
+        except ValueError as exc:
+            return f"planner settings refused: {exc}"
+        if cmd.lsrf is not None and cmd.lsrf not in ("triangle", "cosine"):
+            return f"unknown response function {cmd.lsrf!r}; expected 'triangle' or 'cosine'"
+        if cmd.fsm is not None:
+            book.fsm_enabled = cmd.fsm
+        if cmd.psm is not None:
+            book.psm_enabled = cmd.psm
+        if cmd.lsrf is not None:
+            shape.set_lsrf(cmd.lsrf)
+        book.fsm_config, shape.ir_push = fsm_config, ir_push
+        return ""
+
+    def add_obstacle(self, cmd: c.AddObstacle, t: float) -> str:
+        world = self.book.world
+        if cmd.obstacle_id is not None and cmd.obstacle_id in world.ids:
+            return f"obstacle {cmd.obstacle_id!r} exists already"
+        oid = cmd.obstacle_id or fresh_id(world.ids)
+        shape = cmd.shape if cmd.shape.id == oid else replace(cmd.shape, id=oid)
+        self.book.world = world.with_obstacle(MovingObstacle(shape, Static()))
+        return ""
+
+    def _unknown_obstacle(self, oid: str) -> str:
+        ids = self.book.world.ids
+        return "" if oid in ids else f"no obstacle {oid!r}; known: {list(ids)}"
+
+    def move_obstacle(self, cmd: c.MoveObstacle, t: float) -> str:
+        if why := self._unknown_obstacle(cmd.obstacle_id):
+            return why
+        self.book.world = move_obstacle_to(self.book.world, cmd.obstacle_id, cmd.xy)
+        return ""
+
+    def remove_obstacle(self, cmd: c.RemoveObstacle, t: float) -> str:
+        if why := self._unknown_obstacle(cmd.obstacle_id):
+            return why
+        self.book.world = self.book.world.without(cmd.obstacle_id)
+        return ""

@@ -1,0 +1,168 @@
+"""The slow loop's planning: a pure function from a frozen job to a result.
+
+Each slow cycle (the paper's workstation, §4.3) the task planner's end-pose target is
+reached by the FSM's rest shape (modal IK (2.8), as in the paper's FSM example the end
+point is placed first, (3.3.1)), the FSM step (3.3.2)-(3.3.8) modifies it for the
+obstacle points, the stroke cost is descended in the FSM's null space (PSM → FSM
+escalation, ``planner.redistribution``), and a new reference backbone is built if the
+participation factors moved. :meth:`SlowPlanner.plan` reads only its :class:`SlowJob` and
+what never changes after construction, so it may run on another thread
+(:mod:`console.runtime.slow_worker`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.backbone import Backbone
+from planner.fitting import fit_backbone
+from planner.fsm import FSMConfig, FSMState, fsm_step
+from planner.ik import solve_ik
+from planner.kinematics import ModalKinematics
+from planner.mechanism import VGTSpec
+from planner.pose import Pose
+from planner.redistribution import null_space_descent, signed_demand, stroke_cost_gradient
+
+
+@dataclass(frozen=True)
+class SlowJob:
+    """The inputs of one slow-loop planning, gathered in the loop thread.
+
+    ``distances`` (n_fsm_points,) m are the sonar ranges and escalated IR points (inf: no
+    obstacle); ``fit`` the commanded shape's last fit; ``reference_a`` (N,) the factors
+    the current reference was built from; ``via_solution`` (N,) the reachability check's
+    shape for the via point the target stands on (None elsewhere).
+    """
+
+    generation: int
+    target: Pose
+    state: FSMState
+    distances: np.ndarray
+    fsm_config: FSMConfig
+    fsm_enabled: bool
+    fit: object
+    psm_deforming: bool
+    reference_a: np.ndarray
+    via_solution: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class SlowResult:
+    """The rest shape placed on the target, then the FSM's state and active points and the
+    new reference (None: unchanged), or a fault (name, source, message)."""
+
+    generation: int
+    positioned: FSMState
+    state: FSMState | None = None
+    active: np.ndarray | None = None
+    reference: Backbone | None = None
+    fault: tuple[str, str, str] | None = None
+
+
+def _nothing() -> None:
+    return None
+
+
+@dataclass(frozen=True)
+class SlowTuning:
+    """The slow planner's fixed parameters (see ``ControllerConfig`` for each)."""
+
+    stroke_start: float
+    stroke_gain: float
+    stroke_max_step: float
+    ik_iterations: int
+    reference_tolerance: float
+
+
+class SlowPlanner:
+    """Plans slow cycles for one arm.
+
+    Parameters
+    ----------
+    kin : ModalKinematics
+        FSM kinematics with the obstacle points (side sonars, then IR sensors).
+    check_kin : ModalKinematics
+        The same modes without query points (IK of the rest shape).
+    spec : VGTSpec
+        The mechanism.
+    sides : ndarray, shape (n_fsm_points,)
+        Side (+1 / −1) of each obstacle point's sensor.
+    tuning : SlowTuning
+    """
+
+    def __init__(self, kin: ModalKinematics, check_kin: ModalKinematics, spec: VGTSpec,
+                 sides: np.ndarray, tuning: SlowTuning):  # fmt: skip
+        self.kin, self.check_kin, self.spec = kin, check_kin, spec
+        self.sides, self.tuning = sides, tuning
+
+    def plan(self, job: SlowJob, between=_nothing) -> SlowResult:
+        """One slow cycle's planning; ``between`` (in place only) runs a servo cycle that
+        fell due between two stages."""
+        positioned = self.position_rest_shape(job.state, job.target, job.via_solution)
+        between()
+        try:
+            step = fsm_step(self.kin, positioned, job.target, job.distances, self.sides,
+                            job.fsm_config)  # fmt: skip
+        except ValueError as exc:
+            fault = ("solver_error", "fsm", f"FSM step refused its input: {exc}")
+            return SlowResult(job.generation, positioned, fault=fault)
+        if not np.all(np.isfinite(step.state.a)):
+            fault = ("solver_nan", "fsm", "FSM produced a non-finite shape; arm held")
+            return SlowResult(job.generation, positioned, fault=fault)
+        between()
+        state = self._redistribute(step, job, between) if job.fsm_enabled else step.state
+        between()
+        reference = None
+        moved = float(np.max(np.abs(state.a - job.reference_a)))
+        if moved > self.tuning.reference_tolerance:
+            reference = self.kin.backbone(state.a)
+            between()
+        return SlowResult(job.generation, positioned, state, step.active, reference)
+
+    def _redistribute(self, step, job: SlowJob, between) -> FSMState:
+        """Descend the stroke cost of the commanded shape in the FSM's null space.
+
+        The PSM's share of each leg's usage (the modified shape's fit against the
+        reference's) is held fixed while the reference shape is redistributed.
+        """
+        tu = self.tuning
+        if tu.stroke_gain == 0.0 or float(job.fit.demand.max()) <= tu.stroke_start:
+            return step.state  # the commanded shape's last fit has no leg above the start
+        extra = fit = None
+        if job.psm_deforming:
+            # the fit at the FSM's shape, for the PSM's share and the cost alike
+            fit = fit_backbone(self.kin.backbone(step.previous_a), self.spec)
+            extra = signed_demand(job.fit) - signed_demand(fit)
+        between()
+        h, grad = stroke_cost_gradient(self.kin, step.previous_a, self.spec, tu.stroke_start,
+                                       extra=extra, fit=fit)  # fmt: skip
+        if h == 0.0:
+            return step.state
+        state = null_space_descent(step, grad, tu.stroke_gain, max_step=tu.stroke_max_step)
+        return state if np.all(np.isfinite(state.a)) else step.state
+
+    def position_rest_shape(self, state: FSMState, target: Pose,
+                            via_solution: np.ndarray | None = None) -> FSMState:  # fmt: skip
+        """Place the FSM's rest shape on the end-pose target with the modal IK (2.8).
+
+        The IK's step and shape-change limits keep large target moves well-behaved (the
+        FSM's own one-step positioning is meant for the small corrections in between).
+        The solve starts from the rest shape; at a via point where that does not converge
+        it starts again from the shape the via point's reachability check found.
+        """
+        rest = state.rest_pose
+        if rest is not None and all(  # as np.allclose(rest, target, atol=1e-9), on 3 floats
+            abs(float(r) - v) <= 1e-9 + 1e-5 * abs(v)
+            for r, v in zip(rest, (target.x, target.y, target.theta), strict=True)
+        ):
+            return state
+        iterations = self.tuning.ik_iterations
+        result = solve_ik(self.check_kin, target, state.a_rest, tolerance=1e-9,
+                          max_iterations=iterations)  # fmt: skip
+        if not result.converged and via_solution is not None:
+            result = solve_ik(self.check_kin, target, via_solution, tolerance=1e-9,
+                              max_iterations=iterations)  # fmt: skip
+        rest_pose = result.end_pose if result.converged else None
+        return FSMState(result.a, state.offset, result.a + state.offset, rest_pose)
