@@ -50,12 +50,12 @@ os.environ["OPENBLAS_NUM_THREADS"] = "1"
 import numpy as np
 from _timing import format_ratio, format_time, print_table
 
+from console.headless.runner import run_scenario
+from console.headless.scenario import SCENARIO_DIR
 from console.protocol import AddViaPoints, Execute, PlannerSettings, ViaPoint
 from console.runtime.clock import WallClock
 from console.runtime.process import ProcessService
 from console.runtime.realtime import RealtimeSettings
-from console.headless.runner import run_scenario
-from console.headless.scenario import SCENARIO_DIR
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOKEN = "bench-token-0123456789abcdef"

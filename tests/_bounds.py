@@ -6,8 +6,10 @@ so a new field without a stated bound fails there."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
+import numpy as np
 from pydantic import BaseModel
 
 COORD = (-50.0, 50.0, True)  # (low, high, low inclusive)
@@ -36,22 +38,51 @@ BOUNDS: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("RemoveViaPoint", "index"): INDEX,
     ("MoveViaPoint", "index"): INDEX,
     ("Subscribe", "hz"): (0.01, 1000.0, True),
+    # The same bounds on the domain commands the service receives (console.runtime.commands).
+    ("Pose", "x"): COORD,
+    ("Pose", "y"): COORD,
+    ("Pose", "theta"): ANGLE,
+    ("ChangeSettings", "fsm_push_gain"): (0.0, 100.0, True),
+    ("ChangeSettings", "psm_push_rate"): (0.0, 10.0, True),
+    ("ChangeSettings", "safety_distance"): (0.0, 3.0, False),
+    ("Circle", "center"): COORD,
+    ("Circle", "radius"): POSITIVE_LENGTH,
+    ("ConvexPolygon", "vertices"): COORD,
+    ("Wall", "a"): COORD,
+    ("Wall", "b"): COORD,
+    ("Wall", "thickness"): (0.0, 0.0, True),  # the wire's walls have no thickness
+    ("MoveObstacle", "xy"): COORD,
 }
 
+#: Domain fields that are not numbers from the wire (filled in by the service's checks).
+NOT_FROM_THE_WIRE = {("AddViaPoints", "targets"), ("MoveViaPoint", "target")}
 
-def numbers(model: BaseModel, where: str = ""):
-    """Yield ``(model name, field, value, path)`` for every number in ``model``, recursively."""
-    for name, value in model:
-        path = f"{where}{type(model).__name__}.{name}"
+
+def _fields(model):
+    if isinstance(model, BaseModel):
+        return list(model)
+    return [(f.name, getattr(model, f.name)) for f in dataclasses.fields(model)]
+
+
+def numbers(model, where: str = ""):
+    """Yield ``(model name, field, value, path)`` for every number in ``model`` (a wire
+    model or a domain command dataclass), recursively."""
+    owner = type(model).__name__
+    for name, value in _fields(model):
+        if (owner, name) in NOT_FROM_THE_WIRE:
+            continue
+        path = f"{where}{owner}.{name}"
+        if isinstance(value, np.ndarray):
+            value = value.ravel().tolist()
         items = value if isinstance(value, list | tuple) else [value]
         for i, item in enumerate(items):
-            if isinstance(item, BaseModel):
+            if isinstance(item, BaseModel) or dataclasses.is_dataclass(item):
                 yield from numbers(item, f"{path}[{i}]/")
             elif isinstance(item, int | float) and not isinstance(item, bool):
-                yield type(model).__name__, name, item, path
+                yield owner, name, item, path
 
 
-def assert_in_bounds(model: BaseModel) -> None:
+def assert_in_bounds(model) -> None:
     """Every number of ``model`` is finite and inside its documented bound."""
     for owner, field, value, path in numbers(model):
         assert (owner, field) in BOUNDS, f"{path}: no documented bound"

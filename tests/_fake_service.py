@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from console.protocol import Ack, Command
+from console.runtime.commands import Command, Reply, kind_of
 from console.runtime.snapshot import LoopTiming, ObstacleState, SensorState, Snapshot
 
 N_BAYS = 10
@@ -66,12 +66,17 @@ class FakeService:
         if thread is not None:
             thread.join(timeout=2.0)
 
-    def submit(self, command: Command) -> Ack:
+    def submit(self, command: Command) -> Reply:
         with self._lock:
             self.commands.append(command)
             ok, message = self._apply(command)
             self._snap = self._build()
-            return Ack(id=command.id, command=command.type, ok=ok, message=message, t=self._snap.t)
+            return Reply(command.id, kind_of(command), ok, message, self._snap.t, 1 if ok else None)
+
+    def health(self) -> dict:
+        snap = self._snap
+        return {"status": "ok", "reasons": [], "cycle": snap.cycle, "t": snap.t,
+                "safety": snap.safety, "faults": []}  # fmt: skip
 
     # internals ------------------------------------------------------------------------
     def _run(self) -> None:
@@ -82,7 +87,7 @@ class FakeService:
                 self._snap = self._build()
 
     def _apply(self, c: Command) -> tuple[bool, str]:
-        kind = c.type
+        kind = kind_of(c)
         if kind == "estop":
             self._estop, self._mode = True, "estop"
             return True, "e-stop latched"
@@ -109,14 +114,14 @@ class FakeService:
             return True, ""
         if kind == "add_circle":
             oid = c.obstacle_id or f"o{len(self._obstacles)}"
-            pts = np.array([[c.x, c.y]])
-            self._obstacles[oid] = ObstacleState(oid, "circle", pts, c.radius, False, 1.0)
+            pts = np.array([c.shape.center])
+            self._obstacles[oid] = ObstacleState(oid, "circle", pts, c.shape.radius, False, 1.0)
             return True, oid
         if kind == "move_obstacle":
             if c.obstacle_id not in self._obstacles:
                 return False, f"no obstacle {c.obstacle_id!r}"
             o = self._obstacles[c.obstacle_id]
-            pts = np.array([[c.x, c.y]])
+            pts = np.array([c.xy])
             self._obstacles[o.id] = ObstacleState(o.id, o.kind, pts, o.size, False, 1.0)
             return True, ""
         if kind == "remove_obstacle":
@@ -167,6 +172,8 @@ class FakeService:
             mode=self._mode,
             estop=self._estop,
             faults=(),
+            safety="estopped" if self._estop else "armed",
+            estops=0,
             end_pose=end,
             end_target=end,
             end_error=np.zeros(3),

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from console.control.lease import LeaseError, LeaseManager
 from console.api.ratelimit import RateLimiter, TokenBucket
+from console.control.lease import LeaseError, LeaseManager
 from console.serve import banner, check_bind
 from console.settings import ConsoleSettings
 

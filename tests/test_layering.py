@@ -50,3 +50,34 @@ def test_planner_imports_no_server_or_plotting_package():
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "planner.backbone" in proc.stdout and "planner.kinematics" in proc.stdout
+
+
+RUNTIME_SCRIPT = """
+import ast, pathlib, sys
+root = pathlib.Path(sys.argv[1])
+bad = []
+for path in sorted(root.glob("*.py")):
+    for node in ast.walk(ast.parse(path.read_text())):
+        names = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module]
+        for n in names:
+            if n.split(".")[:2] in (["console", x] for x in sys.argv[2:]):
+                bad.append(f"{path.name}: {n}")
+assert not bad, bad
+print("ok")
+"""
+
+
+def test_runtime_imports_no_wire_model_and_no_edge():
+    """console/runtime speaks domain commands: no console.protocol, api, view, control or
+    headless import in any of its modules."""
+    import console.runtime
+
+    root = console.runtime.__path__[0]
+    edges = ("protocol", "api", "view", "control", "headless", "client", "serve")
+    proc = subprocess.run([sys.executable, "-c", RUNTIME_SCRIPT, root, *edges],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr

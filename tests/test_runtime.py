@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from console.headless.runner import replay, run_scenario
 from console.protocol import AddCircle, AddViaPoints, EStop, Execute, Rearm, ResetFaults, ViaPoint
 from console.runtime.clock import VirtualClock
 from console.runtime.controller import Controller, ControllerConfig
 from console.runtime.live import LiveService
-from console.headless.runner import replay, run_scenario
 from planner.world import Circle, Linear, MovingObstacle, World
 
 SHORT = """

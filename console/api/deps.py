@@ -13,8 +13,8 @@ from fastapi import Depends, Header, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from console.api.context import ConsoleContext
-from console.control.lease import LeaseError, LeaseGrant
 from console.api.security import token_matches
+from console.control.lease import LeaseError, LeaseGrant
 
 #: Header carrying the lease id on REST requests.
 LEASE_HEADER = "X-Lease-Id"

@@ -40,8 +40,12 @@ async def get_sensors(ctx: Ctx) -> dict:
 
 @router.get(
     "/health",
-    responses={503: {"description": "the control loops are dead or stalled, or latched in a "
-                     "fault that needs a restart; `reasons` says which"}},
+    responses={
+        503: {
+            "description": "the control loops are dead or stalled, or latched in a "
+            "fault that needs a restart; `reasons` says which"
+        }
+    },
 )
 async def get_health(ctx: Ctx) -> JSONResponse:
     """Whether the controller is alive (200) or not (503, with the reasons), and a summary:

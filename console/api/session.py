@@ -15,8 +15,8 @@ import json
 from pydantic import BaseModel, ValidationError
 
 from console.api.context import ConsoleContext
-from console.control.lease import LeaseError
 from console.api.security import token_matches
+from console.control.lease import LeaseError
 from console.protocol import (
     CONTROL_MESSAGE,
     CONTROL_TYPES,

@@ -11,13 +11,13 @@ from pathlib import Path
 import numpy as np
 
 from console.control.wire import to_domain
+from console.headless.recorder import FORMAT, Recorder, cycle_record
+from console.headless.scenario import Event, ScenarioModel, parse_scenario
+from console.headless.scenario_build import controller_config
 from console.protocol import AddViaPoints, Execute
 from console.runtime.clock import VirtualClock
 from console.runtime.live import LiveService
 from console.runtime.publisher import clearances
-from console.headless.recorder import FORMAT, Recorder, cycle_record
-from console.headless.scenario import Event, ScenarioModel, parse_scenario
-from console.headless.scenario_build import controller_config
 from planner.mechanism import chain_forward
 
 
@@ -215,8 +215,8 @@ class ReplayResult:
 
 def replay(path: str | Path) -> ReplayResult:
     """Re-run a recording's scenario with its recorded inputs and compare every cycle."""
-    from console.protocol import COMMAND
     from console.headless.recorder import read_recording
+    from console.protocol import COMMAND
 
     rec = read_recording(path)
     inputs = [Event(t=i["t"], command=COMMAND.validate_python(i["command"])) for i in rec.inputs]

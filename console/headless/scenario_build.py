@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from console.runtime.controller import ControllerConfig
 from console.headless.scenario import ScenarioError, ScenarioModel, build_world
+from console.runtime.controller import ControllerConfig
 from planner.mechanism import VGTSpec
 from planner.sensors import SensorArray
 

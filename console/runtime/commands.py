@@ -25,6 +25,11 @@ class Command:
     kind: ClassVar[str] = ""
     id: str | None = field(default=None, kw_only=True)
 
+    @property
+    def type(self) -> str:
+        """The wire tag this command came from (what its reply names)."""
+        return kind_of(self)
+
 
 @dataclass(frozen=True)
 class ViaTarget:

@@ -34,10 +34,10 @@ from console.runtime.handlers import CommandHandlers
 from console.runtime.publisher import Frame, Publisher, clearances, truss_samples
 from console.runtime.reachability import Reachability
 from console.runtime.safety import EStopLane, SafetyLatch
+from console.runtime.sensing import SensorIntake
 from console.runtime.shape_commander import ShapeCommander
 from console.runtime.slow_planner import SlowJob, SlowPlanner, SlowResult, SlowTuning
 from console.runtime.task_planner import TaskPlanner, TaskTuning
-from console.testbed.driver import Reading, SensorFault
 from console.testbed.emulated import Testbed
 from planner.fsm import FSMState
 from planner.kinematics import ModalKinematics
@@ -75,10 +75,7 @@ class Controller:
                                      t0=t0, schedule=poll_schedule(config))  # fmt: skip
         self._ir_idx = np.flatnonzero(~sensors.us)
         self._us_side_idx = np.flatnonzero(sensors.us & ~sensors.front)
-        self._sensor_row = {int(i): k for k, i in enumerate(sensors.ids)}
         self._ir_ids = sensors.ids[self._ir_idx]
-        self._ir_id_list = [int(i) for i in self._ir_ids]
-        self._silence_every = max(1, round(config.fast_hz * config.sonar_interval_s))
         # FSM: obstacle points at the side sonars, then at every IR sensor (escalations).
         self.modes = ModeSet.fourier(config.fsm_modes, config.fsm_stretch_modes)
         fsm_s = np.concatenate([sensors.s[self._us_side_idx], sensors.s[self._ir_idx]])
@@ -108,10 +105,8 @@ class Controller:
         self.applied = 0  # commands handled so far (accepted or refused)
         self.t = self._last_fast = self._t_start = t0
         self.cycle = self.slow_cycles = self.fsm_active_cycles = 0
-        self._last_sonar_slot = -1
+        self.sensing = SensorIntake(config, self.testbed, t0, self.latch.latch)
         self._placed_cache = None
-        self._latest: dict[int, Reading] = {}
-        self._last_seen = {int(i): t0 for i in sensors.ids}
         self._overruns_in_a_row = 0
         self._fsm_active = np.zeros(fsm_s.size, dtype=bool)
         self._fsm_ids = np.concatenate([sensors.ids[self._us_side_idx], self._ir_ids])
@@ -266,24 +261,7 @@ class Controller:
         chain = self._chain()
         placed = self._placed_world(t)
         self._servo_due()
-        sonar_slot = int(t / self.config.sonar_interval_s)
-        self.testbed.physics.update(chain.backbone(), placed,
-                                    ultrasonic=sonar_slot != self._last_sonar_slot)  # fmt: skip
-        self._last_sonar_slot = sonar_slot
-        self._servo_due()
-        for item in self.testbed.driver.poll(t):
-            if isinstance(item, SensorFault):
-                self.latch.latch(f"sensor_{item.cause.value}", f"sensor {item.sensor_id}",
-                                 str(item))  # fmt: skip
-            else:
-                self._latest[item.sensor_id] = item
-                self._last_seen[item.sensor_id] = item.t
-        self._servo_due()
-        if self.cycle % self._silence_every == 0:
-            self._check_silence(t)
-        latest = self._latest
-        detected = np.array([bool(r.detected) if (r := latest.get(i)) else False
-                             for i in self._ir_id_list])  # fmt: skip
+        detected = self.sensing.sense(t, self.cycle, chain, placed, self._servo_due)
         why = self.shape.step(detected, dt, t, psm_enabled=self.book.psm_enabled,
                               holding=self.latch.holding)  # fmt: skip
         if why:
@@ -327,15 +305,12 @@ class Controller:
     def _slow_job(self, t: float) -> SlowJob:
         """What the FSM plans from, gathered in the loop thread (values no tick mutates)."""
         book = self.book
-        distances = np.full(self._fsm_ids.size, np.inf)
-        n_us = self._us_side_idx.size
+        n_us = self.sensing.us_side_idx.size
         if book.fsm_enabled:
-            period = self.testbed.driver.sonar_sweep_s
-            for j, row in enumerate(self._us_side_idx):
-                r = self._latest.get(int(self.sensors.ids[row]))
-                if r is not None and r.distance is not None and t - r.t <= 2.0 * period:
-                    distances[j] = r.distance
+            distances = self.sensing.sonar_distances(t, self._fsm_ids.size)
             distances[n_us:][self.shape.escalator.escalated(t)] = self.config.ir_fsm_distance
+        else:
+            distances = np.full(self._fsm_ids.size, np.inf)
         return SlowJob(
             generation=self.latch.generation, target=self.task.target, state=self.fsm_state,
             distances=distances, fsm_config=book.fsm_config, fsm_enabled=book.fsm_enabled,
@@ -365,8 +340,8 @@ class Controller:
             return  # start-up: caches warm, the first cycles are slow by nature
         self._overruns_in_a_row = self._overruns_in_a_row + 1 if overran else 0
         if self._overruns_in_a_row >= self.config.overrun_limit:
-            self.latch.latch("loop_overrun", "fast loop",
-                             f"{self._overruns_in_a_row} consecutive fast-loop overruns")  # fmt: skip
+            why = f"{self._overruns_in_a_row} consecutive fast-loop overruns"
+            self.latch.latch("loop_overrun", "fast loop", why)
 
     # -- pieces -------------------------------------------------------------------------
     def _servo_due(self) -> None:
@@ -389,16 +364,6 @@ class Controller:
     def _chain(self):
         measured = self.testbed.axes.measured_lengths().reshape(self.spec.n_bays, 3)
         return chain_forward(measured, self.spec)
-
-    def _check_silence(self, t: float) -> None:
-        limit, ir = self.config.sensor_silence_periods, self.config.ir_period_s
-        sweep = self.testbed.driver.sonar_sweep_s
-        for sid, seen in self._last_seen.items():
-            period = sweep if self.sensors.us[self._sensor_row[sid]] else ir
-            if t - seen > limit * period + 2 * ir:
-                self.latch.latch("sensor_silent", f"sensor {sid}",
-                                 f"sensor {sid} gave no reading for {t - seen:.3f} s "
-                                 f"(> {limit:g} periods of {period * 1e3:g} ms)")  # fmt: skip
 
     # -- publishing ---------------------------------------------------------------------
     @property
@@ -430,7 +395,7 @@ class Controller:
             true_legs=self.testbed.axes.true_lengths.copy(),
             target=self.task.target.as_array(), reference=shape.reference.points,
             modified=shape.modified.points,
-            legs_cmd=shape.legs_cmd.reshape(self.spec.n_bays, 3), latest=dict(self._latest),
+            legs_cmd=shape.legs_cmd.reshape(self.spec.n_bays, 3), latest=dict(self.sensing.latest),
             sensors=self.sensors, positions=physics.positions, axes=physics.axes,
             psm_amplitudes=shape.psm_state.amplitudes,
             psm_active=tuple(int(i) for i in self._ir_ids[shape.psm_active]),
@@ -449,4 +414,3 @@ class Controller:
 
 def _nothing() -> None:
     return None
-

@@ -36,31 +36,31 @@ class CommandHandlers:
     def __init__(self, book, latch, task, shape, on_reset: Callable[[], None]):
         self.book, self.latch, self.task, self.shape = book, latch, task, shape
         self._on_reset = on_reset
-        self._table: dict[type, Callable[[c.Command, float], str]] = {
-            c.AddViaPoints: self.via_points,
-            c.ClearViaPoints: self.clear_via_points,
-            c.RemoveViaPoint: self.remove_via_point,
-            c.MoveViaPoint: self.move_via_point,
-            c.Execute: self.execute,
-            c.Pause: self.pause,
-            c.Resume: self.resume,
-            c.Home: self.home,
-            c.Jog: self.jog,
-            c.EStop: self.estop,
-            c.Rearm: self.rearm,
-            c.ResetFaults: self.reset_faults,
-            c.ChangeSettings: self.settings,
-            c.AddObstacle: self.add_obstacle,
-            c.MoveObstacle: self.move_obstacle,
-            c.RemoveObstacle: self.remove_obstacle,
+        self._table: dict[type, str] = {
+            c.AddViaPoints: "via_points",
+            c.ClearViaPoints: "clear_via_points",
+            c.RemoveViaPoint: "remove_via_point",
+            c.MoveViaPoint: "move_via_point",
+            c.Execute: "execute",
+            c.Pause: "pause",
+            c.Resume: "resume",
+            c.Home: "home",
+            c.Jog: "jog",
+            c.EStop: "estop",
+            c.Rearm: "rearm",
+            c.ResetFaults: "reset_faults",
+            c.ChangeSettings: "settings",
+            c.AddObstacle: "add_obstacle",
+            c.MoveObstacle: "move_obstacle",
+            c.RemoveObstacle: "remove_obstacle",
         }
 
     def handle(self, command: c.Command, t: float) -> str:
         """Check and apply ``command`` given at time ``t`` (s): '' or why it was refused."""
-        handler = self._table.get(type(command))
-        if handler is None:
+        name = self._table.get(type(command))
+        if name is None:
             return f"the controller does not handle {command.kind!r} commands"
-        return handler(command, t)
+        return getattr(self, name)(command, t)
 
     # -- via points -----------------------------------------------------------------------
     def via_points(self, cmd: c.AddViaPoints, t: float) -> str:

@@ -14,14 +14,13 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
-from pathlib import Path
 
 from console.runtime import commands as c
 from console.runtime.clock import Clock, VirtualClock, WallClock
 from console.runtime.controller import Controller, ControllerConfig
 from console.runtime.realtime import RealtimeSettings
-from console.runtime.scheduler import Scheduler
 from console.runtime.safety import EStopLane
+from console.runtime.scheduler import Scheduler
 from console.runtime.servo_process import ServoProcess
 from console.runtime.slow_worker import SlowWorker
 from console.runtime.snapshot import Snapshot

@@ -31,7 +31,6 @@ import pickle
 import sys
 import threading
 import time
-from pathlib import Path
 
 from console.runtime import commands as c
 from console.runtime.controller import ControllerConfig
