@@ -21,6 +21,7 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
+from console.control.wire import to_domain
 from console.protocol import Rearm
 
 TOKEN = "schema-test-token"
@@ -49,7 +50,7 @@ def operator_headers() -> dict[str, str]:
     grant = ctx.lease.acquire("schemathesis", _lease[0])
     _lease[0] = grant.lease_id
     if service._estop:  # a generated e-stop would make every later command a refusal
-        service.submit(Rearm())
+        service.submit(to_domain(Rearm()))
     return {"Authorization": f"Bearer {TOKEN}", "X-Lease-Id": grant.lease_id}
 
 

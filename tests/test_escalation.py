@@ -98,6 +98,7 @@ def test_a_held_push_reuses_its_deformation_and_changes_nothing(monkeypatch):
     # in 4x faster to 8 cm (the edge of the IR range) and the push grows 10x faster than
     # above: the push saturates within 5 s, then clears the detection and is held.
     from console.runtime.controller import Controller
+    from console.runtime.shape_commander import ShapeCommander
     from console.testbed.actuators import LeadScrewAxes
 
     text = SHORT_STROKES.replace("velocity = [-0.05, 0.0]", "velocity = [-0.2, 0.0]")
@@ -107,7 +108,7 @@ def test_a_held_push_reuses_its_deformation_and_changes_nothing(monkeypatch):
 
     def records(recompute: bool):
         calls = {"asked": 0, "computed": 0, "sent": 0, "unsent": 0}
-        keep, scaled = Controller._deform_within_strokes, Controller._deform_scaled
+        keep, scaled = ShapeCommander.deform_within_strokes, ShapeCommander.deform_scaled
         tick, command = Controller.fast_tick, LeadScrewAxes.command
 
         def sent(self, targets):
@@ -119,21 +120,21 @@ def test_a_held_push_reuses_its_deformation_and_changes_nothing(monkeypatch):
             tick(self, t)
             # a deformed shape goes out every cycle: the servo's velocity feed-forward is
             # estimated from consecutive commands
-            deforming = self._modified is not self.reference and not self.holding
+            shape = self.shape
+            deforming = shape.modified is not shape.reference and not self.holding
             calls["unsent"] += deforming and calls["sent"] == before
 
         def asked(self, amps):
             calls["asked"] += 1
-            if recompute:
-                self._deformed = None
+            self.reuse_deformations = not recompute
             return keep(self, amps)
 
         def computed(self, planner, amps):
             calls["computed"] += 1
             return scaled(self, planner, amps)
 
-        monkeypatch.setattr(Controller, "_deform_within_strokes", asked)
-        monkeypatch.setattr(Controller, "_deform_scaled", computed)
+        monkeypatch.setattr(ShapeCommander, "deform_within_strokes", asked)
+        monkeypatch.setattr(ShapeCommander, "deform_scaled", computed)
         monkeypatch.setattr(Controller, "fast_tick", ticked)
         monkeypatch.setattr(LeadScrewAxes, "command", sent)
         out = []

@@ -9,9 +9,10 @@ import time
 
 import pytest
 
-from console.protocol import AddViaPoints, ClearViaPoints, RemoveViaPoint, ViaPoint
+from console.runtime.commands import AddViaPoints, ClearViaPoints, RemoveViaPoint
 from console.runtime.live import LiveService
 from console.runtime.process import ProcessService
+from planner.pose import Pose
 
 POINTS = [(0.30 + 0.02 * k, 4.70, 0.05 * k) for k in range(8)]
 
@@ -29,7 +30,7 @@ def test_a_snapshot_read_after_an_ack_shows_the_command(running):
     assert svc.submit(ClearViaPoints()).ok
     assert svc.fresh_snapshot().via_points.shape == (0, 3)
     for k, (x, y, theta) in enumerate(POINTS):
-        ack = svc.submit(AddViaPoints(points=[ViaPoint(x=x, y=y, theta=theta)]))
+        ack = svc.submit(AddViaPoints(points=[Pose(x, y, theta)]))
         assert ack.ok, ack.message
         queued = svc.fresh_snapshot().via_points  # read at once, no sleeping in the test
         assert queued.shape == (k + 1, 3)
@@ -41,7 +42,7 @@ def test_a_snapshot_read_after_an_ack_shows_the_command(running):
 def test_a_refused_command_is_acked_at_once_and_changes_nothing(running):
     svc = running
     before = svc.snapshot().via_points.shape[0]
-    ack = svc.submit(AddViaPoints(points=[ViaPoint(x=6.0, y=0.5)]))
+    ack = svc.submit(AddViaPoints(points=[Pose(6.0, 0.5, 0.0)]))
     assert not ack.ok and "not reachable" in ack.message
     assert svc.fresh_snapshot().via_points.shape[0] == before
 
@@ -63,7 +64,7 @@ def test_a_loop_that_crashes_latches_a_fault_and_refuses_commands(capfd):
         assert snap.mode == "fault"
         assert [f.name for f in snap.faults] == ["loop_crashed"]
         assert "injected fault" in snap.faults[0].message
-        ack = svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.7)]))
+        ack = svc.submit(AddViaPoints(points=[Pose(0.3, 4.7, 0.0)]))
         assert not ack.ok and "control loops have stopped" in ack.message
         assert svc.snapshot().via_points.shape == (0, 3)
         assert "RuntimeError" in capfd.readouterr().err  # the traceback is printed

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from console.headless.runner import replay, run_scenario
-from console.protocol import AddCircle, AddViaPoints, EStop, Execute, Rearm, ResetFaults, ViaPoint
 from console.runtime.clock import VirtualClock
+from console.runtime.commands import AddObstacle, AddViaPoints, EStop, Execute, Rearm, ResetFaults
 from console.runtime.controller import Controller, ControllerConfig
 from console.runtime.live import LiveService
+from planner.pose import Pose
 from planner.world import Circle, Linear, MovingObstacle, World
 
 SHORT = """
@@ -62,7 +63,7 @@ def test_loops_run_at_their_configured_rates():
 def test_each_sonar_is_fired_once_per_sweep_of_eleven_16_ms_slots():
     svc = service()
     svc.advance(0.176 * 3 + 0.001)
-    latest = svc.controller._latest
+    latest = svc.controller.sensing.latest
     us = [int(i) for i in svc.controller.sensors.ids[svc.controller.sensors.us]]
     assert len(us) == 11
     times = sorted(latest[i].t_start for i in us)
@@ -97,7 +98,7 @@ def test_replay_detects_a_tampered_recording(tmp_path):
 
 def test_via_point_is_reached_and_end_effector_held():
     svc = service()
-    pts = [ViaPoint(x=0.4, y=4.75, theta=0.15)]
+    pts = [Pose(0.4, 4.75, 0.15)]
     assert svc.submit(AddViaPoints(points=pts)).ok
     assert svc.submit(Execute()).ok
     snap = svc.advance(20.0)
@@ -109,7 +110,7 @@ def test_via_point_is_reached_and_end_effector_held():
 
 def test_unreachable_via_point_is_refused_and_never_queued():
     svc = service()
-    ack = svc.submit(AddViaPoints(points=[ViaPoint(x=6.0, y=0.5)]))
+    ack = svc.submit(AddViaPoints(points=[Pose(6.0, 0.5, 0.0)]))
     assert not ack.ok
     assert "via point 0" in ack.message and "not reachable" in ack.message
     snap = svc.advance(0.1)
@@ -127,7 +128,7 @@ def test_fast_obstacle_is_answered_within_two_fast_cycles_of_the_ir_detection():
     seen = responded = None
     while svc.clock.now() < 2.0 and responded is None:
         svc.advance(ctl.config.ir_period_s)
-        r = ctl._latest.get(8)
+        r = ctl.sensing.latest.get(8)
         if seen is None and r is not None and r.detected:
             seen = ctl.cycle
         if seen is not None and 8 in ctl.snapshot().psm_active:
@@ -138,7 +139,7 @@ def test_fast_obstacle_is_answered_within_two_fast_cycles_of_the_ir_detection():
 
 def test_estop_latches_holds_and_needs_rearm():
     svc = service()
-    svc.submit(AddViaPoints(points=[ViaPoint(x=0.4, y=4.75, theta=0.1)]))
+    svc.submit(AddViaPoints(points=[Pose(0.4, 4.75, 0.1)]))
     svc.submit(Execute())
     svc.advance(2.0)
     svc.submit(EStop())
@@ -162,7 +163,9 @@ def test_removed_interface_module_latches_a_sensor_fault_and_holds():
     assert "sensor_no_response" in names
     assert snap.mode == "fault"
     held = snap.legs_commanded.copy()
-    svc.submit(AddCircle(x=0.3, y=1.0, radius=0.1))  # anything that would move the arm
+    svc.submit(
+        AddObstacle(shape=Circle("new", (0.3, 1.0), 0.1))
+    )  # anything that would move the arm
     snap = svc.advance(1.0)
     assert np.array_equal(snap.legs_commanded, held)
     assert not svc.submit(Rearm()).ok  # faults first
@@ -170,7 +173,7 @@ def test_removed_interface_module_latches_a_sensor_fault_and_holds():
 
 def test_stalled_actuator_latches_and_halts():
     svc = service()
-    svc.submit(AddViaPoints(points=[ViaPoint(x=0.5, y=4.7, theta=0.2)]))
+    svc.submit(AddViaPoints(points=[Pose(0.5, 4.7, 0.2)]))
     svc.submit(Execute())
     svc.controller.testbed.axes.block(4)
     snap = svc.advance(6.0)
@@ -180,7 +183,7 @@ def test_stalled_actuator_latches_and_halts():
 
 
 def test_nan_from_the_solver_latches_and_never_reaches_an_actuator(monkeypatch):
-    import console.runtime.controller as controller_module
+    import console.runtime.slow_planner as controller_module
 
     svc = service()
     svc.advance(0.2)
@@ -223,14 +226,14 @@ def test_twenty_consecutive_overruns_latch_a_fault(overruns):
     ctl.t = 2.0  # past the start-up grace period
     for _ in range(overruns):
         ctl.note_timing((), True)
-    assert (("loop_overrun", "fast loop") in ctl.faults) == (overruns >= 20)
+    assert (("loop_overrun", "fast loop") in ctl.latch.faults) == (overruns >= 20)
 
 
 def test_overruns_during_start_up_never_latch():
     ctl = Controller(ControllerConfig.testbed())
     for _ in range(50):
         ctl.note_timing((), True)
-    assert not ctl.faults
+    assert not ctl.latch.faults
 
 
 # -- the scheduler on a scripted clock: overruns, skipping, servo between stages ---------
@@ -366,13 +369,13 @@ def test_the_latest_value_slot_returns_only_whole_new_payloads(tmp_path):
 def test_an_arm_at_rest_keeps_its_reference_and_a_new_target_rebuilds_it():
     svc = service()
     svc.advance(2.0)
-    ref = svc.controller.reference
+    ref = svc.controller.shape.reference
     svc.advance(1.0)  # 60 slow cycles of an FSM that only chases round-off
-    assert svc.controller.reference is ref
-    assert svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.75, theta=0.1)])).ok
+    assert svc.controller.shape.reference is ref
+    assert svc.submit(AddViaPoints(points=[Pose(0.3, 4.75, 0.1)])).ok
     assert svc.submit(Execute()).ok
     svc.advance(0.1)
-    moved = svc.controller.reference
+    moved = svc.controller.shape.reference
     assert moved is not ref
     assert np.max(np.abs(moved.points - ref.points)) > 1e-6
 
@@ -386,20 +389,20 @@ def test_a_held_psm_push_is_computed_once_and_sent_every_cycle():
     svc = service()
     ctl = svc.controller
     svc.advance(0.2)
-    assert not ctl._psm_active.any()
-    amps = np.zeros(ctl._ir_idx.size)
+    assert not ctl.shape.psm_active.any()
+    amps = np.zeros(ctl.shape.psm_state.amplitudes.size)
     amps[3] = 0.001  # a 1 mm push at one IR sensor, no obstacle in sight
-    ctl.psm_state = PSMState(amps)
-    ctl._ir_last_detect[3] = ctl.t  # as if it had detected just now
+    ctl.shape.psm_state = PSMState(amps)
+    ctl.shape.ir_last_detect[3] = ctl.t  # as if it had detected just now
     sent, computed = [], []
-    axes, deform = ctl.testbed.axes, ctl._deform_scaled
+    axes, deform = ctl.testbed.axes, ctl.shape.deform_scaled
     command = axes.command
     axes.command = lambda targets: sent.append(ctl.cycle) or command(targets)
-    ctl._deform_scaled = lambda planner, a: computed.append(ctl.cycle) or deform(planner, a)
+    ctl.shape.deform_scaled = lambda planner, a: computed.append(ctl.cycle) or deform(planner, a)
     start = ctl.cycle
     svc.advance(0.4)  # 200 fast cycles, well inside the 1 s hold
     assert ctl.cycle - start == 200
     assert computed == [start + 1]
-    assert ctl._psm_active[3] and ctl.psm_state.amplitudes[3] == 0.001
+    assert ctl.shape.psm_active[3] and ctl.shape.psm_state.amplitudes[3] == 0.001
     assert sorted(set(sent)) == list(range(start + 1, ctl.cycle + 1))
-    assert not ctl._rate_limited  # the shape was reached: the later sends repeat its legs
+    assert not ctl.shape.rate_limited  # the shape was reached: the later sends repeat its legs

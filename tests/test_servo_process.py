@@ -14,12 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from console.protocol import AddViaPoints, Jog, ViaPoint
 from console.runtime.clock import WallClock
+from console.runtime.commands import AddViaPoints, Jog
 from console.runtime.live import LiveService
 from console.runtime.process import ProcessService
-from console.runtime.servo_process import ServoProcess
+from console.runtime.servo_process import ServoProcess, ServoStopped
 from console.testbed.actuators import ActuatorSpec, LeadScrewAxes
+from planner.pose import Pose
 
 SPEC = ActuatorSpec.from_leg_limits([0.40] * 3, [0.60] * 3, n_axes=6, adc_bits=16)
 START = np.full(6, 0.50)
@@ -122,7 +123,7 @@ def test_stopping_hands_back_the_axes_as_they_were():
 def test_a_dead_servo_process_is_reported(servo):
     servo._proc.kill()
     servo._proc.wait(timeout=5.0)
-    with pytest.raises(RuntimeError, match="servo process has stopped"):
+    with pytest.raises(ServoStopped, match="servo process has stopped"):
         servo.axes.update(0.0)
 
 
@@ -158,19 +159,21 @@ def test_the_loops_drive_the_arm_through_the_servo_process(live):
     np.testing.assert_allclose(live.controller.testbed.axes.true_lengths, moved, atol=1e-3)
 
 
-def test_a_dead_servo_process_stops_the_loops_with_a_fault(live):
+def test_a_dead_servo_process_latches_a_fault_that_health_reports(live):
     live._servo._proc.kill()
-    assert wait_for(lambda: bool(live.crashed))
-    assert "servo process has stopped" in live.crashed
+    assert wait_for(lambda: any(f.name == "servo_stopped" for f in live.snapshot().faults))
     snap = live.snapshot()
-    assert snap.mode == "fault" and [f.name for f in snap.faults] == ["loop_crashed"]
+    assert snap.mode == "fault" and "servo process has stopped" in snap.faults[0].message
+    health = live.health()
+    assert health["status"] == "unhealthy" and "restart" in " ".join(health["reasons"])
+    assert not live.submit(Jog(vx=0.05)).ok  # the loops go on and refuse motion
 
 
 def test_the_process_service_runs_the_servo_process_when_asked():
     svc = ProcessService(realtime=None, servo_process=True)
     svc.start()
     try:
-        assert svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.7)])).ok
+        assert svc.submit(AddViaPoints(points=[Pose(0.3, 4.7, 0.0)])).ok
         assert svc.fresh_snapshot().via_points.shape == (1, 3)
 
         # The snapshot's servo statistics come from the servo process: its cycles count up

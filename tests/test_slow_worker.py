@@ -8,11 +8,13 @@ import time
 import numpy as np
 import pytest
 
-from console.protocol import AddViaPoints, EStop, Execute, Rearm, ViaPoint
 from console.runtime.clock import VirtualClock, WallClock
-from console.runtime.controller import Controller, ControllerConfig
+from console.runtime.commands import AddViaPoints, EStop, Execute, Rearm, Resume
+from console.runtime.controller import ControllerConfig
 from console.runtime.live import LiveService
+from console.runtime.slow_planner import SlowPlanner
 from console.runtime.slow_worker import SlowWorker
+from planner.pose import Pose
 
 
 def wait_for(predicate, timeout: float = 10.0) -> bool:
@@ -81,8 +83,9 @@ def executing_by_hand():
     its first two slow ticks (t = 0 and 16 ms): one job, the second tick skipped."""
     svc = LiveService(ControllerConfig.testbed(), VirtualClock())
     ctl = svc.controller
-    hand = ctl.slow_worker = HandWorker(ctl._plan_slow)
-    svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.7, theta=0.1)]))
+    ctl.attach_slow_worker(HandWorker)
+    hand = ctl.slow_worker
+    svc.submit(AddViaPoints(points=[Pose(0.3, 4.7, 0.1)]))
     svc.submit(Execute())
     svc.advance(0.017)
     return svc, ctl, hand
@@ -91,19 +94,19 @@ def executing_by_hand():
 def test_a_result_is_applied_by_the_next_fast_cycle_and_busy_slow_ticks_are_skipped():
     svc, ctl, hand = executing_by_hand()
     assert len(hand.jobs) == 1 and hand.skipped == 1
-    before = ctl.reference
+    before = ctl.shape.reference
     hand.finish()
     svc.advance(0.002)  # the next fast cycle applies it
-    assert ctl.reference is not before and not hand.busy
+    assert ctl.shape.reference is not before and not hand.busy
     # Planning every slow tick, the arm reaches the via point (in place: 437 slow ticks).
     for _ in range(1000):
         svc.advance(0.016)
         if hand.jobs:
             hand.finish()
-        if ctl.task_mode == "idle":
+        if ctl.task.mode == "idle":
             break
     end = svc.snapshot().end_pose
-    assert ctl.task_mode == "idle" and np.hypot(end[0] - 0.3, end[1] - 4.7) < 5e-3
+    assert ctl.task.mode == "idle" and np.hypot(end[0] - 0.3, end[1] - 4.7) < 5e-3
 
 
 def test_a_result_planned_across_a_hold_is_dropped():
@@ -113,23 +116,25 @@ def test_a_result_planned_across_a_hold_is_dropped():
     svc.advance(0.002)
     svc.submit(Rearm())
     svc.advance(0.002)
+    assert ctl.holding  # re-armed, held until told to move
+    assert svc.submit(Resume()).ok  # the explicit command that moves it again
     assert not ctl.holding
-    state, reference = ctl.fsm_state, ctl.reference
+    state, reference = ctl.fsm_state, ctl.shape.reference
     hand.finish()  # planned for the arm as it was before the e-stop
     svc.advance(0.002)
-    assert ctl.fsm_state is state and ctl.reference is reference  # dropped
+    assert ctl.fsm_state is state and ctl.shape.reference is reference  # dropped
     assert not hand.busy
 
 
 def slow_plans(monkeypatch, seconds: float) -> None:
     """Make every slow-loop planning take ``seconds`` longer (the lock is released)."""
-    plan = Controller._plan_slow
+    plan = SlowPlanner.plan
 
     def slow(self, job, *between):
         time.sleep(seconds)
         return plan(self, job, *between)
 
-    monkeypatch.setattr(Controller, "_plan_slow", slow)
+    monkeypatch.setattr(SlowPlanner, "plan", slow)
 
 
 @pytest.mark.parametrize("slow_thread", [True, False])
@@ -140,7 +145,7 @@ def test_a_long_planning_holds_up_the_fast_loop_only_in_place(monkeypatch, slow_
     svc = LiveService(ControllerConfig.testbed(), WallClock(), slow_thread=slow_thread)
     svc.start()
     try:
-        svc.submit(AddViaPoints(points=[ViaPoint(x=0.3, y=4.7, theta=0.1)]))
+        svc.submit(AddViaPoints(points=[Pose(0.3, 4.7, 0.1)]))
         svc.submit(Execute())
         time.sleep(0.3)
         fast_loop, slow_loop = svc.scheduler.loops[1:]

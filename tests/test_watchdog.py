@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from console.protocol import Jog
 from console.runtime.clock import VirtualClock
+from console.runtime.commands import Jog
 from console.runtime.controller import ControllerConfig
 from console.runtime.live import LiveService
 
@@ -32,7 +32,7 @@ def test_stopped_jog_stream_decelerates_after_100_ms_and_stops_by_300_ms():
     for _ in range(25):  # a 50 Hz stream for 0.5 s
         assert svc.submit(Jog(vx=v)).ok
         svc.advance(0.02)
-    t_last = svc.controller._jog.t
+    t_last = svc.controller.task.jog_time
     ts, xs = target_track(svc, 0.6, 0.016)
     speed = np.abs(np.diff(xs[:, 0]) / np.diff(ts))
     age = ts[1:] - t_last

@@ -35,6 +35,7 @@ from console.runtime.publisher import Frame, Publisher, clearances, truss_sample
 from console.runtime.reachability import Reachability
 from console.runtime.safety import EStopLane, SafetyLatch
 from console.runtime.sensing import SensorIntake
+from console.runtime.servo_process import ServoStopped
 from console.runtime.shape_commander import ShapeCommander
 from console.runtime.slow_planner import SlowJob, SlowPlanner, SlowResult, SlowTuning
 from console.runtime.task_planner import TaskPlanner, TaskTuning
@@ -102,6 +103,7 @@ class Controller:
         self.publisher = Publisher()
         self._lock = threading.Lock()
         self._inbox: deque[PendingCommand] = deque()
+        self._handled: list[PendingCommand] = []  # answered after this cycle's frame
         self.applied = 0  # commands handled so far (accepted or refused)
         self.t = self._last_fast = self._t_start = t0
         self.cycle = self.slow_cycles = self.fsm_active_cycles = 0
@@ -170,6 +172,7 @@ class Controller:
             self.latch.poll_lane()
         pending = PendingCommand(command, t)
         self._handle(pending)
+        pending.done.set()
         return pending.reply
 
     def _handle(self, pending: PendingCommand) -> None:
@@ -182,7 +185,6 @@ class Controller:
         self.applied += 1
         pending.reply = (c.Reply.refused(command, why, self.t) if why
                          else c.Reply.accepted(command, self.t, seq=self.applied))  # fmt: skip
-        pending.done.set()
 
     def _take_inbox(self) -> list[PendingCommand]:
         with self._lock:
@@ -231,11 +233,14 @@ class Controller:
             for fault in self.testbed.axes.faults:
                 self.latch.latch(f"actuator_{fault.cause.value}", f"axis {fault.axis}",
                                  str(fault), (fault.axis // 3,))  # fmt: skip
+        except ServoStopped as exc:
+            self.latch.latch("servo_stopped", "servo process", f"{exc}; restart the console")
         except Exception as exc:
             self._internal_fault("servo loop", exc)
 
     def fast_tick(self, t: float) -> None:
-        """Sensors + PSM + fitting + leg commands, then publish a frame."""
+        """Sensors + PSM + fitting + leg commands, then publish a frame; the commands
+        handled in this cycle are answered once the frame showing them is out."""
         try:
             self._fast(t)
         except Exception as exc:
@@ -244,6 +249,10 @@ class Controller:
                 self._publish()
             except Exception:
                 pass
+        finally:
+            handled, self._handled = self._handled, []
+            for pending in handled:
+                pending.done.set()
 
     def _fast(self, t: float) -> None:
         dt = max(t - self._last_fast, 0.0)
@@ -254,6 +263,7 @@ class Controller:
             self.servo_tick(t)
         for pending in self._take_inbox():
             self._handle(pending)
+            self._handled.append(pending)
         if self.slow_worker is not None:
             result = self.slow_worker.take()
             if result is not None:

@@ -27,6 +27,8 @@ from console.runtime.snapshot import Snapshot
 
 APPLY_WAIT_S = 0.5  # longest submit() waits for the loop to handle a command (s)
 STALL_S = 1.0  # a running loop whose fast-cycle count has not moved for this long is stalled (s)
+#: Faults that only a restart clears (health answers 503 while one is latched).
+RESTART_FAULTS = frozenset({"loop_crashed", "servo_stopped"})
 
 
 class _NoScenarios:
@@ -194,6 +196,9 @@ class LiveService:
                         f"the control loops are stalled: fast cycle {cycle} has not advanced "
                         f"for {now - since:.1f} s"
                     )
+        reasons += [
+            f.message for f in frame.faults if f.name in RESTART_FAULTS and not self.crashed
+        ]
         return _health(reasons, frame.cycle, frame.t, frame.safety, frame.faults)
 
     @property

@@ -34,7 +34,7 @@ import time
 
 from console.runtime import commands as c
 from console.runtime.controller import ControllerConfig
-from console.runtime.live import STALL_S, _health
+from console.runtime.live import RESTART_FAULTS, STALL_S, _health
 from console.runtime.realtime import RealtimeSettings
 from console.runtime.safety import EStopLane
 from console.runtime.service import FRESH_POLL_S, FRESH_WAIT_S
@@ -307,9 +307,7 @@ class ProcessService:
         elif now - since > STALL_S and not reasons:
             reasons.append(f"the control loops are stalled: fast cycle {cycle} has not "
                            f"advanced for {now - since:.1f} s")  # fmt: skip
-        crashed = [f for f in snap.faults if f.name == "loop_crashed"]
-        if crashed:
-            reasons.append(crashed[0].message)
+        reasons += [f.message for f in snap.faults if f.name in RESTART_FAULTS]
         return _health(reasons, snap.cycle, snap.t, snap.safety, snap.faults)
 
     def scenario_names(self) -> list[str]:

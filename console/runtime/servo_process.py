@@ -54,6 +54,10 @@ GC_EVERY_S = 0.05  # the child's young-generation collections, after a cycle's w
 SLOT_BYTES = 1 << 20  # room for the pickled axes handed back at stop
 
 
+class ServoStopped(RuntimeError):
+    """The servo process has died: the arm cannot be commanded until a restart."""
+
+
 @dataclass(frozen=True)
 class ServoStart:
     """What the child needs: the axes (their whole state), the period (s), the control
@@ -310,10 +314,10 @@ class ServoProcess:
         return self._proc.poll() is None
 
     def check(self) -> None:
-        """Raise ``RuntimeError`` if the child has died."""
+        """Raise :class:`ServoStopped` if the child has died."""
         code = self._proc.poll()
         if code is not None:
-            raise RuntimeError(f"the servo process has stopped (exit code {code})")
+            raise ServoStopped(f"the servo process has stopped (exit code {code})")
 
     def timing(self) -> LoopTiming:
         """The servo loop's statistics, as the child measured them."""

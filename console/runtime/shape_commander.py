@@ -49,7 +49,7 @@ class ShapeCommander:
         self.lsrf = config.lsrf
         self.ir_push: IRPushModel = config.ir_push
         self.psm_state = PSMState.zeros(ir_idx.size)
-        self._ir_last_detect = np.full(ir_idx.size, -np.inf)
+        self.ir_last_detect = np.full(ir_idx.size, -np.inf)
         # Usage the fitted legs may reach before clamping (the stroke margin) would bend the
         # realised arm off the planned curve, scaled by the escalation threshold.
         margin = spec.stroke_margin / float(np.min(spec.half_stroke))
@@ -66,6 +66,7 @@ class ShapeCommander:
         self.rate_limited = False
         self._saturated = False
         self._deformed = None  # the last PSM result: (planner, pushes' bytes, result)
+        self.reuse_deformations = True  # False recomputes a held push every cycle (tests)
         self.psm_active = np.zeros(ir_idx.size, dtype=bool)
 
     # -- reference and settings ----------------------------------------------------------
@@ -95,7 +96,7 @@ class ShapeCommander:
         amps = self.psm_state.amplitudes
         self.psm_active = amps > 0.0
         if self.psm_active.any():
-            self.modified, self.fit, scale = self._deform_within_strokes(amps)
+            self.modified, self.fit, scale = self.deform_within_strokes(amps)
             self._fit_source = self.modified
             if scale < 1.0:  # PSM did what it could; the rest is the FSM's (escalation)
                 self.psm_state = PSMState(amps * scale)
@@ -141,7 +142,7 @@ class ShapeCommander:
         self._psm_for = (self.reference, psm)
         return psm
 
-    def _deform_within_strokes(self, amps: np.ndarray):
+    def deform_within_strokes(self, amps: np.ndarray):
         """PSM deformation (3.4.5)-(3.4.6) scaled down, if need be, to stay inside the strokes.
 
         Clamping a fitted shape's legs would move the end effector (the clamped arm is no
@@ -155,7 +156,7 @@ class ShapeCommander:
         """
         planner = self._psm_planner()
         key = amps.tobytes()
-        last = self._deformed
+        last = self._deformed if self.reuse_deformations else None
         if last is not None and last[0] is planner and last[1] == key:
             if last[2][2] < 1.0:  # scaled down: the bisection saturated (see below)
                 self._saturated = True
@@ -165,7 +166,7 @@ class ShapeCommander:
         return result
 
     def deform_scaled(self, planner: PSMPlanner, amps: np.ndarray):
-        """:meth:`_deform_within_strokes` computed anew (the bisection over the scale)."""
+        """:meth:`deform_within_strokes` computed anew (the bisection over the scale)."""
         limit = self.usage_limit
         self.between()
         curve = planner.deform(amps).backbone
@@ -194,8 +195,8 @@ class ShapeCommander:
         """
         if not detected.any() and not self.psm_state.amplitudes.any():
             return self.psm_state  # nothing pushes and nothing detects: stays zero
-        self._ir_last_detect[detected] = t
-        held = ~detected & (t - self._ir_last_detect < self.config.ir_hold_s)
+        self.ir_last_detect[detected] = t
+        held = ~detected & (t - self.ir_last_detect < self.config.ir_hold_s)
         return update_ir_push(self.psm_state, detected, dt, self.ir_push, held)
 
     def _command_shape(self, goal: Backbone, fit, dt: float) -> str:
