@@ -7,9 +7,15 @@ malformed gets past parsing and nothing non-finite can reach the control loop.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, get_args
+import math
+from types import MappingProxyType
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+
+from planner.bounds import Bounds
+from planner.fsm import FSM_BOUNDS
+from planner.psm import IR_PUSH_BOUNDS
 
 # Bounds (SI). The arm is ~4.9 m long; anything far outside that is a typo, not a target.
 MAX_COORD_M = 50.0
@@ -24,6 +30,63 @@ Angle = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_ANGLE_RAD, le=MAX_AN
 Length = Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=MAX_COORD_M)]
 Speed = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_JOG_SPEED_M_S, le=MAX_JOG_SPEED_M_S)]
 Rate = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_JOG_RATE_RAD_S, le=MAX_JOG_RATE_RAD_S)]
+
+# Planner settings: each range is the planner's own (planner.fsm.FSM_BOUNDS,
+# planner.psm.IR_PUSH_BOUNDS, checked by the configs the controller builds from them), so a
+# value the schema accepts is one the planner accepts. Where the planner leaves a field open
+# above, a practical cap (inclusive) keeps typos out:
+MAX_FSM_PUSH_GAIN = 100.0
+"""FSM push gain g (1/cycle): 500 times ``FSMConfig``'s default 0.2; whatever g is, the
+avoidance step per cycle is capped by ``FSMConfig.max_offset_step``."""
+MAX_PSM_PUSH_RATE_M_S = 10.0
+"""PSM push growth (m/s): the default 0.10 m cap in 10 ms, five fast cycles."""
+MAX_SAFETY_DISTANCE_M = 3.0
+"""FSM safety distance d_s (m): beyond the sonars' 2.5 m range, so every echo counts."""
+
+SETTING_BOUNDS: MappingProxyType[str, Bounds] = MappingProxyType(
+    {
+        "fsm_push_gain": FSM_BOUNDS["push_gain"].capped(MAX_FSM_PUSH_GAIN),
+        "psm_push_rate": IR_PUSH_BOUNDS["growth_rate"].capped(MAX_PSM_PUSH_RATE_M_S),
+        "safety_distance": FSM_BOUNDS["safe_distance"].capped(MAX_SAFETY_DISTANCE_M),
+    }
+)
+"""Range of each numeric field of :class:`PlannerSettings` (field name -> Bounds): the
+planner's range of the config field it sets, capped as above. The schema, its OpenAPI
+document and the operator panel's inputs all take their bounds from here."""
+
+
+def bounded_float(bounds: Bounds, description: str) -> Any:
+    """A finite float type constrained to ``bounds`` (gt/ge, lt/le), for a schema field.
+
+    Both ends must be finite: the wire schema bounds every number.
+    """
+    if not (math.isfinite(bounds.low) and math.isfinite(bounds.high)):
+        raise ValueError(f"Expected `bounds` with finite ends for a wire field, got {bounds}")
+    return Annotated[
+        float,
+        Field(
+            allow_inf_nan=False,
+            description=description,
+            **{"ge" if bounds.low_inclusive else "gt": bounds.low},
+            **{"le" if bounds.high_inclusive else "lt": bounds.high},
+        ),
+    ]
+
+
+FsmPushGain = bounded_float(
+    SETTING_BOUNDS["fsm_push_gain"],
+    "FSM push gain g (1/cycle): obstacle-point speed per metre of intrusion "
+    "(planner FSMConfig.push_gain)",
+)
+PsmPushRate = bounded_float(
+    SETTING_BOUNDS["psm_push_rate"],
+    "growth of a detecting IR sensor's PSM push (m/s; 0 = no growth, a detection holds the "
+    "push where it is) (planner IRPushModel.growth_rate)",
+)
+SafetyDistance = bounded_float(
+    SETTING_BOUNDS["safety_distance"],
+    "FSM safety distance d_s (m): sonar readings below it push (planner FSMConfig.safe_distance)",
+)
 ObstacleId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
 CommandId = Annotated[str, Field(max_length=64)]
 
@@ -116,9 +179,9 @@ class PlannerSettings(_Command):
     fsm: bool | None = None
     psm: bool | None = None
     lsrf: Literal["triangle", "cosine"] | None = None
-    fsm_push_gain: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=100.0)] | None = None
-    psm_push_rate: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=10.0)] | None = None
-    safety_distance: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=3.0)] | None = None
+    fsm_push_gain: FsmPushGain | None = None
+    psm_push_rate: PsmPushRate | None = None
+    safety_distance: SafetyDistance | None = None
 
 
 class AddCircle(_Command):

@@ -83,20 +83,48 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import NamedTuple
 
 import numpy as np
 
 from planner._checks import finite_array, non_negative, positive
+from planner.bounds import Bounds
 from planner.kinematics import ModalKinematics
 from planner.pose import Pose
 
 _TWO_PI = 2.0 * math.pi
 
 
+_UNIT = Bounds(0.0, 1.0, low_inclusive=False, high_inclusive=True)
+
+#: The valid range of every numeric field of :class:`FSMConfig` (field name -> Bounds),
+#: checked by its ``__post_init__``. Read-only; import it to expose a field elsewhere with
+#: the same range (the console's wire schema and panel do).
+FSM_BOUNDS: MappingProxyType[str, Bounds] = MappingProxyType(
+    {
+        "end_gain": _UNIT,
+        "end_damping": Bounds.non_negative(),
+        "push_gain": Bounds.positive(),
+        "safe_distance": Bounds.positive(),
+        "damping": Bounds.positive(),
+        "avoid_gain": Bounds.positive(),
+        "spring": _UNIT,
+        "max_position_step": Bounds.positive(allow_inf=True),
+        "max_angle_step": Bounds.positive(allow_inf=True),
+        "max_offset_step": Bounds.positive(allow_inf=True),
+        "singular_tol": Bounds.non_negative(),
+        "singular_damping": Bounds.positive(),
+        "rest_tol": Bounds.positive(),
+    }
+)
+
+
 @dataclass(frozen=True)
 class FSMConfig:
     """Gains, damping, safety distance, spring and caps of one FSM cycle.
+
+    The valid range of each numeric field is :data:`FSM_BOUNDS` (checked on construction).
 
     Attributes
     ----------
@@ -156,25 +184,8 @@ class FSMConfig:
     rest_tol: float = 1e-12
 
     def __post_init__(self):
-        for name in ("end_gain", "spring"):
-            v = positive(name, getattr(self, name))
-            if v > 1.0:
-                raise ValueError(f"Expected `{name}` to lie in (0, 1], got {v!r}")
-        for name in (
-            "push_gain",
-            "safe_distance",
-            "damping",
-            "avoid_gain",
-            "singular_damping",
-            "rest_tol",
-        ):
-            positive(name, getattr(self, name))
-        for name in ("end_damping", "singular_tol"):
-            non_negative(name, getattr(self, name))
-        for name in ("max_position_step", "max_angle_step", "max_offset_step"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and v > 0.0) or math.isnan(v):
-                raise ValueError(f"Expected `{name}` to be a number > 0 (inf allowed), got {v!r}")
+        for name, bounds in FSM_BOUNDS.items():
+            bounds.check(name, getattr(self, name))
         if not isinstance(self.axis_only, bool):
             raise ValueError(f"Expected `axis_only` to be a bool, got {self.axis_only!r}")
 

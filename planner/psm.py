@@ -50,12 +50,14 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Literal
 
 import numpy as np
 
 from planner._checks import arc_lengths, count, finite_array, non_negative, positive
 from planner.backbone import Backbone, _cached, _interp, normal
+from planner.bounds import Bounds
 from planner.response import ResponseFunction
 
 Hold = Literal["position", "pose"]
@@ -458,14 +460,32 @@ class PSMState:
         return cls(np.zeros(count("k", k, 0)))
 
 
+#: The valid range of every numeric field of :class:`IRPushModel` (field name -> Bounds),
+#: checked by its ``__post_init__`` (``relax_rate`` and ``relax_time_constant`` when set).
+#: Read-only; import it to expose a field elsewhere with the same range.
+IR_PUSH_BOUNDS: MappingProxyType[str, Bounds] = MappingProxyType(
+    {
+        "growth_rate": Bounds.non_negative(),
+        "cap": Bounds.positive(),
+        "relax_rate": Bounds.positive(),
+        "relax_time_constant": Bounds.positive(),
+        "release_below": Bounds.non_negative(),
+    }
+)
+
+
 @dataclass(frozen=True)
 class IRPushModel:
     """Push of a binary (detect / clear) IR sensor. Default values are assumed, not the paper's.
 
+    The valid range of each numeric field is :data:`IR_PUSH_BOUNDS` (checked on construction).
+
     Attributes
     ----------
     growth_rate : float
-        dA/dt while detecting (m/s, > 0). Default 0.2 m/s: the cap is reached in 0.5 s.
+        dA/dt while detecting (m/s, ≥ 0). Default 0.2 m/s: the cap is reached in 0.5 s.
+        0 means no growth: a detection holds the push where it is (min(cap, A + 0·dt) = A)
+        and starts none, so new detections leave the PSM inert while it stays switched on.
     cap : float
         Largest push (m, > 0). Default 0.10 m, the paper's "unacceptably close" ~10 cm.
     relax_rate : float or None
@@ -485,18 +505,15 @@ class IRPushModel:
     release_below: float = 1e-4
 
     def __post_init__(self):
-        positive("growth_rate", self.growth_rate)
-        positive("cap", self.cap)
-        non_negative("release_below", self.release_below)
         if (self.relax_rate is None) == (self.relax_time_constant is None):
             raise ValueError(
                 "Expected exactly one of `relax_rate` and `relax_time_constant`, got "
                 f"{self.relax_rate!r} and {self.relax_time_constant!r}"
             )
-        if self.relax_rate is not None:
-            positive("relax_rate", self.relax_rate)
-        else:
-            positive("relax_time_constant", self.relax_time_constant)
+        for name, bounds in IR_PUSH_BOUNDS.items():
+            value = getattr(self, name)
+            if value is not None or name not in ("relax_rate", "relax_time_constant"):
+                bounds.check(name, value)
 
     @classmethod
     def exponential(

@@ -25,7 +25,7 @@ BOUNDS: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("Jog", "vx"): (-1.0, 1.0, True),
     ("Jog", "vy"): (-1.0, 1.0, True),
     ("Jog", "omega"): (-2.0, 2.0, True),
-    ("PlannerSettings", "fsm_push_gain"): (0.0, 100.0, True),
+    ("PlannerSettings", "fsm_push_gain"): (0.0, 100.0, False),
     ("PlannerSettings", "psm_push_rate"): (0.0, 10.0, True),
     ("PlannerSettings", "safety_distance"): (0.0, 3.0, False),
     ("AddCircle", "x"): COORD,

@@ -310,6 +310,19 @@ def test_ir_push_grows_caps_and_relaxes_linearly():
     assert state.amplitudes[0] == 0.0
 
 
+def test_ir_push_with_zero_growth_holds_while_detecting_and_still_relaxes():
+    # growth_rate = 0 is "no growth": A ← min(cap, A + 0·dt) = A while detecting, so a push
+    # is held where it is and none starts; a cleared detection relaxes as usual.
+    model = IRPushModel(growth_rate=0.0, cap=0.1, relax_rate=0.05)
+    state = PSMState(np.array([0.03, 0.0]))
+    for _ in range(50):
+        state = update_ir_push(state, np.array([True, True]), 0.01, model)
+    assert state.amplitudes.tolist() == [0.03, 0.0]
+    state = update_ir_push(state, np.array([False, True]), 0.2, model)
+    assert state.amplitudes[0] == pytest.approx(0.03 - 0.05 * 0.2)
+    assert state.amplitudes[1] == 0.0
+
+
 def test_ir_push_exponential_relaxation():
     model = IRPushModel.exponential(time_constant=0.3, cap=0.1)
     state = PSMState(np.array([0.1]))
@@ -364,7 +377,7 @@ def _planner(**kw):
         (lambda: _planner().deform(["x"]), "amplitudes"),
         (lambda: _planner().deform([0.1]).segments_outside(1.1, 0.9), "min_stretch"),
         (lambda: PSMState(np.array([-1.0])), "amplitudes"),
-        (lambda: IRPushModel(growth_rate=0.0), "growth_rate"),
+        (lambda: IRPushModel(growth_rate=-0.1), "growth_rate"),
         (lambda: IRPushModel(relax_rate=None), "relax_rate"),
         (lambda: IRPushModel.exponential(time_constant=-1.0), "relax_time_constant"),
         (lambda: update_ir_push(PSMState.zeros(1), np.array([True]), -0.1), "dt"),

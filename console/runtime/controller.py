@@ -480,12 +480,17 @@ class Controller:
         if cmd.lsrf is not None and cmd.lsrf != self.lsrf:
             self.lsrf = cmd.lsrf
             self._set_reference(self.reference)
-        if cmd.fsm_push_gain is not None:
-            self.fsm_config = replace(self.fsm_config, push_gain=cmd.fsm_push_gain)
-        if cmd.safety_distance is not None:
-            self.fsm_config = replace(self.fsm_config, safe_distance=cmd.safety_distance)
+        # The configs are rebuilt by their own constructors (replace runs __post_init__),
+        # which check every field against planner.fsm.FSM_BOUNDS / planner.psm.IR_PUSH_BOUNDS;
+        # the schema's ranges are those bounds (console.protocol.SETTING_BOUNDS), so a parsed
+        # command cannot fail here. psm_push_rate = 0 is the planner's "no growth" (a
+        # detection holds its push), applied as it is.
+        fsm_changes = {"push_gain": cmd.fsm_push_gain, "safe_distance": cmd.safety_distance}
+        fsm_changes = {k: v for k, v in fsm_changes.items() if v is not None}
+        if fsm_changes:
+            self.fsm_config = replace(self.fsm_config, **fsm_changes)
         if cmd.psm_push_rate is not None:
-            self.ir_push = replace(self.ir_push, growth_rate=max(cmd.psm_push_rate, 1e-6))
+            self.ir_push = replace(self.ir_push, growth_rate=cmd.psm_push_rate)
 
     # -- safety -------------------------------------------------------------------------
     @property

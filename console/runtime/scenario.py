@@ -17,7 +17,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from console.protocol import Command, ViaPoint
+from console.protocol import Command, SafetyDistance, ViaPoint
 from planner.world import (
     Circle,
     ConvexPolygon,
@@ -82,7 +82,7 @@ class Planner(_Model):
     lsrf: Literal["triangle", "cosine"] = "triangle"
     fsm_modes: Annotated[int, Field(ge=3, le=40)] = 9
     fsm_stretch_modes: Annotated[int, Field(ge=0, le=20)] = 1
-    safety_distance: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=3.0)] = 0.30
+    safety_distance: SafetyDistance = 0.30  # the planner settings' range
 
 
 class StaticMotion(_Model):

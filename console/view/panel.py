@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from console.protocol import (
+    SETTING_BOUNDS,
     Ack,
     AddCircle,
     ClearViaPoints,
@@ -50,6 +51,16 @@ LAYER_LABELS = {
     "faults": "Fault / escalation bays",
 }
 CLICK_MODES = ("via point", "obstacle")
+
+
+def _input_range(field: str, step: float) -> dict[str, float]:
+    """``min``, ``max`` and ``step`` of the number input for planner setting ``field``: the
+    schema's bounds (``console.protocol.SETTING_BOUNDS``, the planner's own), an excluded end
+    moved one step inside, since an input's min and max are values it allows."""
+    b = SETTING_BOUNDS[field]
+    low = b.low if b.low_inclusive else b.low + step
+    high = b.high if b.high_inclusive else b.high - step
+    return {"min": low, "max": high, "step": step}
 
 
 @dataclass(frozen=True)
@@ -142,16 +153,22 @@ class Panel:
                 gui.add_dropdown("LSRF shape", ("triangle", "cosine"), initial_value="triangle")
             )
             self.fsm_gain = self._ctl(
-                gui.add_number("FSM push gain", initial_value=0.05, min=0.0, max=100.0, step=0.01)
+                gui.add_number(
+                    "FSM push gain", initial_value=0.05, **_input_range("fsm_push_gain", 0.01)
+                )
             )
             self.psm_rate = self._ctl(
                 gui.add_number(
-                    "PSM push rate (m/s)", initial_value=0.02, min=0.0, max=10.0, step=0.005
+                    "PSM push rate (m/s)",
+                    initial_value=0.02,
+                    **_input_range("psm_push_rate", 0.005),
                 )
             )
             self.safety = self._ctl(
                 gui.add_number(
-                    "Safety distance (m)", initial_value=0.3, min=0.01, max=3.0, step=0.01
+                    "Safety distance (m)",
+                    initial_value=0.3,
+                    **_input_range("safety_distance", 0.01),
                 )
             )
         for handle, field in (
