@@ -157,13 +157,18 @@ class CommandHandlers:
     def settings(self, cmd: c.ChangeSettings, t: float) -> str:
         book, shape = self.book, self.shape
         fsm_config, ir_push = book.fsm_config, shape.ir_push
-        try:  # the planner's own validation decides; nothing is changed if it refuses
-            if cmd.fsm_push_gain is not None:
-                fsm_config = replace(fsm_config, push_gain=cmd.fsm_push_gain)
-            if cmd.safety_distance is not None:
-                fsm_config = replace(fsm_config, safe_distance=cmd.safety_distance)
+        # The configs are rebuilt by their own constructors, which check every field
+        # against planner.fsm.FSM_BOUNDS / planner.psm.IR_PUSH_BOUNDS; the wire schema's
+        # ranges are those bounds (console.protocol.SETTING_BOUNDS), so a parsed command
+        # passes; anything else is refused here, naming the bound, and changes nothing.
+        # psm_push_rate = 0 is the planner's "no growth" (a detection holds its push).
+        fsm_changes = {"push_gain": cmd.fsm_push_gain, "safe_distance": cmd.safety_distance}
+        fsm_changes = {k: v for k, v in fsm_changes.items() if v is not None}
+        try:
+            if fsm_changes:
+                fsm_config = replace(fsm_config, **fsm_changes)
             if cmd.psm_push_rate is not None:
-                ir_push = replace(ir_push, growth_rate=max(cmd.psm_push_rate, 1e-6))
+                ir_push = replace(ir_push, growth_rate=cmd.psm_push_rate)
         except ValueError as exc:
             return f"planner settings refused: {exc}"
         if cmd.lsrf is not None and cmd.lsrf not in ("triangle", "cosine"):
