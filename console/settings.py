@@ -51,8 +51,10 @@ class ConsoleSettings(BaseSettings):
         Scenario name or TOML path the live service starts on (None: the default).
     realtime : bool
         Ask the OS for real-time scheduling of the control loops' thread (``SCHED_FIFO``,
-        else a lower niceness; spinning the last 0.3 ms before each cycle): what is
-        granted is printed at start. False: a normal thread (late wake-ups under load).
+        else a lower niceness; garbage collection between cycles): what is granted is
+        printed at start. False: a normal thread (late wake-ups under load). Either way
+        each wait spins before its due time about as long as the thread's sleeps are seen
+        to wake late, at most 0.3 ms (``console.runtime.clock.AdaptiveSpin``).
     servo_process : bool
         Run the emulated actuator servo in a process of its own
         (``CONSOLE_SERVO_PROCESS``; :mod:`console.runtime.servo_process`). Its 1 kHz

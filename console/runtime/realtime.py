@@ -2,7 +2,8 @@
 
 On a loaded two-core machine a normal thread that sleeps until its next 1 kHz cycle is
 woken milliseconds late (the other processes' time slices); a ``SCHED_FIFO`` thread is
-woken within tens of µs, and spinning the last few hundred µs removes the rest. The
+woken within tens of µs, and spinning the last few tens of µs removes most of the rest
+(the spin adapts to the wake-ups measured: :class:`console.runtime.clock.AdaptiveSpin`). The
 cyclic garbage collector's pauses (up to milliseconds) are moved into the gaps between
 cycles. Every setting is tried and reported; one the OS refuses is skipped.
 """
@@ -14,6 +15,13 @@ import os
 import sys
 import threading
 from dataclasses import dataclass
+
+from console.runtime.clock import DEFAULT_SPIN, AdaptiveSpin, check_spin
+
+#: The spin (s) the loops used before the adaptive spin: a fixed 0.3 ms before every due
+#: time, about a quarter of a core at 1 kHz. ``RealtimeSettings(spin_s=FIXED_SPIN_S)``
+#: selects it (the baseline of ``benchmarks/bench_idle.py``).
+FIXED_SPIN_S = 3e-4
 
 
 @dataclass(frozen=True)
@@ -30,8 +38,10 @@ class RealtimeSettings:
         Niceness tried for the loop thread when ``SCHED_FIFO`` is refused (or unset).
     cpu : int or None
         Pin the loop thread to this CPU; None lets the OS choose.
-    spin_s : float
-        Waits spin the last ``spin_s`` seconds before a due time (see ``WallClock``).
+    spin_s : float or AdaptiveSpin
+        How long waits spin before a due time (see ``WallClock``): a fixed duration (s) in
+        [0, 1), e.g. :data:`FIXED_SPIN_S`, or (default) an :class:`AdaptiveSpin` that
+        spins about as long as the thread's sleeps are seen to wake late, at most 0.3 ms.
     switch_interval_s : float or None
         ``sys.setswitchinterval`` of the process: how long the loop thread may wait for
         the interpreter lock held by another thread (command handling) before it is
@@ -47,7 +57,7 @@ class RealtimeSettings:
     priority: int | None = 10
     nice: int | None = -10
     cpu: int | None = None
-    spin_s: float = 3e-4
+    spin_s: float | AdaptiveSpin = DEFAULT_SPIN
     switch_interval_s: float | None = 1e-4
     collect_garbage_when_idle: bool = True
     gc_young_every_s: float = 0.05
@@ -57,8 +67,7 @@ class RealtimeSettings:
     def __post_init__(self):
         if self.priority is not None and not 1 <= self.priority <= 99:
             raise ValueError(f"Expected `priority` in 1..99 or None, got {self.priority!r}")
-        if not 0.0 <= self.spin_s < 1.0:
-            raise ValueError(f"Expected `spin_s` in [0, 1) s, got {self.spin_s!r}")
+        check_spin(self.spin_s)
 
     def apply_to_current_thread(self) -> str:
         """Apply the settings to the calling thread (and the process's switch interval);
@@ -87,7 +96,8 @@ class RealtimeSettings:
                 got.append(f"nice {self.nice}")
             except (AttributeError, OSError) as exc:
                 got.append(f"nice {self.nice} refused ({exc})")
-        got.append(f"spin {self.spin_s * 1e6:g} µs")
+        spin = self.spin_s
+        got.append(spin.describe() if isinstance(spin, AdaptiveSpin) else f"spin {spin * 1e6:g} µs")
         return ", ".join(got)
 
     def idle_collections(self) -> list[tuple[object, float]]:
