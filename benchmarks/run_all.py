@@ -10,7 +10,19 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ["kinematics", "fsm", "ik", "psm", "fitting", "sensors", "bus", "runtime", "api", "view"]
+ORDER = [
+    "kinematics",
+    "fsm",
+    "ik",
+    "psm",
+    "fitting",
+    "sensors",
+    "bus",
+    "runtime",
+    "idle",
+    "api",
+    "view",
+]
 
 
 def main() -> int:
