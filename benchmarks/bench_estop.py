@@ -116,8 +116,9 @@ def main() -> None:
         finally:
             stop.set()
             worker.join(60.0)
-        for name, xs in (("lane, idle", idle), (f"lane, {args.batch}-point batches", loaded),
-                         (f"command pipe (baseline), {args.batch}-point batches", piped)):  # fmt: skip
+        named = [("lane, idle", idle), (f"lane, {args.batch}-point batches", loaded),
+                 (f"command pipe (baseline), {args.batch}-point batches", piped)]  # fmt: skip
+        for name, xs in named:
             p50, p99, worst = stats(xs)
             rows.append([name, len(xs), format_time(p50), format_time(p99), format_time(worst),
                          "yes" if p99 <= TARGET_S else "no"])  # fmt: skip
