@@ -16,6 +16,8 @@ import argparse
 import sys
 from pathlib import Path
 
+SCENARIO_HELP = "a scenario shipped with the package (e.g. section5) or a TOML file"
+
 
 def _figures(args: argparse.Namespace) -> int:
     from console.figures import write_all
@@ -43,22 +45,20 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from console.resources import PackageDataError
     from console.runtime.runner import run_scenario
-    from console.runtime.scenario import SCENARIO_DIR, ScenarioError
+    from console.runtime.scenario import ScenarioError, resolve_scenario
 
-    path = Path(args.scenario)
-    if not path.exists() and not path.suffix:
-        path = SCENARIO_DIR / f"{args.scenario}.toml"
     try:
+        path = resolve_scenario(args.scenario)
         text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        print(f"error: cannot read scenario {args.scenario}: {exc.strerror}", file=sys.stderr)
-        return 2
-    try:
         summary = run_scenario(
             text, source=str(path), duration=args.duration, record=args.record, progress=True
         )
-    except ScenarioError as exc:
+    except OSError as exc:
+        print(f"error: cannot read scenario {args.scenario}: {exc.strerror}", file=sys.stderr)
+        return 2
+    except (ScenarioError, PackageDataError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(summary.text())
@@ -102,11 +102,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--host", help="bind address (default 127.0.0.1)")
     parser.add_argument("--port", type=int, help="HTTP/websocket port (default 8000)")
     parser.add_argument("--line-port", type=int, help="JSON-lines TCP port (default 8001)")
-    parser.add_argument("--scenario", help="scenario name in scenarios/ or a TOML file")
+    parser.add_argument("--scenario", help=SCENARIO_HELP)
     parser.set_defaults(func=_serve)
     sub = parser.add_subparsers(dest="command")
     run = sub.add_parser("run", help="run a scenario headless on the virtual clock")
-    run.add_argument("scenario", help="a scenario file, or a name in scenarios/")
+    run.add_argument("scenario", help=SCENARIO_HELP)
     run.add_argument("--duration", type=_positive_float, help="simulated seconds")
     run.add_argument("--record", metavar="FILE", help="write a JSON-lines recording")
     run.add_argument("--plot", metavar="DIR", help="write PNG plots of the run into DIR")

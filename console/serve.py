@@ -13,7 +13,6 @@ import asyncio
 import gc
 import io
 import sys
-from pathlib import Path
 from typing import TextIO
 
 import uvicorn
@@ -55,17 +54,14 @@ def build_service(settings: ConsoleSettings) -> ControlService:
     server's work never delays them through the interpreter lock.
     """
     from console.runtime.process import DEFAULT_REALTIME, ProcessService
-    from console.runtime.scenario import SCENARIO_DIR, load_scenario
+    from console.runtime.scenario import load_scenario
     from console.runtime.scenario_build import controller_config
 
     realtime = DEFAULT_REALTIME if settings.realtime else None
     servo = settings.servo_process
     if settings.scenario is None:
         return ProcessService(realtime=realtime, servo_process=servo)
-    path = Path(settings.scenario)
-    if not path.is_file():
-        path = SCENARIO_DIR / f"{settings.scenario}.toml"
-    config = controller_config(load_scenario(path))
+    config = controller_config(load_scenario(settings.scenario))
     return ProcessService(config, realtime=realtime, servo_process=servo)
 
 
@@ -134,7 +130,8 @@ def serve(
     Returns
     -------
     int
-        0 after a clean shutdown, 2 if the settings were refused.
+        0 after a clean shutdown, 2 if the settings, the scenario or the package's
+        data files were refused.
     """
     settings = settings if settings is not None else ConsoleSettings()
     out = out if out is not None else sys.stdout
@@ -143,9 +140,18 @@ def serve(
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if service is None:
-        service = build_service(settings)
-    app = create_app(service, settings)
+    from console.resources import PackageDataError
+    from console.runtime.scenario import ScenarioError
+
+    try:
+        if service is None:
+            service = build_service(settings)
+        app = create_app(service, settings)
+    except (ScenarioError, PackageDataError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        if service is not None:
+            service.stop()
+        return 2
     config = uvicorn.Config(
         app,
         host=settings.host,

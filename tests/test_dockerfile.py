@@ -1,9 +1,11 @@
-"""The Docker image's recipe (issue: reliability and security, the Docker image).
+"""The Docker image's recipe (issues: reliability and security, the Docker image; a package
+that installs and runs anywhere).
 
 No Docker engine runs here, so the Dockerfile is checked as text against what it must do,
-and the commands it runs are run here: its install step is the one CI runs, its CMD
-refuses a public bind without a token, and its HEALTHCHECK command passes against a
-public-bound server that has one.
+and the commands it runs are run here: it installs the wheel it builds (non-editable), its
+dependency layer is read from pyproject.toml alone, its CMD refuses a public bind without a
+token, and its HEALTHCHECK command passes against a public-bound server that has one. The
+wheel itself, installed and run outside the checkout, is tested in test_wheel_install.py.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import re
 import shlex
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 from _server import ServerProcess
@@ -50,8 +53,8 @@ def exec_form(word: str) -> list[str]:
 
 
 def test_slim_python_base_and_a_non_root_user_that_runs_the_app():
-    (base,) = args_of("FROM")
-    assert re.fullmatch(r"python:3\.\d+-slim", base), base
+    bases = [rest.split()[0] for rest in args_of("FROM")]
+    assert all(re.fullmatch(r"python:3\.\d+-slim", b) for b in bases), bases
     (user,) = args_of("USER")
     assert user not in ("root", "0")
     created = [r for r in args_of("RUN") if "useradd" in r]
@@ -63,15 +66,68 @@ def test_slim_python_base_and_a_non_root_user_that_runs_the_app():
     assert words.index("USER") < words.index("CMD")
 
 
-def test_install_step_is_the_one_ci_runs():
-    ci = (ROOT / ".ci" / "run").read_text()
-    ci_install = [ln for ln in ci.splitlines() if "pip install -e" in ln]
-    assert ci_install == ['python -m pip install -e ".[test]"']
-    (image_install,) = [r for r in args_of("RUN") if "pip install" in r]
-    argv = shlex.split(image_install)
-    assert argv[:4] == ["python", "-m", "pip", "install"]
-    assert argv[-2:] == ["-e", "."]  # the same editable install of the repo, no test extra
-    assert set(argv[4:-2]) <= {"--no-cache-dir"}
+def stages() -> list[list[tuple[str, str]]]:
+    out: list[list[tuple[str, str]]] = []
+    for word, rest in DOCKERFILE:
+        if word == "FROM":
+            out.append([])
+        out[-1].append((word, rest))
+    return out
+
+
+def test_the_image_installs_the_wheel_it_builds_not_the_source_tree():
+    build, final = stages()
+    assert build[0][1].endswith(" AS wheel")
+    (wheel,) = [r for w, r in build if w == "RUN" and "pip wheel" in r]
+    assert "-w /dist ." in wheel
+    runs = [r for w, r in final if w == "RUN"]
+    assert not any(" -e " in r or "--editable" in r for r in runs)
+    (install,) = [r for r in runs if "snakebed-" in r]
+    argv = shlex.split(install.split("&&")[0])
+    assert argv[:4] == ["python", "-m", "pip", "install"] and argv[-1].endswith(".whl")
+    copies = [r for w, r in final if w == "COPY"]
+    assert "--from=wheel /dist/ /tmp/dist/" in copies
+    assert not any(c.split()[0] in (".", "console", "planner") for c in copies)  # no source
+
+
+def test_the_dependency_layer_comes_from_pyproject_alone_before_the_wheel():
+    _, final = stages()
+    steps = [(w, r) for w, r in final if w in ("COPY", "RUN")]
+    first_copy = next(r for w, r in steps if w == "COPY")
+    assert first_copy == "pyproject.toml /tmp/pyproject.toml"
+    i_deps = next(i for i, (w, r) in enumerate(steps) if w == "RUN" and "requirements" in r)
+    i_wheel = next(i for i, (w, r) in enumerate(steps) if w == "COPY" and "--from=wheel" in r)
+    assert i_deps < i_wheel
+    # Its command, run here, lists exactly the base dependencies of pyproject.toml.
+    command = steps[i_deps][1].split(" > ")[0]
+    argv = shlex.split(command.replace("/tmp/pyproject.toml", str(ROOT / "pyproject.toml")))
+    out = subprocess.run([sys.executable, *argv[1:]], capture_output=True, text=True, check=True)
+    with open(ROOT / "pyproject.toml", "rb") as f:
+        declared = tomllib.load(f)["project"]["dependencies"]
+    assert out.stdout.split() == declared
+
+
+def test_the_build_context_leaves_out_what_the_image_does_not_need():
+    ignored = {
+        ln.strip()
+        for ln in (ROOT / ".dockerignore").read_text().splitlines()
+        if ln.strip() and not ln.startswith("#")
+    }
+    assert {".git", "tests", "benchmarks", "docs", "dist", "build", "**/__pycache__"} <= ignored
+    copied = {
+        src
+        for w, r in DOCKERFILE
+        if w == "COPY" and not r.startswith("--")
+        for src in r.split()[:-1]
+    }
+    needed = {"pyproject.toml", "README.md", "LICENSE", "planner", "console"}
+    assert needed <= copied
+    assert not needed & ignored
+
+
+def test_the_real_time_capabilities_are_documented():
+    text = (ROOT / "Dockerfile").read_text()
+    assert "--cap-add SYS_NICE" in text and "--ulimit rtprio=" in text
 
 
 def test_the_command_is_a_public_bind_with_the_token_from_the_environment():

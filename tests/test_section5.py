@@ -1,4 +1,4 @@
-"""The paper's §5 experiment, reproduced on the emulated testbed (scenarios/section5.toml).
+"""The paper's §5 experiment, reproduced on the emulated testbed (console/scenarios/section5.toml).
 
 Paper: two obstacles moved to ~10 cm of a straight 30-DOF arm between walls; the arm
 deformed locally away from each while the end effector stayed within 1 inch over ~16 ft.

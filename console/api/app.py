@@ -7,7 +7,6 @@ import contextlib
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from html import escape
-from pathlib import Path
 
 import anyio.to_thread
 from fastapi import FastAPI, Request
@@ -27,6 +26,7 @@ from console.api import (
 from console.api.context import ConsoleContext, ControlLane
 from console.api.limits import BodySizeLimit
 from console.api.line_server import LineServer
+from console.resources import package_dir, read_text
 from console.runtime.service import ControlService
 from console.settings import ConsoleSettings
 
@@ -50,7 +50,6 @@ async def _validation_error(request: Request, exc: RequestValidationError) -> JS
     return JSONResponse(status_code=422, content={"detail": detail})
 
 
-STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
 #: The lease watcher checks this often, as a fraction of the lease timeout (and at most
 #: every ``LEASE_WATCH_MAX_S``): a lost lease holds the arm within that of going stale.
 LEASE_WATCH_FRACTION = 0.05
@@ -59,13 +58,13 @@ LEASE_WATCH_MAX_S = 0.05
 
 def _landing(app: FastAPI) -> None:
     """The landing page at ``/``, its assets under ``/static``, ``/console`` → the viser view."""
-    if not STATIC_DIR.is_dir():
-        return
-    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    static_dir = package_dir("static")  # PackageDataError if the install lost it
+    index = read_text("static", "index.html")
+    app.mount("/static", StaticFiles(directory=static_dir), name="static")
 
     @app.get("/", include_in_schema=False)
     def landing() -> HTMLResponse:
-        html = (STATIC_DIR / "index.html").read_text(encoding="utf-8")
+        html = index
         url = getattr(app.state, "view_url", None) or ""
         html = html.replace('<meta name="console-url" content="">',
                             f'<meta name="console-url" content="{escape(url)}">')  # fmt: skip

@@ -10,14 +10,17 @@ so a scenario is also a recorded session's input. The format is documented in
 
 from __future__ import annotations
 
+import difflib
 import re
 import tomllib
+from importlib.resources import files
 from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from console.protocol import Command, ViaPoint
+from console.resources import PackageDataError, package_dir
 from planner.world import (
     Circle,
     ConvexPolygon,
@@ -30,7 +33,16 @@ from planner.world import (
     World,
 )
 
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
+
+def _shipped_dir() -> Path:
+    try:
+        return package_dir("scenarios")
+    except PackageDataError:  # reported where it is used (scenario_names, load_scenario)
+        return Path(str(files("console"))) / "scenarios"
+
+
+#: The scenarios shipped inside the package (``console/scenarios``).
+SCENARIO_DIR = _shipped_dir()
 
 Finite = Annotated[float, Field(allow_inf_nan=False, ge=-1e3, le=1e3)]
 PositiveTime = Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1e5)]
@@ -266,15 +278,49 @@ def parse_scenario(text: str, source: str = "<scenario>") -> ScenarioModel:
 
 
 def scenario_names(directory: Path = SCENARIO_DIR) -> list[str]:
-    """Names of the scenario files (``NAME.toml``) in ``directory``, sorted."""
+    """Names of the scenario files (``NAME.toml``) in ``directory``, sorted.
+
+    Raises
+    ------
+    PackageDataError
+        ``directory`` is the shipped folder and the install lost it.
+    """
+    if Path(directory) == SCENARIO_DIR and not SCENARIO_DIR.is_dir():
+        package_dir("scenarios")  # raises, saying how to repair the install
     return sorted(p.stem for p in Path(directory).glob("*.toml"))
 
 
+def resolve_scenario(name_or_path: str | Path) -> Path:
+    """The file of a scenario given as a path or as a name shipped in ``console/scenarios``.
+
+    Raises
+    ------
+    ScenarioError
+        Neither a file nor a shipped name; the message lists the shipped names and the
+        closest matches.
+    PackageDataError
+        The shipped folder is missing from the install.
+    """
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    if not p.suffix and p.name == str(name_or_path):
+        shipped = SCENARIO_DIR / f"{p.name}.toml"
+        if shipped.is_file():
+            return shipped
+        known = scenario_names()
+        close = difflib.get_close_matches(p.name, known, n=3, cutoff=0.5)
+        hint = f" (did you mean {' or '.join(close)}?)" if close else ""
+        raise ScenarioError(
+            f"unknown scenario {p.name!r}{hint}: expected a TOML file or one of "
+            f"{', '.join(known) or '(none shipped)'}"
+        )
+    raise ScenarioError(f"{name_or_path}: cannot read scenario file: no such file")
+
+
 def load_scenario(path: str | Path) -> ScenarioModel:
-    """Read and validate a scenario file; a bare name is looked up in ``scenarios/``."""
-    p = Path(path)
-    if not p.exists() and not p.suffix:
-        p = SCENARIO_DIR / f"{p.name}.toml"
+    """Read and validate a scenario file; a bare name is looked up in ``console/scenarios``."""
+    p = resolve_scenario(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
