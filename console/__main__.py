@@ -1,66 +1,128 @@
-"""Command line: ``python -m console [--host H] [--port P] [--line-port Q] [--scenario FILE]``.
+"""Command line: ``snakebed [SETTINGS]`` or ``python -m console [SETTINGS]`` (the same).
 
 Without a subcommand: start the live console on the embedded emulated testbed (REST and
 websockets on --port, the JSON-lines socket on --line-port, the browser view), print the
-URLs and the operator token, and run until Ctrl-C.
+URLs and the operator token, and run until Ctrl-C. Every server setting is a flag and a
+``CONSOLE_*`` environment variable (``--help``; docs/SETTINGS.md).
 
 Subcommands:
   run       run a scenario headless on the virtual clock and print a summary
   replay    re-run a recording and check it reproduces bit for bit
   figures   write the PNG figures that reproduce the paper (docs/figures by default)
+
+Every refusal (a wrong flag, a bad scenario, a missing extra or package file) is an
+``error: ...`` on stderr and exit code 2, never a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 SCENARIO_HELP = "a scenario shipped with the package (e.g. section5) or a TOML file"
 
 
-def _figures(args: argparse.Namespace) -> int:
-    from console.figures import write_all
+def version() -> str:
+    """The installed distribution's version (the source tree's when not installed)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
 
+    try:
+        return dist_version("snakebed")
+    except PackageNotFoundError:
+        from console import __version__
+
+        return __version__
+
+
+def _fail(message: str) -> int:
+    print(f"error: {message}", file=sys.stderr)
+    return 2
+
+
+def _figures(args: argparse.Namespace) -> int:
+    from console.resources import MissingExtraError
+
+    try:
+        from console.figures import write_all
+    except MissingExtraError as exc:
+        return _fail(str(exc))
     for path in write_all(Path(args.out)):
-        print(path)
+        print(path, flush=True)
     return 0
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from pydantic import ValidationError
-
     from console.serve import serve
-    from console.settings import ConsoleSettings
+    from console.settings import SettingsError, settings_from_args
 
-    given = {"host": args.host, "port": args.port, "line_port": args.line_port,
-             "scenario": args.scenario}  # fmt: skip
     try:
-        settings = ConsoleSettings(**{k: v for k, v in given.items() if v is not None})
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        print(f"error: {'.'.join(map(str, err['loc']))}: {err['msg']}", file=sys.stderr)
-        return 2
+        settings = settings_from_args(args)
+    except SettingsError as exc:
+        return _fail(str(exc).replace("\n", "\nerror: "))
     return serve(settings)
 
 
+def _progress(label: str):
+    """A progress callback for :func:`console.runtime.runner.run_scenario`: a rich bar
+    (simulated time, rate, time left) on a terminal, a plain line every 2 s otherwise."""
+    from console.runtime.runner import text_progress
+
+    if not sys.stderr.isatty() or os.environ.get("TERM") == "dumb":
+        return text_progress(sys.stderr), None
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    bar = Progress(
+        TextColumn(f"{label} [progress.description]{{task.description}}"),
+        BarColumn(),
+        TextColumn("{task.completed:.1f} / {task.total:g} s"),
+        TextColumn("{task.fields[rate]}"),
+        TimeRemainingColumn(),
+        console=Console(file=sys.stderr),
+        transient=True,
+    )
+    task = bar.add_task("", total=1.0, rate="")
+
+    def report(t: float, t_end: float, wall: float) -> None:
+        rate = f"{t / wall:.1f}x real time" if wall > 0 else ""
+        bar.update(task, completed=t, total=t_end, rate=rate)
+
+    return report, bar
+
+
 def _run(args: argparse.Namespace) -> int:
-    from console.resources import PackageDataError
+    from console.resources import MissingExtraError, PackageDataError
     from console.runtime.runner import run_scenario
     from console.runtime.scenario import ScenarioError, resolve_scenario
 
+    if args.plot:
+        try:
+            import console.figures  # noqa: F401  (before a long run, not after it)
+        except MissingExtraError as exc:
+            return _fail(f"--plot: {exc}")
     try:
         path = resolve_scenario(args.scenario)
         text = path.read_text(encoding="utf-8")
-        summary = run_scenario(
-            text, source=str(path), duration=args.duration, record=args.record, progress=True
-        )
     except OSError as exc:
-        print(f"error: cannot read scenario {args.scenario}: {exc.strerror}", file=sys.stderr)
-        return 2
+        return _fail(f"cannot read scenario {args.scenario}: {exc.strerror}")
     except (ScenarioError, PackageDataError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return _fail(str(exc).replace("\n", "\nerror: "))
+    report, bar = _progress(path.stem)
+    try:
+        if bar is not None:
+            bar.start()
+        summary = run_scenario(
+            text, source=str(path), duration=args.duration, record=args.record, progress=report
+        )
+    except ScenarioError as exc:
+        return _fail(str(exc).replace("\n", "\nerror: "))
+    finally:
+        if bar is not None:
+            bar.stop()
     print(summary.text())
     if args.record:
         print(f"recording written to {args.record}")
@@ -75,11 +137,16 @@ def _run(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from console.runtime.runner import replay
 
+    report, bar = _progress("replay")
     try:
-        result = replay(args.recording)
+        if bar is not None:
+            bar.start()
+        result = replay(args.recording, progress=report)
     except (OSError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return _fail(str(exc))
+    finally:
+        if bar is not None:
+            bar.stop()
     print(result.message)
     return 0 if result.identical else 1
 
@@ -94,22 +161,40 @@ def _positive_float(text: str) -> float:
     return v
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="python -m console",
-        description="Hyper-redundant manipulator console, planner and emulated testbed.",
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error that says where to look."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _prog() -> str:
+    name = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    return "python -m console" if name in ("__main__.py", "-c", "") else name
+
+
+def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
+    from console.settings import add_setting_flags
+
+    prog = prog or _prog()
+    parser = _Parser(
+        prog=prog,
+        allow_abbrev=False,
+        description="Hyper-redundant manipulator console, planner and emulated testbed. "
+        "Without a subcommand: the live console on the emulated testbed.",
+        epilog="Settings are documented in docs/SETTINGS.md; scenarios in docs/SCENARIOS.md.",
     )
-    parser.add_argument("--host", help="bind address (default 127.0.0.1)")
-    parser.add_argument("--port", type=int, help="HTTP/websocket port (default 8000)")
-    parser.add_argument("--line-port", type=int, help="JSON-lines TCP port (default 8001)")
-    parser.add_argument("--scenario", help=SCENARIO_HELP)
+    parser.add_argument("--version", action="version", version=f"snakebed {version()}")
+    add_setting_flags(parser)
     parser.set_defaults(func=_serve)
-    sub = parser.add_subparsers(dest="command")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
     run = sub.add_parser("run", help="run a scenario headless on the virtual clock")
     run.add_argument("scenario", help=SCENARIO_HELP)
     run.add_argument("--duration", type=_positive_float, help="simulated seconds")
     run.add_argument("--record", metavar="FILE", help="write a JSON-lines recording")
-    run.add_argument("--plot", metavar="DIR", help="write PNG plots of the run into DIR")
+    run.add_argument(
+        "--plot", metavar="DIR", help="write PNG plots of the run into DIR (the plots extra)"
+    )
     run.set_defaults(func=_run)
     rep = sub.add_parser("replay", help="re-run a recording and check it is reproduced")
     rep.add_argument("recording", help="a recording written by `run --record`")

@@ -27,6 +27,17 @@ class PackageDataError(RuntimeError):
     """A data folder or file the package ships is missing or unreadable."""
 
 
+class MissingExtraError(ImportError):
+    """A feature needs an optional dependency group (an *extra*) that is not installed."""
+
+    def __init__(self, extra: str, what: str) -> None:
+        super().__init__(
+            f"{what}, from the {extra!r} extra: pip install 'snakebed[{extra}]' "
+            f"(or, in a checkout, pip install -e '.[{extra}]')"
+        )
+        self.extra = extra
+
+
 def _copy_tree(src: Traversable, dst: Path) -> None:
     dst.mkdir(parents=True, exist_ok=True)
     for item in src.iterdir():

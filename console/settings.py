@@ -1,17 +1,21 @@
 """Operator-server settings: one pydantic-settings class, read from ``CONSOLE_*`` variables.
 
-Every field can be set from the environment (``CONSOLE_PORT=8080``) or passed as a keyword
-(the command line does that). The operator token is ``CONSOLE_TOKEN`` or, when unset, a
+Every field can be set from the environment (``CONSOLE_PORT=8080``), on the command line
+(``--port 8080``: the flags are generated from this class by :func:`add_setting_flags`) or
+passed as a keyword; a flag wins over the environment. docs/SETTINGS.md lists them all
+(written by :func:`settings_table`). The operator token is ``CONSOLE_TOKEN`` or, when unset, a
 fresh random token generated at start-up and printed once; ``token_configured`` tells the two
 apart (a non-loopback bind requires a configured token, see :func:`console.serve.check_bind`).
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import secrets
-from typing import Annotated
+from typing import Annotated, get_origin
 
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationError, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 Port = Annotated[int, Field(ge=0, le=65535)]
@@ -97,35 +101,86 @@ class ConsoleSettings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="CONSOLE_", extra="ignore", frozen=True)
 
-    host: str = Field(default="127.0.0.1", min_length=1, max_length=255)
-    port: Port = 8000
-    line_port: Port = 8001
-    line_enabled: bool = True
-    view_port: Port = 8080
-    view_enabled: bool = True
-    token: str = Field(default_factory=_generate_token, min_length=1, max_length=256)
-    scenario: str | None = None
-    realtime: bool = True
-    servo_process: bool = False
-    lease_timeout_s: PositiveSeconds = 1.0
-    rate_limit_hz: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1e6)] = 100.0
-    rate_limit_burst: Annotated[int, Field(ge=1, le=100_000)] = 50
-    rate_limit_clients: Annotated[int, Field(ge=1, le=1_000_000)] = 1024
-    stream_hz_default: Hz = 30.0
-    stream_hz_min: Hz = 0.1
-    stream_hz_max: Hz = 120.0
-    stream_coalesce_s: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)] = 0.005
-    stream_stall_s: PositiveSeconds = 10.0
-    ws_max_message_bytes: Annotated[int, Field(ge=1024, le=16 * 2**20)] = 64 * 1024
-    ws_compression: bool = False
-    line_max_bytes: Annotated[int, Field(ge=1024, le=16 * 2**20)] = 64 * 1024
-    http_max_body_bytes: Annotated[int, Field(ge=1024, le=64 * 2**20)] = 256 * 1024
-    auth_timeout_s: PositiveSeconds = 5.0
-    max_state_clients: Annotated[int, Field(ge=1, le=100_000)] = 256
-    max_control_clients: Annotated[int, Field(ge=1, le=10_000)] = 16
-    max_line_clients: Annotated[int, Field(ge=1, le=10_000)] = 16
-    allowed_origins: list[str] = Field(default_factory=list, max_length=64)
-    access_log: bool = False
+    host: str = Field(default="127.0.0.1", min_length=1, max_length=255,
+                      description="HTTP/websocket bind address")  # fmt: skip
+    port: Port = Field(8000, description="HTTP/websocket port; 0 picks a free port")
+    line_port: Port = Field(8001, description="JSON-lines TCP socket port; 0 picks a free port")
+    line_enabled: bool = Field(True, description="serve the JSON-lines TCP socket")
+    view_port: Port = Field(
+        8080, description="the browser console's own (viser) port; 0 picks a free port"
+    )
+    view_enabled: bool = Field(True, description="start the browser console")
+    token: str = Field(
+        default_factory=_generate_token, min_length=1, max_length=256,
+        description="operator token (prefer the environment variable: a flag shows in `ps`); "
+        "generated and printed when unset",
+    )  # fmt: skip
+    scenario: str | None = Field(
+        None, description="scenario (a shipped name such as section5, or a TOML file) to start on"
+    )
+    realtime: bool = Field(
+        True,
+        description="ask the OS for real-time scheduling of the control loops "
+        "(SCHED_FIFO, else a lower niceness); what is granted is printed at start",
+    )
+    servo_process: bool = Field(
+        False,
+        description="run the emulated actuator servo in a process of its own (on time at "
+        "1 kHz, but a third of a core at real-time priority)",
+    )
+    lease_timeout_s: PositiveSeconds = Field(
+        1.0, description="the operator lease goes stale this long after its last heartbeat (s)"
+    )
+    rate_limit_hz: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1e6)] = Field(
+        100.0, description="command rate limit per client: token-bucket refill rate (1/s)"
+    )
+    rate_limit_burst: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        50, description="command rate limit per client: bucket size"
+    )
+    rate_limit_clients: Annotated[int, Field(ge=1, le=1_000_000)] = Field(
+        1024, description="most REST clients tracked by the rate limiter at once"
+    )
+    stream_hz_default: Hz = Field(30.0, description="state-stream rate when none is asked (Hz)")
+    stream_hz_min: Hz = Field(0.1, description="lowest state-stream rate accepted (Hz)")
+    stream_hz_max: Hz = Field(120.0, description="highest state-stream rate accepted (Hz)")
+    stream_coalesce_s: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)] = Field(
+        0.005, description="viewers woken within this long share one encoded snapshot (s)"
+    )
+    stream_stall_s: PositiveSeconds = Field(
+        10.0, description="a viewer whose socket stays unwritable this long is dropped (s)"
+    )
+    ws_max_message_bytes: Annotated[int, Field(ge=1024, le=16 * 2**20)] = Field(
+        64 * 1024, description="largest websocket message accepted (bytes)"
+    )
+    ws_compression: bool = Field(
+        False, description="per-message deflate on websockets (for remote viewers on slow links)"
+    )
+    line_max_bytes: Annotated[int, Field(ge=1024, le=16 * 2**20)] = Field(
+        64 * 1024, description="longest line accepted on the line socket (bytes)"
+    )
+    http_max_body_bytes: Annotated[int, Field(ge=1024, le=64 * 2**20)] = Field(
+        256 * 1024, description="largest REST request body (bytes); larger ones get 413"
+    )
+    auth_timeout_s: PositiveSeconds = Field(
+        5.0, description="a socket not authenticated within this time is closed (s)"
+    )
+    max_state_clients: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        256, description="most state-stream websockets at once"
+    )
+    max_control_clients: Annotated[int, Field(ge=1, le=10_000)] = Field(
+        16, description="most control websockets at once"
+    )
+    max_line_clients: Annotated[int, Field(ge=1, le=10_000)] = Field(
+        16, description="most line-socket connections at once"
+    )
+    allowed_origins: list[str] = Field(
+        default_factory=list, max_length=64,
+        description="extra websocket Origin values accepted (besides none, the server's own "
+        "host, 127.0.0.1 and localhost); as an environment variable a JSON list",
+    )  # fmt: skip
+    access_log: bool = Field(
+        False, description="uvicorn access log (off: query-string tokens would land in it)"
+    )
 
     @model_validator(mode="after")
     def _stream_range(self) -> ConsoleSettings:
@@ -140,3 +195,105 @@ class ConsoleSettings(BaseSettings):
     def token_configured(self) -> bool:
         """True when the token came from ``CONSOLE_TOKEN`` or a keyword, not generated."""
         return "token" in self.model_fields_set
+
+
+# -- the command line and the docs, generated from the fields ------------------------------
+def env_name(field: str) -> str:
+    """The environment variable of a setting (``CONSOLE_PORT``)."""
+    return f"CONSOLE_{field.upper()}"
+
+
+def flag_name(field: str) -> str:
+    """The command-line flag of a setting (``--line-port``)."""
+    return "--" + field.replace("_", "-")
+
+
+def _default_text(name: str) -> str:
+    info = ConsoleSettings.model_fields[name]
+    if name == "token":
+        return "generated"
+    if info.default_factory is not None:
+        return json.dumps(info.default_factory())
+    if info.default is None:
+        return "none"
+    if isinstance(info.default, bool):
+        return "true" if info.default else "false"
+    return str(info.default)
+
+
+def _kind(name: str) -> str:
+    ann = ConsoleSettings.model_fields[name].annotation
+    if ann is bool:
+        return "bool"
+    if ann is int:
+        return "int"
+    if ann is float:
+        return "float"
+    if get_origin(ann) is list:
+        return "list"
+    return "str"
+
+
+def add_setting_flags(parser: argparse.ArgumentParser) -> None:
+    """One flag per setting: ``--name VALUE`` (``--name/--no-name`` for switches, repeated
+    ``--allowed-origins URL`` for lists). Unset flags leave the environment's value."""
+    group = parser.add_argument_group(
+        "settings", "each also read from its environment variable; a flag wins"
+    )
+    for name, info in ConsoleSettings.model_fields.items():
+        kind = _kind(name)
+        help_ = f"{info.description} [{env_name(name)}; default {_default_text(name)}]"
+        help_ = help_.replace("%", "%%")
+        if kind == "bool":
+            group.add_argument(flag_name(name), dest=name, action=argparse.BooleanOptionalAction,
+                               default=None, help=help_)  # fmt: skip
+        elif kind == "list":
+            group.add_argument(flag_name(name), dest=name, action="append", metavar="VALUE",
+                               default=None, help=help_ + " (repeat for more)")  # fmt: skip
+        else:
+            metavar = {"int": "N", "float": "X"}.get(kind, "TEXT")
+            group.add_argument(flag_name(name), dest=name, metavar=metavar, default=None,
+                               help=help_)  # fmt: skip
+
+
+def settings_from_args(args: argparse.Namespace) -> ConsoleSettings:
+    """Settings from the flags that were given, the environment for the rest.
+
+    Raises
+    ------
+    SettingsError
+        A value is refused; the message has one line per refused value, naming its flag
+        and environment variable.
+    """
+    given = {
+        name: getattr(args, name)
+        for name in ConsoleSettings.model_fields
+        if getattr(args, name, None) is not None
+    }
+    try:
+        return ConsoleSettings(**given)
+    except ValidationError as exc:
+        lines = []
+        for err in exc.errors():
+            loc = [str(p) for p in err["loc"]]
+            field = loc[0] if loc and loc[0] in ConsoleSettings.model_fields else None
+            where = f"{flag_name(field)} ({env_name(field)})" if field else "settings"
+            lines.append(f"{where}: {err['msg']}")
+        raise SettingsError("\n".join(lines)) from None
+
+
+class SettingsError(ValueError):
+    """Settings that were refused; one line per refused value."""
+
+
+def settings_table() -> str:
+    """The Markdown table of docs/SETTINGS.md: flag, variable, default, meaning."""
+    rows = ["| flag | environment | default | meaning |", "|---|---|---|---|"]
+    for name, info in ConsoleSettings.model_fields.items():
+        flag = flag_name(name)
+        if _kind(name) == "bool":
+            flag = f"{flag} / --no-{flag[2:]}"
+        rows.append(
+            f"| `{flag}` | `{env_name(name)}` | `{_default_text(name)}` | {info.description} |"
+        )
+    return "\n".join(rows) + "\n"

@@ -99,6 +99,13 @@ def test_the_installed_package_is_the_wheel_not_the_checkout(installed):
         assert Path(path).is_relative_to(venv), path
 
 
+def test_the_snakebed_command_is_installed(installed):
+    out = _run(installed, "snakebed", "--version")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "snakebed 0.1.0"
+    assert "run" in _run(installed, "snakebed", "--help").stdout
+
+
 def test_a_shipped_scenario_runs_by_name_from_another_folder(installed):
     out = _run(installed, "-m", "console", "run", "section5", "--duration", "0.2")
     assert out.returncode == 0, out.stderr
@@ -111,7 +118,8 @@ def test_the_server_serves_the_landing_page_and_the_scenarios(installed):
         env, CONSOLE_TOKEN="wheel-test-token-0123", CONSOLE_REALTIME="false", CONSOLE_VIEW_PORT="0"
     )
     proc = subprocess.Popen(
-        [str(python), "-m", "console", "--port", "0", "--line-port", "0", "--scenario", "section5"],
+        [str(python), "-m", "console", "--port", "0", "--line-port", "0", "--view-port", "0",
+         "--scenario", "section5"],
         cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     lines: queue.Queue[str] = queue.Queue()

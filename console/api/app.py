@@ -14,6 +14,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 
+from console import __version__
 from console.api import (
     routes_lease,
     routes_motion,
@@ -124,7 +125,7 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
 
     app = FastAPI(
         title="Snake-arm operator console",
-        version="0.1.0",
+        version=__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
         docs_url="/docs",

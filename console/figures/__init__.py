@@ -9,7 +9,14 @@ from __future__ import annotations
 import importlib
 from pathlib import Path
 
-import matplotlib
+from console.resources import MissingExtraError
+
+try:
+    import matplotlib
+except ModuleNotFoundError as exc:  # pragma: no cover - depends on the install
+    if exc.name != "matplotlib":
+        raise
+    raise MissingExtraError("plots", "figures and plots need matplotlib") from None
 
 matplotlib.use("Agg")
 

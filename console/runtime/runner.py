@@ -5,8 +5,10 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -15,9 +17,36 @@ from console.runtime.clock import VirtualClock
 from console.runtime.controller import clearances
 from console.runtime.live import LiveService
 from console.runtime.recorder import FORMAT, Recorder, cycle_record
-from console.runtime.scenario import Event, ScenarioModel, parse_scenario
+from console.runtime.scenario import Event, ScenarioError, ScenarioModel, parse_scenario
 from console.runtime.scenario_build import controller_config
 from planner.mechanism import chain_forward
+
+#: ``progress(t, t_end, wall)``: simulated seconds reached and to reach, wall seconds so far.
+Progress = Callable[[float, float, float], None]
+#: Wall-clock seconds between two progress lines of :func:`text_progress`.
+PROGRESS_EVERY_S = 2.0
+
+
+def progress_line(t: float, t_end: float, wall: float) -> str:
+    """``t = 12.50 / 40 s (31%), 4.1x real time, 6.7 s left`` (rate and time left once
+    there is a rate to tell)."""
+    line = f"t = {t:6.2f} / {t_end:g} s ({t / t_end:4.0%})"
+    if wall > 0 and t > 0:
+        rate = t / wall
+        line += f", {rate:.1f}x real time, {(t_end - t) / rate:.1f} s left"
+    return line
+
+
+def text_progress(stream: TextIO | None = None, every_s: float = PROGRESS_EVERY_S) -> Progress:
+    """A :data:`Progress` that prints :func:`progress_line` at most every ``every_s`` (s)."""
+    last = [0.0]
+
+    def report(t: float, t_end: float, wall: float) -> None:
+        if wall - last[0] >= every_s:
+            last[0] = wall
+            print(f"  {progress_line(t, t_end, wall)}", file=stream or sys.stderr, flush=True)
+
+    return report
 
 
 @dataclass
@@ -74,7 +103,7 @@ def run_scenario(
     source: str = "<scenario>",
     duration: float | None = None,
     record: str | Path | None = None,
-    progress: bool = False,
+    progress: bool | Progress | None = False,
     sample_every: int = 10,
     inputs: list[Event] | None = None,
     cycle_sink=None,
@@ -89,14 +118,24 @@ def run_scenario(
         Simulated seconds (default: the scenario's).
     record : path, optional
         Write a JSON-lines recording there.
-    progress : bool
-        Print progress to stderr on long runs.
+    progress : bool or callable, optional
+        True: print a progress line with the rate and the time left to stderr every few
+        seconds; a callable is called as ``progress(t, t_end, wall)`` (simulated time
+        reached and to reach, s; wall-clock seconds so far) after every half simulated
+        second.
     sample_every : int
         Fast cycles between two samples of the true end pose and clearances.
     inputs : list of Event, optional
         Operator commands to issue instead of the scenario's via points and events (replay).
     cycle_sink : callable, optional
         Called with every ``cycle`` record (replay comparison).
+
+    Raises
+    ------
+    ScenarioError
+        The text is not a valid scenario, or the controller refused one of its via points
+        or event commands (unless ``[scenario] allow_refused = true``; never on replay,
+        whose recorded inputs are re-issued as they were).
     """
     model: ScenarioModel = parse_scenario(text, source)
     config = controller_config(model)
@@ -150,8 +189,9 @@ def run_scenario(
     if recorder is not None:
         recorder.write({"type": "header", "format": FORMAT, "scenario": text, "source": source,
                         "duration": t_end, "seed": model.scenario.seed})  # fmt: skip
+    report = text_progress() if progress is True else (progress or None)
+    check_refusals = inputs is None and not model.scenario.allow_refused
     wall0 = time.perf_counter()
-    last_progress = wall0
     try:
         k = 0
         step = min(0.5, t_end)
@@ -164,12 +204,17 @@ def run_scenario(
                 if recorder is not None:
                     recorder.write({"type": "input", "t": clock.now(), "ok": ack.ok,
                                     "command": events[k].command.model_dump()})  # fmt: skip
+                if check_refusals and not ack.ok:
+                    raise ScenarioError(
+                        f"{source}: the controller refused the {ack.command} command at "
+                        f"t = {events[k].t:g} s: {ack.message} (set `allow_refused = true` "
+                        "under [scenario] if the scenario expects it)"
+                    )
                 k += 1
             service.scheduler.run_until(nxt)
             t = nxt
-            if progress and time.perf_counter() - last_progress > 2.0:
-                last_progress = time.perf_counter()
-                print(f"  t = {t:6.2f} / {t_end:g} s", file=sys.stderr, flush=True)
+            if report is not None:
+                report(t, t_end, time.perf_counter() - wall0)
         wall = time.perf_counter() - wall0
         summary = _summarise(model, ctl, samples, state, start_pose, t_end, wall)
         if recorder is not None:
@@ -221,8 +266,9 @@ class ReplayResult:
     message: str
 
 
-def replay(path: str | Path) -> ReplayResult:
-    """Re-run a recording's scenario with its recorded inputs and compare every cycle."""
+def replay(path: str | Path, *, progress: bool | Progress | None = False) -> ReplayResult:
+    """Re-run a recording's scenario with its recorded inputs and compare every cycle
+    (``progress`` as for :func:`run_scenario`)."""
     from console.protocol import COMMAND
     from console.runtime.recorder import read_recording
 
@@ -239,7 +285,7 @@ def replay(path: str | Path) -> ReplayResult:
 
     run_scenario(
         rec.header["scenario"], source=rec.header.get("source", str(path)),
-        duration=rec.header["duration"], inputs=inputs, cycle_sink=compare,
+        duration=rec.header["duration"], inputs=inputs, cycle_sink=compare, progress=progress,
     )  # fmt: skip
     n = state["k"]
     if state["mismatch"] is None and n != len(recorded):

@@ -52,7 +52,8 @@ Ident = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_
 
 
 class ScenarioError(ValueError):
-    """A scenario file that cannot be used; the message says where and why."""
+    """A scenario file that cannot be used; the message says where and why (one line per
+    error found, each ``FILE:LINE: key `a.b`: what is wrong``)."""
 
 
 class _Model(BaseModel):
@@ -64,6 +65,9 @@ class Meta(_Model):
     description: str = ""
     duration: PositiveTime = 10.0
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+    #: A via point or event command the controller refuses ends a headless run with an
+    #: error, unless the scenario expects refusals (it tests them).
+    allow_refused: bool = False
 
 
 class Mechanism(_Model):
@@ -263,13 +267,14 @@ def parse_scenario(text: str, source: str = "<scenario>") -> ScenarioModel:
     try:
         model = ScenarioModel.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = tuple(err["loc"])
-        key = ".".join(str(p) for p in loc if not (isinstance(p, str) and p in _UNION_TAGS))
-        line = locate(text, loc)
-        where = f"{source}:{line}" if line else source
-        more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
-        raise ScenarioError(f"{where}: key `{key}`: {err['msg']}{more}") from None
+        lines = []
+        for err in exc.errors():
+            loc = tuple(err["loc"])
+            key = ".".join(str(p) for p in loc if not (isinstance(p, str) and p in _UNION_TAGS))
+            line = locate(text, loc)
+            where = f"{source}:{line}" if line else source
+            lines.append(f"{where}: key `{key}`: {err['msg']}")
+        raise ScenarioError("\n".join(lines)) from None
     try:
         build_world(model)
     except ValueError as exc:
