@@ -7,6 +7,13 @@ with the models of :mod:`console.protocol`, so invalid input fails here (pydanti
 ``ValidationError``) before anything is sent. A refusal by the server raises
 :class:`ConsoleError` with the HTTP-style status and the server's message.
 
+``with client.lease():`` holds the operator lease for a block: it heartbeats from the
+background (four times per lease timeout) and gives the lease back on exit. Reads
+(``GET``) that get 429 or 503 with ``Retry-After`` wait as told and try again (a few times,
+a few seconds at most); commands are never retried, since a command that moves the arm
+must not run twice. ``AsyncConsoleClient.stream()`` reconnects with backoff when the
+stream drops, and logs each reconnection (logger ``console.client``).
+
 Examples
 --------
 >>> with ConsoleClient("http://127.0.0.1:8000", token) as c:  # doctest: +SKIP
@@ -22,7 +29,9 @@ import asyncio
 import contextlib
 import itertools
 import json
+import logging
 import threading
+import time
 from collections.abc import AsyncIterator, Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -56,6 +65,18 @@ from console.protocol import (
 LEASE_HEADER = "X-Lease-Id"
 #: Heartbeats per lease timeout sent by ``lease()``.
 HEARTBEATS_PER_TIMEOUT = 4.0
+#: A read answered 429/503 with ``Retry-After`` is tried again at most this many times,
+#: waiting what the server asks but never longer than ``MAX_RETRY_AFTER_S`` (s) each time.
+READ_RETRIES = 3
+MAX_RETRY_AFTER_S = 5.0
+#: The state stream reconnects after ``STREAM_BACKOFF_S`` (s), doubling up to the maximum.
+STREAM_BACKOFF_S = 0.25
+STREAM_MAX_BACKOFF_S = 5.0
+#: Modes in which ``wait_idle`` keeps waiting, and those that end the wait with an error.
+MOVING_MODES = frozenset({"executing", "homing", "jogging"})
+STOPPED_MODES = frozenset({"paused", "estop", "fault"})
+
+log = logging.getLogger("console.client")
 
 
 class ConsoleError(Exception):
@@ -154,6 +175,27 @@ def _body(req: _Req) -> dict | None:
     return req.body
 
 
+def _retry_after(r: httpx.Response, attempt: int) -> float | None:
+    """Seconds to wait before trying a read again, or None to give up (not retryable)."""
+    if r.status_code not in (429, 503) or attempt >= READ_RETRIES:
+        return None
+    value = r.headers.get("Retry-After")
+    if value is None:
+        return None
+    try:
+        wait = float(value)
+    except ValueError:
+        return None  # an HTTP date: not sent by this server
+    return min(max(wait, 0.0), MAX_RETRY_AFTER_S)
+
+
+def _check_idle(state: dict) -> bool:
+    mode = state.get("mode")
+    if mode in STOPPED_MODES:
+        raise ConsoleError(409, f"the arm stopped before arriving: mode {mode}")
+    return mode not in MOVING_MODES
+
+
 def _raise_for(r: httpx.Response) -> None:
     if r.status_code < 400:
         return
@@ -204,6 +246,7 @@ class ConsoleClient(_Shared):
     ) -> None:
         self.base_url, self.token, self.timeout = base_url, token, timeout
         self.lease_id: str | None = None
+        self.lease_timeout_s: float | None = None
         self._http = httpx.Client(base_url=base_url, timeout=timeout, transport=transport)
 
     def close(self) -> None:
@@ -216,9 +259,14 @@ class ConsoleClient(_Shared):
         self.close()
 
     def _do(self, req: _Req) -> Any:
-        r = self._http.request(
-            req.method, req.path, json=_body(req), params=req.params, headers=self._headers()
-        )
+        for attempt in itertools.count():
+            r = self._http.request(
+                req.method, req.path, json=_body(req), params=req.params, headers=self._headers()
+            )
+            wait = _retry_after(r, attempt) if req.method == "GET" else None  # reads only
+            if wait is None:
+                break
+            time.sleep(wait)
         _raise_for(r)
         return req.parse(r)
 
@@ -252,9 +300,15 @@ class ConsoleClient(_Shared):
         return self._do(_Api.lease_status())
 
     # lease ----------------------------------------------------------------------------
-    def acquire_lease(self) -> str:
-        """Take the operator lease; later requests carry it. Returns the lease id."""
-        self.lease_id = self._do(_Req("POST", "/api/lease"))["lease_id"]
+    def acquire_lease(self, timeout_s: float | None = None) -> str:
+        """Take the operator lease; later requests carry it. Returns the lease id.
+
+        ``timeout_s`` asks for a lease that goes stale after that long without a heartbeat
+        (at most 10 s; default the server's, 1 s), for scripts that heartbeat slowly.
+        """
+        params = {"timeout_s": timeout_s} if timeout_s is not None else None
+        info = self._do(_Req("POST", "/api/lease", params=params))
+        self.lease_id, self.lease_timeout_s = info["lease_id"], info["timeout_s"]
         return self.lease_id
 
     def heartbeat(self) -> None:
@@ -266,16 +320,23 @@ class ConsoleClient(_Shared):
             self.lease_id = None
 
     @contextlib.contextmanager
-    def lease(self) -> Iterator[str]:
-        """Hold the lease for a block, heartbeating from a background thread."""
-        lease_id = self.acquire_lease()
-        period = self._do(_Api.lease_status())["timeout_s"] / HEARTBEATS_PER_TIMEOUT
+    def lease(self, timeout_s: float | None = None) -> Iterator[str]:
+        """Hold the lease for a block: heartbeats from a background thread (four per lease
+        timeout), released on exit. A heartbeat the server refuses (the lease was lost)
+        stops the heartbeats and is logged; the next command then raises the 409."""
+        lease_id = self.acquire_lease(timeout_s)
+        period = self.lease_timeout_s / HEARTBEATS_PER_TIMEOUT
         halt = threading.Event()
 
         def beat() -> None:
             while not halt.wait(period):
-                with contextlib.suppress(ConsoleError, httpx.HTTPError):
+                try:
                     self.heartbeat()
+                except ConsoleError as e:
+                    log.warning("operator lease lost: %s", e.detail)
+                    return
+                except httpx.HTTPError as e:  # a network hiccup: the next beat may pass
+                    log.warning("lease heartbeat failed: %s", e)
 
         thread = threading.Thread(target=beat, daemon=True, name="lease-heartbeat")
         thread.start()
@@ -286,6 +347,25 @@ class ConsoleClient(_Shared):
             thread.join(timeout=2.0)
             with contextlib.suppress(ConsoleError, httpx.HTTPError):
                 self.release_lease()
+
+    def wait_idle(self, timeout_s: float = 60.0, poll_s: float = 0.1) -> dict:
+        """Wait until the arm has finished moving (mode idle); return that state.
+
+        Raises
+        ------
+        ConsoleError
+            The arm stopped instead (paused, e-stop or fault: status 409).
+        TimeoutError
+            Still moving after ``timeout_s``.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            state = self.state(detail=False)
+            if _check_idle(state):
+                return state
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the arm is still {state.get('mode')} after {timeout_s:g} s")
+            time.sleep(poll_s)
 
     # commands -------------------------------------------------------------------------
     def send(self, command: Command | dict) -> Ack:
@@ -485,6 +565,7 @@ class AsyncConsoleClient(_Shared):
     ) -> None:
         self.base_url, self.token, self.timeout = base_url, token, timeout
         self.lease_id: str | None = None
+        self.lease_timeout_s: float | None = None
         self._http = httpx.AsyncClient(base_url=base_url, timeout=timeout, transport=transport)
 
     async def aclose(self) -> None:
@@ -497,9 +578,14 @@ class AsyncConsoleClient(_Shared):
         await self.aclose()
 
     async def _do(self, req: _Req) -> Any:
-        r = await self._http.request(
-            req.method, req.path, json=_body(req), params=req.params, headers=self._headers()
-        )
+        for attempt in itertools.count():
+            r = await self._http.request(
+                req.method, req.path, json=_body(req), params=req.params, headers=self._headers()
+            )
+            wait = _retry_after(r, attempt) if req.method == "GET" else None  # reads only
+            if wait is None:
+                break
+            await asyncio.sleep(wait)
         _raise_for(r)
         return req.parse(r)
 
@@ -530,8 +616,11 @@ class AsyncConsoleClient(_Shared):
     async def lease_status(self) -> dict:
         return await self._do(_Api.lease_status())
 
-    async def acquire_lease(self) -> str:
-        self.lease_id = (await self._do(_Req("POST", "/api/lease")))["lease_id"]
+    async def acquire_lease(self, timeout_s: float | None = None) -> str:
+        """As :meth:`ConsoleClient.acquire_lease`."""
+        params = {"timeout_s": timeout_s} if timeout_s is not None else None
+        info = await self._do(_Req("POST", "/api/lease", params=params))
+        self.lease_id, self.lease_timeout_s = info["lease_id"], info["timeout_s"]
         return self.lease_id
 
     async def heartbeat(self) -> None:
@@ -543,16 +632,22 @@ class AsyncConsoleClient(_Shared):
             self.lease_id = None
 
     @contextlib.asynccontextmanager
-    async def lease(self) -> AsyncIterator[str]:
-        """Hold the lease for a block, heartbeating from a background task."""
-        lease_id = await self.acquire_lease()
-        period = (await self.lease_status())["timeout_s"] / HEARTBEATS_PER_TIMEOUT
+    async def lease(self, timeout_s: float | None = None) -> AsyncIterator[str]:
+        """Hold the lease for a block, heartbeating from a background task (as
+        :meth:`ConsoleClient.lease`)."""
+        lease_id = await self.acquire_lease(timeout_s)
+        period = self.lease_timeout_s / HEARTBEATS_PER_TIMEOUT
 
         async def beat() -> None:
             while True:
                 await asyncio.sleep(period)
-                with contextlib.suppress(ConsoleError, httpx.HTTPError):
+                try:
                     await self.heartbeat()
+                except ConsoleError as e:
+                    log.warning("operator lease lost: %s", e.detail)
+                    return
+                except httpx.HTTPError as e:
+                    log.warning("lease heartbeat failed: %s", e)
 
         task = asyncio.create_task(beat())
         try:
@@ -563,6 +658,17 @@ class AsyncConsoleClient(_Shared):
                 await task
             with contextlib.suppress(ConsoleError, httpx.HTTPError):
                 await self.release_lease()
+
+    async def wait_idle(self, timeout_s: float = 60.0, poll_s: float = 0.1) -> dict:
+        """As :meth:`ConsoleClient.wait_idle`."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            state = await self.state(detail=False)
+            if _check_idle(state):
+                return state
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the arm is still {state.get('mode')} after {timeout_s:g} s")
+            await asyncio.sleep(poll_s)
 
     async def send(self, command: Command | dict) -> Ack:
         cmd = COMMAND.validate_python(command) if isinstance(command, dict) else command
@@ -638,12 +744,38 @@ class AsyncConsoleClient(_Shared):
         ) as ws:
             yield AsyncControlChannel(ws, timeout or self.timeout)
 
-    async def stream(self, hz: float = 30.0, *, detail: bool = True) -> AsyncIterator[dict]:
-        """Snapshots from ``/ws/state`` at ``hz``, newest first whenever the reader lags."""
+    async def stream(
+        self, hz: float = 30.0, *, detail: bool = True, reconnect: bool = True
+    ) -> AsyncIterator[dict]:
+        """Snapshots from ``/ws/state`` at ``hz``, newest first whenever the reader lags.
+
+        When the connection drops (or cannot be opened) and ``reconnect`` is true, it is
+        opened again after ``STREAM_BACKOFF_S``, doubling up to ``STREAM_MAX_BACKOFF_S``
+        while it keeps failing; each reconnection is logged as a warning. A refusal of the
+        upgrade itself (other than 503, server busy) is raised, not retried.
+        """
         from websockets.asyncio.client import connect
+        from websockets.exceptions import ConnectionClosed, InvalidStatus
 
         url = _ws_url(self.base_url, "/ws/state")
         params = f"?hz={hz:g}&detail={'true' if detail else 'false'}"
-        async with connect(url + params, open_timeout=self.timeout, max_size=None) as ws:
-            async for raw in ws:
-                yield json.loads(raw)
+        backoff = STREAM_BACKOFF_S
+        while True:
+            try:
+                async with connect(url + params, open_timeout=self.timeout, max_size=None) as ws:
+                    async for raw in ws:
+                        backoff = STREAM_BACKOFF_S  # a frame arrived: the link is good again
+                        yield json.loads(raw)
+                    reason = f"closed by the server (code {ws.close_code})"
+            except InvalidStatus as e:
+                status = e.response.status_code
+                if not reconnect or status != 503:
+                    raise ConsoleError(status, "state stream refused") from None
+                reason = "refused with 503 (server busy)"
+            except (ConnectionClosed, OSError, TimeoutError) as e:
+                reason = f"{type(e).__name__}: {e}"
+            if not reconnect:
+                return
+            log.warning("state stream lost (%s); reconnecting in %.2f s", reason, backoff)
+            await asyncio.sleep(backoff)
+            backoff = min(2.0 * backoff, STREAM_MAX_BACKOFF_S)

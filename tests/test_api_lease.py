@@ -32,7 +32,7 @@ def test_lease_goes_stale_exactly_after_the_timeout():
     assert not m.status().held
     with pytest.raises(LeaseError) as e:
         m.check(g.lease_id)
-    assert e.value.reason == "lease_lost"
+    assert e.value.reason == "lease_expired"
     assert m.acquire("b").lease_id != g.lease_id
 
 

@@ -20,6 +20,10 @@ from dataclasses import dataclass
 
 #: Bytes of randomness in a lease id.
 LEASE_ID_BYTES = 16
+#: Longest lease timeout a client may ask for (s), e.g. a script that heartbeats slowly.
+MAX_LEASE_TIMEOUT_S = 10.0
+#: Ended lease ids remembered, so a late request is told its lease expired.
+ENDED_REMEMBERED = 64
 
 
 class LeaseError(Exception):
@@ -70,25 +74,45 @@ class LeaseManager:
         self._lock = threading.Lock()
         self._grant: LeaseGrant | None = None
         self._lost: list[tuple[LeaseGrant, str]] = []
+        self._ended: dict[str, str] = {}  # lease id -> "expired" / "released" / "disconnected"
+
+    def _end(self, grant: LeaseGrant, how: str) -> None:
+        self._ended[grant.lease_id] = how
+        while len(self._ended) > ENDED_REMEMBERED:
+            del self._ended[next(iter(self._ended))]
 
     def _live(self, now: float) -> LeaseGrant | None:
         if self._grant is not None and now >= self._grant.expires_at:
             self._lost.append((self._grant, "stale"))
+            self._end(self._grant, "expired")
             self._grant = None
         return self._grant
 
     def _refresh(self, grant: LeaseGrant, now: float) -> LeaseGrant:
-        self._grant = LeaseGrant(grant.lease_id, grant.owner, grant.timeout_s, now + self.timeout_s)
+        self._grant = LeaseGrant(
+            grant.lease_id, grant.owner, grant.timeout_s, now + grant.timeout_s
+        )
         return self._grant
 
-    def acquire(self, owner: str, lease_id: str | None = None) -> LeaseGrant:
+    def acquire(
+        self, owner: str, lease_id: str | None = None, *, timeout_s: float | None = None
+    ) -> LeaseGrant:
         """Grant the lease to ``owner``; the current holder (same ``lease_id``) just refreshes.
+
+        ``timeout_s`` asks for a longer (or shorter) lease than the server's default, in
+        (0, ``MAX_LEASE_TIMEOUT_S``] s; a refresh keeps the lease's own timeout.
 
         Raises
         ------
         LeaseError
             Someone else holds a live lease.
+        ValueError
+            ``timeout_s`` outside (0, ``MAX_LEASE_TIMEOUT_S``].
         """
+        if timeout_s is not None and not 0.0 < timeout_s <= MAX_LEASE_TIMEOUT_S:
+            raise ValueError(
+                f"expected a lease timeout in (0, {MAX_LEASE_TIMEOUT_S:g}] s, got {timeout_s!r}"
+            )
         with self._lock:
             now = self._clock()
             live = self._live(now)
@@ -100,7 +124,8 @@ class LeaseManager:
                     f"the operator lease is held by another client ({live.owner}); "
                     f"it goes stale {live.expires_at - now:.2f} s after its last heartbeat",
                 )
-            new = LeaseGrant(secrets.token_urlsafe(LEASE_ID_BYTES), owner, self.timeout_s, 0.0)
+            timeout = self.timeout_s if timeout_s is None else float(timeout_s)
+            new = LeaseGrant(secrets.token_urlsafe(LEASE_ID_BYTES), owner, timeout, 0.0)
             return self._refresh(new, now)
 
     def check(self, lease_id: str | None) -> LeaseGrant:
@@ -117,6 +142,18 @@ class LeaseManager:
             if lease_id is None:
                 raise LeaseError("no_lease", "this command needs the operator lease; acquire it")
             if live is None or not secrets.compare_digest(live.lease_id, lease_id):
+                if self._ended.get(lease_id) == "expired":
+                    raise LeaseError(
+                        "lease_expired",
+                        "the lease given has expired: no heartbeat or command within its "
+                        "timeout; acquire it again (and heartbeat more often than timeout_s)",
+                    )
+                if live is not None:
+                    raise LeaseError(
+                        "lease_busy",
+                        f"the operator lease is held by another client ({live.owner}); "
+                        "acquire it once it is released or goes stale",
+                    )
                 raise LeaseError(
                     "lease_lost",
                     "the lease given is not the live one (released, stale or never granted); "
@@ -139,6 +176,7 @@ class LeaseManager:
             if not secrets.compare_digest(live.lease_id, lease_id):
                 return False
             self._grant = None
+            self._end(live, "disconnected" if lost else "released")
             if lost:
                 self._lost.append((live, "disconnected"))
             return True
@@ -159,4 +197,4 @@ class LeaseManager:
             live = self._live(now)
             if live is None:
                 return LeaseStatus(False, None, None, self.timeout_s)
-            return LeaseStatus(True, live.owner, live.expires_at - now, self.timeout_s)
+            return LeaseStatus(True, live.owner, live.expires_at - now, live.timeout_s)

@@ -5,11 +5,13 @@ The lease id goes in the ``X-Lease-Id`` header of every mutating request.
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, Request, status
+from typing import Annotated
+
+from fastapi import APIRouter, HTTPException, Query, Request, status
 
 from console.api.commands import Detail
 from console.api.deps import Authenticated, Ctx, LeaseHeader, Limited, enforce_lease
-from console.api.lease import LeaseError
+from console.api.lease import MAX_LEASE_TIMEOUT_S, LeaseError
 from console.protocol import LeaseInfo
 
 router = APIRouter(prefix="/api", tags=["lease"])
@@ -30,12 +32,26 @@ async def lease_status(ctx: Ctx) -> LeaseInfo:
     responses={**_LIMITED, 409: {"model": Detail, "description": "held by another client"}},
 )
 async def acquire_lease(
-    ctx: Ctx, request: Request, _: Limited, lease_id: LeaseHeader = None
+    ctx: Ctx,
+    request: Request,
+    _: Limited,
+    lease_id: LeaseHeader = None,
+    timeout_s: Annotated[
+        float | None,
+        Query(
+            gt=0.0,
+            le=MAX_LEASE_TIMEOUT_S,
+            allow_inf_nan=False,
+            description="ask for a lease that goes stale after this long without a heartbeat "
+            f"(s, at most {MAX_LEASE_TIMEOUT_S:g}; default the server's lease timeout), for "
+            "scripted clients that heartbeat slowly",
+        ),
+    ] = None,
 ) -> LeaseInfo:
     """Take the operator lease; heartbeat more often than ``timeout_s`` to keep it."""
     peer = request.client.host if request.client is not None else "?"
     try:
-        grant = ctx.lease.acquire(f"rest {peer}", lease_id)
+        grant = ctx.lease.acquire(f"rest {peer}", lease_id, timeout_s=timeout_s)
     except LeaseError as e:
         ctx.count("rest", "lease_busy")
         raise HTTPException(status.HTTP_409_CONFLICT, detail=e.message) from None
@@ -47,7 +63,13 @@ async def acquire_lease(
 
 @router.post(
     "/lease/heartbeat",
-    responses={**_LIMITED, 409: {"model": Detail, "description": "not the live lease"}},
+    responses={
+        **_LIMITED,
+        409: {
+            "model": Detail,
+            "description": "not the live lease: expired, released, or held by another client",
+        },
+    },
 )
 async def heartbeat(ctx: Ctx, _: Limited, lease_id: LeaseHeader = None) -> LeaseInfo:
     grant = enforce_lease(ctx, lease_id)
