@@ -12,6 +12,7 @@ import anyio.to_thread
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
+from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 
 from console import __version__
@@ -79,6 +80,12 @@ def _landing(app: FastAPI) -> None:
         return RedirectResponse(url)
 
 
+def _operation_id(route: APIRoute) -> str:
+    """Operation ids are the route functions' names (``get_state``, ``acquire_lease``), so
+    a generated client reads like this API, not like ``get_state_api_state_get``."""
+    return route.name
+
+
 def create_app(service: ControlService, settings: ConsoleSettings | None = None) -> FastAPI:
     """Build the app. Its lifespan starts the service, the control lane (the thread that
     handles operator commands) and the line socket, and stops them.
@@ -124,6 +131,7 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
             await anyio.to_thread.run_sync(service.stop)
 
     app = FastAPI(
+        generate_unique_id_function=_operation_id,
         title="Snake-arm operator console",
         version=__version__,
         description=DESCRIPTION,
@@ -145,4 +153,5 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
         ws,
     ):
         app.include_router(module.router)
+    app.include_router(routes_state.root_router)
     return app

@@ -8,6 +8,7 @@ from fastapi import APIRouter, Path, Request
 
 from console.api.commands import COMMAND_ERRORS, run_command
 from console.api.deps import Authenticated, Ctx, LeaseHeader, Operator, enforce_lease, enforce_rate
+from console.api.schemas import ViaPoints
 from console.protocol import (
     MAX_VIA_POINTS,
     Ack,
@@ -30,7 +31,7 @@ Index = Annotated[int, Path(ge=0, lt=MAX_VIA_POINTS, description="queue position
 
 
 @router.get("/via-points", responses={})
-async def list_via_points(ctx: Ctx) -> dict:
+async def list_via_points(ctx: Ctx) -> ViaPoints:
     """The queued via points and the index of the next one to reach."""
     public = (await ctx.fresh_snapshot()).to_public(detail=False)
     return {"points": public["via_points"], "index": public["via_index"]}

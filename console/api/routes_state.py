@@ -12,6 +12,7 @@ from fastapi.responses import PlainTextResponse, Response
 
 from console.api.deps import Ctx
 from console.api.metrics import render_metrics
+from console.api.schemas import Clients, Health, Sensors, State
 
 router = APIRouter(prefix="/api", tags=["state"])
 
@@ -19,7 +20,7 @@ router = APIRouter(prefix="/api", tags=["state"])
 @router.get(
     "/state",
     response_class=Response,
-    responses={200: {"content": {"application/json": {}}, "description": "the newest snapshot"}},
+    responses={200: {"model": State, "description": "the newest snapshot"}},
 )
 async def get_state(
     ctx: Ctx, detail: Annotated[bool, Query(description="include backbones and truss")] = True
@@ -31,14 +32,14 @@ async def get_state(
 
 
 @router.get("/sensors")
-async def get_sensors(ctx: Ctx) -> dict:
+async def get_sensors(ctx: Ctx) -> Sensors:
     """Every sensor with its pose on the arm and its latest reading."""
     snap = await ctx.fresh_snapshot()
     return {"t": snap.t, "sensors": snap.to_public(detail=False)["sensors"]}
 
 
-@router.get("/health")
-async def get_health(ctx: Ctx) -> dict:
+@router.get("/health", responses={503: {"model": Health, "description": "unhealthy"}})
+async def get_health(ctx: Ctx) -> Health:
     """Liveness and a one-line summary: mode, e-stop, fault count, loop rates, clients,
     viewers dropped as stalled, arm holds after a lost lease, what the control lane's
     thread got from the OS, and the server's asyncio task and thread counts (for leak
@@ -65,15 +66,28 @@ async def get_health(ctx: Ctx) -> dict:
 
 
 @router.get("/clients")
-async def get_clients(ctx: Ctx) -> dict:
+async def get_clients(ctx: Ctx) -> Clients:
     """Open connections with their send statistics (no addresses, no tokens)."""
     now = time.monotonic()
     return {"clients": [c.public(now) for c in ctx.clients.snapshot()]}
 
 
-@router.get("/metrics", response_class=PlainTextResponse)
+#: The Prometheus text exposition format's content type.
+METRICS_MEDIA_TYPE = "text/plain; version=0.0.4; charset=utf-8"
+_METRICS_DOC = {200: {"content": {METRICS_MEDIA_TYPE: {"schema": {"type": "string"}}}}}
+
+
+@router.get("/metrics", response_class=PlainTextResponse, responses=_METRICS_DOC)
 async def get_metrics(ctx: Ctx) -> PlainTextResponse:
     """Loop rates and lateness, clients, commands and faults in Prometheus text format."""
-    return PlainTextResponse(
-        render_metrics(ctx), media_type="text/plain; version=0.0.4; charset=utf-8"
-    )
+    return PlainTextResponse(render_metrics(ctx), media_type=METRICS_MEDIA_TYPE)
+
+
+#: ``/metrics`` at the root too, where a Prometheus scrape looks by default.
+root_router = APIRouter(tags=["state"])
+
+
+@root_router.get("/metrics", response_class=PlainTextResponse, responses=_METRICS_DOC)
+async def get_prometheus_metrics(ctx: Ctx) -> PlainTextResponse:
+    """The same Prometheus text as ``/api/metrics``."""
+    return PlainTextResponse(render_metrics(ctx), media_type=METRICS_MEDIA_TYPE)

@@ -10,6 +10,7 @@ from pydantic import Field
 
 from console.api.commands import COMMAND_ERRORS, run_command
 from console.api.deps import Ctx, Operator
+from console.api.schemas import Obstacles, ScenarioNames
 from console.protocol import (
     Ack,
     AddCircle,
@@ -30,7 +31,7 @@ NewObstacle = Annotated[AddCircle | AddPolygon | AddWall, Field(discriminator="t
 
 
 @router.get("/obstacles", responses={})
-async def list_obstacles(ctx: Ctx) -> dict:
+async def list_obstacles(ctx: Ctx) -> Obstacles:
     """Obstacles where they are now, with their clearance from the arm (m)."""
     snap = await ctx.fresh_snapshot()
     return {"obstacles": snap.to_public(detail=False)["obstacles"]}
@@ -54,7 +55,7 @@ async def remove_obstacle(ctx: Ctx, _: Operator, obstacle_id: ObstaclePath) -> A
 
 
 @router.get("/scenarios", responses={})
-async def list_scenarios(ctx: Ctx) -> dict:
+async def list_scenarios(ctx: Ctx) -> ScenarioNames:
     """Scenario names that ``POST /api/scenario`` accepts."""
     return {"names": list(await anyio.to_thread.run_sync(ctx.service.scenario_names))}
 
