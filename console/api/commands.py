@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import HTTPException, status
+from fastapi import HTTPException
 from pydantic import BaseModel
 
 from console.api.context import ConsoleContext
@@ -54,5 +54,6 @@ async def run_command(ctx: ConsoleContext, command: Command) -> Ack:
     """Submit ``command``; 422 with the service's message if it refused it."""
     ack = await ctx.submit(command, "rest")
     if not ack.ok:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=ack.message)
+        # 422 by number: starlette renamed its constant (…_ENTITY → …_CONTENT) in 0.48.
+        raise HTTPException(422, detail=ack.message)
     return ack
