@@ -50,6 +50,7 @@ os.environ["OPENBLAS_NUM_THREADS"] = "1"
 import numpy as np
 from _timing import format_ratio, format_time, print_table
 
+from console.control.wire import to_domain
 from console.headless.runner import run_scenario
 from console.headless.scenario import SCENARIO_DIR
 from console.protocol import AddViaPoints, Execute, PlannerSettings, ViaPoint
@@ -162,8 +163,8 @@ def sample_service(svc: ProcessService, seconds: float, moving: bool = False) ->
     t_end = time.monotonic() + seconds
     while time.monotonic() < t_end:
         if moving and svc.snapshot().mode == "idle":
-            svc.submit(AddViaPoints(points=SWEEP))
-            svc.submit(Execute())
+            svc.submit(to_domain(AddViaPoints(points=SWEEP)))
+            svc.submit(to_domain(Execute()))
         time.sleep(SAMPLE_S)
         for lt in svc.snapshot().timing:
             w.add(lt.name, lt.rate_hz, lt.lateness_p50, lt.lateness_p99, lt.lateness_max,
@@ -184,7 +185,7 @@ def service_io(svc: ProcessService, seconds: float = 3.0, commands: int = 30) ->
     acks = []
     for k in range(commands):
         t0 = time.perf_counter()
-        ack = svc.submit(PlannerSettings(id=f"bench-{k}", fsm=True))
+        ack = svc.submit(to_domain(PlannerSettings(id=f"bench-{k}", fsm=True)))
         acks.append(time.perf_counter() - t0)
         assert ack.ok, ack.message
         time.sleep(0.05)

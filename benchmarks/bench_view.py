@@ -35,6 +35,8 @@ from pathlib import Path
 from _timing import format_ratio, format_time, median_time, print_table
 
 from console.api.context import encode_public
+from console.control.wire import to_domain
+from console.headless.library import ScenarioLibrary
 from console.protocol import AddViaPoints, LoadScenario, ViaPoint
 from console.runtime.clock import VirtualClock
 from console.runtime.live import LiveService
@@ -54,10 +56,10 @@ VIEWPORT = {"width": 800, "height": 500}
 
 def scenario_snapshots(duration: float = 16.0, step: float = 0.25):
     """Snapshots of §5 (obstacles approaching, PSM deforming), with two via points."""
-    service = LiveService(clock=VirtualClock())
-    service.submit(LoadScenario(name="section5"))
-    service.submit(AddViaPoints(points=[ViaPoint(x=0.5, y=4.5, theta=0.3)]))
-    service.submit(AddViaPoints(points=[ViaPoint(x=0.6, y=4.4, theta=0.4)]))
+    service = LiveService(clock=VirtualClock(), scenarios=ScenarioLibrary())
+    service.submit(to_domain(LoadScenario(name="section5")))
+    service.submit(to_domain(AddViaPoints(points=[ViaPoint(x=0.5, y=4.5, theta=0.3)])))
+    service.submit(to_domain(AddViaPoints(points=[ViaPoint(x=0.6, y=4.4, theta=0.4)])))
     snaps = [service.advance(step) for _ in range(round(duration / step))]
     service.stop()
     return snaps

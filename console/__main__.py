@@ -95,9 +95,9 @@ def _progress(label: str):
 
 
 def _run(args: argparse.Namespace) -> int:
-    from console.resources import MissingExtraError, PackageDataError
     from console.headless.runner import run_scenario
     from console.headless.scenario import ScenarioError, resolve_scenario
+    from console.resources import MissingExtraError, PackageDataError
 
     if args.plot:
         try:

@@ -142,8 +142,8 @@ def serve(
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    from console.resources import PackageDataError
     from console.headless.scenario import ScenarioError
+    from console.resources import PackageDataError
 
     try:
         if service is None:

@@ -38,11 +38,14 @@ BOUNDS: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("RemoveViaPoint", "index"): INDEX,
     ("MoveViaPoint", "index"): INDEX,
     ("Subscribe", "hz"): (0.01, 1000.0, True),
-    # The same bounds on the domain commands the service receives (console.runtime.commands).
+}
+
+#: The same bounds on the domain commands the service receives (console.runtime.commands).
+DOMAIN_BOUNDS: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("Pose", "x"): COORD,
     ("Pose", "y"): COORD,
     ("Pose", "theta"): ANGLE,
-    ("ChangeSettings", "fsm_push_gain"): (0.0, 100.0, True),
+    ("ChangeSettings", "fsm_push_gain"): (0.0, 100.0, False),
     ("ChangeSettings", "psm_push_rate"): (0.0, 10.0, True),
     ("ChangeSettings", "safety_distance"): (0.0, 3.0, False),
     ("Circle", "center"): COORD,
@@ -85,8 +88,9 @@ def numbers(model, where: str = ""):
 def assert_in_bounds(model) -> None:
     """Every number of ``model`` is finite and inside its documented bound."""
     for owner, field, value, path in numbers(model):
-        assert (owner, field) in BOUNDS, f"{path}: no documented bound"
-        low, high, inclusive = BOUNDS[(owner, field)]
+        bounds = BOUNDS.get((owner, field)) or DOMAIN_BOUNDS.get((owner, field))
+        assert bounds is not None, f"{path}: no documented bound"
+        low, high, inclusive = bounds
         assert math.isfinite(value), f"{path} = {value!r} is not finite"
         above = value >= low if inclusive else value > low
         assert above and value <= high, f"{path} = {value!r} outside its bound {low}..{high}"

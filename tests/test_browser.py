@@ -63,13 +63,14 @@ class Console:
         from fastapi.testclient import TestClient
 
         from console.api.app import create_app
-        from console.protocol import LoadScenario
+        from console.headless.library import ScenarioLibrary
         from console.runtime.clock import VirtualClock
+        from console.runtime.commands import LoadScenario
         from console.runtime.live import LiveService
         from console.settings import ConsoleSettings
         from console.view.app import ConsoleView
 
-        self.service = LiveService(clock=VirtualClock())
+        self.service = LiveService(clock=VirtualClock(), scenarios=ScenarioLibrary())
         assert self.service.submit(LoadScenario(name="section5")).ok
         self.service.advance(0.1)
         app = create_app(self.service, ConsoleSettings(token=TOKEN, line_enabled=False))

@@ -101,7 +101,21 @@ def test_health_is_503_when_the_loops_stall(api, monkeypatch):
     assert h.status_code == 503 and "stalled" in " ".join(h.json()["reasons"])
 
 
-def test_estop_does_not_wait_behind_a_via_point_batch(api):
+def test_estop_does_not_wait_behind_a_via_point_batch(api, monkeypatch):
+    # Every reachability solve is made 3 ms slower, so the batch's check takes > 0.7 s
+    # (warm-started solves of neighbouring points are otherwise quick).
+    import console.runtime.controller as controller_module
+    import console.runtime.reachability as reach_module
+    import planner.ik
+
+    real = planner.ik.solve_ik
+
+    def slow(*args, **kwargs):
+        time.sleep(0.003)
+        return real(*args, **kwargs)
+
+    for module in (reach_module, controller_module):
+        monkeypatch.setattr(module, "solve_ik", slow, raising=False)
     _, client, op = api
     batch = {"points": [{"x": 0.3 * np.sin(k / 40), "y": 4.7, "theta": 0.0} for k in range(256)]}
     done = {}
@@ -112,9 +126,10 @@ def test_estop_does_not_wait_behind_a_via_point_batch(api):
 
     worker = threading.Thread(target=send_batch)
     worker.start()
-    time.sleep(0.05)  # the batch's reachability check is under way (≥ 2 ms a point)
+    time.sleep(0.1)  # the batch's reachability check is under way
     r = client.post("/api/estop", headers=AUTH)
     estop_at = time.monotonic()
     worker.join(60.0)
     assert r.status_code == 200
-    assert estop_at < done["batch_at"], "the e-stop was answered after the batch"
+    assert done["batch"].status_code in (200, 422), done["batch"].text
+    assert "batch_at" in done and estop_at < done["batch_at"], "the e-stop waited for the batch"

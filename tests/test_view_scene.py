@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from console.protocol import LoadScenario
+from console.headless.library import ScenarioLibrary
 from console.runtime.clock import VirtualClock
+from console.runtime.commands import LoadScenario
 from console.runtime.live import LiveService
 from console.runtime.snapshot import Escalation, Fault, ObstacleState
 from console.view import geometry as g
@@ -210,7 +211,7 @@ class FakeScene:
 
 @pytest.fixture(scope="module")
 def snap():
-    service = LiveService(clock=VirtualClock())
+    service = LiveService(clock=VirtualClock(), scenarios=ScenarioLibrary())
     service.submit(LoadScenario(name="section5"))
     return service.advance(0.1)
 

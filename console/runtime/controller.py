@@ -22,16 +22,14 @@ re-arm recover). No non-finite number is ever sent to an actuator.
 
 from __future__ import annotations
 
-import threading
-from collections import deque
-
 import numpy as np
 
 from console.runtime import commands as c
 from console.runtime.command_book import CommandBook
 from console.runtime.controller_config import ControllerConfig, poll_schedule
 from console.runtime.handlers import CommandHandlers
-from console.runtime.publisher import Frame, Publisher, clearances, truss_samples
+from console.runtime.inbox import Inbox, PendingCommand
+from console.runtime.publisher import Frame, Publisher, clearances, compose_frame, truss_samples
 from console.runtime.reachability import Reachability
 from console.runtime.safety import EStopLane, SafetyLatch
 from console.runtime.sensing import SensorIntake
@@ -45,19 +43,7 @@ from planner.kinematics import ModalKinematics
 from planner.mechanism import chain_forward
 from planner.modes import ModeSet
 
-__all__ = ["Controller", "ControllerConfig", "PendingCommand", "clearances", "truss_samples"]
-
-
-class PendingCommand:
-    """A command waiting in the inbox; ``reply`` is set (and ``done``) once handled."""
-
-    __slots__ = ("cancelled", "command", "done", "reply", "t", "taken")
-
-    def __init__(self, command: c.Command, t: float):
-        self.command, self.t = command, t
-        self.reply: c.Reply | None = None
-        self.done = threading.Event()
-        self.taken = self.cancelled = False
+__all__ = ["Controller", "ControllerConfig", "clearances", "truss_samples"]
 
 
 class Controller:
@@ -101,9 +87,7 @@ class Controller:
         self.handlers = CommandHandlers(self.book, self.latch, self.task, self.shape,
                                         self._on_reset)  # fmt: skip
         self.publisher = Publisher()
-        self._lock = threading.Lock()
-        self._inbox: deque[PendingCommand] = deque()
-        self._handled: list[PendingCommand] = []  # answered after this cycle's frame
+        self.inbox = Inbox()
         self.applied = 0  # commands handled so far (accepted or refused)
         self.t = self._last_fast = self._t_start = t0
         self.cycle = self.slow_cycles = self.fsm_active_cycles = 0
@@ -140,30 +124,15 @@ class Controller:
     def prepare(self, command: c.Command) -> tuple[str, c.Command]:
         """The pure part of a command's check (any thread): via points' reachability, whose
         shapes are kept in the command. Returns ('', command) or (why it is refused, ...)."""
-        if isinstance(command, c.AddViaPoints):
-            why, targets = self.reach.check_batch(command.points)
-            return why, c.AddViaPoints(points=command.points, replace=command.replace,
-                                       targets=targets, id=command.id)  # fmt: skip
-        if isinstance(command, c.MoveViaPoint):
-            why, targets = self.reach.check_batch([command.point])
-            target = targets[0] if targets else None
-            return why, c.MoveViaPoint(index=command.index, point=command.point, target=target,
-                                       id=command.id)  # fmt: skip
-        return "", command
+        return self.reach.prepare(command)
 
     def enqueue(self, command: c.Command, t: float) -> PendingCommand:
         """Queue a prepared command for the next fast tick (any thread)."""
-        pending = PendingCommand(command, t)
-        with self._lock:
-            self._inbox.append(pending)
-        return pending
+        return self.inbox.put(command, t)
 
     def cancel(self, pending: PendingCommand) -> bool:
         """Withdraw a queued command the loop has not taken yet; True if withdrawn."""
-        with self._lock:
-            if not pending.taken:
-                pending.cancelled = True
-        return pending.cancelled
+        return self.inbox.cancel(pending)
 
     def apply_now(self, command: c.Command, t: float) -> c.Reply:
         """Handle a prepared command at once (the loop thread, or while no loop runs)."""
@@ -185,13 +154,6 @@ class Controller:
         self.applied += 1
         pending.reply = (c.Reply.refused(command, why, self.t) if why
                          else c.Reply.accepted(command, self.t, seq=self.applied))  # fmt: skip
-
-    def _take_inbox(self) -> list[PendingCommand]:
-        with self._lock:
-            inbox, self._inbox = list(self._inbox), deque()
-            for p in inbox:
-                p.taken = True
-        return [p for p in inbox if not p.cancelled]
 
     # -- safety -------------------------------------------------------------------------
     @property
@@ -250,9 +212,7 @@ class Controller:
             except Exception:
                 pass
         finally:
-            handled, self._handled = self._handled, []
-            for pending in handled:
-                pending.done.set()
+            self.inbox.answer_taken()
 
     def _fast(self, t: float) -> None:
         dt = max(t - self._last_fast, 0.0)
@@ -261,9 +221,8 @@ class Controller:
         self.latch.poll_lane()
         if self.servo_remote:
             self.servo_tick(t)
-        for pending in self._take_inbox():
+        for pending in self.inbox.take():
             self._handle(pending)
-            self._handled.append(pending)
         if self.slow_worker is not None:
             result = self.slow_worker.take()
             if result is not None:
@@ -389,37 +348,22 @@ class Controller:
         """The snapshot of the newest fast cycle (thread-safe)."""
         return self.publisher.snapshot()
 
+    def psm_active_ids(self) -> tuple[int, ...]:
+        """Ids of the IR sensors whose pushes deform the shape now."""
+        return tuple(int(i) for i in self._ir_ids[self.shape.psm_active])
+
+    def fsm_active_ids(self) -> tuple[int, ...]:
+        """Ids of the sensors that are active FSM obstacle points."""
+        return tuple(int(i) for i in self._fsm_ids[self._fsm_active])
+
     def mode(self) -> str:
         latch = self.latch
         return "estop" if latch.estop else "fault" if latch.faults else self.task.mode
 
     def _publish(self, chain=None, placed=None) -> None:
-        book, shape, latch = self.book, self.shape, self.latch
         chain = self._chain() if chain is None else chain
-        placed = book.world.at(self.t) if placed is None else placed
-        physics = self.testbed.physics
-        self.publisher.publish(Frame(
-            t=self.t, cycle=self.cycle, applied=self.applied, mode=self.mode(),
-            estop=latch.estop, faults=tuple(latch.faults.values()), safety=latch.state.value,
-            estops=latch.estops_applied, fit=shape.fit, chain=chain,
-            true_legs=self.testbed.axes.true_lengths.copy(),
-            target=self.task.target.as_array(), reference=shape.reference.points,
-            modified=shape.modified.points,
-            legs_cmd=shape.legs_cmd.reshape(self.spec.n_bays, 3), latest=dict(self.sensing.latest),
-            sensors=self.sensors, positions=physics.positions, axes=physics.axes,
-            psm_amplitudes=shape.psm_state.amplitudes,
-            psm_active=tuple(int(i) for i in self._ir_ids[shape.psm_active]),
-            fsm_active=tuple(int(i) for i in self._fsm_ids[self._fsm_active]),
-            escalations=tuple(shape.escalator.escalations),
-            via=tuple(v.pose for v in book.via), via_index=book.via_index, world=book.world,
-            placed=placed, timing=self.timing,
-            settings={
-                "fsm": book.fsm_enabled, "psm": book.psm_enabled, "lsrf": shape.lsrf,
-                "fsm_push_gain": book.fsm_config.push_gain,
-                "safety_distance": book.fsm_config.safe_distance,
-                "psm_push_rate": shape.ir_push.growth_rate,
-            },
-        ))  # fmt: skip
+        placed = self.book.world.at(self.t) if placed is None else placed
+        self.publisher.publish(compose_frame(self, chain, placed))
 
 
 def _nothing() -> None:

@@ -196,3 +196,31 @@ def _obstacle_state(placed_shape, world: World, clearance: float) -> ObstacleSta
         placed_shape.id, "wall", _ro([placed_shape.a, placed_shape.b]), placed_shape.thickness,
         moving, clearance,
     )  # fmt: skip
+
+
+def compose_frame(ctl, chain, placed) -> Frame:
+    """The frame of controller ``ctl``'s current cycle, on the realised arm ``chain`` in
+    the world ``placed`` (references to the parts' current values, a few copies)."""
+    book, shape, latch = ctl.book, ctl.shape, ctl.latch
+    physics = ctl.testbed.physics
+    return Frame(
+        t=ctl.t, cycle=ctl.cycle, applied=ctl.applied, mode=ctl.mode(),
+        estop=latch.estop, faults=tuple(latch.faults.values()), safety=latch.state.value,
+        estops=latch.estops_applied, fit=shape.fit, chain=chain,
+        true_legs=ctl.testbed.axes.true_lengths.copy(),
+        target=ctl.task.target.as_array(), reference=shape.reference.points,
+        modified=shape.modified.points,
+        legs_cmd=shape.legs_cmd.reshape(ctl.spec.n_bays, 3), latest=dict(ctl.sensing.latest),
+        sensors=ctl.sensors, positions=physics.positions, axes=physics.axes,
+        psm_amplitudes=shape.psm_state.amplitudes,
+        psm_active=ctl.psm_active_ids(), fsm_active=ctl.fsm_active_ids(),
+        escalations=tuple(shape.escalator.escalations),
+        via=tuple(v.pose for v in book.via), via_index=book.via_index, world=book.world,
+        placed=placed, timing=ctl.timing,
+        settings={
+            "fsm": book.fsm_enabled, "psm": book.psm_enabled, "lsrf": shape.lsrf,
+            "fsm_push_gain": book.fsm_config.push_gain,
+            "safety_distance": book.fsm_config.safe_distance,
+            "psm_push_rate": shape.ir_push.growth_rate,
+        },
+    )  # fmt: skip

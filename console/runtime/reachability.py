@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from console.runtime import commands as c
 from console.runtime.commands import ViaTarget
 from planner.fitting import fit_backbone
 from planner.ik import solve_ik
@@ -64,3 +65,17 @@ class Reachability:
             targets.append(ViaTarget(p, a))
             start = a
         return "", tuple(targets)
+
+    def prepare(self, command: c.Command) -> tuple[str, c.Command]:
+        """``command`` with its via points' shapes filled in, or (why not, command); other
+        commands pass unchanged."""
+        if isinstance(command, c.AddViaPoints):
+            why, targets = self.check_batch(command.points)
+            return why, c.AddViaPoints(points=command.points, replace=command.replace,
+                                       targets=targets, id=command.id)  # fmt: skip
+        if isinstance(command, c.MoveViaPoint):
+            why, targets = self.check_batch([command.point])
+            return why, c.MoveViaPoint(index=command.index, point=command.point,
+                                       target=targets[0] if targets else None,
+                                       id=command.id)  # fmt: skip
+        return "", command
