@@ -40,6 +40,15 @@ class FakeService:
         self._halt = threading.Event()
         self._snap = self._build()
 
+    def reset(self) -> None:
+        """Back to the state at construction (no via points, obstacles or e-stop)."""
+        with self._lock:
+            self._mode, self._estop = "idle", False
+            self._via.clear()
+            self._obstacles.clear()
+            self._settings = {"fsm": True, "psm": True, "lsrf": "triangle"}
+            self._snap = self._build()
+
     # ControlService -------------------------------------------------------------------
     def snapshot(self) -> Snapshot:
         return self._snap

@@ -72,6 +72,11 @@ def test_every_operation_conforms(case):
 
 
 class Workflow(schema.as_state_machine()):
+    def setup(self):
+        # Every scenario starts from the same service state: the links it follows (an
+        # obstacle id from a previous response) must not depend on earlier scenarios.
+        service.reset()
+
     def get_call_kwargs(self, case):
         return {"headers": operator_headers()}
 

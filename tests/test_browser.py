@@ -199,7 +199,7 @@ def test_console_loads_and_draws_the_arm(console):
 
 
 def test_a_click_on_the_plane_adds_a_via_point(console):
-    from console.protocol import ClearViaPoints
+    from console.runtime.commands import ClearViaPoints
 
     c = console
     c.service.submit(ClearViaPoints())
@@ -283,7 +283,7 @@ def test_dragging_an_obstacle_close_makes_the_ir_arc_appear(console):
 
 
 def test_a_viewer_without_the_lease_cannot_command(console):
-    from console.protocol import ClearViaPoints
+    from console.runtime.commands import ClearViaPoints
 
     c = console
     c.service.submit(ClearViaPoints())
