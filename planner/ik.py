@@ -35,6 +35,17 @@ Each step is limited twice: ‖W e‖ is clipped to ``max_step`` metres, and δa
 so the rms change of θ(s) along the curve stays below ``max_angle_step`` (and of ε(s)
 below ``max_stretch_step``).
 
+With stretch modes the iteration keeps the local length l(s) = 1 + ε(s) of (2.2) at or
+above ``min_stretch`` > 0 on every grid node (an iterate with l ≤ 0 would fold the tangent
+back on itself: (2.3)-(2.4) still have an end pose, but no backbone does). l is linear in
+the stretch factors b, so a step's l on the grid is exact and cheap: a step that would go
+below the floor is cut back to it (fraction to the boundary) when that keeps at least half
+of the step, and otherwise replaced by the damped step of the θ modes alone with b held
+(the constraint is then active: the stretch is pressed against the floor). A step never
+takes min l below the floor, nor below where it already is, so from a start a0 that obeys
+the floor every iterate obeys it. ``converged`` requires min l ≥ ``min_stretch`` besides
+the pose tolerances. Sets without stretch modes (l ≡ 1) do not pay for any of this.
+
 Only the end pose and its Jacobian are needed, so this module evaluates them directly
 (one matrix product on the grid) instead of :meth:`ModalKinematics.evaluate`. The sums
 are the same trapezoid rule as :mod:`planner.backbone`, so the solution reproduces the
@@ -76,6 +87,26 @@ MAX_STEP_PER_LENGTH = 0.25
 """Default ``max_step`` / L: the weighted error used in one step is clipped to L/4."""
 STEP_LENGTH_PER_LENGTH = 0.02
 """Default via-path ``step_length`` / L."""
+MIN_STRETCH = 0.5
+"""Default ``min_stretch``: the least local length l(s) = 1 + ε(s) (2.2) an IK shape may have.
+
+(2.2) only needs l > 0; at l → 0 the curve collapses to a point and the stretch columns of
+the Jacobian (2.7) lose their meaning, and l < 0 reverses the tangent: the backbone folds
+back on itself and (2.3)-(2.4) give an end pose no arm can take. A VGT bay stretches by
+moving its side legs: the assumed testbed (:meth:`planner.mechanism.VGTSpec.paper`) shortens
+a bay to at most side_min / bay_height = 0.388 / 0.488 ≈ 0.80 of its nominal height
+(≈ 0.81 with the stroke margin). The floor 0.5 lies below that, so the IK never excludes a
+shape such an arm can realise (its strokes are the fitting's business, which clamps the
+legs and reports the demand, :mod:`planner.fitting`), while keeping far from l = 0 and
+leaving room for arms with longer strokes (a side leg may halve its nominal length)."""
+STRETCH_ACTIVE = 1e-6
+"""min l within this of ``min_stretch`` counts as the floor being active (for messages)."""
+_FLOOR_GAP = 1e-12
+"""Rounding allowance on l (dimensionless): a step cut back to the floor aims this far above
+it, and the cheap bound on a step's min l is lowered by it (l is O(1), its rounding ~1e-16)."""
+_MIN_CUT = 0.5
+"""A step cut back to the floor to less than this fraction of itself is replaced by the
+θ-only step (b held): the boundary is (nearly) reached and pushing on it gains nothing."""
 
 
 @dataclass(frozen=True)
@@ -87,7 +118,8 @@ class IKResult:
     a : ndarray, shape (N,)
         Best participation factors found (θ factors first, then stretch), read-only.
     converged : bool
-        True when position_error ≤ tolerance (m) and angle_error ≤ angle_tolerance (rad).
+        True when position_error ≤ tolerance (m), angle_error ≤ angle_tolerance (rad) and
+        the shape obeys the stretch floor: min_length ≥ min_stretch (2.2).
     residual : ndarray, shape (3,)
         target − achieved end pose: (Δx m, Δy m, Δθ rad), Δθ wrapped to [−π, π); read-only.
     end_pose : ndarray, shape (3,)
@@ -100,7 +132,15 @@ class IKResult:
         Number of steps taken: damped Jacobian steps, accepted or rejected, plus any
         second-order escape moves off a saddle such as the straight backbone.
     message : str
-        Why the iteration stopped.
+        Why the iteration stopped, in words.
+    status : str
+        Why the iteration stopped, as a code: "converged"; "stalled" (a local minimum of the
+        pose error, e.g. outside the reachable poses, or pressed against the stretch floor);
+        "max_iterations" (the cap was reached); "below_min_stretch" (the pose is reached but
+        min l(s) < min_stretch: only from a start a0 that was already below the floor).
+    min_length : float
+        min over the grid nodes of the local length l(s) = 1 + ε(s) (2.2) of the returned
+        shape (dimensionless; exactly 1.0 without stretch modes).
     """
 
     a: np.ndarray
@@ -111,6 +151,8 @@ class IKResult:
     angle_error: float
     iterations: int
     message: str
+    status: str
+    min_length: float
 
 
 @dataclass(frozen=True)
@@ -193,6 +235,9 @@ class _EndModel:
         self.phi2 = np.vstack([phi, phi])  # (2(n+1), Nθ)
         self.offset = np.concatenate([np.full(self.nodes, 0.5 * math.pi), np.zeros(self.nodes)])
         self.psi = modes.stretch_matrix(sigma)  # (n+1, Nl)
+        # (min, max) of each stretch mode over the grid, for the bound on a step's min l
+        lo, hi = self.psi.min(0).tolist(), self.psi.max(0).tolist()
+        self.psi_range = tuple(zip(lo, hi, strict=True))
         # rms of each mode over the grid: the shape change per unit factor (for _kick).
         self.mode_rms = np.sqrt(np.mean(np.hstack([phi, self.psi]) ** 2, axis=0))
         self.b = np.hstack([w[:, None] * phi, w[:, None], w[:, None] * self.psi])
@@ -209,8 +254,11 @@ class _EndModel:
         """th2 = [θ + π/2, θ] on the grid, shape (2(n+1),), for a (N,) (2.5)."""
         return self.phi2 @ a[: self.nt] + self.offset
 
-    def evaluate(self, a: np.ndarray, th2: np.ndarray, cs: np.ndarray):
-        """(x m, y m, θ(L) rad, J̃ of shape (3, N)) at a (N,) with grid angles th2."""
+    def evaluate(self, a: np.ndarray, th2: np.ndarray, cs: np.ndarray, lengths=None):
+        """(x m, y m, θ(L) rad, J̃ of shape (3, N)) at a (N,) with grid angles th2.
+
+        ``lengths`` is :meth:`lengths` of ``a`` (n+1,) if the caller holds it, else None.
+        """
         nt, m = self.nt, self.nodes
         flat = cs.reshape(-1)
         if not self.nl:
@@ -219,7 +267,9 @@ class _EndModel:
             y, x, _ = r[:, nt].tolist()  # (2.3)-(2.4)
             return x, y, float(th2[-1]), r[:, :nt]  # J̃ (2.7)
         np.sin(th2, out=flat[3 * m :])  # rows 3, 4: cos θ, sin θ
-        np.multiply(cs[3:], 1.0 + self.psi @ a[nt:], out=cs[:2])  # l cos θ, l sin θ (2.2)
+        if lengths is None:
+            lengths = 1.0 + self.psi @ a[nt:]  # l (2.2), as :meth:`lengths`
+        np.multiply(cs[3:], lengths, out=cs[:2])  # l cos θ, l sin θ (2.2)
         r = cs @ self.b  # (5, N+1)
         jac = np.empty((3, self.size))
         jac[:, :nt] = r[:3, :nt]  # ∂x/∂a_i, −∂y/∂a_i, ℓ_θ ∂θ/∂a_i (2.7)
@@ -227,6 +277,14 @@ class _EndModel:
         jac[1, nt:] = -r[3, nt + 1 :]  # −∂y/∂b_j = −Σ w Ψ_j cos θ (2.7)
         jac[2, nt:] = 0.0  # ∂θ(L)/∂b_j = 0
         return float(r[1, nt]), float(r[0, nt]), float(th2[-1]), jac  # (2.3)-(2.4)
+
+    def lengths(self, a: np.ndarray) -> np.ndarray:
+        """l = 1 + Ψ b on the grid (2.2), shape (n+1,), for a (N,) with stretch modes.
+
+        The same sum as :meth:`evaluate` uses, so the floor is checked on exactly the
+        stretch the end pose was integrated with.
+        """
+        return 1.0 + self.psi @ a[self.nt :]
 
     def pose(self, a: np.ndarray) -> np.ndarray:
         """End pose (x, y, θ(L)) of shape (3,) at a (N,)."""
@@ -289,6 +347,7 @@ class _Settings:
     max_angle_step: float
     max_stretch_step: float
     angle_scale: float
+    min_stretch: float
 
 
 def _settings(*args) -> _Settings:
@@ -313,6 +372,7 @@ def _make_settings(
     max_angle_step,
     max_stretch_step,
     angle_scale,
+    min_stretch,
 ) -> _Settings:
     def opt(name, value, per_length):
         return per_length * length if value is None else positive(name, value)
@@ -332,6 +392,12 @@ def _make_settings(
     dec = positive("damping_decrease", damping_decrease)
     if dec >= 1.0:
         raise ValueError(f"Expected `damping_decrease` in (0, 1), got {damping_decrease!r}")
+    floor = positive("min_stretch", min_stretch)
+    if floor > 1.0:
+        raise ValueError(
+            "Expected `min_stretch` in (0, 1] (the inextensible l = 1 must be allowed), "
+            f"got {min_stretch!r}"
+        )
     return _Settings(
         tolerance=tol,
         angle_tolerance=ang_tol,
@@ -345,6 +411,7 @@ def _make_settings(
         max_angle_step=positive("max_angle_step", max_angle_step),
         max_stretch_step=positive("max_stretch_step", max_stretch_step),
         angle_scale=opt("angle_scale", angle_scale, ANGLE_SCALE_PER_LENGTH),
+        min_stretch=floor,
     )
 
 
@@ -378,15 +445,16 @@ def _wrap(d: float) -> float:
     return (d + math.pi) % TWO_PI - math.pi
 
 
-def _kick(model: _EndModel, a, th2, cs, target, ell, norm, cost, st: _Settings):
+def _kick(model: _EndModel, a, th2, cs, target, ell, norm, cost, st: _Settings, floor: float):
     """Escape a stationary point of ‖ẽ‖² that is not a minimum (singular-case branch).
 
     On the straight backbone J's y row vanishes (∂y/∂a = −Σ w sin θ Φ = 0), so a target
     straight ahead and nearer than L gives J̃ᵀẽ = 0: no damped step moves. To second
     order y ≈ L − ½ ∫ θ² ds, so a bend of rms angle sqrt(2 ‖ẽ‖ / L) closes a gap ‖ẽ‖.
     Try ± each mode alone with that rms shape change (capped at ``max_angle_step`` /
-    ``max_stretch_step``) and return the best trial (a, th2, x, y, θ, J̃) if it lowers
-    the cost, else None (a genuine local minimum).
+    ``max_stretch_step``; a stretch trial that takes min l below ``floor`` is skipped) and
+    return the best trial (a, th2, x, y, θ, J̃) if it lowers the cost, else None (a
+    genuine local minimum).
     """
     tx, ty, tt = target
     amp = math.sqrt(2.0 * norm / model.length)
@@ -400,6 +468,8 @@ def _kick(model: _EndModel, a, th2, cs, target, ell, norm, cost, st: _Settings):
         for sign in (1.0, -1.0):
             a_new = a.copy()
             a_new[i] += sign * step
+            if i >= model.nt and model.lengths(a_new).min() < floor:
+                continue  # the stretch floor (2.2)
             th2_new = th2 + sign * step * model.phi2[:, i] if i < model.nt else th2
             x, y, th, jac = model.evaluate(a_new, th2_new, cs)
             f0, f1, f2 = tx - x, ty - y, ell * _wrap(tt - th)
@@ -409,11 +479,52 @@ def _kick(model: _EndModel, a, th2, cs, target, ell, norm, cost, st: _Settings):
     return best
 
 
+def _floored_step(model: _EndModel, a, da, dth2, floor, jac, lam2, e, cap_th):
+    """A step that keeps min l(s) ≥ ``floor`` where the damped step ``da`` would not (2.2).
+
+    At ``a`` every node has l ≥ floor; ``dth2`` = Φ δa twice, ``e`` the (clipped) weighted
+    error (3,) the step was solved for. l is linear in b, so the largest fraction t of the
+    step that stays above the floor is exact: if t ≥ :data:`_MIN_CUT` the step is cut to t;
+    otherwise the damped step of the θ modes alone (the columns of J̃ for b removed, b held,
+    l unchanged) is taken, with the same damping λ² and the same θ step cap. Returns
+    (a_new, dth2_new, l_new (n+1,), min l_new), or None if the θ-only system is not
+    numerically positive definite.
+    """
+    nt = model.nt
+    lengths = model.lengths(a)
+    deps = model.psi @ da[nt:]  # δε(s) on the grid
+    neg = deps < 0.0
+    # (all δε ≥ 0 yet below the floor is rounding at the floor: no cut is left)
+    t = float(np.min((lengths[neg] - (floor + _FLOOR_GAP)) / -deps[neg])) if neg.any() else 0.0
+    if t >= _MIN_CUT:  # fraction to the boundary
+        a_new = a + t * da
+        l_new = model.lengths(a_new)
+        low = float(l_new.min())
+        if low >= floor:
+            return a_new, t * dth2, l_new, low
+    jt = jac[:, :nt]  # J̃ of the θ modes
+    (g00, g01, g02), (_, g11, g12), (_, _, g22) = (jt @ jt.T).tolist()
+    sol = _solve_spd3(g00 + lam2, g01, g02, g11 + lam2, g12, g22 + lam2, *e)
+    if sol is None:
+        return None
+    da_t = np.array(sol) @ jt
+    dth2 = model.phi2 @ da_t
+    ratio = float(dth2 @ dth2) / cap_th
+    if ratio > 1.0:  # the same rms cap on δθ(s)
+        f = 1.0 / math.sqrt(ratio)
+        da_t *= f
+        dth2 *= f
+    a_new = a.copy()
+    a_new[:nt] += da_t
+    return a_new, dth2, lengths, float(lengths.min())
+
+
 def _iterate(model: _EndModel, target: np.ndarray, a: np.ndarray, st: _Settings, iterations):
     """Damped resolved-rate iteration (2.8) from ``a`` towards ``target`` (3,).
 
     Returns (a, x, y, θ, iterations used, status) with status one of
-    "converged", "stalled", "max_iterations".
+    "converged", "stalled", "max_iterations", "below_min_stretch" (see :class:`IKResult`).
+    With stretch modes no step takes min l(s) below min(min_stretch, its value at ``a``).
     """
     tx, ty, tt = target.tolist()
     ell, tol, ang_tol = st.angle_scale, st.tolerance, st.angle_tolerance
@@ -426,11 +537,19 @@ def _iterate(model: _EndModel, target: np.ndarray, a: np.ndarray, st: _Settings,
     a = a.copy()
     th2 = model.angles(a)
     x, y, th, jac = model.evaluate(a, th2, cs)
+    # low: a lower bound on min l(s) over the grid (2.2), exact after every exact check.
+    # A step changes l by δε = Σ_j δb_j Ψ_j, so min l falls by at most
+    # Σ_j max(−δb_j min Ψ_j, −δb_j max Ψ_j) (exact for the constant mode): min l itself is
+    # evaluated only when that bound cannot vouch for the floor.
+    low = float(model.lengths(a).min()) if nl else 1.0
+    psi_range, floor, l_new = model.psi_range, 0.0, None
     lam = st.damping
     used = 0
     while True:
         ex, ey, et = tx - x, ty - y, _wrap(tt - th)  # e = target − x_ee(a)
         if math.hypot(ex, ey) <= tol and abs(et) <= ang_tol:
+            if low < st.min_stretch and float(model.lengths(a).min()) < st.min_stretch:
+                return a, x, y, th, used, "below_min_stretch"
             return a, x, y, th, used, "converged"
         if used >= iterations:
             return a, x, y, th, used, "max_iterations"
@@ -441,6 +560,10 @@ def _iterate(model: _EndModel, target: np.ndarray, a: np.ndarray, st: _Settings,
             f = max_step / norm
             e0, e1, e2 = f * e0, f * e1, f * e2
         (g00, g01, g02), (_, g11, g12), (_, _, g22) = (jac @ jac.T).tolist()  # J̃ J̃ᵀ
+        if nl:
+            if low < st.min_stretch:
+                low = float(model.lengths(a).min())  # the floor below needs the exact value
+            floor = min(st.min_stretch, low)
         while True:
             used += 1
             lam2 = lam * lam
@@ -459,21 +582,41 @@ def _iterate(model: _EndModel, target: np.ndarray, a: np.ndarray, st: _Settings,
                     da *= f
                     dth2 *= f
                 a_new = a + da  # a(t + δt) = a(t) + δa
+                if nl:
+                    l_new = None
+                    low_new = low - _FLOOR_GAP
+                    for db, (lo, hi) in zip(da[nt:].tolist(), psi_range, strict=True):
+                        low_new -= max(-db * lo, -db * hi)
+                    if low_new < floor:  # the bound cannot vouch for l(s) ≥ the floor (2.2)
+                        l_new = model.lengths(a_new)
+                        low_new = float(l_new.min())
+                        if low_new < floor:
+                            step = _floored_step(
+                                model, a, da, dth2, floor, jac, lam2, (e0, e1, e2), cap_th
+                            )
+                            if step is None:
+                                sol = None  # no admissible step at this damping: reject
+                            else:
+                                a_new, dth2, l_new, low_new = step
+            if sol is not None:
                 th2_new = th2 + dth2
-                x_n, y_n, th_n, jac_n = model.evaluate(a_new, th2_new, cs)
+                x_n, y_n, th_n, jac_n = model.evaluate(a_new, th2_new, cs, l_new)
                 f0, f1, f2 = tx - x_n, ty - y_n, ell * _wrap(tt - th_n)
                 if f0 * f0 + f1 * f1 + f2 * f2 < cost:  # accept, move towards Gauss–Newton
                     a, th2, x, y, th, jac = a_new, th2_new, x_n, y_n, th_n, jac_n
+                    if nl:
+                        low = low_new
                     lam = max(lam * st.damping_decrease, st.min_damping)
                     break
             lam *= st.damping_increase  # reject (no descent or non-finite), damp harder
             if lam > st.max_damping:
                 # No first-order descent is left. At a saddle (the straight backbone with a
                 # target straight ahead and nearer than L) a second-order move still helps.
-                kick = _kick(model, a, th2, cs, (tx, ty, tt), ell, norm, cost, st)
+                kick = _kick(model, a, th2, cs, (tx, ty, tt), ell, norm, cost, st, floor)
                 if kick is None:
                     return a, x, y, th, used, "stalled"
                 a, th2, x, y, th, jac = kick
+                low = float(model.lengths(a).min()) if nl else 1.0
                 used += 1  # the escape move counts as one step
                 lam = st.damping
                 break
@@ -487,8 +630,15 @@ def _result(model, target, a, x, y, th, used, status, st: _Settings) -> IKResult
     residual = np.array([rx, ry, rt])
     pos_err = math.hypot(rx, ry)
     ang_err = abs(rt)
+    low = float(model.lengths(a).min()) if model.nl else 1.0
+    floor = st.min_stretch
     if status == "converged":
         msg = f"converged in {used} iterations"
+    elif status == "below_min_stretch":
+        msg = (
+            f"not converged: the pose is reached but the shape's local length min l(s) = "
+            f"{low:.4g} is below min_stretch = {floor:g} (2.2); the start a0 was below it"
+        )
     else:
         why = (
             "stalled at a local minimum of the pose error"
@@ -499,13 +649,19 @@ def _result(model, target, a, x, y, th, used, status, st: _Settings) -> IKResult
         dist = math.hypot(tx, ty)
         if model.nl == 0 and dist > model.length:
             msg += f" (target {dist:.4g} m from the base, beyond the length L = {model.length:g} m)"
+        elif model.nl and low <= floor + STRETCH_ACTIVE:
+            msg += (
+                f" (with the stretch at its floor: min l(s) = {low:.4g}, min_stretch = "
+                f"{floor:g} (2.2); the target likely needs a shorter backbone than allowed)"
+            )
         elif status == "stalled":
             msg += " (the target is likely outside the poses these modes can express)"
     for arr in (a, residual):
         arr.setflags(write=False)
     pose = np.array([x, y, th])
     pose.setflags(write=False)
-    return IKResult(a, status == "converged", residual, pose, pos_err, ang_err, used, msg)
+    converged = status == "converged"
+    return IKResult(a, converged, residual, pose, pos_err, ang_err, used, msg, status, low)
 
 
 def solve_ik(
@@ -525,6 +681,7 @@ def solve_ik(
     max_angle_step: float = 0.75,
     max_stretch_step: float = 0.2,
     angle_scale: float | None = None,
+    min_stretch: float = MIN_STRETCH,
 ) -> IKResult:
     """Modal inverse kinematics by damped resolved-rate iteration (2.6)-(2.8).
 
@@ -571,12 +728,20 @@ def solve_ik(
         ℓ_θ (m/rad) weighting the angle row of the error and of the Jacobian. Default
         L/2π (see :data:`ANGLE_SCALE_PER_LENGTH`). It only shapes the path of the
         iteration; convergence is judged on the unweighted errors.
+    min_stretch : float
+        Floor in (0, 1] on the local length l(s) = 1 + ε(s) of (2.2) at every grid node
+        (dimensionless). Default 0.5 (:data:`MIN_STRETCH`: below the ≈ 0.8 the assumed
+        VGT bays can shorten to, far from the fold at l = 0). Steps are cut back to the
+        floor or, pressed against it, taken with the θ modes alone, so from a start that
+        obeys it every iterate does; ``converged`` is False whenever min l < min_stretch.
+        Without stretch modes l ≡ 1 and this has no effect.
 
     Returns
     -------
     IKResult
         ``converged=False`` with the best pose found when the target is not reached
-        (unreachable targets stall or hit the cap; no exception is raised).
+        (unreachable targets stall or hit the cap; no exception is raised); ``status`` and
+        ``message`` say why, ``min_length`` is the least l(s) of the returned shape.
 
     Raises
     ------
@@ -601,6 +766,7 @@ def solve_ik(
         max_angle_step,
         max_stretch_step,
         angle_scale,
+        min_stretch,
     )
     out = _iterate(model, tgt, a, st, st.max_iterations)
     return _result(model, tgt, *out, st)
@@ -626,6 +792,7 @@ def plan_via_points(
     max_angle_step: float = 0.75,
     max_stretch_step: float = 0.2,
     angle_scale: float | None = None,
+    min_stretch: float = MIN_STRETCH,
 ) -> ViaPath:
     """Follow a sequence of end poses with interpolated resolved-rate steps (2.8).
 
@@ -657,9 +824,10 @@ def plan_via_points(
     **solver keywords
         ``tolerance``, ``angle_tolerance``, ``max_iterations``, ``damping``,
         ``min_damping``, ``max_damping``, ``damping_increase``, ``damping_decrease``,
-        ``max_step``, ``max_angle_step``, ``max_stretch_step`` and ``angle_scale`` are as
-        in :func:`solve_ik`, with the same defaults; the tolerances apply to every step and
-        each step restarts from the initial ``damping``.
+        ``max_step``, ``max_angle_step``, ``max_stretch_step``, ``angle_scale`` and
+        ``min_stretch`` are as in :func:`solve_ik`, with the same defaults; the tolerances
+        and the stretch floor apply to every step and each step restarts from the initial
+        ``damping``.
 
     Returns
     -------
@@ -694,6 +862,7 @@ def plan_via_points(
         max_angle_step,
         max_stretch_step,
         angle_scale,
+        min_stretch,
     )
     d_len = STEP_LENGTH_PER_LENGTH * kin.length if step_length is None else step_length
     d_len = positive("step_length", d_len)

@@ -403,12 +403,15 @@ class Controller:
         """Why ``pose`` cannot be an end-effector target ('' if it can).
 
         The modal IK must reach it from the straight backbone and the fitted legs must stay
-        inside their strokes.
+        inside their strokes. Never raises: a shape that cannot be fitted is a reason too.
         """
         result = solve_ik(self._check_kin, pose, tolerance=1e-6)
         if not result.converged:
-            return f"is not reachable by the arm (residual {result.position_error:.3g} m)"
-        fit = fit_backbone(self._check_kin.backbone(result.a), self.spec)
+            return f"is not reachable by the arm ({result.message})"
+        try:
+            fit = fit_backbone(self._check_kin.backbone(result.a), self.spec)
+        except ValueError as exc:  # e.g. a local length l(s) ≤ 0 (2.2): no backbone at all
+            return f"is not reachable by the arm (its shape cannot be fitted: {exc})"
         if fit.demand.max() > 1.0:
             return "is not reachable within the legs' strokes (it needs legs beyond them)"
         return ""
