@@ -58,7 +58,7 @@ import functools
 import math
 import weakref
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -138,9 +138,12 @@ class IKResult:
         pose error, e.g. outside the reachable poses, or pressed against the stretch floor);
         "max_iterations" (the cap was reached); "below_min_stretch" (the pose is reached but
         min l(s) < min_stretch: only from a start a0 that was already below the floor).
+
+    Properties
+    ----------
     min_length : float
         min over the grid nodes of the local length l(s) = 1 + ε(s) (2.2) of the returned
-        shape (dimensionless; exactly 1.0 without stretch modes).
+        shape (dimensionless; exactly 1.0 without stretch modes). Computed on access.
     """
 
     a: np.ndarray
@@ -152,7 +155,16 @@ class IKResult:
     iterations: int
     message: str
     status: str
-    min_length: float
+    _psi: np.ndarray | None = field(default=None, repr=False, compare=False)
+    """Stretch modes on the grid Ψ (n+1, N_l), for :attr:`min_length`; None if inextensible."""
+
+    @property
+    def min_length(self) -> float:
+        """min over the grid nodes of l(s) = 1 + ε(s) (2.2) of ``a`` (1.0 if inextensible)."""
+        psi = self._psi
+        if psi is None or psi.shape[1] == 0:
+            return 1.0
+        return float((1.0 + psi @ self.a[self.a.size - psi.shape[1] :]).min())
 
 
 @dataclass(frozen=True)
@@ -235,9 +247,9 @@ class _EndModel:
         self.phi2 = np.vstack([phi, phi])  # (2(n+1), Nθ)
         self.offset = np.concatenate([np.full(self.nodes, 0.5 * math.pi), np.zeros(self.nodes)])
         self.psi = modes.stretch_matrix(sigma)  # (n+1, Nl)
-        # (min, max) of each stretch mode over the grid, for the bound on a step's min l
+        # (index in a, min, max) of each stretch mode over the grid: bounds on a step's min l
         lo, hi = self.psi.min(0).tolist(), self.psi.max(0).tolist()
-        self.psi_range = tuple(zip(lo, hi, strict=True))
+        self.psi_range = tuple(zip(range(self.nt, self.size), lo, hi, strict=True))
         # rms of each mode over the grid: the shape change per unit factor (for _kick).
         self.mode_rms = np.sqrt(np.mean(np.hstack([phi, self.psi]) ** 2, axis=0))
         self.b = np.hstack([w[:, None] * phi, w[:, None], w[:, None] * self.psi])
@@ -285,6 +297,15 @@ class _EndModel:
         stretch the end pose was integrated with.
         """
         return 1.0 + self.psi @ a[self.nt :]
+
+    def length_bound(self, a: np.ndarray) -> float:
+        """A lower bound on min :meth:`lengths` of a (N,) from the modes' ranges alone:
+        1 + Σ_j min(b_j min Ψ_j, b_j max Ψ_j), exact for the constant mode (and at b = 0)."""
+        low = 1.0
+        for j, lo, hi in self.psi_range:
+            b = a.item(j)
+            low += b * (lo if b > 0.0 else hi)  # min(b lo, b hi), as lo ≤ hi
+        return low
 
     def pose(self, a: np.ndarray) -> np.ndarray:
         """End pose (x, y, θ(L)) of shape (3,) at a (N,)."""
@@ -541,7 +562,7 @@ def _iterate(model: _EndModel, target: np.ndarray, a: np.ndarray, st: _Settings,
     # A step changes l by δε = Σ_j δb_j Ψ_j, so min l falls by at most
     # Σ_j max(−δb_j min Ψ_j, −δb_j max Ψ_j) (exact for the constant mode): min l itself is
     # evaluated only when that bound cannot vouch for the floor.
-    low = float(model.lengths(a).min()) if nl else 1.0
+    low = model.length_bound(a) if nl else 1.0
     psi_range, floor, l_new = model.psi_range, 0.0, None
     lam = st.damping
     used = 0
@@ -585,8 +606,9 @@ def _iterate(model: _EndModel, target: np.ndarray, a: np.ndarray, st: _Settings,
                 if nl:
                     l_new = None
                     low_new = low - _FLOOR_GAP
-                    for db, (lo, hi) in zip(da[nt:].tolist(), psi_range, strict=True):
-                        low_new -= max(-db * lo, -db * hi)
+                    for j, lo, hi in psi_range:
+                        db = da.item(j)
+                        low_new += db * (lo if db > 0.0 else hi)  # min δε ≥ this (2.2)
                     if low_new < floor:  # the bound cannot vouch for l(s) ≥ the floor (2.2)
                         l_new = model.lengths(a_new)
                         low_new = float(l_new.min())
@@ -630,8 +652,8 @@ def _result(model, target, a, x, y, th, used, status, st: _Settings) -> IKResult
     residual = np.array([rx, ry, rt])
     pos_err = math.hypot(rx, ry)
     ang_err = abs(rt)
-    low = float(model.lengths(a).min()) if model.nl else 1.0
     floor = st.min_stretch
+    low = 1.0 if status == "converged" or not model.nl else float(model.lengths(a).min())
     if status == "converged":
         msg = f"converged in {used} iterations"
     elif status == "below_min_stretch":
@@ -661,7 +683,8 @@ def _result(model, target, a, x, y, th, used, status, st: _Settings) -> IKResult
     pose = np.array([x, y, th])
     pose.setflags(write=False)
     converged = status == "converged"
-    return IKResult(a, converged, residual, pose, pos_err, ang_err, used, msg, status, low)
+    psi = model.psi if model.nl else None  # min_length is computed on access
+    return IKResult(a, converged, residual, pose, pos_err, ang_err, used, msg, status, psi)
 
 
 def solve_ik(

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from planner.backbone import Backbone
 from planner.fitting import fit_backbone
-from planner.ik import MIN_STRETCH, plan_via_points, solve_ik
+from planner.ik import MIN_STRETCH, _end_model, plan_via_points, solve_ik
 from planner.kinematics import ModalKinematics
 from planner.mechanism import VGTSpec
 from planner.modes import ModalShape, ModeSet
@@ -93,6 +93,21 @@ def check_result(kin, target, res, floor):
         assert abs(float(wrap_angle(d[2]))) <= TOL + SLACK
     else:
         assert res.status != "converged" and res.message.startswith("not converged")
+
+
+@pytest.mark.parametrize("name", ["fourier9+1", "fourier7+3"])
+def test_the_cheap_length_bound_is_a_lower_bound(name):
+    # The iteration skips the grid check of a step while this bound vouches for the floor.
+    kin = KIN[name]
+    model = _end_model(kin)
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        a = rng.uniform(-1.0, 1.0, kin.size)
+        low, dip = dense_min_length(kin, a)
+        bound = model.length_bound(a)
+        assert bound <= low + dip + SLACK
+        if name == "fourier9+1":  # the constant mode alone: the bound is exact
+            assert bound == pytest.approx(low, abs=SLACK)
 
 
 def test_reproduction_obeys_the_floor():
