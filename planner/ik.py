@@ -38,10 +38,12 @@ below ``max_stretch_step``).
 With stretch modes the iteration keeps the local length l(s) = 1 + ε(s) of (2.2) at or
 above ``min_stretch`` > 0 on every grid node (an iterate with l ≤ 0 would fold the tangent
 back on itself: (2.3)-(2.4) still have an end pose, but no backbone does). l is linear in
-the stretch factors b, so a step's l on the grid is exact and cheap: a step that would go
-below the floor is cut back to it (fraction to the boundary) when that keeps at least half
-of the step, and otherwise replaced by the damped step of the θ modes alone with b held
-(the constraint is then active: the stretch is pressed against the floor). A step never
+the stretch factors b, so a step's l on the grid is exact; most steps need not even
+evaluate it, as each stretch mode's range on the grid bounds how far a step can lower min l
+(exactly, for the constant mode). A step that would go below the floor is cut back to it
+(fraction to the boundary) when that keeps at least half of the step, and otherwise
+replaced by the damped step of the θ modes alone with b held (the constraint is then
+active: the stretch is pressed against the floor). A step never
 takes min l below the floor, nor below where it already is, so from a start a0 that obeys
 the floor every iterate obeys it. ``converged`` requires min l ≥ ``min_stretch`` besides
 the pose tolerances. Sets without stretch modes (l ≡ 1) do not pay for any of this.
@@ -98,7 +100,7 @@ a bay to at most side_min / bay_height = 0.388 / 0.488 ≈ 0.80 of its nominal h
 (≈ 0.81 with the stroke margin). The floor 0.5 lies below that, so the IK never excludes a
 shape such an arm can realise (its strokes are the fitting's business, which clamps the
 legs and reports the demand, :mod:`planner.fitting`), while keeping far from l = 0 and
-leaving room for arms with longer strokes (a side leg may halve its nominal length)."""
+leaving room for arms whose bays shorten further."""
 STRETCH_ACTIVE = 1e-6
 """min l within this of ``min_stretch`` counts as the floor being active (for messages)."""
 _FLOOR_GAP = 1e-12
