@@ -43,13 +43,17 @@ class Reachability:
         self.kin, self.spec, self.tolerance = kin, spec, float(tolerance)
 
     def check(self, pose: Pose, start: np.ndarray | None = None) -> tuple[str, np.ndarray | None]:
-        """('', shape (N,)) if ``pose`` can be a target, else (why not, None)."""
+        """('', shape (N,)) if ``pose`` can be a target, else (why not, None). Never
+        raises: a shape that cannot be fitted is a reason too."""
         result = solve_ik(self.kin, pose, start, tolerance=self.tolerance)
         if not result.converged and start is not None:
             result = solve_ik(self.kin, pose, tolerance=self.tolerance)
         if not result.converged:
-            return f"is not reachable by the arm (residual {result.position_error:.3g} m)", None
-        fit = fit_backbone(self.kin.backbone(result.a), self.spec)
+            return f"is not reachable by the arm ({result.message})", None
+        try:
+            fit = fit_backbone(self.kin.backbone(result.a), self.spec)
+        except ValueError as exc:  # e.g. a local length l(s) <= 0 (2.2): no backbone at all
+            return f"is not reachable by the arm (its shape cannot be fitted: {exc})", None
         if fit.demand.max() > 1.0:
             return "is not reachable within the legs' strokes (it needs legs beyond them)", None
         return "", result.a
