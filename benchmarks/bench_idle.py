@@ -6,9 +6,11 @@ The control loops are started idle (no clients, the arm at rest) in their own pr
 the server runs them (``ProcessService`` with ``RealtimeSettings``: ``SCHED_FIFO`` if
 permitted, garbage collection between cycles, snapshots published at 30 Hz), under
 
-(a) the baseline: the former fixed spin, ``RealtimeSettings(spin_s=FIXED_SPIN_S)``: each
-    wait sleeps until 0.3 ms before the due time and spins the rest;
-(b) the default: ``RealtimeSettings()``, whose spin adapts to the measured wake-up
+(a) the baseline: the former fixed spin, ``RealtimeSettings(spin_s=FIXED_SPIN_S,
+    servo_spin_s=None)``: each wait sleeps until 0.3 ms before the due time and spins the
+    rest;
+(b) the default: ``RealtimeSettings()``, whose servo-only waits do not spin
+    (``servo_spin_s = 0``) and whose other waits' spin adapts to the measured wake-up
     lateness of the loop thread's sleeps (``AdaptiveSpin``: p90 + 20 µs, at most 0.3 ms).
 
 Runs alternate a, b, a, b, … (--rounds pairs of --seconds each, after a 2-s warm-up per
@@ -44,8 +46,11 @@ from console.runtime.clock import DEFAULT_SPIN
 from console.runtime.process import ProcessService
 from console.runtime.realtime import FIXED_SPIN_S, RealtimeSettings
 
-BASELINE = ("baseline: fixed spin 0.3 ms", RealtimeSettings(spin_s=FIXED_SPIN_S))
-DEFAULT = ("default: adaptive spin", RealtimeSettings())
+BASELINE = (
+    "baseline: fixed spin 0.3 ms",
+    RealtimeSettings(spin_s=FIXED_SPIN_S, servo_spin_s=None),  # every wait spins, as before
+)
+DEFAULT = ("default: adaptive spin, servo-only waits unspun", RealtimeSettings())
 TARGET_CPU = 0.25  # of one core
 TARGET_P99_RATIO = 1.25
 WARM_UP_S = 2.0

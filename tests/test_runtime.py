@@ -248,7 +248,7 @@ class ScriptedClock:
     def now(self) -> float:
         return self.t
 
-    def sleep_until(self, t: float) -> None:
+    def sleep_until(self, t: float, spin_s: float | None = None) -> None:
         if t > self.t:
             self.t = t + self.wake_late
 
@@ -406,3 +406,28 @@ def test_a_held_psm_push_is_computed_once_and_sent_every_cycle():
     assert ctl.shape.psm_active[3] and ctl.shape.psm_state.amplitudes[3] == 0.001
     assert sorted(set(sent)) == list(range(start + 1, ctl.cycle + 1))
     assert not ctl.shape.rate_limited  # the shape was reached: the later sends repeat its legs
+
+
+def test_a_servo_cycle_alone_waits_with_the_servo_spin_and_a_fast_cycle_with_the_clocks():
+    # The scripted clock records the spin each wait asks for: the odd-ms servo cycles (no
+    # fast cycle due with them) ask for servo_spin_s, the even ones the clock's own (None).
+    from console.runtime.scheduler import Scheduler
+
+    class RecordingClock(ScriptedClock):
+        def __init__(self):
+            super().__init__(0.0)
+            self.asked = []
+
+        def sleep_until(self, t, spin_s=None):
+            self.asked.append((round(t * 1e3), spin_s))
+            super().sleep_until(t, spin_s)
+
+    clock = RecordingClock()
+    ctl = StubController(clock, lambda k: 1e-4)
+    sch = Scheduler(ctl, clock, servo_hz=1000.0, fast_hz=500.0, slow_period=1.0,
+                    servo_spin_s=0.0)  # fmt: skip
+    sch.run_until(0.01)
+    alone = {ms: spin for ms, spin in clock.asked if ms % 2 == 1}
+    shared = {ms: spin for ms, spin in clock.asked if ms % 2 == 0 and ms > 0}
+    assert alone and set(alone.values()) == {0.0}
+    assert shared and set(shared.values()) == {None}

@@ -21,8 +21,9 @@ class Clock(Protocol):
         """Current time (s) since the clock's epoch."""
         ...
 
-    def sleep_until(self, t: float) -> None:
-        """Return once ``now() >= t`` (at once if that is already so)."""
+    def sleep_until(self, t: float, spin_s: float | None = None) -> None:
+        """Return once ``now() >= t`` (at once if that is already so); a wall clock may
+        spin the last ``spin_s`` seconds (None: its own setting)."""
         ...
 
 
@@ -50,7 +51,7 @@ class VirtualClock:
         self._t += dt
         return self._t
 
-    def sleep_until(self, t: float) -> None:
+    def sleep_until(self, t: float, spin_s: float | None = None) -> None:
         if t > self._t:
             self._t = float(t)
 

@@ -106,9 +106,10 @@ class LiveService:
         controller = Controller(config, t0=self.clock.now(), lane=self.lane)
         controller.latch.on_estop = self._estop_applied
         self._stop_servo()
+        servo_spin = 0.0 if self.realtime is None else self.realtime.servo_spin_s
         scheduler = Scheduler(
             controller, self.clock, servo_hz=config.servo_hz, fast_hz=config.fast_hz,
-            slow_period=config.sonar_interval_s,
+            slow_period=config.sonar_interval_s, servo_spin_s=servo_spin,
         )  # fmt: skip
         self.controller, self.scheduler = controller, scheduler
         if self.servo_process and isinstance(self.clock, WallClock):

@@ -42,6 +42,10 @@ class RealtimeSettings:
         How long waits spin before a due time (see ``WallClock``): a fixed duration (s) in
         [0, 1), e.g. :data:`FIXED_SPIN_S`, or (default) an :class:`AdaptiveSpin` that
         spins about as long as the thread's sleeps are seen to wake late, at most 0.3 ms.
+    servo_spin_s : float or None
+        The spin (s) of a wait for a servo cycle no fast cycle shares (every other servo
+        cycle); default 0: those sleep all the way (the servo tolerates the wake-up
+        lateness), which halves an idle console's spinning. None: as ``spin_s``.
     switch_interval_s : float or None
         ``sys.setswitchinterval`` of the process: how long the loop thread may wait for
         the interpreter lock held by another thread (command handling) before it is
@@ -58,6 +62,7 @@ class RealtimeSettings:
     nice: int | None = -10
     cpu: int | None = None
     spin_s: float | AdaptiveSpin = DEFAULT_SPIN
+    servo_spin_s: float | None = 0.0
     switch_interval_s: float | None = 1e-4
     collect_garbage_when_idle: bool = True
     gc_young_every_s: float = 0.05
@@ -68,6 +73,8 @@ class RealtimeSettings:
         if self.priority is not None and not 1 <= self.priority <= 99:
             raise ValueError(f"Expected `priority` in 1..99 or None, got {self.priority!r}")
         check_spin(self.spin_s)
+        if self.servo_spin_s is not None:
+            check_spin(self.servo_spin_s)
 
     def apply_to_current_thread(self) -> str:
         """Apply the settings to the calling thread (and the process's switch interval);

@@ -127,6 +127,11 @@ class Scheduler:
     idle_min_s : float
         Idle work starts only with at least this much time (s) plus its known cost left
         before the next due cycle.
+    servo_spin_s : float or None
+        Wall clock: the spin (s) of a wait for a servo cycle that no fast cycle shares
+        (every other servo cycle at the default rates); None spins as the clock does. The
+        default 0 sleeps all the way: the servo tolerates the OS's wake-up lateness (tens
+        of µs with ``SCHED_FIFO``), and half the spinning of an idle console goes.
     servo_timing : callable, optional
         Set when the servo runs elsewhere (wall clock: :mod:`console.runtime.servo_process`):
         the servo loop is then never run here, and this returns its statistics.
@@ -134,7 +139,8 @@ class Scheduler:
 
     def __init__(self, controller, clock: Clock, *, servo_hz, fast_hz, slow_period,
                  timing_every: int = 250, overrun_margin: float = 1.0, window: int = 2000,
-                 idle_min_s: float = 1e-4, servo_timing=None):  # fmt: skip
+                 idle_min_s: float = 1e-4, servo_timing=None,
+                 servo_spin_s: float | None = 0.0):  # fmt: skip
         if not overrun_margin > 0.0:
             raise ValueError(f"Expected `overrun_margin` > 0 periods, got {overrun_margin!r}")
         self.controller = controller
@@ -152,6 +158,7 @@ class Scheduler:
         self.idle_min_s = float(idle_min_s)
         self.wall = not isinstance(clock, VirtualClock)
         self.servo_timing = servo_timing
+        self.servo_spin_s = servo_spin_s
         self._idle: list[_Idle] = []
         self._timing = controller.timing
         self._stop = False
@@ -195,7 +202,10 @@ class Scheduler:
                 return
             if self._idle:
                 self._run_idle(due)
-            clock.sleep_until(due)
+            if self.wall and loop is servo and fast.due > due:
+                clock.sleep_until(due, self.servo_spin_s)  # a servo cycle alone
+            else:
+                clock.sleep_until(due)
             self._cycle(loop, due)
 
     def run_servo_if_due(self) -> None:

@@ -237,11 +237,18 @@ class ConsoleView:
         next_t = time.monotonic()
         while not self._stop.is_set():
             try:
-                self.redraw()
+                if self._watched():
+                    self.redraw()
             except Exception as exc:  # keep drawing; a bad frame must not kill the view
                 print(f"console view: redraw failed: {exc!r}", file=sys.stderr)
             next_t = max(next_t + period, time.monotonic())
             self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+    def _watched(self) -> bool:
+        """Some browser is connected: with none, nothing is drawn (an idle console pays
+        nothing for the view; a browser that connects gets the scene at the next redraw)."""
+        server = self.server
+        return server is not None and bool(server.get_clients())
 
     def stats(self, since: float | None = None) -> dict:
         """Median server time per scene update (ms) and the achieved update rate (Hz).
