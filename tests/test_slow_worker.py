@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -159,3 +160,29 @@ def test_a_long_planning_holds_up_the_fast_loop_only_in_place(monkeypatch, slow_
     else:
         assert fast < 0.5 * 500  # the fast loop waits behind each planning
     assert slow > 5
+
+
+def test_an_arm_at_rest_is_planned_in_place_and_a_moving_one_on_the_worker():
+    # The worker is woken only for real planning: an arm at rest (rest shape on the target,
+    # no obstacle point, no PSM push, no leg near its stroke) is one cheap FSM step.
+    svc = LiveService(ControllerConfig.testbed(), VirtualClock())
+    ctl = svc.controller
+    ctl.attach_slow_worker(HandWorker)
+    hand = ctl.slow_worker
+    svc.advance(0.02)
+    assert len(hand.jobs) == 1  # the very first: the rest shape has not been placed yet
+    hand.finish()
+    svc.advance(0.5)
+    assert hand.jobs == []  # then at rest: every slow cycle planned in place
+    svc.submit(AddViaPoints(points=[Pose(0.3, 4.7, 0.1)]))
+    svc.submit(Execute())
+    svc.advance(0.017)
+    assert len(hand.jobs) == 1  # the target moves: the worker plans
+    job = hand.jobs[0]
+    assert not ctl.planner.is_light(job)
+    echo = np.full_like(job.distances, np.inf)
+    echo[0] = 0.4  # a sonar range: an obstacle point
+    assert job.state.rest_pose is not None  # the arm was at rest on its old target
+    rest = Pose(*(float(v) for v in job.state.rest_pose))
+    assert ctl.planner.is_light(replace(job, target=rest))
+    assert not ctl.planner.is_light(replace(job, target=rest, distances=echo))

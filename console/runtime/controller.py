@@ -266,7 +266,7 @@ class Controller:
         if homed is not None:
             self.fsm_state = homed
         job = self._slow_job(t)
-        if worker is None:
+        if worker is None or self.planner.is_light(job):  # an arm at rest: in place
             self._apply_slow(self.planner.plan(job, self._servo_due))
         else:
             worker.submit(job)

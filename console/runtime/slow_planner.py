@@ -121,6 +121,18 @@ class SlowPlanner:
             between()
         return SlowResult(job.generation, positioned, state, step.active, reference)
 
+    def is_light(self, job: SlowJob) -> bool:
+        """The job is an arm at rest: its rest shape already on the target, no obstacle
+        point, no PSM deformation and no leg above the stroke cost's start. Its planning is
+        one FSM step without obstacle rows (tens of µs), cheap enough for the loop thread:
+        a wall-clock service plans it in place instead of waking its planning thread."""
+        return (
+            _at(job.state.rest_pose, job.target)
+            and not np.isfinite(job.distances).any()
+            and not job.psm_deforming
+            and float(job.fit.demand.max()) <= self.tuning.stroke_start
+        )
+
     def _redistribute(self, step, job: SlowJob, between) -> FSMState:
         """Descend the stroke cost of the commanded shape in the FSM's null space.
 
@@ -152,11 +164,7 @@ class SlowPlanner:
         The solve starts from the rest shape; at a via point where that does not converge
         it starts again from the shape the via point's reachability check found.
         """
-        rest = state.rest_pose
-        if rest is not None and all(  # as np.allclose(rest, target, atol=1e-9), on 3 floats
-            abs(float(r) - v) <= 1e-9 + 1e-5 * abs(v)
-            for r, v in zip(rest, (target.x, target.y, target.theta), strict=True)
-        ):
+        if _at(state.rest_pose, target):
             return state
         iterations = self.tuning.ik_iterations
         result = solve_ik(self.check_kin, target, state.a_rest, tolerance=1e-9,
@@ -166,3 +174,12 @@ class SlowPlanner:
                               max_iterations=iterations)  # fmt: skip
         rest_pose = result.end_pose if result.converged else None
         return FSMState(result.a, state.offset, result.a + state.offset, rest_pose)
+
+
+def _at(rest, target: Pose) -> bool:
+    """The rest pose (3,) (or None) is on ``target``: as np.allclose(rest, target,
+    atol=1e-9), on 3 floats."""
+    return rest is not None and all(
+        abs(float(r) - v) <= 1e-9 + 1e-5 * abs(v)
+        for r, v in zip(rest, (target.x, target.y, target.theta), strict=True)
+    )
