@@ -8,6 +8,7 @@ URLs and the operator token, and run until Ctrl-C. Every server setting is a fla
 Subcommands:
   run       run a scenario headless on the virtual clock and print a summary
   replay    re-run a recording and check it reproduces bit for bit
+  convert   write a JSON-lines recording as MCAP (the recording extra)
   figures   write the PNG figures that reproduce the paper (docs/figures by default)
 
 Every refusal (a wrong flag, a bad scenario, a missing extra or package file) is an
@@ -120,6 +121,10 @@ def _run(args: argparse.Namespace) -> int:
         )
     except ScenarioError as exc:
         return _fail(str(exc).replace("\n", "\nerror: "))
+    except MissingExtraError as exc:
+        return _fail(f"--record {args.record}: {exc}")
+    except OSError as exc:
+        return _fail(f"cannot write the recording {args.record}: {exc.strerror}")
     finally:
         if bar is not None:
             bar.stop()
@@ -142,13 +147,26 @@ def _replay(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.start()
         result = replay(args.recording, progress=report)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, ImportError) as exc:  # ImportError: the recording extra
         return _fail(str(exc))
     finally:
         if bar is not None:
             bar.stop()
     print(result.message)
     return 0 if result.identical else 1
+
+
+def _convert(args: argparse.Namespace) -> int:
+    from console.headless.recorder import jsonl_to_mcap
+    from console.resources import MissingExtraError
+
+    try:
+        print(jsonl_to_mcap(args.recording, args.out))
+    except MissingExtraError as exc:
+        return _fail(str(exc))
+    except (OSError, ValueError) as exc:
+        return _fail(str(exc))
+    return 0
 
 
 def _positive_float(text: str) -> float:
@@ -191,7 +209,12 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a scenario headless on the virtual clock")
     run.add_argument("scenario", help=SCENARIO_HELP)
     run.add_argument("--duration", type=_positive_float, help="simulated seconds")
-    run.add_argument("--record", metavar="FILE", help="write a JSON-lines recording")
+    run.add_argument(
+        "--record",
+        metavar="FILE",
+        help="write a recording: MCAP if FILE ends in .mcap (opens in Foxglove; the "
+        "recording extra), JSON lines otherwise",
+    )
     run.add_argument(
         "--plot", metavar="DIR", help="write PNG plots of the run into DIR (the plots extra)"
     )
@@ -199,6 +222,10 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     rep = sub.add_parser("replay", help="re-run a recording and check it is reproduced")
     rep.add_argument("recording", help="a recording written by `run --record`")
     rep.set_defaults(func=_replay)
+    conv = sub.add_parser("convert", help="write a JSON-lines recording as MCAP")
+    conv.add_argument("recording", help="a JSON-lines recording")
+    conv.add_argument("out", help="the MCAP file to write")
+    conv.set_defaults(func=_convert)
     fig = sub.add_parser("figures", help="write the figures that reproduce the paper")
     fig.add_argument("--out", default="docs/figures", help="output folder (default docs/figures)")
     fig.set_defaults(func=_figures)

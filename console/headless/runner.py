@@ -13,7 +13,7 @@ from typing import TextIO
 import numpy as np
 
 from console.control.wire import to_domain
-from console.headless.recorder import FORMAT, Recorder, cycle_record
+from console.headless.recorder import cycle_record, make_header, open_recorder
 from console.headless.scenario import Event, ScenarioError, ScenarioModel, parse_scenario
 from console.headless.scenario_build import controller_config
 from console.protocol import AddViaPoints, Execute
@@ -118,7 +118,8 @@ def run_scenario(
     duration : float, optional
         Simulated seconds (default: the scenario's).
     record : path, optional
-        Write a JSON-lines recording there.
+        Write a recording there: MCAP if the name ends in ``.mcap`` (the ``recording``
+        extra), JSON lines otherwise (:func:`console.headless.recorder.open_recorder`).
     progress : bool or callable, optional
         True: print a progress line with the rate and the time left to stderr every few
         seconds; a callable is called as ``progress(t, t_end, wall)`` (simulated time
@@ -144,7 +145,7 @@ def run_scenario(
     service = LiveService(config, clock)
     ctl = service.controller
     t_end = model.scenario.duration if duration is None else float(duration)
-    recorder = Recorder(record) if record is not None else None
+    recorder = open_recorder(record) if record is not None else None
     events = sorted(model.events, key=lambda e: e.t)
     if model.via_points:  # the scenario's via points are queued and executed at t = 0
         queue = AddViaPoints(points=list(model.via_points))
@@ -157,9 +158,10 @@ def run_scenario(
 
     def on_frame(f):
         if recorder is not None or cycle_sink is not None:
-            rec = cycle_record(f)
+            need = cycle_sink is not None or recorder.needs_cycle_record
+            rec = cycle_record(f) if need else None
             if recorder is not None:
-                recorder.write(rec)
+                recorder.write_frame(f, rec)
             if cycle_sink is not None:
                 cycle_sink(rec)
         state["psm"] += bool(f.psm_active)
@@ -179,8 +181,8 @@ def run_scenario(
 
     ctl.subscribe(on_frame)
     if recorder is not None:
-        recorder.write({"type": "header", "format": FORMAT, "scenario": text, "source": source,
-                        "duration": t_end, "seed": model.scenario.seed})  # fmt: skip
+        via = [(p.x, p.y, p.theta) for p in model.via_points]
+        recorder.write_header(make_header(text, source, t_end, model.scenario.seed, via))
     report = text_progress() if progress is True else (progress or None)
     check_refusals = inputs is None and not model.scenario.allow_refused
     wall0 = time.perf_counter()
@@ -194,8 +196,8 @@ def run_scenario(
                 service.scheduler.run_until(events[k].t)
                 ack = service.submit(to_domain(events[k].command))
                 if recorder is not None:
-                    recorder.write({"type": "input", "t": clock.now(), "ok": ack.ok,
-                                    "command": events[k].command.model_dump()})  # fmt: skip
+                    recorder.write_input({"t": clock.now(), "ok": ack.ok,
+                                          "command": events[k].command.model_dump()})  # fmt: skip
                 if check_refusals and not ack.ok:
                     raise ScenarioError(
                         f"{source}: the controller refused the {ack.command} command at "
@@ -210,7 +212,7 @@ def run_scenario(
         wall = time.perf_counter() - wall0
         summary = _summarise(model, ctl, samples, state, start_pose, t_end, wall)
         if recorder is not None:
-            recorder.write({"type": "summary", **summary.as_dict()})
+            recorder.write_summary(clock.now(), summary.as_dict())
     finally:
         if recorder is not None:
             recorder.close()
@@ -260,7 +262,16 @@ class ReplayResult:
 
 def replay(path: str | Path, *, progress: bool | Progress | None = False) -> ReplayResult:
     """Re-run a recording's scenario with its recorded inputs and compare every cycle
-    (``progress`` as for :func:`run_scenario`)."""
+    (``progress`` as for :func:`run_scenario`). A recording that lost its end is replayed
+    as far as it is whole, and the message says so.
+
+    Raises
+    ------
+    RecordingError
+        The header does not match its checksum.
+    ValueError
+        Not a recording.
+    """
     from console.headless.recorder import read_recording
     from console.protocol import COMMAND
 
@@ -271,13 +282,18 @@ def replay(path: str | Path, *, progress: bool | Progress | None = False) -> Rep
 
     def compare(cycle: dict) -> None:
         k = state["k"]
+        if k >= len(recorded) and not rec.complete:
+            return  # past the whole part of a cut recording: nothing to compare with
         if state["mismatch"] is None and (k >= len(recorded) or recorded[k] != cycle):
             state["mismatch"] = k
         state["k"] = k + 1
 
+    duration = rec.header["duration"]
+    if not rec.complete:  # up to the last whole cycle (and half a fast period beyond)
+        duration = min(duration, recorded[-1]["t"] + 1e-3) if recorded else 1e-3
     run_scenario(
         rec.header["scenario"], source=rec.header.get("source", str(path)),
-        duration=rec.header["duration"], inputs=inputs, cycle_sink=compare, progress=progress,
+        duration=duration, inputs=inputs, cycle_sink=compare, progress=progress,
     )  # fmt: skip
     n = state["k"]
     if state["mismatch"] is None and n != len(recorded):
@@ -288,4 +304,6 @@ def replay(path: str | Path, *, progress: bool | Progress | None = False) -> Rep
         if ok
         else f"replay diverges from the recording at cycle {state['mismatch']} of {len(recorded)}"
     )
+    if not rec.complete:
+        msg = f"{rec.note}; {msg} (the whole part, t <= {duration:.3f} s)"
     return ReplayResult(n, ok, state["mismatch"], msg)
