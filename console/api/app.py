@@ -19,6 +19,7 @@ from console import __version__
 from console.api import (
     routes_lease,
     routes_motion,
+    routes_recorder,
     routes_safety,
     routes_settings,
     routes_state,
@@ -150,6 +151,7 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
         routes_settings,
         routes_safety,
         routes_lease,
+        routes_recorder,
         ws,
     ):
         app.include_router(module.router)

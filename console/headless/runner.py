@@ -272,10 +272,15 @@ def replay(path: str | Path, *, progress: bool | Progress | None = False) -> Rep
     ValueError
         Not a recording.
     """
-    from console.headless.recorder import read_recording
+    from console.headless.recorder import RecordingError, read_recording
     from console.protocol import COMMAND
 
     rec = read_recording(path)
+    if rec.header.get("live"):
+        raise RecordingError(
+            f"{path} is a recording of the live console: its commands came from operators "
+            "on the wall clock, so there is no scenario to re-run (open it in Foxglove)"
+        )
     inputs = [Event(t=i["t"], command=COMMAND.validate_python(i["command"])) for i in rec.inputs]
     recorded = rec.cycles
     state = {"k": 0, "mismatch": None}

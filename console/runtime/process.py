@@ -129,6 +129,7 @@ def _child(config, scenarios, commands, slot_path, publish_hz, realtime, servo, 
     if service.realtime_status:
         print(f"control loops: {service.realtime_status}", file=sys.stderr, flush=True)
     ready.set()
+    recorders: dict = {}  # the running recording, if any (``recorder`` requests)
     try:
         while True:
             try:
@@ -149,10 +150,31 @@ def _child(config, scenarios, commands, slot_path, publish_hz, realtime, servo, 
             elif kind == "stop":
                 commands.send(None)
                 break
+            elif kind == "recorder":  # a recorder request (it runs off the loop thread)
+                commands.send(_recorder_reply(payload, service, recorders))
     finally:
+        if recorders.get("active") is not None:  # close a running recording's file
+            _recorder_reply(_Stop(), service, recorders)
         service.stop()
         publisher.stop()
         publisher.slot.close()
+
+
+class _Stop:
+    """Ends a running recording when the child stops (a request like the parent's)."""
+
+    def apply(self, service, state: dict) -> dict:
+        active = state.pop("active", None)
+        return {} if active is None else active.stop()
+
+
+def _recorder_reply(request, service, state: dict) -> dict:
+    """Run a recorder request (an object with ``apply(service, state) -> dict``, e.g.
+    console.recording.live's, unpickled here) and answer with its reply dict."""
+    try:
+        return request.apply(service, state)
+    except Exception as exc:  # a failed recording request must not end the control loops
+        return {"ok": False, "message": f"recorder request failed: {exc!r}"}
 
 
 class ProcessService:
@@ -312,6 +334,11 @@ class ProcessService:
 
     def scenario_names(self) -> list[str]:
         return [] if self.scenarios is None else self.scenarios.names()
+
+    def recorder(self, request) -> dict:
+        """Run a recorder request in the control process, where the frames are
+        (console.recording.live: start, stop, status); returns its reply dict."""
+        return self._ask("recorder", request)
 
     def realtime_status(self) -> str:
         """What the child's loop thread obtained from the OS (priority, pinning, spin)."""
