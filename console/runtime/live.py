@@ -278,7 +278,7 @@ class LiveService:
             scheduler.add_idle(job, every)
         scheduler.rebase(self.clock.now())
         try:
-            while scheduler is self.scheduler and not scheduler._stop:
+            while scheduler is self.scheduler and not scheduler.stopped:
                 scheduler.run_until()
         except Exception as exc:  # a bug in a tick: say so, hold, refuse what follows
             why = f"{type(exc).__name__}: {exc}"

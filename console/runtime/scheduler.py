@@ -184,6 +184,11 @@ class Scheduler:
         """Ask :meth:`run_until` to return after the current cycle."""
         self._stop = True
 
+    @property
+    def stopped(self) -> bool:
+        """:meth:`stop` was called."""
+        return self._stop
+
     def run_until(self, t_end: float = math.inf) -> None:
         """Run every loop due before ``t_end`` (s), waiting on the clock between cycles."""
         clock = self.clock
