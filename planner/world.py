@@ -231,6 +231,11 @@ class Static:
         _time("t", t)
         return self.offset
 
+    def delayed(self, dt: float) -> Static:
+        """The same (no) motion ``dt`` seconds later: itself."""
+        _time("dt", dt)
+        return self
+
     @property
     def is_static(self) -> bool:
         return True
@@ -273,6 +278,12 @@ class Linear:
                     f"Expected `stop_time` >= `start_time` = {t0:g} s, got {self.stop_time!r}"
                 )
             object.__setattr__(self, "stop_time", t1)
+
+    def delayed(self, dt: float) -> Linear:
+        """The same motion ``dt`` seconds later: offset'(t) = offset(t − dt)."""
+        dt = _time("dt", dt)
+        stop = None if self.stop_time is None else self.stop_time + dt
+        return Linear(self.start, self.velocity, self.start_time + dt, stop)
 
     def at(self, t: float) -> np.ndarray:
         """Offset (2,) m at time ``t`` (s)."""
@@ -325,6 +336,10 @@ class Waypoints:
         object.__setattr__(self, "times", _readonly(t))
         object.__setattr__(self, "positions", _readonly(p))
 
+    def delayed(self, dt: float) -> Waypoints:
+        """The same motion ``dt`` seconds later: offset'(t) = offset(t − dt)."""
+        return Waypoints(self.times + _time("dt", dt), self.positions)
+
     def at(self, t: float) -> np.ndarray:
         """Offset (2,) m at time ``t`` (s): linear interpolation, constant outside."""
         t = _time("t", t)
@@ -371,6 +386,12 @@ class Periodic:
         ph = finite_array("phase", np.broadcast_to(np.asarray(self.phase, dtype=float), (2,)))
         object.__setattr__(self, "phase", _readonly(ph))
 
+    def delayed(self, dt: float) -> Periodic:
+        """The same motion ``dt`` seconds later: offset'(t) = offset(t − dt), the phase
+        moved by −2π dt / period."""
+        shift = 2.0 * np.pi * _time("dt", dt) / self.period
+        return Periodic(self.center, self.amplitude, self.period, self.phase - shift)
+
     def at(self, t: float) -> np.ndarray:
         """Offset (2,) m at time ``t`` (s)."""
         t = _time("t", t)
@@ -406,6 +427,10 @@ class MovingObstacle:
     @property
     def id(self) -> str:
         return self.shape.id
+
+    def delayed(self, dt: float) -> MovingObstacle:
+        """The same obstacle moving ``dt`` seconds later (s)."""
+        return MovingObstacle(self.shape, self.motion.delayed(dt))
 
 
 # -- packed geometry ----------------------------------------------------------------------
@@ -1298,6 +1323,11 @@ class World:
         if dup:
             raise ValueError(f"Expected unique obstacle ids, got duplicates {dup}")
         object.__setattr__(self, "obstacles", items)
+
+    def delayed(self, dt: float) -> World:
+        """This world with every motion ``dt`` seconds later (s): a scenario's times made
+        relative to the moment it is loaded."""
+        return World(tuple(o.delayed(dt) for o in self.obstacles))
 
     @classmethod
     def static(cls, *shapes: Obstacle) -> World:

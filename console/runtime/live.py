@@ -14,6 +14,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
+from dataclasses import replace
 
 from console.runtime import commands as c
 from console.runtime.clock import Clock, VirtualClock, WallClock
@@ -303,6 +304,8 @@ class LiveService:
             config = self.scenarios.config(command.name)
         except ValueError as exc:
             return c.Reply.refused(command, str(exc), t)
+        # The scenario's times count from its load: its obstacles come in as it says.
+        config = replace(config, world=config.world.delayed(self.clock.now()))
         with self._lock:
             running = self._thread is not None
             self.stop()
