@@ -153,7 +153,8 @@ def run_scenario(
     if inputs is not None:
         events = list(inputs)
     start_pose = chain_forward(ctl.testbed.axes.true_lengths.reshape(-1, 3), ctl.spec).frames[-1]
-    samples = {"t": [], "end": [], "target": [], "clearance": [], "psm": [], "modified": []}
+    samples = {"t": [], "end": [], "target": [], "clearance": [], "psm": [], "modified": [],
+               "obstacles": []}  # fmt: skip
     state = {"psm": 0, "usage": 0.0}
 
     def on_frame(f):
@@ -178,6 +179,7 @@ def run_scenario(
             samples["clearance"].append(dict(zip(f.placed.ids, lowest, strict=True)))
             if f.cycle % (sample_every * 50) == 0:
                 samples["modified"].append((f.t, f.modified.copy(), f.reference.copy()))
+                samples["obstacles"].append((f.t, f.placed.obstacles))  # placed shapes
 
     ctl.subscribe(on_frame)
     if recorder is not None:
