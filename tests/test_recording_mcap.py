@@ -285,3 +285,34 @@ def test_cli_records_mcap_by_suffix_and_refuses_an_edited_header(tmp_path, capsy
     _rewrite(path, edited, lambda h: h.update(duration=0.1))
     assert main(["replay", str(edited)]) == 2
     assert "does not match its checksum" in capsys.readouterr().err
+
+
+def test_entities_encoded_once_match_entities_built_afresh():
+    """The builder reuses the obstacles' and via arrows' encodings between scenes (and the
+    trail's points); a scene must still equal one built from scratch for the same frame:
+    a fresh builder given the same trail, parsed with Foxglove's own classes."""
+    from console.control.wire import to_domain
+    from console.headless.scenario import parse_scenario
+    from console.headless.scenario_build import controller_config
+    from console.protocol import AddViaPoints, Execute
+    from console.recording.scene import SceneBuilder
+    from console.runtime.clock import VirtualClock
+    from console.runtime.live import LiveService
+
+    model = parse_scenario(SHORT, "short")
+    svc = LiveService(controller_config(model), VirtualClock())
+    frames = []
+    svc.controller.subscribe(lambda f: frames.append(f) if f.cycle % 50 == 0 else None)
+    svc.submit(to_domain(AddViaPoints(points=list(model.via_points))))
+    svc.submit(to_domain(Execute()))
+    svc.advance(1.0)
+    reused = SceneBuilder()
+    for k, f in enumerate(frames):
+        got = SceneUpdate.FromString(reused.scene_bytes(f))
+        fresh = SceneBuilder()
+        fresh.trail.extend(list(reused.trail)[:-1])
+        want = SceneUpdate.FromString(fresh.scene_bytes(f))
+        assert got == want, f"scene {k} differs from one built afresh"
+        stamps = [e.timestamp.seconds + e.timestamp.nanos * 1e-9 for e in got.entities]
+        assert len(stamps) == 5 and stamps == pytest.approx([f.t] * 5, abs=1e-9)
+    assert len(frames) == 10  # cycles 50, 100, ... 500

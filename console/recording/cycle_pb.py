@@ -78,23 +78,34 @@ def _varint(n: int) -> bytes:
 
 
 _T = struct.Struct("<Bd")
+_PREFIXES: dict[tuple[int, int], bytes] = {}  # (tag, length): tag and length varint
+
+
+def _prefix(tag: int, n: int) -> bytes:
+    """A length-delimited field's tag and length (cached: the lengths hardly vary)."""
+    key = (tag, n)
+    p = _PREFIXES.get(key)
+    if p is None:
+        p = _PREFIXES[key] = bytes((tag,)) + _varint(n)
+    return p
 
 
 def _packed(tag: int, values) -> bytes:
     data = np.ascontiguousarray(values, dtype="<f8").tobytes()
-    return bytes((tag,)) + _varint(len(data)) + data
+    return _prefix(tag, len(data)) + data
 
 
 def _string(tag: int, text: str) -> bytes:
     data = text.encode()
-    return bytes((tag,)) + _varint(len(data)) + data
+    return _prefix(tag, len(data)) + data
 
 
 def encode_cycle(t, cycle, mode, legs_commanded, legs_measured, end_pose, psm, faults) -> bytes:
     """Wire bytes of one cycle; arrays (any shape) are flattened in C order."""
     parts = [
         _T.pack(0x09, t),
-        b"\x10" + _varint(int(cycle)),
+        b"\x10",
+        _varint(int(cycle)),
         _string(0x1A, mode),
         _packed(0x22, legs_commanded),
         _packed(0x2A, legs_measured),

@@ -17,8 +17,9 @@ topic               encoding   schema                       what, how often
 
 The header is also stored as the file's ``snakebed`` metadata record.
 
-Chunks are zstd-compressed and closed (written and flushed to the OS) whenever half a
-second has passed, simulated or wall-clock, since the last one: a process killed during a
+Chunks are closed whenever half a second has passed, simulated or wall-clock, since the
+last one, then zstd-compressed, written and flushed to the OS by the writer's own thread
+(:mod:`console.recording.mcap_writer`, milliseconds later): a process killed during a
 recording loses at most that. A complete file ends with MCAP's summary and footer; a file
 without them was cut, and :func:`read_mcap` then reads it chunk by chunk up to the first
 chunk that is not whole, and says so (:attr:`McapRecording.note`).
@@ -39,9 +40,9 @@ from google.protobuf import descriptor_pb2  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 from mcap.records import Channel, Chunk, Message, Schema  # noqa: E402
 from mcap.stream_reader import StreamReader, breakup_chunk  # noqa: E402
-from mcap.writer import CompressionType, Writer  # noqa: E402
 
 from console.recording import cycle_pb  # noqa: E402
+from console.recording.mcap_writer import ChunkWriter  # noqa: E402
 from console.recording.scene import SceneBuilder, metrics_record  # noqa: E402
 
 PROFILE = "snakebed"
@@ -145,8 +146,8 @@ class McapRecorder:
             )
         self.path = Path(path)
         self._fh = self.path.open("wb")
-        self._w = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
-        self._w.start(profile=PROFILE, library="snakebed")
+        self._w = ChunkWriter(self._fh, profile=PROFILE, library="snakebed",
+                              chunk_bytes=CHUNK_BYTES)  # fmt: skip
         self.counts: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         for topic, (name, schema) in JSON_SCHEMAS.items():
@@ -177,8 +178,7 @@ class McapRecorder:
             raise ValueError(f"recording {self.path} is closed")
         n = self.counts.get(topic, 0)
         ns = _ns(t)
-        self._w.add_message(self._channels[topic], log_time=ns, data=data, publish_time=ns,
-                            sequence=n)  # fmt: skip
+        self._w.add_message(self._channels[topic], ns, data, n)
         self.counts[topic] = n + 1
 
     def _maybe_flush(self, t: float) -> None:
@@ -212,7 +212,7 @@ class McapRecorder:
             self._last_metrics = (t, frame.cycle)
         if t >= self._next_scene - 1e-9:
             self._next_scene = t + self.scene_period
-            self._add(SCENE, t, self._builder.scene(frame).SerializeToString())
+            self._add(SCENE, t, self._builder.scene_bytes(frame))
             self._add(TF, t, self._builder.transforms(frame).SerializeToString())
         self._maybe_flush(t)
 
@@ -222,9 +222,8 @@ class McapRecorder:
     def close(self) -> None:
         """Write the summary section and footer, and close the file."""
         if not self._closed:
-            self._w.finish()
-            self._fh.close()
             self._closed = True
+            self._w.close()
 
     def __enter__(self) -> McapRecorder:
         return self

@@ -110,16 +110,39 @@ def _points_bytes(points) -> bytes:
     return rec.tobytes()
 
 
-def _line(kind: int, points, color: Color, thickness: float) -> LinePrimitive:
-    """A line primitive through ``points`` (k, 2) m, ``thickness`` in pixels."""
-    line = LinePrimitive(type=kind, color=color, thickness=thickness, scale_invariant=True)
-    line.MergeFromString(_points_bytes(points))
-    return line
+def _field(tag: int, data: bytes) -> bytes:
+    """A length-delimited protobuf field: ``tag`` (field number << 3 | 2), length, data."""
+    n, length = len(data), bytearray()
+    while True:
+        b, n = n & 0x7F, n >> 7
+        length.append(b | 0x80 if n else b)
+        if not n:
+            return bytes((tag,)) + bytes(length) + data
 
 
-def _segments(segs, color: Color, thickness: float) -> LinePrimitive:
-    """A LINE_LIST of segments ``segs`` (n, 2, 2) m."""
+_LINE_HEADS: dict[tuple, bytes] = {}
+
+
+def _line(kind: int, points, color: Color, thickness: float) -> bytes:
+    """A serialized line primitive through ``points`` (k, 2) m, ``thickness`` in pixels:
+    its fixed fields (encoded once per kind, colour and thickness) and then the points."""
+    key = (kind, color.r, color.g, color.b, color.a, thickness)
+    head = _LINE_HEADS.get(key)
+    if head is None:
+        line = LinePrimitive(type=kind, color=color, thickness=thickness, scale_invariant=True)
+        line.pose.orientation.w = 1.0
+        head = _LINE_HEADS[key] = line.SerializeToString()
+    return head + _points_bytes(points)
+
+
+def _segments(segs, color: Color, thickness: float) -> bytes:
+    """A serialized LINE_LIST of segments ``segs`` (n, 2, 2) m."""
     return _line(LinePrimitive.LINE_LIST, np.asarray(segs).reshape(-1, 2), color, thickness)
+
+
+def _entity(entity_id: str, lines=()) -> bytes:
+    """A serialized ``SceneEntity``: its id (field 3) and the serialized ``lines`` (11)."""
+    return _field(0x1A, entity_id.encode()) + b"".join(_field(0x5A, line) for line in lines)
 
 
 def _heading_pose(x: float, y: float, theta: float):
@@ -130,28 +153,50 @@ def _heading_pose(x: float, y: float, theta: float):
     }
 
 
+_ENTITY = 0x12  # SceneUpdate.entities (field 2)
+_FRAME_ID = _field(0x12, BASE_FRAME.encode())  # SceneEntity.frame_id (field 2)
+
+
 class SceneBuilder:
-    """Builds the scene and transforms of frames; keeps the end-effector trail."""
+    """Builds the scene and transforms of frames; keeps the end-effector trail.
+
+    What does not change between two scenes is encoded once: the obstacles while the
+    placed world is the same object (the controller places it again only when something
+    moved), the via-point arrows while the via points and the index of the next one are
+    equal; each trail point when it is added.
+    """
 
     def __init__(self) -> None:
-        self.trail: deque = deque(maxlen=TRAIL_POINTS)
+        self.trail: deque = deque(maxlen=TRAIL_POINTS)  # each point's encoding (m)
+        self._obstacles_key: tuple | None = None
+        self._obstacles_bytes = b""
+        self._arrows_key: tuple | None = None
+        self._arrows_bytes = b""
 
-    def scene(self, f) -> SceneUpdate:
-        """The ``SceneUpdate`` of frame ``f`` (entities replace those of the same id)."""
-        stamp = timestamp(f.t)
+    def scene_bytes(self, f) -> bytes:
+        """The serialized ``SceneUpdate`` of frame ``f`` (entities replace those of the
+        same id), built from the entities' encodings (protobuf messages concatenate)."""
         end = f.chain.frames[-1]
-        self.trail.append((float(end[0]), float(end[1])))
-        entities = [
+        self.trail.append(_points_bytes(end[:2]))
+        head = _field(0x0A, timestamp(f.t).SerializeToString()) + _FRAME_ID
+        key = (f.placed, f.world)
+        if self._obstacles_key is None or any(
+            a is not b for a, b in zip(key, self._obstacles_key, strict=True)
+        ):
+            self._obstacles_key = key
+            self._obstacles_bytes = self._obstacles(f)
+        bodies = (
             self._truss(f),
             self._backbone(f),
             self._sensors(f),
-            self._obstacles(f),
-            self._via(f, end),
-        ]
-        for e in entities:
-            e.timestamp.CopyFrom(stamp)
-            e.frame_id = BASE_FRAME
-        return SceneUpdate(entities=entities)
+            self._obstacles_bytes,
+            self._via_bytes(f, end),
+        )
+        return b"".join(_field(_ENTITY, head + body) for body in bodies)
+
+    def scene(self, f) -> SceneUpdate:
+        """The ``SceneUpdate`` of frame ``f`` (:meth:`scene_bytes`, parsed)."""
+        return SceneUpdate.FromString(self.scene_bytes(f))
 
     def transforms(self, f) -> FrameTransforms:
         """``end`` in ``base`` for frame ``f``."""
@@ -164,7 +209,7 @@ class SceneBuilder:
         return FrameTransforms(transforms=[tf])
 
     @staticmethod
-    def _truss(f) -> SceneEntity:
+    def _truss(f) -> bytes:
         chain = f.chain
         segs = chain.segments()
         n_plates = chain.frames.shape[0]
@@ -174,24 +219,24 @@ class SceneBuilder:
         lines = [_segments(segs[:n_plates], PLATE, 3.0)]
         for k in np.unique(bins).tolist():
             lines.append(_segments(legs[bins == k], _BIN_COLORS[k], 2.0))
-        return SceneEntity(id="truss", lines=lines)
+        return _entity("truss", lines)
 
     @staticmethod
-    def _backbone(f) -> SceneEntity:
-        return SceneEntity(
-            id="backbone",
-            lines=[
+    def _backbone(f) -> bytes:
+        return _entity(
+            "backbone",
+            [
                 _line(LinePrimitive.LINE_STRIP, f.reference, REFERENCE, 1.5),
                 _line(LinePrimitive.LINE_STRIP, f.modified, BACKBONE, 2.5),
             ],
         )
 
     @staticmethod
-    def _sensors(f) -> SceneEntity:
+    def _sensors(f) -> bytes:
         specs = f.sensors.specs
         k = len(specs)
         if k == 0:
-            return SceneEntity(id="sensors")
+            return _entity("sensors")
         us = np.array([sp.kind == "us" for sp in specs])
         half = np.array([sp.half_angle for sp in specs])
         reach = np.array([sp.max_range for sp in specs])
@@ -221,10 +266,10 @@ class SceneBuilder:
             )
             if len(group)
         ]
-        return SceneEntity(id="sensors", lines=lines)
+        return _entity("sensors", lines)
 
     @staticmethod
-    def _obstacles(f) -> SceneEntity:
+    def _obstacles(f) -> bytes:
         world = f.world
         cylinders, triangles = [], []
         for shape in f.placed.obstacles:
@@ -254,28 +299,36 @@ class SceneBuilder:
                 for x, y in (pts[0], pts[i], pts[i + 1]):
                     add(x=x, y=y)
             triangles.append(tri)
-        return SceneEntity(id="obstacles", cylinders=cylinders, triangles=triangles)
+        return SceneEntity(
+            id="obstacles", cylinders=cylinders, triangles=triangles
+        ).SerializeToString()
 
-    def _via(self, f, end) -> SceneEntity:
-        arrows = []
-        for i, v in enumerate(f.via):
-            x, y, theta = (float(c) for c in v.as_array())
-            arrow = ArrowPrimitive(
-                shaft_length=0.15, shaft_diameter=0.02, head_length=0.06, head_diameter=0.05,
-                color=VIA_DONE if i < f.via_index else VIA,
-            )  # fmt: skip
-            pose = _heading_pose(x, y, theta)
-            arrow.pose.position.x, arrow.pose.position.y = _q([x, y])
-            arrow.pose.orientation.z = pose["orientation"]["z"]
-            arrow.pose.orientation.w = pose["orientation"]["w"]
-            arrows.append(arrow)
+    def _via_bytes(self, f, end) -> bytes:
+        """The ``via`` entity, serialized: arrows along the via points' headings (done ones
+        grey), the path from the end effector through those ahead, the trail."""
+        key = (f.via, f.via_index)
+        if key != self._arrows_key:  # poses are frozen dataclasses of floats
+            self._arrows_key = key
+            arrows = []
+            for i, v in enumerate(f.via):
+                x, y, theta = (float(c) for c in v.as_array())
+                arrow = ArrowPrimitive(
+                    shaft_length=0.15, shaft_diameter=0.02, head_length=0.06,
+                    head_diameter=0.05, color=VIA_DONE if i < f.via_index else VIA,
+                )  # fmt: skip
+                pose = _heading_pose(x, y, theta)
+                arrow.pose.position.x, arrow.pose.position.y = _q([x, y])
+                arrow.pose.orientation.z = pose["orientation"]["z"]
+                arrow.pose.orientation.w = pose["orientation"]["w"]
+                arrows.append(arrow)
+            self._arrows_bytes = SceneEntity(id="via", arrows=arrows).SerializeToString()
         lines = []
         ahead = [v.as_array()[:2] for v in f.via[f.via_index :]]
         if ahead:
             lines.append(_line(LinePrimitive.LINE_STRIP, [end[:2], *ahead], PATH, 2.0))
         if len(self.trail) > 1:
-            lines.append(_line(LinePrimitive.LINE_STRIP, list(self.trail), TRAIL, 1.5))
-        return SceneEntity(id="via", arrows=arrows, lines=lines)
+            lines.append(_line(LinePrimitive.LINE_STRIP, (), TRAIL, 1.5) + b"".join(self.trail))
+        return self._arrows_bytes + b"".join(_field(0x5A, line) for line in lines)
 
 
 def metrics_record(f, previous: tuple[float, int] | None) -> dict:
