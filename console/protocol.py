@@ -288,6 +288,25 @@ class LeaseRelease(_Command):
     type: Literal["lease_release"] = "lease_release"
 
 
+class RecorderStart(_Command):
+    """Start recording the live console into a new MCAP file (needs the lease; an
+    ``error`` 409 if a recording already runs). Replied to with ``recorder``."""
+
+    type: Literal["recorder_start"] = "recorder_start"
+
+
+class RecorderStop(_Command):
+    """Stop the running recording and close its file (needs the lease; 409 if none runs)."""
+
+    type: Literal["recorder_stop"] = "recorder_stop"
+
+
+class RecorderStatus(_Command):
+    """Whether a recording runs, and how far it got (no lease needed)."""
+
+    type: Literal["recorder_status"] = "recorder_status"
+
+
 class Subscribe(Strict):
     """Change the rate or detail of a ``/ws/state`` stream."""
 
@@ -298,10 +317,25 @@ class Subscribe(Strict):
     detail: bool | None = None
 
 
-SESSION_TYPES = ("auth", "lease_acquire", "lease_heartbeat", "lease_release")
+SESSION_TYPES = (
+    "auth",
+    "lease_acquire",
+    "lease_heartbeat",
+    "lease_release",
+    "recorder_start",
+    "recorder_stop",
+    "recorder_status",
+)
 _COMMAND_UNION = get_args(Command)[0]
 ControlMessage = Annotated[
-    _COMMAND_UNION | Auth | LeaseAcquire | LeaseHeartbeat | LeaseRelease,
+    _COMMAND_UNION
+    | Auth
+    | LeaseAcquire
+    | LeaseHeartbeat
+    | LeaseRelease
+    | RecorderStart
+    | RecorderStop
+    | RecorderStatus,
     Field(discriminator="type"),
 ]
 CONTROL_MESSAGE = TypeAdapter(ControlMessage)
@@ -329,6 +363,21 @@ class LeaseInfo(Strict):
     lease_id: str | None = None
     timeout_s: float
     expires_in: float | None = Field(default=None, description="seconds until stale")
+
+
+class RecorderInfo(Strict):
+    """Reply to ``recorder_*``: whether a recording runs, its file (a name listed by
+    ``GET /api/recordings``), frames written and dropped, and when it started (Unix s)."""
+
+    type: Literal["recorder"] = "recorder"
+    id: CommandId | None = None
+    ok: bool = True
+    message: str = ""
+    active: bool
+    file: str | None = None
+    frames: int | None = None
+    dropped: int | None = None
+    started: float | None = None
 
 
 class Error(Strict):

@@ -113,3 +113,74 @@ def test_recorder_routes_need_the_token(tmp_path, monkeypatch):
     for route in router.routes:
         deps_names = [d.call.__name__ for d in route.dependant.dependencies]
         assert "require_token" in deps_names, route.path
+
+
+def _recorder_conversation(ask, svc, token: str, folder) -> None:
+    """Drive the recorder over one authenticated-later socket connection ``ask``."""
+    assert ask({"type": "auth", "token": token})["type"] == "auth_ok"
+    status = ask({"type": "recorder_status", "id": "s"})
+    assert status == {"type": "recorder", "id": "s", "ok": True, "message": "not recording",
+                      "active": False, "file": None, "frames": None, "dropped": None,
+                      "started": None}  # fmt: skip
+    refused = ask({"type": "recorder_start"})
+    assert refused["type"] == "error" and refused["code"] == 409  # no lease
+    assert not list(folder.glob("*.mcap"))
+    assert ask({"type": "lease_acquire"})["held"]
+    started = ask({"type": "recorder_start", "id": "r"})
+    assert started["type"] == "recorder" and started["id"] == "r", started
+    assert started["active"] and started["file"].endswith(".mcap")
+    again = ask({"type": "recorder_start"})
+    assert again["type"] == "error" and again["code"] == 409
+    assert "already running" in again["message"]
+    svc.advance(0.2)
+    assert ask({"type": "recorder_status"})["active"] is True
+    stopped = ask({"type": "recorder_stop"})
+    assert stopped["type"] == "recorder" and stopped["active"] is False
+    assert stopped["frames"] == 101  # t = 0 to 0.2 s at 500 Hz
+    gone = ask({"type": "recorder_stop"})
+    assert gone["type"] == "error" and gone["code"] == 409
+    assert _counts(folder / started["file"])["/snakebed/cycle"] == 101
+
+
+@pytest.mark.parametrize("transport", ["ws", "line"])
+def test_sockets_start_stop_and_report_a_recording(tmp_path, monkeypatch, transport):
+    import json
+    import socket
+
+    from fastapi.testclient import TestClient
+
+    from console.api import create_app
+    from console.settings import ConsoleSettings
+
+    monkeypatch.setenv("CONSOLE_RECORDINGS_DIR", str(tmp_path))
+    token = "recorder-socket-token"
+    svc = LiveService(ControllerConfig.testbed(), VirtualClock())
+    settings = ConsoleSettings(token=token, line_port=0, line_enabled=transport == "line",
+                               lease_timeout_s=30.0)  # fmt: skip
+    app = create_app(svc, settings)
+    with TestClient(app) as client:
+        if transport == "ws":
+            with client.websocket_connect("/ws/control") as ws:
+                ws.send_text(json.dumps({"type": "recorder_status"}))
+                assert json.loads(ws.receive_text())["code"] == 401  # the token comes first
+            with client.websocket_connect("/ws/control") as ws:
+
+                def ask(msg: dict) -> dict:
+                    ws.send_text(json.dumps(msg))
+                    return json.loads(ws.receive_text())
+
+                _recorder_conversation(ask, svc, token, tmp_path)
+            return
+        port = app.state.console.line_port
+        with socket.create_connection(("127.0.0.1", port), 5.0) as sock:
+            lines = sock.makefile("rb")
+            sock.sendall(b'{"type": "recorder_status"}\n')
+            assert json.loads(lines.readline())["code"] == 401
+        with socket.create_connection(("127.0.0.1", port), 5.0) as sock:
+            lines = sock.makefile("rb")
+
+            def ask(msg: dict) -> dict:
+                sock.sendall((json.dumps(msg) + "\n").encode())
+                return json.loads(lines.readline())
+
+            _recorder_conversation(ask, svc, token, tmp_path)

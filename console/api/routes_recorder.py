@@ -12,64 +12,50 @@ The ``recording`` extra must be installed; without it the routes answer 503 sayi
 
 from __future__ import annotations
 
-import os
 import re
-import time
-from pathlib import Path
 
-import anyio.to_thread
 from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse, Response
 
+from console.api.commands import Detail
 from console.api.deps import Authenticated, Ctx
-from console.resources import MissingExtraError, read_text
+from console.api.recorder import RecorderRefused, recorder_action, recordings_dir
+from console.protocol import RecorderInfo
+from console.resources import read_text
 
-router = APIRouter(prefix="/api", tags=["recorder"])
+_NO_TOKEN = {401: {"model": Detail, "description": "missing or wrong operator token"}}
+_RECORDER = {
+    **_NO_TOKEN,
+    503: {"model": Detail, "description": "the recording extra is not installed"},
+}
+_REFUSED = {409: {"model": Detail, "description": "refused (one runs already, or none does)"}}
+router = APIRouter(prefix="/api", tags=["recorder"], responses=_NO_TOKEN)
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,120}\.mcap$")
 
 
-def recordings_dir() -> Path:
-    """Where live recordings are written (``CONSOLE_RECORDINGS_DIR``, default
-    ``./recordings``)."""
-    return Path(os.environ.get("CONSOLE_RECORDINGS_DIR", "recordings")).resolve()
-
-
-def _live():
+async def _action(ctx, action) -> RecorderInfo:
     try:
-        from console.recording import live
-    except MissingExtraError as exc:
-        raise HTTPException(503, str(exc)) from None
-    return live
+        return RecorderInfo(**await recorder_action(ctx.service, action))
+    except RecorderRefused as exc:
+        raise HTTPException(exc.code, exc.message) from None
 
 
-async def _control(ctx, request) -> dict:
-    live = _live()
-    return await anyio.to_thread.run_sync(live.control, ctx.service, request)
-
-
-@router.get("/recorder")
-async def recorder_status(ctx: Ctx, _: Authenticated) -> dict:
+@router.get("/recorder", responses=_RECORDER)
+async def recorder_status(ctx: Ctx, _: Authenticated) -> RecorderInfo:
     """Whether a recording runs: its file, frames written and frames dropped."""
-    return await _control(ctx, _live().RecordingStatus())
+    return await _action(ctx, "status")
 
 
-@router.post("/recorder/start")
-async def recorder_start(ctx: Ctx, _: Authenticated) -> dict:
+@router.post("/recorder/start", responses={**_RECORDER, **_REFUSED})
+async def recorder_start(ctx: Ctx, _: Authenticated) -> RecorderInfo:
     """Start recording every fast cycle into a new MCAP file (409 if one runs)."""
-    name = time.strftime("live-%Y%m%d-%H%M%S.mcap")
-    reply = await _control(ctx, _live().StartRecording(str(recordings_dir() / name)))
-    if not reply.get("ok"):
-        raise HTTPException(409, reply.get("message", "refused"))
-    return reply
+    return await _action(ctx, "start")
 
 
-@router.post("/recorder/stop")
-async def recorder_stop(ctx: Ctx, _: Authenticated) -> dict:
+@router.post("/recorder/stop", responses={**_RECORDER, **_REFUSED})
+async def recorder_stop(ctx: Ctx, _: Authenticated) -> RecorderInfo:
     """Stop the recording and close its file (409 if none runs)."""
-    reply = await _control(ctx, _live().StopRecording())
-    if not reply.get("ok"):
-        raise HTTPException(409, reply.get("message", "refused"))
-    return reply
+    return await _action(ctx, "stop")
 
 
 @router.get("/recordings")
@@ -87,7 +73,10 @@ async def foxglove_layout(_: Authenticated) -> Response:
     return Response(read_text("static", "foxglove-layout.json"), media_type="application/json")
 
 
-@router.get("/recordings/{name}")
+@router.get(
+    "/recordings/{name}",
+    responses={404: {"model": Detail, "description": "no recording of that name"}},
+)
 async def download(name: str, _: Authenticated) -> FileResponse:
     """Download one recording (a name from ``GET /api/recordings``)."""
     path = recordings_dir() / name

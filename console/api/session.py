@@ -161,6 +161,8 @@ class ControlSession:
             ctx.lease.release(self.lease_id)
             self.lease_id = None
             return self._lease_info(mid), False
+        if message.type.startswith("recorder_"):  # recorder_start / _stop / _status
+            return await self._recorder(message, mid), False
         if message.type != "estop":
             try:
                 ctx.lease.check(self.lease_id)
@@ -169,6 +171,23 @@ class ControlSession:
         if message.id is None:
             message = message.model_copy(update={"id": f"{self.transport}-{next(self._ids)}"})
         return await ctx.submit(message, self.transport), False
+
+    async def _recorder(self, message: BaseModel, mid: str | None) -> BaseModel:
+        """``recorder_start`` / ``_stop`` (lease holder) and ``_status``: the REST routes'
+        code (:func:`console.api.recorder.recorder_action`), answered with ``recorder``."""
+        from console.api.recorder import RecorderRefused, recorder_action
+        from console.protocol import RecorderInfo
+
+        if message.type != "recorder_status":
+            try:
+                self.ctx.lease.check(self.lease_id)
+            except LeaseError as e:
+                return self._error(mid, 409, e.reason, e.message)
+        try:
+            reply = await recorder_action(self.ctx.service, message.type.split("_", 1)[1])
+        except RecorderRefused as e:
+            return self._error(mid, e.code, e.error, e.message)
+        return RecorderInfo(id=mid, **reply)
 
     def close(self) -> None:
         """The connection ended: give back its lease, as lost (the server holds the arm)."""

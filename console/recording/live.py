@@ -93,8 +93,12 @@ class StartRecording:
         if state.get("active") is not None:
             return {"ok": False, "message": "a recording is already running",
                     **state["active"].status()}  # fmt: skip
+        controller = getattr(service, "controller", None)
+        if controller is None:
+            return {"ok": False, "message": "this service has no controller whose frames could "
+                    "be recorded", "active": False}  # fmt: skip
         try:
-            state["active"] = LiveRecorder(service.controller, self.path)
+            state["active"] = LiveRecorder(controller, self.path)
         except OSError as exc:
             return {"ok": False, "message": f"cannot write {self.path}: {exc.strerror}"}
         return {"ok": True, "message": "recording", **state["active"].status()}
