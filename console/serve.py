@@ -2,7 +2,8 @@
 
 Prints the URLs and the operator token once the sockets are bound. Refuses to bind a
 non-loopback address unless the token was configured (``CONSOLE_TOKEN``), so a server on
-the network never runs with a token nobody chose. Ctrl-C (SIGINT) or SIGTERM stops
+the network never runs with a token nobody chose; the live Foxglove server
+(``--foxglove``) binds the same host, so the same rule covers it. Ctrl-C (SIGINT) or SIGTERM stops
 uvicorn gracefully; the app's lifespan then closes the line socket and stops the loops
 (which closes the recorder).
 """
@@ -87,6 +88,25 @@ def _start_view(service, settings: ConsoleSettings, app, port: int):
     view.start()
     app.state.view_url = view.url
     return view
+
+
+def _start_foxglove(service, settings: ConsoleSettings, out: TextIO) -> None:
+    """Serve the live Foxglove channels on ``settings.foxglove`` (in the control process,
+    where the frames are), bound to ``settings.host``; say where, or why not."""
+    from console.resources import MissingExtraError
+
+    try:
+        from console.recording.foxglove_bridge import StartFoxglove
+        from console.recording.live import control
+    except MissingExtraError as exc:
+        print(f"foxglove    not served: {exc}", file=out, flush=True)
+        return
+    reply = control(service, StartFoxglove(settings.host, settings.foxglove))
+    if reply.get("ok"):
+        h = _url_host(settings.host)
+        print(f"foxglove    ws://{h}:{reply['port']}  (read-only)", file=out, flush=True)
+    else:
+        print(f"foxglove    not served: {reply.get('message')}", file=out, flush=True)
 
 
 def _url_host(host: str) -> str:
@@ -182,6 +202,8 @@ def serve(
             if settings.view_enabled:
                 views.append(_start_view(service, settings, app, port))
             print(banner(settings, port, app.state.console.line_port), file=out, flush=True)
+            if settings.foxglove is not None:
+                await asyncio.to_thread(_start_foxglove, service, settings, out)
             if views:
                 print(f"browser     {views[0].url}  (also {_base_url(settings, port)}/console)",
                       file=out, flush=True)  # fmt: skip

@@ -28,6 +28,8 @@ LOOPBACK_NAMES = frozenset({"localhost"})
 GENERATED_TOKEN_BYTES = 24
 #: Minimum length of a configured token when the server binds a non-loopback address.
 MIN_PUBLIC_TOKEN_LENGTH = 16
+#: The port of a bare ``--foxglove`` (Foxglove's usual websocket port).
+FOXGLOVE_PORT = 8765
 
 
 def _generate_token() -> str:
@@ -99,6 +101,11 @@ class ConsoleSettings(BaseSettings):
         127.0.0.1 and localhost (e.g. ``["https://console.lab.example"]``).
     access_log : bool
         uvicorn access log (off by default: query-string tokens would land in it).
+    foxglove : int or None
+        Serve the scene, transforms and metrics live over Foxglove's websocket protocol on
+        this port, bound to ``host`` like the API (so under the same bind rule), read-only
+        (:mod:`console.recording.foxglove_bridge`; the ``recording`` extra). ``--foxglove``
+        alone: 8765. None (default): not served.
     """
 
     model_config = SettingsConfigDict(env_prefix="CONSOLE_", extra="ignore", frozen=True)
@@ -183,6 +190,12 @@ class ConsoleSettings(BaseSettings):
     access_log: bool = Field(
         False, description="uvicorn access log (off: query-string tokens would land in it)"
     )
+    foxglove: Port | None = Field(
+        None,
+        description="serve the scene, tf and metrics live over the Foxglove websocket protocol "
+        "on this port (read-only, bound to the API's host; the flag alone: 8765)",
+        json_schema_extra={"flag_const": FOXGLOVE_PORT},
+    )
 
     @model_validator(mode="after")
     def _stream_range(self) -> ConsoleSettings:
@@ -223,8 +236,16 @@ def _default_text(name: str) -> str:
     return str(info.default)
 
 
+def _flag_const(name: str):
+    """The value of a setting's flag given without one (``--foxglove``), or None."""
+    extra = ConsoleSettings.model_fields[name].json_schema_extra
+    return extra.get("flag_const") if isinstance(extra, dict) else None
+
+
 def _kind(name: str) -> str:
     ann = ConsoleSettings.model_fields[name].annotation
+    if ann == int | None:
+        return "int"
     if ann is bool:
         return "bool"
     if ann is int:
@@ -252,6 +273,9 @@ def add_setting_flags(parser: argparse.ArgumentParser) -> None:
         elif kind == "list":
             group.add_argument(flag_name(name), dest=name, action="append", metavar="VALUE",
                                default=None, help=help_ + " (repeat for more)")  # fmt: skip
+        elif _flag_const(name) is not None:
+            group.add_argument(flag_name(name), dest=name, metavar="PORT", nargs="?",
+                               const=_flag_const(name), default=None, help=help_)  # fmt: skip
         else:
             metavar = {"int": "N", "float": "X"}.get(kind, "TEXT")
             group.add_argument(flag_name(name), dest=name, metavar=metavar, default=None,
@@ -295,6 +319,8 @@ def settings_table() -> str:
         flag = flag_name(name)
         if _kind(name) == "bool":
             flag = f"{flag} / --no-{flag[2:]}"
+        elif _flag_const(name) is not None:
+            flag = f"{flag} [PORT]"
         rows.append(
             f"| `{flag}` | `{env_name(name)}` | `{_default_text(name)}` | {info.description} |"
         )

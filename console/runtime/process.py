@@ -153,7 +153,7 @@ def _child(config, scenarios, commands, slot_path, publish_hz, realtime, servo, 
             elif kind == "recorder":  # a recorder request (it runs off the loop thread)
                 commands.send(_recorder_reply(payload, service, recorders))
     finally:
-        if recorders.get("active") is not None:  # close a running recording's file
+        if recorders:  # close a running recording's file, stop a live Foxglove server
             _recorder_reply(_Stop(), service, recorders)
         service.stop()
         publisher.stop()
@@ -161,11 +161,15 @@ def _child(config, scenarios, commands, slot_path, publish_hz, realtime, servo, 
 
 
 class _Stop:
-    """Ends a running recording when the child stops (a request like the parent's)."""
+    """Ends a running recording and a live Foxglove server when the child stops (a request
+    like the parent's)."""
 
     def apply(self, service, state: dict) -> dict:
-        active = state.pop("active", None)
-        return {} if active is None else active.stop()
+        for key in ("active", "foxglove"):
+            running = state.pop(key, None)
+            if running is not None:
+                running.stop()
+        return {}
 
 
 def _recorder_reply(request, service, state: dict) -> dict:
