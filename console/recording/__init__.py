@@ -4,12 +4,16 @@
   :class:`~console.runtime.publisher.Frame` to Foxglove's well-known ``SceneUpdate`` and
   ``FrameTransforms`` messages (protobuf) and to a numeric ``metrics`` record (JSON);
 * :mod:`console.recording.mcap_io` writes and reads the MCAP file (channels, chunking,
-  the checked header, cut files);
+  the checked header, cut files), through :mod:`console.recording.mcap_writer` (chunks
+  compressed and written by a thread of their own);
 * :mod:`console.recording.live` records the live console from the control process's
-  frame hook on a writer thread of its own.
+  frame hook on a writer thread of its own;
+* :mod:`console.recording.foxglove_bridge` serves the scene, tf and metrics channels live
+  over Foxglove's websocket protocol (``foxglove-sdk``, ``--foxglove``).
 
-These need the ``recording`` extra (``mcap``, ``foxglove-schemas-protobuf``); importing
-any of them without it raises :class:`~console.resources.MissingExtraError` saying so.
+These need the ``recording`` extra (``mcap``, ``foxglove-schemas-protobuf``, and for the
+live server ``foxglove-sdk``); importing any of them without it raises
+:class:`~console.resources.MissingExtraError` saying so.
 """
 
 from __future__ import annotations
