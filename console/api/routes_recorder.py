@@ -19,7 +19,7 @@ from fastapi.responses import FileResponse, Response
 
 from console.api.commands import Detail
 from console.api.deps import Authenticated, Ctx
-from console.api.recorder import RecorderRefused, recorder_action, recordings_dir
+from console.control.recorder import RecorderRefused, recorder_action, recordings_dir
 from console.protocol import RecorderInfo
 from console.resources import read_text
 

@@ -174,8 +174,8 @@ class ControlSession:
 
     async def _recorder(self, message: BaseModel, mid: str | None) -> BaseModel:
         """``recorder_start`` / ``_stop`` (lease holder) and ``_status``: the REST routes'
-        code (:func:`console.api.recorder.recorder_action`), answered with ``recorder``."""
-        from console.api.recorder import RecorderRefused, recorder_action
+        code (:func:`console.control.recorder.recorder_action`), answered with ``recorder``."""
+        from console.control.recorder import RecorderRefused, recorder_action
         from console.protocol import RecorderInfo
 
         if message.type != "recorder_status":

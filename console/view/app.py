@@ -439,6 +439,21 @@ class ConsoleView:
     def _via_click(self, client, index: int, modifier) -> None:
         self.command(client, RemoveViaPoint(index=index))
 
+    def record(self, client, action: str) -> str:
+        """Start or stop the live recording for browser ``client`` (the lease holder
+        only); returns the line the panel shows."""
+        from console.control.recorder import RecorderRefused, recorder_request
+
+        if client is None or not self.holds_lease(client.client_id):
+            return "take control first: recording needs the operator lease"
+        try:
+            reply = recorder_request(self.service, action)
+        except RecorderRefused as exc:
+            return f"refused: {exc.message}"
+        if reply.get("active"):
+            return f"recording to `{reply.get('file')}`"
+        return f"stopped: `{reply.get('file')}`, {reply.get('frames', 0)} frames"
+
     # -- browsers -------------------------------------------------------------------------
     def _connect(self, client) -> None:
         assert self.scene is not None
@@ -451,6 +466,7 @@ class ConsoleView:
             scenarios=self.service.scenario_names(),
             spec=self.panel_spec,
             layers=self.scene.visible,
+            recorder=self.record,
         )
         if self.api_url:
             client.gui.add_markdown(

@@ -95,6 +95,9 @@ class Panel:
         ``release(client)`` for the operator lease.
     set_layer : callable
         ``set_layer(name, visible)`` of the shared scene.
+    recorder : callable, optional
+        ``recorder(client, action)`` starts or stops the live recording (``start`` /
+        ``stop``) and returns what to show; None leaves the Recorder folder out.
     scenarios : list of str
     spec : PanelSpec
     """
@@ -110,6 +113,7 @@ class Panel:
         scenarios: list[str],
         spec: PanelSpec | None = None,
         layers: dict[str, bool] | None = None,
+        recorder: Callable[[Any, str], str] | None = None,
     ) -> None:
         self.client = client
         self.spec = spec if spec is not None else PanelSpec()
@@ -204,6 +208,12 @@ class Panel:
                     AddCircle(x=self.ob_x.value, y=self.ob_y.value, radius=self.ob_r.value)
                 )
             )
+        if recorder is not None:
+            with gui.add_folder("Recorder", expand_by_default=False):
+                self.recording = gui.add_markdown("not recording")
+                for label, action in (("Start recording", "start"), ("Stop recording", "stop")):
+                    button = self._ctl(gui.add_button(label))
+                    button.on_click(lambda e, a=action: self._record(recorder, a))
         with gui.add_folder("Plots"):
             n = self.spec.plot_window
             self._t: deque[float] = deque(maxlen=n)
@@ -258,6 +268,10 @@ class Panel:
             self.client.add_notification(
                 "Control refused", why, color="yellow", auto_close_seconds=8.0
             )
+
+    def _record(self, recorder, action: str) -> None:
+        """Start or stop the live recording; the panel says what happened."""
+        self.recording.content = recorder(self.client, action)
 
     def _setting(self, field: str):
         def on_update(event) -> None:

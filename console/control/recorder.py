@@ -1,4 +1,4 @@
-"""Live recording requests shared by the REST routes and the sockets.
+"""Live recording requests shared by the REST routes, the sockets and the browser view.
 
 :func:`recorder_action` starts, stops or reports the control process's MCAP recording
 (:mod:`console.recording.live`) and returns its reply (``ok``, ``message``, ``active``,
@@ -46,9 +46,9 @@ def live_module():
     return live
 
 
-async def recorder_action(service, action: Action) -> dict:
-    """Run ``action`` on ``service``'s recorder (off the event loop: it waits for the
-    control process) and return the reply; raise :class:`RecorderRefused` if refused."""
+def recorder_request(service, action: Action) -> dict:
+    """Run ``action`` on ``service``'s recorder and return the reply (blocking: it waits
+    for the control process); raise :class:`RecorderRefused` if refused."""
     live = live_module()
     if action == "start":
         name = time.strftime("live-%Y%m%d-%H%M%S.mcap")
@@ -59,7 +59,12 @@ async def recorder_action(service, action: Action) -> dict:
         request = live.RecordingStatus()
     else:
         raise ValueError(f"unknown recorder action {action!r}; expected start, stop or status")
-    reply = await anyio.to_thread.run_sync(live.control, service, request)
+    reply = live.control(service, request)
     if not reply.get("ok"):
         raise RecorderRefused(409, "refused", reply.get("message", "refused"))
     return reply
+
+
+async def recorder_action(service, action: Action) -> dict:
+    """:func:`recorder_request` off the event loop."""
+    return await anyio.to_thread.run_sync(recorder_request, service, action)
