@@ -45,6 +45,8 @@ MUTATING = [
     ("POST", "/api/rearm", None),
     ("POST", "/api/reset-faults", None),
     ("POST", "/api/commands", {"type": "home"}),
+    ("POST", "/api/recorder/start", None),
+    ("POST", "/api/recorder/stop", None),
 ]
 ESTOP = ("POST", "/api/estop", None)
 

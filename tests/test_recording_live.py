@@ -89,6 +89,7 @@ def test_rest_routes_start_stop_list_download(tmp_path, monkeypatch):
 
     app.dependency_overrides[deps.get_context] = lambda: _Ctx()
     app.dependency_overrides[deps.require_token] = lambda: None
+    app.dependency_overrides[deps.require_lease] = lambda: None  # start/stop: the holder
     client = TestClient(app)
     r = client.post("/api/recorder/start")
     assert r.status_code == 200, r.text
@@ -110,9 +111,14 @@ def test_recorder_routes_need_the_token(tmp_path, monkeypatch):
 
     paths = {r.path for r in router.routes}
     assert {"/api/recorder/start", "/api/recorder/stop", "/api/recordings"} <= paths
+
+    def names(dependant):  # every dependency, however deep (the lease needs the token)
+        for d in dependant.dependencies:
+            yield d.call.__name__
+            yield from names(d)
+
     for route in router.routes:
-        deps_names = [d.call.__name__ for d in route.dependant.dependencies]
-        assert "require_token" in deps_names, route.path
+        assert "require_token" in set(names(route.dependant)), route.path
 
 
 def _recorder_conversation(ask, svc, token: str, folder) -> None:

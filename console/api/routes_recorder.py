@@ -18,7 +18,7 @@ from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse, Response
 
 from console.api.commands import Detail
-from console.api.deps import Authenticated, Ctx
+from console.api.deps import Authenticated, Ctx, Operator
 from console.control.recorder import RecorderRefused, recorder_action, recordings_dir
 from console.protocol import RecorderInfo
 from console.resources import read_text
@@ -47,14 +47,15 @@ async def recorder_status(ctx: Ctx, _: Authenticated) -> RecorderInfo:
 
 
 @router.post("/recorder/start", responses={**_RECORDER, **_REFUSED})
-async def recorder_start(ctx: Ctx, _: Authenticated) -> RecorderInfo:
-    """Start recording every fast cycle into a new MCAP file (409 if one runs)."""
+async def recorder_start(ctx: Ctx, _: Operator) -> RecorderInfo:
+    """Start recording every fast cycle into a new MCAP file (the lease holder; 409 if
+    one runs)."""
     return await _action(ctx, "start")
 
 
 @router.post("/recorder/stop", responses={**_RECORDER, **_REFUSED})
-async def recorder_stop(ctx: Ctx, _: Authenticated) -> RecorderInfo:
-    """Stop the recording and close its file (409 if none runs)."""
+async def recorder_stop(ctx: Ctx, _: Operator) -> RecorderInfo:
+    """Stop the recording and close its file (the lease holder; 409 if none runs)."""
     return await _action(ctx, "stop")
 
 
