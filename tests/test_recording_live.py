@@ -114,7 +114,7 @@ def test_recorder_routes_need_the_token(tmp_path, monkeypatch):
 
     def names(dependant):  # every dependency, however deep (the lease needs the token)
         for d in dependant.dependencies:
-            yield d.call.__name__
+            yield getattr(d.call, "__name__", type(d.call).__name__)
             yield from names(d)
 
     for route in router.routes:
