@@ -9,6 +9,7 @@ Subcommands:
   run       run a scenario headless on the virtual clock and print a summary
   replay    re-run a recording and check it reproduces bit for bit
   convert   write a JSON-lines recording as MCAP (the recording extra)
+  sweep     run many scenarios (a grid or random draws) on a process pool or Ray
   figures   write the PNG figures that reproduce the paper (docs/figures by default)
 
 Every refusal (a wrong flag, a bad scenario, a missing extra or package file) is an
@@ -139,6 +140,112 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep_progress():
+    """A progress callback for :func:`console.headless.sweep.run_sweep`: a rich bar (runs,
+    rate, time left) on a terminal, a plain line every 2 s otherwise."""
+    from console.headless.runner import PROGRESS_EVERY_S
+
+    def rate_left(done: int, total: int, start: int, wall: float) -> str:
+        if wall <= 0 or done <= start:
+            return ""
+        rate = (done - start) / wall
+        return f"{rate * 60:.1f} runs/min, {(total - done) / rate:.0f} s left"
+
+    if not sys.stderr.isatty() or os.environ.get("TERM") == "dumb":
+        state = {"last": -1.0, "start": None}
+
+        def line(done: int, total: int, wall: float) -> None:
+            if state["start"] is None:
+                state["start"] = done
+            if wall - state["last"] >= PROGRESS_EVERY_S or done == total:
+                state["last"] = wall
+                tail = rate_left(done, total, state["start"], wall)
+                print(f"  {done} / {total} runs{', ' + tail if tail else ''}",
+                      file=sys.stderr, flush=True)  # fmt: skip
+
+        return line, None
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    bar = Progress(
+        TextColumn("sweep"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
+        console=Console(file=sys.stderr), transient=True,
+    )  # fmt: skip
+    task = bar.add_task("", total=1, rate="")
+    start: list[int] = []
+
+    def report(done: int, total: int, wall: float) -> None:
+        if not start:
+            start.append(done)
+        bar.update(task, completed=done, total=total, rate=rate_left(done, total, start[0], wall))
+
+    return report, bar
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from console.headless.sweep import plan_sweep, run_sweep
+    from console.headless.sweep_exec import make_executor
+    from console.headless.sweep_results import read_results, summary_text
+    from console.headless.sweep_spec import SweepError, load_sweep
+    from console.resources import MissingExtraError
+
+    if args.plot:
+        try:
+            import console.figures  # noqa: F401  (before a long sweep, not after it)
+        except MissingExtraError as exc:
+            return _fail(f"--plot: {exc}")
+    try:
+        spec = load_sweep(args.spec)
+        plan = plan_sweep(spec)
+    except SweepError as exc:
+        return _fail(str(exc).replace("\n", "\nerror: "))
+    out = Path(args.out or Path("sweeps") / spec.model.sweep.name)
+    workers = args.workers or os.cpu_count() or 1
+    try:
+        executor = make_executor(workers, ray=args.ray is not None, address=args.ray or None)
+    except MissingExtraError as exc:
+        return _fail(f"--ray: {exc}")
+    where = "Ray" if args.ray is not None else f"{workers} worker{'s' * (workers > 1)}"
+    print(f"sweep {spec.model.sweep.name}: {len(plan.tasks)} runs on {where}, results in {out}",
+          flush=True)  # fmt: skip
+    report, bar = _sweep_progress()
+    try:
+        if bar is not None:
+            bar.start()
+        outcome = run_sweep(plan, out, executor, fresh=args.fresh, progress=report)
+    except SweepError as exc:
+        return _fail(str(exc))
+    finally:
+        if bar is not None:
+            bar.stop()
+        executor.close()
+    if outcome.resumed:
+        print(f"resumed: {outcome.resumed} runs were already in {outcome.results}")
+    if outcome.interrupted:
+        print(f"interrupted: {outcome.resumed + outcome.ran} of {outcome.total} runs are in "
+              f"{outcome.results}; run the same command again to resume")  # fmt: skip
+        return 130
+    rows = read_results(outcome.results)
+    print(summary_text(rows, spec.varied))
+    print(f"results: {outcome.results} ({outcome.failed} failed runs this time)")
+    if args.plot:
+        from console.figures.sweep_plots import write_sweep_plots
+
+        for p in write_sweep_plots(rows, spec.varied, Path(args.plot)):
+            print(p)
+    return 0
+
+
+def _workers(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of processes, got {text!r}") from None
+    if not 1 <= n <= 1024:
+        raise argparse.ArgumentTypeError(f"expected 1 to 1024 workers, got {n}")
+    return n
+
+
 def _replay(args: argparse.Namespace) -> int:
     from console.headless.runner import replay
 
@@ -219,6 +326,23 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
         "--plot", metavar="DIR", help="write PNG plots of the run into DIR (the plots extra)"
     )
     run.set_defaults(func=_run)
+    sw = sub.add_parser("sweep", help="run many scenarios: a grid or random draws of a spec")
+    sw.add_argument("spec", help="a sweep spec (TOML; docs/SWEEPS.md) or a shipped one's name")
+    sw.add_argument(
+        "--workers", type=_workers, help="processes (default: the core count; 1: this one)"
+    )
+    sw.add_argument(
+        "--ray", nargs="?", const="", metavar="ADDRESS",
+        help="run the runs as Ray tasks: a local Ray, or the cluster at ADDRESS (the "
+        "cluster extra)",
+    )  # fmt: skip
+    sw.add_argument("--out", metavar="DIR", help="results folder (default sweeps/NAME)")
+    sw.add_argument(
+        "--fresh", action="store_true",
+        help="discard the results already in the folder (default: resume from them)",
+    )  # fmt: skip
+    sw.add_argument("--plot", metavar="DIR", help="write PNG plots of the results into DIR")
+    sw.set_defaults(func=_sweep)
     rep = sub.add_parser("replay", help="re-run a recording and check it is reproduced")
     rep.add_argument("recording", help="a recording written by `run --record`")
     rep.set_defaults(func=_replay)

@@ -84,6 +84,11 @@ class Mechanism(_Model):
 class Sensors(_Model):
     extra_ir: bool = False
     ir_threshold: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1.0)] = 0.1016
+    #: Ultrasonic 1-sigma relative range error (the paper's 2 %).
+    us_accuracy: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)] = 0.02
+    #: IR probabilities of a reading with nothing in range / of missing an obstacle in range.
+    ir_false_positive: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)] = 0.0
+    ir_false_negative: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)] = 0.0
 
 
 class Rates(_Model):
@@ -99,6 +104,8 @@ class Planner(_Model):
     fsm_modes: Annotated[int, Field(ge=3, le=40)] = 9
     fsm_stretch_modes: Annotated[int, Field(ge=0, le=20)] = 1
     safety_distance: SafetyDistance = 0.30  # the planner settings' range
+    #: FSM push gain g (1/cycle); None keeps the testbed's (ControllerConfig.testbed()).
+    push_gain: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=10.0)] | None = None
 
 
 class StaticMotion(_Model):

@@ -7,7 +7,7 @@ from dataclasses import replace
 from console.headless.scenario import ScenarioError, ScenarioModel, build_world
 from console.runtime.controller import ControllerConfig
 from planner.mechanism import VGTSpec
-from planner.sensors import SensorArray
+from planner.sensors import SensorArray, SensorSpec
 
 
 def controller_config(model: ScenarioModel) -> ControllerConfig:
@@ -24,17 +24,14 @@ def controller_config(model: ScenarioModel) -> ControllerConfig:
             singular_quality=VGTSpec.paper().singular_quality,
         )
         sensors = SensorArray.testbed(spec.length, spec.n_bays, model.sensors.extra_ir)
-        if model.sensors.ir_threshold != 0.1016:
-            sensors = SensorArray(
-                tuple(
-                    sp.with_threshold(model.sensors.ir_threshold) if sp.kind == "ir" else sp
-                    for sp in sensors.specs
-                )
-            )
+        sensors = _sensor_models(sensors, model.sensors)
     except ValueError as exc:
         raise ScenarioError(f"scenario {model.scenario.name!r}: mechanism/sensors: {exc}") from None
     base = ControllerConfig.testbed()
     p = model.planner
+    fsm = replace(base.fsm, safe_distance=p.safety_distance)
+    if p.push_gain is not None:
+        fsm = replace(fsm, push_gain=p.push_gain)
     return replace(
         base,
         spec=spec,
@@ -45,10 +42,31 @@ def controller_config(model: ScenarioModel) -> ControllerConfig:
         sonar_interval_s=model.rates.sonar_interval_ms * 1e-3,
         fsm_modes=p.fsm_modes,
         fsm_stretch_modes=p.fsm_stretch_modes,
-        fsm=replace(base.fsm, safe_distance=p.safety_distance),
+        fsm=fsm,
         fsm_enabled=p.fsm,
         psm_enabled=p.psm,
         lsrf=p.lsrf,
         seed=model.scenario.seed,
         extra_ir=model.sensors.extra_ir,
     )
+
+
+def _sensor_models(sensors: SensorArray, s) -> SensorArray:
+    """The layout with the scenario's sensor models; unchanged (the same object) when the
+    scenario keeps every default, so default runs draw exactly the same noise."""
+    defaults = type(s)()
+    if (s.ir_threshold, s.us_accuracy, s.ir_false_positive, s.ir_false_negative) == (
+        defaults.ir_threshold, defaults.us_accuracy,
+        defaults.ir_false_positive, defaults.ir_false_negative,
+    ):  # fmt: skip
+        return sensors
+
+    def model(sp: SensorSpec) -> SensorSpec:
+        if sp.kind == "ir":
+            sp = sp.with_threshold(s.ir_threshold) if s.ir_threshold != sp.max_range else sp
+            return replace(
+                sp, false_positive=s.ir_false_positive, false_negative=s.ir_false_negative
+            )
+        return replace(sp, accuracy=s.us_accuracy)
+
+    return SensorArray(tuple(model(sp) for sp in sensors.specs))
