@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 import time
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -74,7 +75,8 @@ class SerialExecutor:
 
 class PoolExecutor:
     """A local pool of ``workers`` processes (started with ``spawn``: a fresh interpreter
-    each, nothing inherited from this process's threads). Children get
+    each, nothing inherited from this process's threads; they ignore Ctrl-C, and on an
+    interruption the running runs finish before :meth:`close` returns). Children get
     ``OPENBLAS_NUM_THREADS=1`` unless it is set: the runs are small-matrix work, and one
     BLAS thread per run is faster on a shared machine."""
 
@@ -85,7 +87,9 @@ class PoolExecutor:
             raise ValueError(f"expected at least 1 worker, got {workers}")
         self.workers, self._run = workers, run
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        self._pool = ProcessPoolExecutor(
+            workers, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_sigint
+        )
 
     def map(self, tasks: list[Task]) -> Iterator[dict[str, Any]]:
         pending: dict[Future, Task] = {}
@@ -104,6 +108,8 @@ class PoolExecutor:
             for fut in done:
                 task = pending.pop(fut)
                 exc = fut.exception()
+                if exc is not None and not isinstance(exc, Exception):
+                    raise exc  # KeyboardInterrupt and the like: not the run's failure
                 if isinstance(exc, BrokenProcessPool):  # a worker died: no row is known
                     raise RuntimeError(
                         "a worker process of the pool died (out of memory or killed?); the "
@@ -114,6 +120,12 @@ class PoolExecutor:
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _ignore_sigint() -> None:
+    """In a pool worker: Ctrl-C is the sweep's to handle (it stops submitting and lets the
+    running runs finish), not a failure of the run the worker is in."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 class RayExecutor:
