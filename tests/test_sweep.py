@@ -285,3 +285,15 @@ def test_noise_and_gain_keys_reach_the_controller_and_defaults_change_nothing():
         (s.false_positive, s.false_negative, s.max_range) == (0.01, 0.2, 0.08) for s in ir
     )
     assert [s.id for s in cfg.sensors.specs] == [s.id for s in default.sensors.specs]
+
+
+def test_a_table_cut_inside_its_header_starts_afresh(tmp_path):
+    from console.headless.sweep_results import ResultsFile
+
+    path = tmp_path / "results.csv"
+    path.write_text("run,rep")  # killed while the header was written: no run finished
+    table = ResultsFile(path, ["run", "repeat"])
+    assert table.done == {}
+    table.write({"run": 0, "repeat": 1})
+    table.close()
+    assert path.read_text() == "run,repeat\n0,1\n"

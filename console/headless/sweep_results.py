@@ -97,7 +97,7 @@ class ResultsFile:
     def _load(self) -> None:
         raw = self.path.read_bytes()
         if not raw.endswith(b"\n"):  # a row cut by an interruption: drop it
-            raw = raw[: raw.rfind(b"\n") + 1]
+            raw = raw[: raw.rfind(b"\n") + 1] or _line(self.header).encode("utf-8")
             self.path.write_bytes(raw)
         rows = list(csv.reader(io.StringIO(raw.decode("utf-8"))))
         if not rows or rows[0] != self.header:
