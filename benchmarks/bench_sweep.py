@@ -63,6 +63,7 @@ def main() -> None:
     ap.add_argument("--no-ray", action="store_true", help="skip Ray even if installed")
     args = ap.parse_args()
     tasks = _tasks(args.runs, args.duration)
+    load0 = os.getloadavg()[0]
     warm = _tasks(2, 0.2)
     executors = {"pool, 1 worker": PoolExecutor(1), "pool, 2 workers": PoolExecutor(2)}
     if not args.no_ray and importlib.util.find_spec("ray") is not None:
@@ -86,6 +87,9 @@ def main() -> None:
         ["executor", "median wall", "runs/min", "all walls (s)"], rows,
         title=f"{args.runs} runs of {args.duration:g} s simulated, median of {args.repeat}",
     )  # fmt: skip
+    print(f"load average (1 min) {load0:.2f} at the start, {os.getloadavg()[0]:.2f} at the end "
+          f"on {os.cpu_count()} cores: above ~1 other work shares the cores and the 2-worker "
+          "figures are not the pool's")  # fmt: skip
     one, two = rate["pool, 1 worker"], rate["pool, 2 workers"]
     print(f"2 workers / 1 worker throughput: {format_ratio(two / one)} (target >= 1.8x)")
     if "Ray local, 2 CPUs" in rate:
