@@ -95,7 +95,14 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class ViaPoint(Strict):
+class StrictIn(Strict):
+    """An incoming message: strict types (a boolean or a string is not a number, a number
+    is not a boolean), the same on every transport."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+class ViaPoint(StrictIn):
     """An end-effector via point: position (m) and backbone tip angle θ (rad, clockwise)."""
 
     x: Coord
@@ -103,12 +110,12 @@ class ViaPoint(Strict):
     theta: Angle = 0.0
 
 
-class Point(Strict):
+class Point(StrictIn):
     x: Coord
     y: Coord
 
 
-class _Command(Strict):
+class _Command(StrictIn):
     id: CommandId | None = Field(default=None, description="echoed in the acknowledgement")
 
 
@@ -288,7 +295,7 @@ class LeaseRelease(_Command):
     type: Literal["lease_release"] = "lease_release"
 
 
-class Subscribe(Strict):
+class Subscribe(StrictIn):
     """Change the rate or detail of a ``/ws/state`` stream."""
 
     type: Literal["subscribe"] = "subscribe"
@@ -329,6 +336,31 @@ class LeaseInfo(Strict):
     lease_id: str | None = None
     timeout_s: float
     expires_in: float | None = Field(default=None, description="seconds until stale")
+
+
+#: Validation errors quoted in one error message at most.
+MAX_ERRORS_REPORTED = 5
+
+
+def describe_errors(errors: list[dict], tag: str | None = None) -> str:
+    """``loc: message; ...`` for the first few validation errors, without echoing input.
+
+    One wording for every transport: REST (where FastAPI puts ``body`` first in ``loc``),
+    the control websocket and the line socket all say the same about the same mistake.
+    A leading ``body`` and the message's own ``type`` tag (``tag``, or any command tag
+    when None) are left out of the location.
+    """
+    parts = []
+    for err in errors[:MAX_ERRORS_REPORTED]:
+        loc = [str(x) for x in err.get("loc", ())]
+        if loc and loc[0] == "body":
+            loc = loc[1:]
+        if loc and (loc[0] == tag or (tag is None and loc[0] in CONTROL_TYPES)):
+            loc = loc[1:]
+        where = ".".join(loc) or "message"
+        parts.append(f"{where}: {err.get('msg')}")
+    more = len(errors) - len(parts)
+    return "; ".join(parts) + (f" (and {more} more)" if more > 0 else "")
 
 
 class Error(Strict):

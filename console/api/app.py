@@ -28,6 +28,7 @@ from console.api import (
 from console.api.context import ConsoleContext, ControlLane
 from console.api.limits import BodySizeLimit
 from console.api.line_server import LineServer
+from console.protocol import describe_errors
 from console.resources import package_dir, read_text
 from console.runtime.service import ControlService
 from console.settings import ConsoleSettings
@@ -44,12 +45,16 @@ more often than `timeout_s`). Websockets: `/ws/state` (telemetry) and `/ws/contr
 
 
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-    """422 listing where and what, without echoing the input (it may hold NaN, or be huge)."""
+    """422 listing where and what, without echoing the input (it may hold NaN, or be huge);
+    ``message`` is the one-line summary the sockets send for the same mistake."""
+    errors = exc.errors()
     detail = [
         {"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg")), "type": e.get("type")}
-        for e in exc.errors()
+        for e in errors
     ]
-    return JSONResponse(status_code=422, content={"detail": detail})
+    return JSONResponse(
+        status_code=422, content={"detail": detail, "message": describe_errors(errors)}
+    )
 
 
 #: The lease watcher checks this often, as a fraction of the lease timeout (and at most

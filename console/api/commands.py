@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from fastapi import HTTPException
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from console.api.context import ConsoleContext
 from console.protocol import Ack, Command
@@ -27,6 +27,7 @@ class FieldErrors(BaseModel):
     """A malformed request (the input is not echoed)."""
 
     detail: list[FieldError]
+    message: str = Field(description="one-line summary, the same words the sockets send")
 
 
 #: Body-level refusals any route with a request body may answer (unparsable, too large).

@@ -27,23 +27,13 @@ from console.protocol import (
     LeaseHeartbeat,
     LeaseInfo,
     LeaseRelease,
+    describe_errors,
 )
-
-#: Validation errors quoted in one error reply at most.
-MAX_ERRORS_REPORTED = 5
 
 
 def describe_validation(e: ValidationError, tag: str | None) -> str:
     """``loc: message`` for the first few errors, without echoing the input."""
-    parts = []
-    for err in e.errors(include_url=False, include_input=False)[:MAX_ERRORS_REPORTED]:
-        loc = list(err["loc"])
-        if loc and loc[0] == tag:
-            loc = loc[1:]
-        where = ".".join(str(x) for x in loc) or "message"
-        parts.append(f"{where}: {err['msg']}")
-    more = e.error_count() - len(parts)
-    return "; ".join(parts) + (f" (and {more} more)" if more > 0 else "")
+    return describe_errors(e.errors(include_url=False, include_input=False), tag)
 
 
 class ControlSession:
