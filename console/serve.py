@@ -12,12 +12,14 @@ from __future__ import annotations
 import asyncio
 import gc
 import io
+import secrets
 import sys
 from typing import TextIO
 
 import uvicorn
 
 from console.api.app import create_app
+from console.api.hostcheck import header_timeout_protocol
 from console.api.security import is_loopback
 from console.runtime.service import ControlService
 from console.settings import MIN_PUBLIC_TOKEN_LENGTH, ConsoleSettings
@@ -29,6 +31,10 @@ GRACEFUL_SHUTDOWN_S = 3.0
 #: its ack back) waits for the thread holding it. Python's default is 5 ms, paid on every
 #: hop of a command's round trip while the event loop is busy with viewers.
 SWITCH_INTERVAL_S = 5e-4
+#: uvicorn closes a websocket whose message exceeds this many times
+#: ``ws_max_message_bytes``; up to there the app answers an oversized message with a 413
+#: ``error`` and the connection stays usable.
+WS_TRANSPORT_SIZE_FACTOR = 4
 
 
 def check_bind(settings: ConsoleSettings) -> None:
@@ -72,21 +78,33 @@ def _base_url(settings: ConsoleSettings, port: int) -> str:
 
 
 def _start_view(service, settings: ConsoleSettings, app, port: int):
-    """Start the viser browser console on its own port, sharing the API's operator lease."""
+    """Start the viser browser console on loopback (``view_port``), reached through the
+    API's ``/console`` proxy only (:mod:`console.api.view_proxy`), sharing its lease."""
+    from console.api.view_proxy import ViewGate
     from console.view.app import ConsoleView
 
+    secret = secrets.token_urlsafe(32)
     view = ConsoleView(
         service,
-        host=settings.host,
+        host="127.0.0.1",
         port=settings.view_port,
         lease=app.state.console.lease,
-        token=settings.token if settings.token_configured else None,
+        token=settings.token,
         api_url=_base_url(settings, port),
         out=io.StringIO(),
+        proxy_secret=secret,
     )
     view.start()
-    app.state.view_url = view.url
+    app.state.view_gate = ViewGate(view.port, secret)
     return view
+
+
+def console_url(settings: ConsoleSettings, port: int) -> str:
+    """The browser console's URL; a generated token rides along once (the page stores
+    it in a cookie and drops it from the address bar). A configured token is not echoed:
+    append ``?token=...`` or type it into the page."""
+    url = f"{_base_url(settings, port)}/console/"
+    return url if settings.token_configured else f"{url}?token={settings.token}"
 
 
 def _url_host(host: str) -> str:
@@ -158,12 +176,13 @@ def serve(
         app,
         host=settings.host,
         port=settings.port,
-        ws_max_size=settings.ws_max_message_bytes,
+        ws_max_size=WS_TRANSPORT_SIZE_FACTOR * settings.ws_max_message_bytes,
         ws_per_message_deflate=settings.ws_compression,
         access_log=settings.access_log,
         log_level="warning",
         lifespan="on",
         timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
+        http=header_timeout_protocol(settings.http_header_timeout_s),
     )
     server = uvicorn.Server(config)
     sys.setswitchinterval(SWITCH_INTERVAL_S)
@@ -183,8 +202,7 @@ def serve(
                 views.append(_start_view(service, settings, app, port))
             print(banner(settings, port, app.state.console.line_port), file=out, flush=True)
             if views:
-                print(f"browser     {views[0].url}  (also {_base_url(settings, port)}/console)",
-                      file=out, flush=True)  # fmt: skip
+                print(f"browser     {console_url(settings, port)}", file=out, flush=True)
         await task
 
     try:

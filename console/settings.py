@@ -91,12 +91,24 @@ class ConsoleSettings(BaseSettings):
     http_max_body_bytes : int
         Largest REST request body (bytes); larger ones get 413.
     auth_timeout_s : float
-        A socket that has not authenticated within this time is closed (s).
+        A socket that has not authenticated within this time of connecting is closed (s),
+        whatever it sends meanwhile.
+    auth_pending_per_address, auth_pending_max : int
+        Most sockets waiting to authenticate, per remote address and in all; a newcomer
+        beyond either ends the oldest waiting one (of its own address first), so waiting
+        strangers never keep an operator out.
     max_state_clients, max_control_clients, max_line_clients : int
-        Connection caps per channel; further upgrades are refused with 503.
+        Connection caps per channel (control and line: authenticated connections only);
+        further upgrades, or authentications, are refused with 503.
     allowed_origins : list[str]
         Extra websocket ``Origin`` values accepted besides none, the server's own host,
         127.0.0.1 and localhost (e.g. ``["https://console.lab.example"]``).
+    allowed_hosts : list[str]
+        Extra ``Host`` names accepted while bound to loopback (any other Host gets 403:
+        DNS rebinding, see :mod:`console.api.hostcheck`).
+    http_header_timeout_s : float
+        Request headers must be complete within this long (s); slower clients are
+        disconnected.
     access_log : bool
         uvicorn access log (off by default: query-string tokens would land in it).
     """
@@ -164,22 +176,43 @@ class ConsoleSettings(BaseSettings):
         256 * 1024, description="largest REST request body (bytes); larger ones get 413"
     )
     auth_timeout_s: PositiveSeconds = Field(
-        5.0, description="a socket not authenticated within this time is closed (s)"
+        5.0, description="a socket not authenticated within this time of connecting is closed (s)"
+    )
+    auth_pending_per_address: Annotated[int, Field(ge=1, le=10_000)] = Field(
+        8,
+        description="most not-yet-authenticated socket connections from one address; a "
+        "newcomer beyond it ends the oldest of them",
+    )
+    auth_pending_max: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        64,
+        description="most not-yet-authenticated socket connections in all; a newcomer "
+        "beyond it ends the oldest of them",
     )
     max_state_clients: Annotated[int, Field(ge=1, le=100_000)] = Field(
         256, description="most state-stream websockets at once"
     )
     max_control_clients: Annotated[int, Field(ge=1, le=10_000)] = Field(
-        16, description="most control websockets at once"
+        16, description="most authenticated control websockets at once"
     )
     max_line_clients: Annotated[int, Field(ge=1, le=10_000)] = Field(
-        16, description="most line-socket connections at once"
+        16, description="most authenticated line-socket connections at once"
     )
     allowed_origins: list[str] = Field(
         default_factory=list, max_length=64,
         description="extra websocket Origin values accepted (besides none, the server's own "
         "host, 127.0.0.1 and localhost); as an environment variable a JSON list",
     )  # fmt: skip
+    allowed_hosts: list[str] = Field(
+        default_factory=list, max_length=64,
+        description="extra Host names a loopback-bound server answers (besides 127.0.0.1, "
+        "localhost and ::1), e.g. a name of 127.0.0.1 in /etc/hosts; as an environment "
+        "variable a JSON list",
+    )  # fmt: skip
+    http_header_timeout_s: PositiveSeconds = Field(
+        5.0,
+        description="an HTTP connection whose request headers are not complete this long "
+        "after it opened (or after its previous response) is closed (s)",
+    )
     access_log: bool = Field(
         False, description="uvicorn access log (off: query-string tokens would land in it)"
     )

@@ -17,6 +17,9 @@ import numpy as np
 from console.runtime.commands import Command, Reply, kind_of
 from console.runtime.snapshot import LoopTiming, ObstacleState, SensorState, Snapshot
 
+#: Base URL of in-process test clients: the app answers loopback Host names only.
+LOOPBACK = "http://127.0.0.1"
+
 N_BAYS = 10
 BAY_HEIGHT = 0.488
 

@@ -129,7 +129,14 @@ def test_origin_and_frame_limits_on_the_wire(server):
         async with connect(
             f"{server.ws_url}/ws/control", additional_headers=hdr, open_timeout=TIMEOUT_S
         ) as ws:
+            # Over the app's 64 KiB limit: an error, and the connection stays usable.
             await ws.send(json.dumps({"type": "estop", "id": "x" * 100_000}))
+            reply = json.loads(await asyncio.wait_for(ws.recv(), TIMEOUT_S))
+            assert (reply["code"], reply["error"]) == (413, "too_large")
+            await ws.send(json.dumps({"type": "lease_heartbeat", "id": "next"}))
+            assert json.loads(await asyncio.wait_for(ws.recv(), TIMEOUT_S))["id"] == "next"
+            # Over the transport's limit (4 times the app's): closed.
+            await ws.send(json.dumps({"type": "estop", "id": "x" * 300_000}))
             with pytest.raises(ConnectionClosed) as closed:
                 await asyncio.wait_for(ws.recv(), TIMEOUT_S)
             assert closed.value.rcvd.code == 1009

@@ -24,7 +24,7 @@ from typing import Literal, get_args, get_origin
 
 import pytest
 from _bounds import BOUNDS, assert_in_bounds, numbers
-from _fake_service import unthrottled_app
+from _fake_service import LOOPBACK, unthrottled_app
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
@@ -268,7 +268,7 @@ ROUTES: dict[str, tuple[str, str]] = {
 @pytest.fixture(scope="module")
 def server():
     service, app = unthrottled_app(TOKEN, ws_max_message_bytes=256 * 1024)
-    with TestClient(app) as client:
+    with TestClient(app, base_url=LOOPBACK) as client:
         r = client.post("/api/lease", headers={"Authorization": f"Bearer {TOKEN}"})
         headers = {
             "Authorization": f"Bearer {TOKEN}",

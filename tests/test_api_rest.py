@@ -12,7 +12,7 @@ import math
 import re
 
 import pytest
-from _fake_service import FakeService
+from _fake_service import LOOPBACK, FakeService
 from fastapi.testclient import TestClient
 from hypothesis import given
 from hypothesis import strategies as st
@@ -61,7 +61,7 @@ def make(**overrides):
 @pytest.fixture
 def env():
     service, app = make(rate_limit_hz=1000, rate_limit_burst=1000)
-    with TestClient(app) as client:
+    with TestClient(app, base_url=LOOPBACK) as client:
         yield service, app, client
 
 
@@ -159,7 +159,7 @@ def test_stale_lease_is_released():
     now = [0.0]
     service, app = make()
     app.state.console.lease = LeaseManager(1.0, clock=lambda: now[0])
-    with TestClient(app) as client:
+    with TestClient(app, base_url=LOOPBACK) as client:
         holder = lease(client)
         now[0] = 0.9
         assert client.post("/api/lease/heartbeat", headers=holder).status_code == 200
@@ -237,7 +237,7 @@ def test_commands_reach_the_service_as_sent(env):
 
 def test_rate_limit_is_429_and_spares_the_service():
     service, app = make(rate_limit_hz=0.001, rate_limit_burst=5)
-    with TestClient(app) as client:
+    with TestClient(app, base_url=LOOPBACK) as client:
         headers = lease(client)  # takes one token
         codes = [
             client.post("/api/jog", json={"vx": 0.1}, headers=headers).status_code for _ in range(8)
@@ -286,7 +286,7 @@ def test_metrics_are_prometheus_text(env):
 
 def test_lifespan_starts_and_stops_the_service():
     service, app = make()
-    with TestClient(app):
+    with TestClient(app, base_url=LOOPBACK):
         assert (service.started, service.stopped) == (1, 0)
     assert (service.started, service.stopped) == (1, 1)
 
@@ -298,7 +298,7 @@ anything = st.one_of(finite, st.text(max_size=5), st.none(), st.integers(), st.b
 @pytest.fixture(scope="module")
 def fuzz_env():
     service, app = make(rate_limit_hz=1e5, rate_limit_burst=100_000, lease_timeout_s=3600)
-    with TestClient(app) as client:
+    with TestClient(app, base_url=LOOPBACK) as client:
         yield service, {**lease(client), "content-type": "application/json"}, client
 
 

@@ -41,7 +41,22 @@ SETTINGS = {"suppress_health_check": list(HealthCheck), "deadline": None}
 
 service, app = unthrottled_app(TOKEN)  # the lease never goes stale, however loaded
 ctx = app.state.console
-schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+
+
+def _on_loopback(asgi_app):
+    """The app as a loopback client reaches it (its Host check refuses schemathesis's
+    default test host name)."""
+
+    async def wrapped(scope, receive, send):
+        if scope["type"] in ("http", "websocket"):
+            headers = [(k, v) for k, v in scope.get("headers", ()) if k != b"host"]
+            scope = {**scope, "headers": [*headers, (b"host", b"127.0.0.1")]}
+        await asgi_app(scope, receive, send)
+
+    return wrapped
+
+
+schema = schemathesis.openapi.from_asgi("/openapi.json", _on_loopback(app))
 _lease: list[str | None] = [None]
 
 

@@ -21,6 +21,9 @@ from console.runtime.live import LiveService
 from console.settings import ConsoleSettings
 from planner.pose import Pose
 
+#: Base URL of the in-process client: the app answers loopback Host names only.
+LOOPBACK = "http://127.0.0.1"
+
 TOKEN = "via-point-plane-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 REPRO = (-0.71516, -3.70521, 1.30040)
@@ -39,7 +42,7 @@ def live():
     )
     app = create_app(service, settings_)
     # A server error must come back as a response to assert on, not as an exception.
-    with TestClient(app, raise_server_exceptions=False) as client:
+    with TestClient(app, raise_server_exceptions=False, base_url=LOOPBACK) as client:
         service.advance(0.1)
         r = client.post("/api/lease", headers=AUTH)
         assert r.status_code == 200, r.text

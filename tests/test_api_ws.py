@@ -10,7 +10,7 @@ import socket
 import threading
 
 import pytest
-from _fake_service import FakeService
+from _fake_service import LOOPBACK, FakeService
 from fastapi.testclient import TestClient
 from starlette.testclient import WebSocketDenialResponse
 from starlette.websockets import WebSocketDisconnect
@@ -34,7 +34,7 @@ def env():
             token=TOKEN, line_enabled=False, ws_max_message_bytes=4096, lease_timeout_s=30.0
         ),
     )
-    with TestClient(app) as client:
+    with TestClient(app, base_url=LOOPBACK) as client:
         yield service, client
 
 
@@ -175,17 +175,15 @@ def test_lease_is_exclusive_and_released_on_disconnect(env):
     assert client.post("/api/lease", headers=hdr).status_code == 200
 
 
-def test_oversized_frame_closes_the_connection(env):
+def test_oversized_frame_gets_an_error_and_keeps_the_connection(env):
     service, client = env
     with client.websocket_connect(
         "/ws/control", headers={"Authorization": f"Bearer {TOKEN}"}
     ) as ws:
         reply = ask(ws, json.dumps({"type": "estop", "pad": "x" * 5000}))
         assert reply["code"] == 413
-        with pytest.raises(WebSocketDisconnect) as e:
-            ws.receive_text()
-        assert e.value.code == 1009
-    assert service.commands == []
+        assert service.commands == []
+        assert ask(ws, {"type": "estop", "id": "next"})["id"] == "next"
 
 
 def test_socket_rate_limit():
@@ -193,7 +191,7 @@ def test_socket_rate_limit():
     settings = ConsoleSettings(
         token=TOKEN, line_enabled=False, rate_limit_hz=0.001, rate_limit_burst=5
     )
-    with TestClient(create_app(service, settings)) as client:
+    with TestClient(create_app(service, settings), base_url=LOOPBACK) as client:
         hdr = {"Authorization": f"Bearer {TOKEN}"}
         with client.websocket_connect("/ws/control", headers=hdr) as ws:
             assert ask(ws, {"type": "lease_acquire"})["held"]  # takes one token
@@ -221,7 +219,7 @@ def test_pipelined_commands_reach_the_service_in_order_on_the_control_lane():
     service = _ThreadRecording(rate_hz=0)
     settings = ConsoleSettings(token=TOKEN, line_enabled=False, rate_limit_burst=1000)
     n = 3 * PIPELINE_DEPTH  # more than the pipeline holds: reading must wait, nothing lost
-    with TestClient(create_app(service, settings)) as client:
+    with TestClient(create_app(service, settings), base_url=LOOPBACK) as client:
         hdr = {"Authorization": f"Bearer {TOKEN}"}
         with client.websocket_connect("/ws/control", headers=hdr) as ws:
             assert ask(ws, {"type": "lease_acquire", "id": "l"})["held"]
@@ -234,7 +232,9 @@ def test_pipelined_commands_reach_the_service_in_order_on_the_control_lane():
     assert replies[n]["error"] == "malformed_json"
     assert [c.id for c in service.commands] == [f"c{i}" for i in range(n)]
     assert set(service.threads) == {"control-lane"}
-    with TestClient(create_app(service, settings)) as client:  # health says what it got
+    with TestClient(
+        create_app(service, settings), base_url=LOOPBACK
+    ) as client:  # health says what it got
         lane = client.get("/api/health").json()["control_lane"]
     assert lane == "nice -10" or lane.startswith("nice -10 refused")
 

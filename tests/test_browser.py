@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -19,6 +20,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+#: Base URL of the in-process client: the app answers loopback Host names only.
+LOOPBACK = "http://127.0.0.1"
 
 pytestmark = pytest.mark.browser
 
@@ -74,7 +78,7 @@ class Console:
         assert self.service.submit(LoadScenario(name="section5")).ok
         self.service.advance(0.1)
         app = create_app(self.service, ConsoleSettings(token=TOKEN, line_enabled=False))
-        self.api = TestClient(app)
+        self.api = TestClient(app, base_url=LOOPBACK)
         self.view = ConsoleView(self.service, port=0, lease=app.state.console.lease)
         self.view.start()
         self.context = pw.chromium.launch_persistent_context(
@@ -319,3 +323,55 @@ def test_a_viewer_without_the_lease_cannot_command(console):
         )
     finally:
         viewer_page.close()
+
+
+def test_the_console_behind_the_api_needs_the_token(console):
+    """The served console (``/console`` behind the API, viser on loopback): the printed URL
+    carries the token once and the page drops it from the address bar; a page opened
+    without the cookie is read-only (E-STOP and Take control refused) until the token is
+    typed in; a page on a foreign origin never reaches viser."""
+    import httpx
+    from _server import ServerProcess
+
+    srv = ServerProcess(service="fake", view_port=0)
+    try:
+        state = lambda: httpx.get(f"{srv.base_url}/api/state", timeout=10).json()  # noqa: E731
+        lease = lambda: httpx.get(f"{srv.base_url}/api/lease", timeout=10).json()["held"]  # noqa: E731
+        # Read-only: a fresh page without the cookie.
+        page = console.context.new_page()
+        page.goto(f"{srv.base_url}/console/")
+        page.get_by_role("button", name="E-STOP").wait_for(timeout=WAIT_S * 1000)
+        page.get_by_role("button", name="E-STOP").click()
+        page.get_by_role("button", name="Take control").click()
+        time.sleep(1.0)
+        assert state()["estop"] is False and lease() is False
+        # Typing the token unlocks it.
+        page.get_by_role("textbox").first.fill(srv.token)  # the lease folder comes first
+        page.get_by_role("button", name="Take control").click()
+        wait_until(lease, "the lease taken with the typed token")
+        page.get_by_role("button", name="Release control").click()
+        wait_until(lambda: not lease(), "the lease released")
+        page.close()
+        # The printed URL: token in once, kept as a cookie, gone from the address bar.
+        page = console.context.new_page()
+        page.goto(f"{srv.base_url}/console/?token={srv.token}")
+        page.get_by_role("button", name="E-STOP").wait_for(timeout=WAIT_S * 1000)
+        assert "token" not in page.url
+        names = {c["name"] for c in console.context.cookies(f"{srv.base_url}/console/")}
+        assert "snakebed_console" in names
+        page.get_by_role("button", name="Take control").click()
+        wait_until(lease, "the lease taken with the cookie")
+        page.get_by_role("button", name="E-STOP").click()
+        wait_until(lambda: state()["estop"], "the e-stop from the operator's page")
+        page.close()
+        # viser's own port, not through the proxy: the connection is closed, no panel.
+        out = "".join(srv.output)
+        viser_port = next(int(m) for m in re.findall(r"ws://127\.0\.0\.1:(\d+)", out)
+                          if int(m) != srv.port)  # fmt: skip
+        page = console.context.new_page()
+        page.goto(f"http://127.0.0.1:{viser_port}/")
+        with pytest.raises(Exception, match="Timeout"):
+            page.get_by_role("button", name="E-STOP").wait_for(timeout=8000)
+        page.close()
+    finally:
+        srv.close()

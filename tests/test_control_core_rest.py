@@ -17,6 +17,9 @@ from console.api import create_app
 from console.runtime.live import LiveService
 from console.settings import ConsoleSettings
 
+#: Base URL of the in-process client: the app answers loopback Host names only.
+LOOPBACK = "http://127.0.0.1"
+
 TOKEN = "core-test-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 POINT = {"x": 0.3, "y": 4.7, "theta": 0.1}
@@ -27,7 +30,7 @@ def api():
     service = LiveService()
     settings = ConsoleSettings(token=TOKEN, line_enabled=False, lease_timeout_s=30.0,
                                rate_limit_hz=1000, rate_limit_burst=1000)  # fmt: skip
-    with TestClient(create_app(service, settings)) as client:
+    with TestClient(create_app(service, settings), base_url=LOOPBACK) as client:
         r = client.post("/api/lease", headers=AUTH)
         assert r.status_code == 200, r.text
         yield service, client, {**AUTH, "X-Lease-Id": r.json()["lease_id"]}

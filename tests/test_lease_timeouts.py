@@ -4,7 +4,7 @@ says whether the lease expired or is held by another client (fake clocks, no ser
 from __future__ import annotations
 
 import pytest
-from _fake_service import FakeService
+from _fake_service import LOOPBACK, FakeService
 from fastapi.testclient import TestClient
 
 from console.api import create_app
@@ -58,7 +58,7 @@ def test_rest_lease_with_a_longer_timeout_and_the_expired_409():
     service = FakeService(rate_hz=0)
     app = create_app(service, ConsoleSettings(token=TOKEN, line_enabled=False))
     app.state.console.lease = LeaseManager(1.0, clock=lambda: now[0])
-    with TestClient(app) as client:
+    with TestClient(app, base_url=LOOPBACK) as client:
         assert client.post("/api/lease?timeout_s=11", headers=AUTH).status_code == 422
         r = client.post("/api/lease?timeout_s=5", headers=AUTH)
         assert r.status_code == 200 and r.json()["timeout_s"] == 5.0

@@ -11,7 +11,7 @@ import subprocess
 import threading
 
 import pytest
-from _fake_service import FakeService
+from _fake_service import LOOPBACK, FakeService
 from _server import ServerProcess
 from fastapi.testclient import TestClient
 
@@ -53,7 +53,7 @@ def env():
     service = FakeService(rate_hz=0)
     settings = ConsoleSettings(token=TOKEN, line_port=0, line_max_bytes=2048)
     app = create_app(service, settings)
-    with TestClient(app):
+    with TestClient(app, base_url=LOOPBACK):
         lines: list[Line] = []
 
         def connect() -> Line:
@@ -176,7 +176,7 @@ def test_line_socket_is_served_on_the_control_lane():
 
     service.submit = recording_submit
     app = create_app(service, ConsoleSettings(token=TOKEN, line_port=0))
-    with TestClient(app):
+    with TestClient(app, base_url=LOOPBACK):
         c = Line(app.state.console.line_port)
         try:
             assert c.ask({"type": "auth", "token": TOKEN})["type"] == "auth_ok"

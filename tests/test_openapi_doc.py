@@ -4,7 +4,7 @@ readably, so a client generated from it is typed; /metrics also serves Prometheu
 from __future__ import annotations
 
 import pytest
-from _fake_service import FakeService
+from _fake_service import LOOPBACK, FakeService
 from fastapi.testclient import TestClient
 
 from console.api import create_app
@@ -53,7 +53,7 @@ def test_operation_ids_are_the_route_names():
 
 
 def test_root_metrics_serves_the_prometheus_text():
-    with TestClient(APP) as client:
+    with TestClient(APP, base_url=LOOPBACK) as client:
         root, api = client.get("/metrics"), client.get("/api/metrics")
     assert root.status_code == 200 and root.headers["content-type"].startswith("text/plain")
     assert "# TYPE console_fast_cycles_total counter" in root.text

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import pytest
-from _fake_service import FakeService
+from _fake_service import LOOPBACK, FakeService
 from fastapi.testclient import TestClient
 from test_line_server import Line
 
@@ -38,7 +38,7 @@ def fake():
     service = FakeService(rate_hz=0)
     settings = ConsoleSettings(token=TOKEN, line_port=0, lease_timeout_s=30.0)
     app = create_app(service, settings)
-    with TestClient(app) as client:
+    with TestClient(app, base_url=LOOPBACK) as client:
         yield service, app, client
 
 
@@ -122,7 +122,7 @@ def live():
     assert ctx.lease.timeout_s == 1.0  # the default: stale 1 s after the last heartbeat
     now = [0.0]
     ctx.lease = LeaseManager(ctx.settings.lease_timeout_s, clock=lambda: now[0])
-    with TestClient(app) as client:
+    with TestClient(app, base_url=LOOPBACK) as client:
         service.advance(0.1)
         yield service, ctx, client, now
 

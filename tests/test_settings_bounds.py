@@ -29,6 +29,9 @@ from planner.fsm import FSM_BOUNDS, FSMConfig
 from planner.psm import IR_PUSH_BOUNDS, IRPushModel
 from planner.world import Circle, MovingObstacle, Static, World
 
+#: Base URL of the in-process client: the app answers loopback Host names only.
+LOOPBACK = "http://127.0.0.1"
+
 TOKEN = "settings-bounds-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
@@ -217,7 +220,7 @@ def test_zero_psm_push_rate_holds_the_push_exactly():
 def test_rest_fsm_push_gain_zero_is_422_naming_the_bound_and_the_loops_go_on():
     svc = _service()
     settings = ConsoleSettings(token=TOKEN, line_enabled=False, lease_timeout_s=30.0)
-    with TestClient(create_app(svc, settings)) as client:
+    with TestClient(create_app(svc, settings), base_url=LOOPBACK) as client:
         r = client.post("/api/lease", headers=AUTH)
         assert r.status_code == 200, r.text
         headers = {**AUTH, "X-Lease-Id": r.json()["lease_id"]}

@@ -11,7 +11,7 @@ from html import escape
 import anyio.to_thread
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
+from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 
@@ -23,11 +23,14 @@ from console.api import (
     routes_settings,
     routes_state,
     routes_world,
+    view_proxy,
     ws,
 )
 from console.api.context import ConsoleContext, ControlLane
+from console.api.hostcheck import HostCheck
 from console.api.limits import BodySizeLimit
 from console.api.line_server import LineServer
+from console.api.security import is_loopback
 from console.protocol import describe_errors
 from console.resources import package_dir, read_text
 from console.runtime.service import ControlService
@@ -64,7 +67,8 @@ LEASE_WATCH_MAX_S = 0.05
 
 
 def _landing(app: FastAPI) -> None:
-    """The landing page at ``/``, its assets under ``/static``, ``/console`` → the viser view."""
+    """The landing page at ``/`` and its assets under ``/static`` (``/console`` is the
+    viser view, :mod:`console.api.view_proxy`)."""
     static_dir = package_dir("static")  # PackageDataError if the install lost it
     index = read_text("static", "index.html")
     app.mount("/static", StaticFiles(directory=static_dir), name="static")
@@ -72,17 +76,10 @@ def _landing(app: FastAPI) -> None:
     @app.get("/", include_in_schema=False)
     def landing() -> HTMLResponse:
         html = index
-        url = getattr(app.state, "view_url", None) or ""
+        url = "/console/" if getattr(app.state, "view_gate", None) is not None else ""
         html = html.replace('<meta name="console-url" content="">',
                             f'<meta name="console-url" content="{escape(url)}">')  # fmt: skip
         return HTMLResponse(html)
-
-    @app.get("/console", include_in_schema=False)
-    def console() -> Response:
-        url = getattr(app.state, "view_url", None)
-        if not url:
-            return JSONResponse({"detail": "the browser console is not running"}, 404)
-        return RedirectResponse(url)
 
 
 def _operation_id(route: APIRoute) -> str:
@@ -147,6 +144,8 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
     app.state.console = ctx
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_middleware(BodySizeLimit, max_bytes=settings.http_max_body_bytes)
+    if is_loopback(settings.host):  # DNS rebinding: answer loopback names only
+        app.add_middleware(HostCheck, allowed=settings.allowed_hosts)
     _landing(app)
     for module in (
         routes_state,
@@ -156,6 +155,7 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
         routes_safety,
         routes_lease,
         ws,
+        view_proxy,
     ):
         app.include_router(module.router)
     app.include_router(routes_state.root_router)

@@ -250,6 +250,61 @@ class ClientRegistry:
             return live + self.totals[f"{kind}.{attr}"]
 
 
+class PendingPool:
+    """Connections that have not authenticated yet, apart from the authenticated ones.
+
+    The per-channel caps of :class:`ClientRegistry` count authenticated connections only;
+    a connection waits here until it authenticates (or its deadline passes). At most
+    ``per_address`` connections of one remote address and ``total`` overall wait at once:
+    a newcomer over either cap evicts the oldest waiting connection (of its own address
+    first), so strangers holding connections open can never keep the operator out; the
+    operator's connection authenticates with its first message, long before a flood
+    could push it out.
+
+    Parameters
+    ----------
+    per_address, total : int
+        Caps (>= 1).
+    """
+
+    def __init__(self, per_address: int, total: int) -> None:
+        if per_address < 1 or total < 1:
+            raise ValueError(f"expected caps >= 1, got {per_address!r} and {total!r}")
+        self.per_address = int(per_address)
+        self.total = int(total)
+        self._lock = threading.Lock()
+        self._ids = itertools.count(1)
+        self._waiting: OrderedDict[int, tuple[str, Callable[[], None]]] = OrderedDict()
+        self.evicted = 0
+
+    def admit(self, address: str, evict: Callable[[], None]) -> int:
+        """Register a waiting connection; ``evict()`` is called (from any thread) to end it
+        if a newcomer needs its place. Returns the key for :meth:`leave`."""
+        with self._lock:
+            victim = None
+            same = [k for k, (a, _) in self._waiting.items() if a == address]
+            if len(same) >= self.per_address:
+                victim = same[0]
+            elif len(self._waiting) >= self.total:
+                victim = next(iter(self._waiting))
+            callback = self._waiting.pop(victim)[1] if victim is not None else None
+            key = next(self._ids)
+            self._waiting[key] = (address, evict)
+            self.evicted += victim is not None
+        if callback is not None:
+            callback()
+        return key
+
+    def leave(self, key: int) -> None:
+        """The connection authenticated or ended (a no-op if it was evicted)."""
+        with self._lock:
+            self._waiting.pop(key, None)
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self._waiting)
+
+
 #: Niceness asked for the control lane's thread (Linux; refused without the privilege).
 LANE_NICE = -10
 
@@ -353,6 +408,7 @@ class ConsoleContext:
     stream_stall_s: float = 10.0  # a viewer unwritable this long is dropped (s)
     turn: TurnBudget = field(default_factory=TurnBudget)  # state sends per loop iteration
     lane: ControlLane | None = None  # the control path's own thread (the app's lifespan)
+    pending: PendingPool = field(default_factory=lambda: PendingPool(8, 64))
     _count_lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
     @classmethod
@@ -368,6 +424,7 @@ class ConsoleContext:
             ),
             encoder=StateEncoder(settings.stream_coalesce_s),
             stream_stall_s=settings.stream_stall_s,
+            pending=PendingPool(settings.auth_pending_per_address, settings.auth_pending_max),
             clients=ClientRegistry(
                 {
                     "state": settings.max_state_clients,

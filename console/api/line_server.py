@@ -90,56 +90,101 @@ class LineServer:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(writer.wait_closed(), 1.0)
 
+    async def _read_line(self, reader: asyncio.StreamReader, send) -> bytes | None:
+        """The next non-empty line (stripped), None at EOF; over-long lines get a 413."""
+        ctx, limit = self.ctx, self.ctx.settings.line_max_bytes
+        while True:
+            try:
+                line = await reader.readuntil(b"\n")
+            except asyncio.IncompleteReadError as e:
+                if not e.partial.strip():
+                    return None
+                line = e.partial  # a last line without newline, then EOF
+            except asyncio.LimitOverrunError:
+                ctx.count("line", "too_large")
+                msg = f"line longer than {limit} B"
+                await send(Error(code=413, error="too_large", message=msg))
+                if not await _discard_line(reader):
+                    return None
+                continue
+            line = line.strip()
+            if line:
+                return line
+
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        """Authenticate within ``auth_timeout_s`` of connecting (waiting in the context's
+        :class:`~console.api.context.PendingPool`), then take a place among the
+        ``max_line_clients`` authenticated connections and serve commands."""
         ctx, settings = self.ctx, self.ctx.settings
         peername = writer.get_extra_info("peername")
         peer = f"{peername[0]}:{peername[1]}" if peername else "?"
+        address = peername[0] if peername else "?"
 
         async def send(reply) -> None:
             writer.write(reply.model_dump_json().encode() + b"\n")
             await writer.drain()
 
-        stats = ctx.clients.open("line", peer)
-        if stats is None:
-            await send(Error(code=503, error="busy", message="too many line-socket clients"))
-            return
-        session = ControlSession(
-            ctx,
-            transport="line",
-            peer=peer,
-            authenticated=False,
-            max_bytes=settings.line_max_bytes,
-        )
+        stats = None
+
+        def take_place() -> bool:
+            nonlocal stats
+            stats = ctx.clients.open("line", peer)
+            return stats is not None
+
+        session = ControlSession(ctx, transport="line", peer=peer, authenticated=False,
+                                 max_bytes=settings.line_max_bytes, on_auth=take_place)  # fmt: skip
+        loop = asyncio.get_running_loop()
+        task = asyncio.current_task()
+        assert task is not None
+        evicted = False
+
+        def evict() -> None:
+            nonlocal evicted
+            evicted = True
+            loop.call_soon_threadsafe(task.cancel)
+
+        key = ctx.pending.admit(address, evict)
         try:
-            while True:
-                timeout = None if session.authenticated else settings.auth_timeout_s
-                try:
-                    line = await asyncio.wait_for(reader.readuntil(b"\n"), timeout)
-                except TimeoutError:
-                    await send(Error(code=401, error="unauthorized", message="auth timeout"))
-                    return
-                except asyncio.IncompleteReadError as e:
-                    if not e.partial.strip():
-                        return
-                    line = e.partial  # a last line without newline, then EOF
-                except asyncio.LimitOverrunError:
-                    limit = settings.line_max_bytes
-                    ctx.count("line", "too_large")
-                    await send(
-                        Error(code=413, error="too_large", message=f"line longer than {limit} B")
-                    )
-                    if not await _discard_line(reader):
-                        return
-                    continue
+            try:
+                async with asyncio.timeout(settings.auth_timeout_s):
+                    while not session.authenticated:
+                        line = await self._read_line(reader, send)
+                        if line is None:
+                            return
+                        reply, close = await self._handle(session, line)
+                        await send(reply)
+                        if close:
+                            return
+            except TimeoutError:
+                await send(Error(code=401, error="unauthorized", message="auth timeout"))
+                return
+            except asyncio.CancelledError:
+                if not evicted:
+                    raise
+                task.uncancel()
+                ctx.count("line", "evicted")
+                msg = "too many connections waiting to authenticate from this address"
+                await send(Error(code=503, error="evicted", message=msg))
+                return
+            finally:
+                ctx.pending.leave(key)
+            assert stats is not None
+            while (line := await self._read_line(reader, send)) is not None:
                 stats.messages_received += 1
-                line = line.strip()
-                if not line:
-                    continue
-                reply, close = await session.handle(line)
+                reply, close = await self._handle(session, line)
                 await send(reply)
                 stats.frames_sent += 1
                 if close:
                     return
         finally:
             session.close()
-            ctx.clients.close(stats)
+            if stats is not None:
+                ctx.clients.close(stats)
+
+    async def _handle(self, session: ControlSession, line: bytes):
+        try:
+            return await session.handle(line)
+        except Exception as e:  # an error reply, never a dropped connection
+            self.ctx.count("line", "internal")
+            msg = f"internal error: {type(e).__name__}"
+            return Error(code=500, error="internal", message=msg), False

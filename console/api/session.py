@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import json
+from collections.abc import Callable
 
 from pydantic import BaseModel, ValidationError
 
@@ -50,6 +51,10 @@ class ControlSession:
         The token was already given on connect (header or query parameter).
     max_bytes : int
         Largest message accepted (bytes).
+    on_auth : callable, optional
+        Called once the token matched, before ``auth_ok``: takes the connection's place
+        among the authenticated ones and returns False when there is none left (the
+        reply is then a 503 ``busy`` and the connection closes).
     """
 
     def __init__(
@@ -60,8 +65,10 @@ class ControlSession:
         peer: str,
         authenticated: bool,
         max_bytes: int,
+        on_auth: Callable[[], bool] | None = None,
     ) -> None:
         self.ctx = ctx
+        self.on_auth = on_auth
         self.transport = transport
         self.peer = peer
         self.authenticated = authenticated
@@ -102,6 +109,9 @@ class ControlSession:
             obj = json.loads(raw)
         except (ValueError, UnicodeDecodeError) as e:
             return self._error(None, 400, "malformed_json", f"not valid JSON: {e}"), False
+        except RecursionError:
+            msg = "not valid JSON: nested too deeply (a command is a few levels deep)"
+            return self._error(None, 400, "malformed_json", msg), False
         if not isinstance(obj, dict):
             got = type(obj).__name__
             return self._error(None, 400, "malformed_json", f"expected a JSON object, got {got}"), (
@@ -131,6 +141,9 @@ class ControlSession:
         if isinstance(message, Auth):
             if not token_matches(message.token, ctx.settings.token):
                 return self._error(mid, 401, "unauthorized", "wrong operator token"), True
+            if not self.authenticated and self.on_auth is not None and not self.on_auth():
+                msg = f"too many authenticated {self.transport} clients"
+                return self._error(mid, 503, "busy", msg), True
             self.authenticated = True
             return AuthOk(id=mid, lease_timeout_s=ctx.lease.timeout_s), False
         if isinstance(message, LeaseAcquire):

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import math
 import time
 
@@ -32,7 +31,7 @@ from pydantic import BaseModel, ValidationError
 
 from console.api.context import ClientStats, ConsoleContext
 from console.api.security import bearer_token, origin_allowed, token_matches
-from console.api.session import ControlSession
+from console.api.session import ControlSession, describe_validation
 from console.protocol import Error, Subscribe
 
 router = APIRouter()
@@ -187,13 +186,18 @@ async def _receive_subscriptions(
             await ws.close(code=CLOSE_TOO_BIG)
             return
         try:
-            change = Subscribe.model_validate(json.loads(raw))
+            change = Subscribe.model_validate_json(raw)
             if change.hz is not None:
                 sub.hz = stats.hz = _check_hz(ctx, change.hz)
             if change.detail is not None:
                 sub.detail = stats.detail = change.detail
-        except (ValueError, ValidationError):
-            pass  # the stream is read-only; a bad subscribe changes nothing
+        except (ValueError, ValidationError) as e:  # the stream is read-only: nothing changes
+            text = f"subscribe refused: {describe_validation(e, 'subscribe')}"
+            if not isinstance(e, ValidationError):
+                text = f"subscribe refused: {e}"
+            err = Error(code=422, error="invalid", message=text)
+            with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
+                await ws.send_text(err.model_dump_json())
 
 
 class _Pipeline:
@@ -257,7 +261,7 @@ class _Pipeline:
             self.closed = True
             self._replied()
 
-    async def write(self, ws: WebSocket, stats: ClientStats) -> None:
+    async def write(self, ws: WebSocket, stats: _Counted) -> None:
         """On the main loop: send the replies in order; close the socket after a closing one."""
         while True:
             reply, close = await self.outbox.get()
@@ -265,8 +269,7 @@ class _Pipeline:
                 text = reply.model_dump_json()
                 try:
                     await ws.send_text(text)
-                    stats.frames_sent += 1
-                    stats.bytes_sent += len(text)
+                    stats.sent(len(text))
                     if close:
                         self.closed = True
                         await ws.close(code=CLOSE_POLICY)
@@ -306,50 +309,64 @@ async def control_channel(websocket: WebSocket) -> None:
     if given is not None and not token_matches(given, settings.token):
         ctx.count("ws", "unauthorized")
         return await _deny(websocket, 401, "wrong operator token")
-    stats = ctx.clients.open("control", _peer(websocket))
-    if stats is None:
-        return await _deny(websocket, 503, "too many control clients")
+    stats: ClientStats | None = None
+    if given is not None:
+        stats = ctx.clients.open("control", _peer(websocket))
+        if stats is None:
+            return await _deny(websocket, 503, "too many control clients")
+
+    def take_place() -> bool:  # on the lane, when a first-message auth matched
+        nonlocal stats
+        stats = ctx.clients.open("control", _peer(websocket))
+        return stats is not None
+
     session = ControlSession(
         ctx,
         transport="ws",
         peer=_peer(websocket),
         authenticated=given is not None,
         max_bytes=settings.ws_max_message_bytes,
+        on_auth=take_place,
     )
     pipeline: _Pipeline | None = None
     writer: asyncio.Task | None = None
+    main = asyncio.get_running_loop()
+    evicted = asyncio.Event()
+    key = None
+    if not session.authenticated:
+        address = websocket.client.host if websocket.client is not None else "?"
+        key = ctx.pending.admit(address, lambda: main.call_soon_threadsafe(evicted.set))
+    deadline = main.time() + settings.auth_timeout_s
+    counted = _Counted(stats)
     try:
         await websocket.accept()
         pipeline = _Pipeline(ctx, session, PIPELINE_DEPTH)
-        writer = asyncio.create_task(pipeline.write(websocket, stats))
+        writer = asyncio.create_task(pipeline.write(websocket, counted))
         while not pipeline.closed:
             if not session.authenticated:  # answer each message before reading the next
                 await pipeline.drained.wait()
                 if pipeline.closed:
                     break
-            try:
-                msg = await asyncio.wait_for(
-                    websocket.receive(),
-                    None if session.authenticated else settings.auth_timeout_s,
-                )
-            except TimeoutError:
-                await websocket.close(code=CLOSE_POLICY, reason="authentication timeout")
-                break
+            if session.authenticated:
+                if key is not None:
+                    ctx.pending.leave(key)
+                    key = None
+                counted.stats = stats
+                msg = await websocket.receive()
+            else:
+                msg = await _receive_before(websocket, deadline, evicted)
+                if msg is None:
+                    reason = "evicted" if evicted.is_set() else "authentication timeout"
+                    ctx.count("ws", "evicted" if evicted.is_set() else "auth_timeout")
+                    await websocket.close(code=CLOSE_POLICY, reason=reason)
+                    break
             if msg["type"] == "websocket.disconnect":
                 break
-            stats.messages_received += 1
+            counted.received()
             raw = msg.get("text") if msg.get("text") is not None else msg.get("bytes")
             if raw is None:
                 continue
-            if len(raw) > settings.ws_max_message_bytes:
-                await pipeline.drained.wait()  # the replies before this one go out first
-                err = Error(code=413, error="too_large", message="message exceeds the size limit")
-                ctx.count("ws", "too_large")
-                if not pipeline.closed:
-                    await websocket.send_text(err.model_dump_json())
-                    await websocket.close(code=CLOSE_TOO_BIG)
-                break
-            await pipeline.put(raw)
+            await pipeline.put(raw)  # the session answers an oversized one with a 413
     except (WebSocketDisconnect, RuntimeError, OSError):
         pass
     finally:
@@ -363,7 +380,47 @@ async def control_channel(websocket: WebSocket) -> None:
             writer.cancel()
             with contextlib.suppress(BaseException):
                 await writer
-        ctx.clients.close(stats)
+        if key is not None:
+            ctx.pending.leave(key)
+        if stats is not None:
+            ctx.clients.close(stats)
+
+
+class _Counted:
+    """The connection's stats once it has a place (messages before that are not counted)."""
+
+    def __init__(self, stats: ClientStats | None) -> None:
+        self.stats = stats
+
+    def received(self) -> None:
+        if self.stats is not None:
+            self.stats.messages_received += 1
+
+    def sent(self, n_bytes: int) -> None:
+        if self.stats is not None:
+            self.stats.frames_sent += 1
+            self.stats.bytes_sent += n_bytes
+
+
+async def _receive_before(ws: WebSocket, deadline: float, evicted: asyncio.Event):
+    """The next message, or None if the deadline (loop time) passes or the connection is
+    evicted from the waiting pool first."""
+    loop = asyncio.get_running_loop()
+    recv = asyncio.ensure_future(ws.receive())
+    gone = asyncio.ensure_future(evicted.wait())
+    try:
+        done, _ = await asyncio.wait(
+            {recv, gone}, timeout=max(0.0, deadline - loop.time()),
+            return_when=asyncio.FIRST_COMPLETED,
+        )  # fmt: skip
+    finally:
+        gone.cancel()
+    if recv in done and not evicted.is_set():
+        return recv.result()
+    recv.cancel()
+    with contextlib.suppress(BaseException):
+        await recv
+    return None
 
 
 __all__ = ["router"]

@@ -18,6 +18,7 @@ places"); obstacles are dragged to move them (``MoveObstacle``); via points are 
 
 from __future__ import annotations
 
+import dataclasses
 import ipaddress
 import math
 import secrets
@@ -102,6 +103,7 @@ class ConsoleView:
         panel: PanelSpec | None = None,
         api_url: str | None = None,
         out: TextIO | None = None,
+        proxy_secret: str | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0.0):
             raise ValueError(f"Expected `rate_hz` > 0, got {rate_hz!r}")
@@ -119,6 +121,10 @@ class ConsoleView:
         self.style = style if style is not None else SceneStyle()
         self.panel_spec = panel if panel is not None else PanelSpec(need_token=bool(token))
         self.api_url = api_url
+        self.proxy_secret = proxy_secret
+        #: Browsers that proved the operator token (the proxy's cookie, or typed it);
+        #: only they may press any button, E-STOP included.
+        self._operators: set[int] = set()
         self.out = out if out is not None else sys.stdout
         self.server: Any = None
         self.scene: SceneView | None = None
@@ -286,7 +292,9 @@ class ConsoleView:
             holder = self._grant[0] if self._grant is not None else None
         status = self.lease.status()
         for cid, panel in panels:
-            if holder == cid:
+            if not self.is_operator(cid):
+                text = "read-only: type the operator token above and press Take control"
+            elif holder == cid:
                 text = "**you have control**"
             elif status.held:
                 text = f"watching (control: {status.owner})"
@@ -338,9 +346,12 @@ class ConsoleView:
 
     def take_control(self, client, token: str = "") -> str:
         """Acquire the lease for ``client``; returns "" on success, else the reason."""
-        if self.token and not secrets.compare_digest(token.encode(), self.token.encode()):
-            return "wrong operator token"
         cid = client.client_id
+        if not self.is_operator(cid):
+            if not (self.token and secrets.compare_digest(token.encode(), self.token.encode())):
+                return "wrong operator token" if token else "enter the operator token first"
+            with self._lock:
+                self._operators.add(cid)
         with self._lock:
             grant = self._grant
             if grant is not None and grant[0] != cid and self.holds_lease(grant[0]):
@@ -378,7 +389,13 @@ class ConsoleView:
         t = self.service.snapshot().t
         if client is None:
             return Ack(command=cmd.type, ok=False, t=t, message="no browser")
-        if not isinstance(cmd, EStop) and not self.holds_lease(client.client_id):
+        if not self.is_operator(client.client_id):
+            ack = Ack(
+                command=cmd.type, ok=False, t=t,
+                message="this browser is read-only: enter the operator token (or open the "
+                "console URL printed at start-up, which carries it)",
+            )  # fmt: skip
+        elif not isinstance(cmd, EStop) and not self.holds_lease(client.client_id):
             ack = Ack(
                 command=cmd.type, ok=False, t=t,
                 message="this browser does not hold the operator lease: take control first",
@@ -433,8 +450,63 @@ class ConsoleView:
         self.command(client, RemoveViaPoint(index=index))
 
     # -- browsers -------------------------------------------------------------------------
+    def is_operator(self, client_id: int) -> bool:
+        """Whether browser ``client_id`` proved the operator token (always, without one)."""
+        if not self.token:
+            return True
+        with self._lock:
+            return client_id in self._operators
+
+    def _handshake(self, client) -> tuple[bool, bool]:
+        """(admitted, operator) for a new browser, from its websocket handshake.
+
+        Behind the API's proxy (``proxy_secret``) only connections carrying the secret
+        are admitted, the proxy saying whether the browser had the operator cookie;
+        without one (a stand-alone view) the API's Origin and Host rules apply."""
+        from console.api.hostcheck import host_allowed
+        from console.api.security import origin_allowed
+
+        try:
+            conn = self.server._websock_server._live_connections[client.client_id]
+            headers = conn.request.headers
+        except (AttributeError, KeyError):
+            return False, False
+        if self.proxy_secret is not None:
+            given = headers.get("X-Snakebed-Proxy", "")
+            if not secrets.compare_digest(given.encode(), self.proxy_secret.encode()):
+                return False, False
+            return True, headers.get("X-Snakebed-Operator") == "1"
+        host = headers.get("Host")
+        if not origin_allowed(headers.get("Origin"), host, []):
+            return False, False
+        if _is_loopback(self.host) and not host_allowed(host):
+            return False, False
+        return True, False
+
+    def _refuse(self, client) -> None:
+        import asyncio
+
+        try:
+            conn = self.server._websock_server._live_connections[client.client_id]
+            asyncio.run_coroutine_threadsafe(
+                conn.close(1008, "refused: foreign origin or not through the console proxy"),
+                self.server._event_loop,
+            )
+        except Exception:  # gone already
+            pass
+
     def _connect(self, client) -> None:
         assert self.scene is not None
+        admitted, operator = self._handshake(client)
+        if not admitted:
+            self._refuse(client)
+            return
+        if operator:
+            with self._lock:
+                self._operators.add(client.client_id)
+        spec = self.panel_spec
+        if self.token:
+            spec = dataclasses.replace(spec, need_token=not self.is_operator(client.client_id))
         panel = Panel(
             client,
             command=self.command,
@@ -442,7 +514,7 @@ class ConsoleView:
             release=self.release_control,
             set_layer=self.scene.set_layer,
             scenarios=self.service.scenario_names(),
-            spec=self.panel_spec,
+            spec=spec,
             layers=self.scene.visible,
         )
         if self.api_url:
@@ -456,6 +528,7 @@ class ConsoleView:
     def _disconnect(self, client) -> None:
         with self._lock:
             self._panels.pop(client.client_id, None)
+            self._operators.discard(client.client_id)
             grant = self._grant
             if grant is not None and grant[0] == client.client_id:
                 self.lease.release(grant[1])
