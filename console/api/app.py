@@ -11,7 +11,7 @@ from html import escape
 import anyio.to_thread
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
+from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 
@@ -24,11 +24,15 @@ from console.api import (
     routes_settings,
     routes_state,
     routes_world,
+    view_proxy,
     ws,
 )
 from console.api.context import ConsoleContext, ControlLane
+from console.api.hostcheck import HostCheck
 from console.api.limits import BodySizeLimit
 from console.api.line_server import LineServer
+from console.api.security import is_loopback
+from console.protocol import describe_errors
 from console.resources import package_dir, read_text
 from console.runtime.service import ControlService
 from console.settings import ConsoleSettings
@@ -45,12 +49,16 @@ more often than `timeout_s`). Websockets: `/ws/state` (telemetry) and `/ws/contr
 
 
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-    """422 listing where and what, without echoing the input (it may hold NaN, or be huge)."""
+    """422 listing where and what, without echoing the input (it may hold NaN, or be huge);
+    ``message`` is the one-line summary the sockets send for the same mistake."""
+    errors = exc.errors()
     detail = [
         {"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg")), "type": e.get("type")}
-        for e in exc.errors()
+        for e in errors
     ]
-    return JSONResponse(status_code=422, content={"detail": detail})
+    return JSONResponse(
+        status_code=422, content={"detail": detail, "message": describe_errors(errors)}
+    )
 
 
 #: The lease watcher checks this often, as a fraction of the lease timeout (and at most
@@ -60,7 +68,8 @@ LEASE_WATCH_MAX_S = 0.05
 
 
 def _landing(app: FastAPI) -> None:
-    """The landing page at ``/``, its assets under ``/static``, ``/console`` → the viser view."""
+    """The landing page at ``/`` and its assets under ``/static`` (``/console`` is the
+    viser view, :mod:`console.api.view_proxy`)."""
     static_dir = package_dir("static")  # PackageDataError if the install lost it
     index = read_text("static", "index.html")
     app.mount("/static", StaticFiles(directory=static_dir), name="static")
@@ -68,17 +77,10 @@ def _landing(app: FastAPI) -> None:
     @app.get("/", include_in_schema=False)
     def landing() -> HTMLResponse:
         html = index
-        url = getattr(app.state, "view_url", None) or ""
+        url = "/console/" if getattr(app.state, "view_gate", None) is not None else ""
         html = html.replace('<meta name="console-url" content="">',
                             f'<meta name="console-url" content="{escape(url)}">')  # fmt: skip
         return HTMLResponse(html)
-
-    @app.get("/console", include_in_schema=False)
-    def console() -> Response:
-        url = getattr(app.state, "view_url", None)
-        if not url:
-            return JSONResponse({"detail": "the browser console is not running"}, 404)
-        return RedirectResponse(url)
 
 
 def _operation_id(route: APIRoute) -> str:
@@ -143,6 +145,8 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
     app.state.console = ctx
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_middleware(BodySizeLimit, max_bytes=settings.http_max_body_bytes)
+    if is_loopback(settings.host):  # DNS rebinding: answer loopback names only
+        app.add_middleware(HostCheck, allowed=settings.allowed_hosts)
     _landing(app)
     for module in (
         routes_state,
@@ -153,6 +157,7 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
         routes_lease,
         routes_recorder,
         ws,
+        view_proxy,
     ):
         app.include_router(module.router)
     app.include_router(routes_state.root_router)
