@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import secrets
-from typing import Annotated, get_origin
+from typing import Annotated, Literal, get_origin
 
 from pydantic import Field, ValidationError, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -109,6 +109,10 @@ class ConsoleSettings(BaseSettings):
     http_header_timeout_s : float
         Request headers must be complete within this long (s); slower clients are
         disconnected.
+    state_dir : str or None
+        Where the audit trail is written (:mod:`console.api.audit`).
+    audit_stderr_level : str
+        Audit records from this level on are also printed to stderr (``off``: none).
     access_log : bool
         uvicorn access log (off by default: query-string tokens would land in it).
     """
@@ -212,6 +216,16 @@ class ConsoleSettings(BaseSettings):
         5.0,
         description="an HTTP connection whose request headers are not complete this long "
         "after it opened (or after its previous response) is closed (s)",
+    )
+    state_dir: str | None = Field(
+        None,
+        description="directory of the audit trail (audit.jsonl, rotated); default "
+        "$XDG_STATE_HOME/snakebed, else ~/.local/state/snakebed",
+    )
+    audit_stderr_level: Literal["debug", "info", "warning", "error", "off"] = Field(
+        "warning",
+        description="audit records from this level on also go to stderr (commands are info, "
+        "e-stops and refusals warning, faults error)",
     )
     access_log: bool = Field(
         False, description="uvicorn access log (off: query-string tokens would land in it)"

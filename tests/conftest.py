@@ -1,8 +1,12 @@
 """Shared test set-up: single-threaded BLAS (small matrices) and seeded hypothesis."""
 
 import os
+import tempfile
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# The audit trail of test servers (in process and subprocesses) goes to a scratch
+# directory, not the user's ~/.local/state.
+os.environ.setdefault("CONSOLE_STATE_DIR", tempfile.mkdtemp(prefix="snakebed-test-state-"))
 
 from hypothesis import settings
 

@@ -17,6 +17,7 @@ from fastapi.staticfiles import StaticFiles
 
 from console import __version__
 from console.api import (
+    routes_audit,
     routes_lease,
     routes_motion,
     routes_safety,
@@ -26,6 +27,7 @@ from console.api import (
     view_proxy,
     ws,
 )
+from console.api.audit import AuditContext
 from console.api.context import ConsoleContext, ControlLane
 from console.api.hostcheck import HostCheck
 from console.api.limits import BodySizeLimit
@@ -51,6 +53,9 @@ async def _validation_error(request: Request, exc: RequestValidationError) -> JS
     """422 listing where and what, without echoing the input (it may hold NaN, or be huge);
     ``message`` is the one-line summary the sockets send for the same mistake."""
     errors = exc.errors()
+    ctx = request.app.state.console
+    client = f"{request.client.host}:{request.client.port}" if request.client else "?"
+    ctx.audit_refused("rest", client, 422, "invalid", describe_errors(errors))
     detail = [
         {"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg")), "type": e.get("type")}
         for e in errors
@@ -131,6 +136,7 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
             ctx.lane = None
             lane.stop()
             await anyio.to_thread.run_sync(service.stop)
+            await anyio.to_thread.run_sync(ctx.audit.flush)  # the writer lives on
 
     app = FastAPI(
         generate_unique_id_function=_operation_id,
@@ -143,6 +149,7 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
     )
     app.state.console = ctx
     app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_middleware(AuditContext)
     app.add_middleware(BodySizeLimit, max_bytes=settings.http_max_body_bytes)
     if is_loopback(settings.host):  # DNS rebinding: answer loopback names only
         app.add_middleware(HostCheck, allowed=settings.allowed_hosts)
@@ -154,6 +161,7 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
         routes_settings,
         routes_safety,
         routes_lease,
+        routes_audit,
         ws,
         view_proxy,
     ):

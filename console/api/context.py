@@ -6,6 +6,7 @@ import asyncio
 import concurrent.futures
 import itertools
 import json
+import logging
 import math
 import os
 import threading
@@ -16,6 +17,7 @@ from dataclasses import dataclass, field
 
 import anyio.to_thread
 
+from console.api.audit import Audit, default_state_dir, rest_client
 from console.api.ratelimit import RateLimiter
 from console.control.lease import LeaseManager
 from console.control.submit import submit_wire
@@ -409,6 +411,9 @@ class ConsoleContext:
     turn: TurnBudget = field(default_factory=TurnBudget)  # state sends per loop iteration
     lane: ControlLane | None = None  # the control path's own thread (the app's lifespan)
     pending: PendingPool = field(default_factory=lambda: PendingPool(8, 64))
+    audit: Audit = field(default_factory=lambda: Audit(None, stderr_level="off"))
+    _lease_owner: str | None = field(default=None, init=False, repr=False)
+    _faults_seen: set = field(default_factory=set, init=False, repr=False)
     _count_lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
     @classmethod
@@ -425,6 +430,9 @@ class ConsoleContext:
             encoder=StateEncoder(settings.stream_coalesce_s),
             stream_stall_s=settings.stream_stall_s,
             pending=PendingPool(settings.auth_pending_per_address, settings.auth_pending_max),
+            audit=Audit(
+                settings.state_dir or default_state_dir(), stderr_level=settings.audit_stderr_level
+            ),
             clients=ClientRegistry(
                 {
                     "state": settings.max_state_clients,
@@ -461,7 +469,10 @@ class ConsoleContext:
             snap = service.snapshot()
         return snap
 
-    async def submit(self, command: Command, transport: str) -> Ack:
+    async def submit(
+        self, command: Command, transport: str, *, client: str | None = None,
+        lease: str | None = None,
+    ) -> Ack:  # fmt: skip
         """Hand a validated command to the service off the event loop; count the outcome.
 
         ``submit`` may run domain checks (inverse kinematics for a via point) and waits for
@@ -469,9 +480,46 @@ class ConsoleContext:
         thread) and never stalls the event loop. Callers await it, so commands from one
         connection reach the service in the order they were sent.
         """
-        ack = await self._call_service(submit_wire, self.service, command)
+        ack = await self._call_service(self._submit_audited, command, transport, client, lease)
         self.count(transport, "ok" if ack.ok else "refused")
         return ack
+
+    def _submit_audited(self, command: Command, transport: str, client, lease) -> Ack:
+        """Submit, then write the command's audit record (durable before the reply goes
+        out; this runs on the lane's or a worker thread, never on an event loop)."""
+        if client is None:  # REST: the request's client (console.api.audit.AuditContext)
+            client, lease = rest_client.get()
+        ack = submit_wire(self.service, command)
+        self.audit_command(command, ack, transport, client, lease)
+        return ack
+
+    def audit_command(self, command, ack: Ack, transport: str, client, lease) -> None:
+        event = command.type if command.type in ("estop", "rearm") else "command"
+        level = logging.WARNING if event == "estop" else logging.INFO
+        self.audit.log(event, level=level, durable=True, transport=transport, client=client,
+                       lease=lease[:12] if lease else None, command=command.type,
+                       id=ack.id, ok=ack.ok, reason=ack.message)  # fmt: skip
+
+    def audit_refused(self, transport: str, client, code: int, error: str, reason: str,
+                      command: str | None = None) -> None:  # fmt: skip
+        """A message refused before it reached the service (never waits for the disk)."""
+        self.audit.log("refused", level=logging.WARNING, transport=transport, client=client,
+                       command=command, code=code, error=error, reason=reason)  # fmt: skip
+
+    def audit_watch(self) -> None:
+        """Lease changes and newly latched faults, as audit records (the lease watcher
+        calls it every period)."""
+        st = self.lease.status()
+        owner = st.owner if st.held else None
+        if owner != self._lease_owner:
+            self.audit.log("lease", held=st.held, owner=owner, previous=self._lease_owner)
+            self._lease_owner = owner
+        for f in self.service.snapshot().faults:
+            key = (f.name, f.source, f.t)
+            if key not in self._faults_seen:
+                self._faults_seen.add(key)
+                self.audit.log("fault", level=logging.ERROR, name=f.name, source=f.source,
+                               reason=f.message, t=f.t, bays=list(f.bays))  # fmt: skip
 
     async def hold_if_lost(self) -> list[Ack]:
         """If an operator lease was lost (stale, or its connection dropped), hold the arm.
@@ -488,7 +536,8 @@ class ConsoleContext:
         with self._count_lock:
             self.holds += 1
             command = hold(f"lease-lost-{self.holds}")
-        ack = await self._call_service(submit_wire, self.service, command)
+        self.audit.log("lease", level=logging.WARNING, held=False, owner=None, lost=True)
+        ack = await self._call_service(self._submit_audited, command, "lease", "server", None)
         self.count("lease", "hold" if ack.ok else "hold_refused")
         return [ack]
 
@@ -500,5 +549,6 @@ class ConsoleContext:
             try:
                 self.lease.status()  # notices a lease that went stale since the last call
                 await self.hold_if_lost()
+                self.audit_watch()
             except Exception:  # keep watching whatever one check ran into
                 self.count("lease", "watch_error")

@@ -12,6 +12,7 @@ from typing import Annotated
 from fastapi import Depends, Header, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from console.api.audit import rest_client
 from console.api.context import ConsoleContext
 from console.api.security import token_matches
 from console.control.lease import LeaseError, LeaseGrant
@@ -36,6 +37,7 @@ async def require_token(
     given = credentials.credentials if credentials is not None else None
     if not token_matches(given, ctx.settings.token):
         ctx.count("rest", "unauthorized")
+        ctx.audit_refused("rest", rest_client.get()[0], 401, "unauthorized", "token")
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
             detail="missing or wrong operator token (send Authorization: Bearer <token>)",
@@ -49,6 +51,7 @@ def enforce_rate(ctx: ConsoleContext, request: Request) -> None:
     ok, wait = ctx.limiter.allow(f"rest:{key}")
     if not ok:
         ctx.count("rest", "rate_limited")
+        ctx.audit_refused("rest", rest_client.get()[0], 429, "rate_limited", "rate limit")
         raise HTTPException(
             status.HTTP_429_TOO_MANY_REQUESTS,
             detail=f"command rate limit exceeded ({ctx.settings.rate_limit_hz:g}/s); retry later",
@@ -62,6 +65,7 @@ def enforce_lease(ctx: ConsoleContext, lease_id: str | None) -> LeaseGrant:
         return ctx.lease.check(lease_id)
     except LeaseError as e:
         ctx.count("rest", "no_lease")
+        ctx.audit_refused("rest", rest_client.get()[0], 409, e.reason, e.message)
         raise HTTPException(status.HTTP_409_CONFLICT, detail=e.message) from None
 
 

@@ -79,6 +79,7 @@ class ControlSession:
 
     def _error(self, mid: str | None, code: int, error: str, message: str) -> Error:
         self.ctx.count(self.transport, error)
+        self.ctx.audit_refused(self.transport, self.peer, code, error, message)
         return Error(id=mid, code=code, error=error, message=message)
 
     def _lease_info(self, mid: str | None) -> LeaseInfo:
@@ -171,7 +172,8 @@ class ControlSession:
                 return self._error(mid, 409, e.reason, e.message), False
         if message.id is None:
             message = message.model_copy(update={"id": f"{self.transport}-{next(self._ids)}"})
-        return await ctx.submit(message, self.transport), False
+        return await ctx.submit(message, self.transport, client=self.peer,
+                                lease=self.lease_id), False  # fmt: skip
 
     def close(self) -> None:
         """The connection ended: give back its lease, as lost (the server holds the arm)."""

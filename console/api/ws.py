@@ -169,6 +169,8 @@ async def state_stream(websocket: WebSocket) -> None:
         for task in tasks:
             with contextlib.suppress(BaseException):
                 await task
+        if stats.dropped:
+            ctx.audit.log("viewer_dropped", client=stats.peer, stalled_s=ctx.stream_stall_s)
         ctx.clients.close(stats)
 
 
