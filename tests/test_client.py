@@ -97,7 +97,7 @@ def test_async_client_in_process():
 
     async def go():
         transport = httpx.ASGITransport(app=app)
-        async with AsyncConsoleClient("http://console", "tok", transport=transport) as c:
+        async with AsyncConsoleClient("http://127.0.0.1", "tok", transport=transport) as c:
             assert (await c.state())["mode"] == "idle"
             await c.acquire_lease()
             assert (await c.add_polygon([(0, 1), (1, 1), (1, 2)], obstacle_id="p")).ok

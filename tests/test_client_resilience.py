@@ -35,7 +35,7 @@ def test_a_read_waits_for_retry_after_and_tries_again(monkeypatch):
     slept: list[float] = []
     monkeypatch.setattr(client_mod.time, "sleep", slept.append)
     transport, calls = _counting_transport(429, "0.5", {"status": "ok"})
-    with ConsoleClient("http://test", "t", transport=transport) as c:
+    with ConsoleClient("http://127.0.0.1", "t", transport=transport) as c:
         assert c.health() == {"status": "ok"}
     assert calls == [("GET", "/api/health")] * 2 and slept == [0.5]
 
@@ -47,7 +47,7 @@ def test_a_long_retry_after_is_capped_and_retries_are_bounded(monkeypatch):
         lambda r: httpx.Response(503, json={"detail": "busy"}, headers={"Retry-After": "3600"})
     )
     with (
-        ConsoleClient("http://test", "t", transport=transport) as c,
+        ConsoleClient("http://127.0.0.1", "t", transport=transport) as c,
         pytest.raises(ConsoleError) as e,
     ):
         c.state()
@@ -57,7 +57,10 @@ def test_a_long_retry_after_is_capped_and_retries_are_bounded(monkeypatch):
 
 def test_a_429_without_retry_after_is_raised_at_once():
     transport, calls = _counting_transport(429, None, {})
-    with ConsoleClient("http://test", "t", transport=transport) as c, pytest.raises(ConsoleError):
+    with (
+        ConsoleClient("http://127.0.0.1", "t", transport=transport) as c,
+        pytest.raises(ConsoleError),
+    ):
         c.health()
     assert len(calls) == 1
 
@@ -66,7 +69,7 @@ def test_a_motion_command_is_never_retried(monkeypatch):
     monkeypatch.setattr(client_mod.time, "sleep", lambda s: None)
     transport, calls = _counting_transport(429, "0.1", {})
     with (
-        ConsoleClient("http://test", "t", transport=transport) as c,
+        ConsoleClient("http://127.0.0.1", "t", transport=transport) as c,
         pytest.raises(ConsoleError) as e,
     ):
         c.execute()
@@ -81,7 +84,7 @@ def test_the_lease_block_heartbeats_past_the_timeout_and_releases():
     async def go():
         transport = httpx.ASGITransport(app)
         async with app.router.lifespan_context(app):
-            async with AsyncConsoleClient("http://test", "tok", transport=transport) as c:
+            async with AsyncConsoleClient("http://127.0.0.1", "tok", transport=transport) as c:
                 async with c.lease(timeout_s=0.4) as lease_id:
                     assert (await c.lease_status())["timeout_s"] == 0.4
                     await asyncio.sleep(1.0)  # 2.5 timeouts: only the heartbeats keep it

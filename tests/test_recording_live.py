@@ -164,7 +164,7 @@ def test_sockets_start_stop_and_report_a_recording(tmp_path, monkeypatch, transp
     settings = ConsoleSettings(token=token, line_port=0, line_enabled=transport == "line",
                                lease_timeout_s=30.0)  # fmt: skip
     app = create_app(svc, settings)
-    with TestClient(app) as client:
+    with TestClient(app, base_url="http://127.0.0.1") as client:  # a loopback Host
         if transport == "ws":
             with client.websocket_connect("/ws/control") as ws:
                 ws.send_text(json.dumps({"type": "recorder_status"}))

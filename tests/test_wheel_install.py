@@ -157,7 +157,8 @@ def test_the_server_serves_the_landing_page_and_the_scenarios(installed):
         assert get("/static/console.css").read().strip()
         names = json.loads(get("/api/scenarios").read())["names"]
         assert {"section5", "fsm_fig3", "fsm_fig4", "psm_fig7"} <= set(names)
-        assert get("/console").url.rstrip("/") != base + "/console"  # redirected to the view
+        view = get("/console/")  # the browser view, served behind the API
+        assert view.status == 200 and "html" in view.headers.get("content-type", "")
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
