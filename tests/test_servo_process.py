@@ -201,9 +201,11 @@ def test_the_setting_reaches_the_service(monkeypatch):
 
 
 def test_the_slots_have_no_file_once_both_sides_hold_them(servo):
-    # Deleted as soon as the child has them open: a killed process leaves no file behind,
+    # Anonymous, or deleted as soon as the child has them open: a killed process leaves no
+    # file behind,
     # and the commands and the state still flow.
-    assert not servo._commands.path.exists() and not servo._state.path.exists()
+    for slot in (servo._commands, servo._state):  # anonymous (memfd): never a file at all
+        assert slot.anonymous or not slot.path.exists()
     target = START + 3e-3
     assert servo.axes.command(target)
     assert wait_for(lambda: settled(servo.axes, target))

@@ -27,6 +27,7 @@ cycles (:class:`RealtimeSettings`); what it obtained is printed once to stderr.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import pickle
 import sys
 import threading
@@ -110,8 +111,23 @@ class _Publisher:
         self.publish()
 
 
+#: How often the control process checks that the server is still its parent (s).
+PARENT_WATCH_S = 0.1
+
+
+def _watch_parent(parent: int) -> None:
+    """End this process at once when the server that started it is gone (killed, even
+    during start-up, before the command pipe is read): a control process never outlives
+    its server. Its servo process, if any, notices its own parent go the same way."""
+    while os.getppid() == parent:
+        time.sleep(PARENT_WATCH_S)
+    os._exit(3)
+
+
 def _child(config, scenarios, commands, slot_path, publish_hz, realtime, servo, slow_thread,
-           estop_buffer, ready) -> None:  # fmt: skip
+           estop_buffer, parent) -> None:  # fmt: skip
+    threading.Thread(target=_watch_parent, args=(parent,), name="parent-watch",
+                     daemon=True).start()  # fmt: skip
     from console.runtime.live import LiveService
 
     service = LiveService(config, scenarios=scenarios, realtime=realtime,
@@ -128,7 +144,7 @@ def _child(config, scenarios, commands, slot_path, publish_hz, realtime, servo, 
         time.sleep(0.01)
     if service.realtime_status:
         print(f"control loops: {service.realtime_status}", file=sys.stderr, flush=True)
-    ready.set()
+    commands.send(("ready", None))  # a pipe message, not a named semaphore in /dev/shm
     try:
         while True:
             try:
@@ -200,17 +216,16 @@ class ProcessService:
             self._cmd, child_cmd = self._ctx.Pipe()
             self._slot = LatestSlot.create()
             self._seq = 0
-            ready = self._ctx.Event()
             self._proc = self._ctx.Process(
                 target=_child, name="control-loops", daemon=True,
                 args=(self.config, self.scenarios, child_cmd, str(self._slot.path),
                       self.publish_hz, self.realtime, self.servo_process, self.slow_thread,
-                      self._estop_buffer, ready),
+                      self._estop_buffer, os.getpid()),
             )  # fmt: skip
             self._proc.start()
             child_cmd.close()
             deadline = time.monotonic() + 60.0
-            while not ready.wait(0.1):
+            while not self._ready(0.1):
                 if not self._proc.is_alive() or time.monotonic() > deadline:
                     code = self._proc.exitcode
                     self._proc = None
@@ -220,6 +235,15 @@ class ProcessService:
         deadline = time.monotonic() + 10.0
         while self._read() is None and time.monotonic() < deadline:
             time.sleep(0.005)
+
+    def _ready(self, timeout_s: float) -> bool:
+        """Whether the child said it is ready within ``timeout_s`` (s)."""
+        try:
+            if not self._cmd.poll(timeout_s):
+                return False
+            return self._cmd.recv() == ("ready", None)
+        except (EOFError, OSError):
+            return False
 
     def _read(self) -> Snapshot | None:
         """The newest published snapshot (unpickled once per publication)."""

@@ -8,7 +8,10 @@ control loops when the server is slow). Layout of the mapped file::
     16  CRC-32 of the payload (uint64)
     24  payload
 
-The creating side deletes the file as soon as the other side has opened it
+On Linux the slot is an anonymous memory file (``memfd_create``): it has no name in
+/dev/shm at all, and the other side opens it through ``/proc/<pid>/fd/<fd>`` of the
+creating process, so however either process dies, nothing is left behind. Elsewhere the
+creating side deletes the backing file as soon as the other side has opened it
 (:meth:`LatestSlot.unlink`). A reader copies the payload between two reads of the
 sequence number and accepts it when both are equal and even and the CRC matches
 (seqlock), so a torn read is never returned.
@@ -37,6 +40,7 @@ class LatestSlot:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
+        self._fd: int | None = None  # the creator's memfd (anonymous slots)
         with open(self.path, "r+b") as f:
             self._mm = mmap.mmap(f.fileno(), 0)
         self.size = len(self._mm) - _HEADER.size
@@ -44,7 +48,20 @@ class LatestSlot:
 
     @classmethod
     def create(cls, size: int = 8 << 20) -> LatestSlot:
-        """A new zeroed slot holding payloads of up to ``size`` bytes."""
+        """A new zeroed slot holding payloads of up to ``size`` bytes (anonymous where the
+        OS has ``memfd_create`` and ``/proc``)."""
+        memfd = getattr(os, "memfd_create", None)
+        proc = f"/proc/{os.getpid()}/fd"
+        if memfd is not None and os.path.isdir(proc):
+            fd = memfd("snakebed-slot")
+            try:
+                os.ftruncate(fd, size + _HEADER.size)
+                slot = cls(f"{proc}/{fd}")
+            except BaseException:
+                os.close(fd)
+                raise
+            slot._fd = fd  # kept open: the other side opens it through /proc
+            return slot
         where = "/dev/shm" if os.path.isdir("/dev/shm") else None
         fd, name = tempfile.mkstemp(prefix="snakebed-slot-", dir=where)
         try:
@@ -85,8 +102,14 @@ class LatestSlot:
     def unlink(self) -> None:
         """Delete the backing file once the other side has it open: both mappings stay
         valid, and the memory goes when the last process unmaps it or dies, so a killed
-        process leaves nothing behind in /dev/shm."""
-        self.path.unlink(missing_ok=True)
+        process leaves nothing behind in /dev/shm. Nothing to do for an anonymous slot."""
+        if not self.anonymous:
+            self.path.unlink(missing_ok=True)
+
+    @property
+    def anonymous(self) -> bool:
+        """The slot has no name in the file system (a memfd, opened through /proc)."""
+        return str(self.path).startswith("/proc/")
 
     def close(self, unlink: bool = False) -> None:
         """Unmap; ``unlink`` also deletes the backing file (the creating side)."""
@@ -94,5 +117,8 @@ class LatestSlot:
             self._mm.close()
         except (BufferError, ValueError):
             pass
-        if unlink:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+        if unlink and not self.anonymous:
             self.path.unlink(missing_ok=True)
