@@ -16,6 +16,7 @@ import contextlib
 
 from console.api.context import ConsoleContext, ControlLane
 from console.api.session import ControlSession
+from console.api.tasks import cancel_and_wait
 from console.protocol import Error
 
 
@@ -67,11 +68,7 @@ class LineServer:
     async def _stop(self) -> None:
         if self._server is not None:
             self._server.close()
-        for task in list(self._tasks):
-            task.cancel()
-        for task in list(self._tasks):
-            with contextlib.suppress(BaseException):
-                await task
+        await cancel_and_wait(self._tasks)
         if self._server is not None:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self._server.wait_closed(), 1.0)

@@ -27,6 +27,7 @@ from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
 
 from console.api.security import origin_allowed, token_matches
+from console.api.tasks import cancel_and_wait
 
 router = APIRouter()
 
@@ -131,10 +132,6 @@ async def console_socket(websocket: WebSocket) -> None:
         try:
             await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
         finally:
-            for task in tasks:
-                task.cancel()
-            for task in tasks:
-                with contextlib.suppress(BaseException):
-                    await task
+            await cancel_and_wait(tasks)
     with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
         await websocket.close()

@@ -32,6 +32,7 @@ from pydantic import BaseModel, ValidationError
 from console.api.context import ClientStats, ConsoleContext
 from console.api.security import bearer_token, origin_allowed, token_matches
 from console.api.session import ControlSession, describe_validation
+from console.api.tasks import cancel_and_wait
 from console.protocol import Error, Subscribe
 
 router = APIRouter()
@@ -164,11 +165,7 @@ async def state_stream(websocket: WebSocket) -> None:
     except (WebSocketDisconnect, RuntimeError, OSError):
         pass
     finally:
-        for task in tasks:
-            task.cancel()
-        for task in tasks:
-            with contextlib.suppress(BaseException):
-                await task
+        await cancel_and_wait(tasks)
         if stats.dropped:
             ctx.audit.log("viewer_dropped", client=stats.peer, stalled_s=ctx.stream_stall_s)
         ctx.clients.close(stats)
