@@ -67,3 +67,12 @@ def test_a_bad_command_in_an_event_is_refused():
 def test_missing_file_is_a_clear_error(tmp_path):
     with pytest.raises(ScenarioError, match="cannot read scenario file"):
         load_scenario(tmp_path / "nope.toml")
+
+
+def test_observers_see_every_fast_cycle_in_order():
+    seen = []
+    summary = run_scenario(GOOD, duration=0.1, observers=[lambda f: seen.append((f.cycle, f.t))])
+    cycles = [c for c, _ in seen]
+    assert len(seen) == summary.fast_cycles
+    assert cycles == sorted(cycles) and len(set(cycles)) == len(cycles)
+    assert seen[-1][1] == pytest.approx(0.1, abs=2e-3)

@@ -108,6 +108,7 @@ def run_scenario(
     sample_every: int = 10,
     inputs: list[Event] | None = None,
     cycle_sink=None,
+    observers=(),
 ) -> RunSummary:
     """Run a scenario's TOML text on the virtual clock; return what it measured.
 
@@ -131,6 +132,10 @@ def run_scenario(
         Operator commands to issue instead of the scenario's via points and events (replay).
     cycle_sink : callable, optional
         Called with every ``cycle`` record (replay comparison).
+    observers : sequence of callables, optional
+        Each is subscribed to the controller's frames (``observer(frame)`` every fast
+        cycle, :class:`console.runtime.publisher.Frame`), after the run's own bookkeeping:
+        for measurements a study needs and the summary does not hold.
 
     Raises
     ------
@@ -182,6 +187,8 @@ def run_scenario(
                 samples["obstacles"].append((f.t, f.placed.obstacles))  # placed shapes
 
     ctl.subscribe(on_frame)
+    for observer in observers:
+        ctl.subscribe(observer)
     if recorder is not None:
         via = [(p.x, p.y, p.theta) for p in model.via_points]
         recorder.write_header(make_header(text, source, t_end, model.scenario.seed, via))
