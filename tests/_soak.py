@@ -375,8 +375,8 @@ def describe(cfg: SoakConfig, load: LoadResult, storm: StormResult) -> list[str]
         f"  reading viewers {len(rates)} ok, {len(load.reader_errors)} failed; rate min "
         f"{min(rates, default=float('nan')):.1f} / median "
         f"{statistics.median(rates) if rates else float('nan'):.1f} Hz",
-        f"  max per-client pending frame {load.max_pending_bytes} B (plus the transport's "
-        f"64 KiB write-buffer bound); longest send wait {load.max_send_waiting_s:.2f} s",
+        f"  most bytes held for one client {load.max_pending_bytes} B (frame handed over plus "
+        f"the transport's unsent bytes); longest time behind {load.max_send_waiting_s:.2f} s",
         f"  stalled viewers {load.stalled}, dropped {load.dropped}"
         + (f" ({load.drop_after_s:.1f} s after the load)" if load.drop_after_s is not None else ""),
         f"  server RSS {load.rss_start_kb / 1024:.1f} -> {load.rss_end_kb / 1024:.1f} MiB "

@@ -71,6 +71,12 @@ def test_via_points_over_the_api_are_reached_in_the_live_loop(http, server):
     http.delete("/api/lease", headers=h)
 
 
+#: Most bytes a never-reading viewer may have been written: its 4 KiB receive buffer (the
+#: kernel doubles it), the 16 KiB unsent-bytes limit of the server's socket, and the frame
+#: (~11 kB with detail) that found the socket full, with room to spare.
+STALLED_BYTES_BOUND = 128 * 1024
+
+
 def _slow_stats(http) -> dict:
     clients = http.get("/api/clients").json()["clients"]
     return max((c for c in clients if c["kind"] == "state"), key=lambda c: c["hz"])
@@ -104,8 +110,10 @@ def test_stalled_viewer_holds_bounded_memory_and_delays_no_one(http, server):
         after, rss_after = _slow_stats(http), server.rss_bytes()
     finally:
         stalled.close()
-    # Per-connection bound: nothing more was written while it stalled, ticks coalesced.
-    assert after["bytes_sent"] == before["bytes_sent"] < 32 * 2**20
+    # Per-connection bound: nothing more was written while it stalled, ticks coalesced; and
+    # only what its socket took at once was ever written (the kernel's unsent queue is held
+    # to 16 KiB, its receive buffer is 4 KiB): a few frames, not megabytes of backlog.
+    assert after["bytes_sent"] == before["bytes_sent"] < STALLED_BYTES_BOUND
     assert after["frames_sent"] == before["frames_sent"]
     assert after["send_waiting_s"] > before["send_waiting_s"] + 1.5  # one frame, waiting
     # 2 s at 120 Hz of ~20 kB frames would be ~5 MB if they were queued.

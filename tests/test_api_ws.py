@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 import threading
 
 import pytest
@@ -16,7 +15,7 @@ from starlette.testclient import WebSocketDenialResponse
 from starlette.websockets import WebSocketDisconnect
 
 from console.api import create_app
-from console.api.context import ControlLane, TurnBudget
+from console.api.context import ControlLane
 from console.api.security import origin_allowed
 from console.api.ws import PIPELINE_DEPTH
 from console.settings import ConsoleSettings
@@ -237,41 +236,6 @@ def test_pipelined_commands_reach_the_service_in_order_on_the_control_lane():
     ) as client:  # health says what it got
         lane = client.get("/api/health").json()["control_lane"]
     assert lane == "nice -10" or lane.startswith("nice -10 refused")
-
-
-def test_turn_budget_lets_the_loop_poll_sockets_between_chunks_of_sends():
-    per_turn, senders = 7, 30
-    events: list[str] = []
-
-    async def main() -> None:
-        budget = TurnBudget(per_turn)
-        loop = asyncio.get_running_loop()
-        a, b = socket.socketpair()
-        try:
-            a.setblocking(False)
-            loop.add_reader(a, lambda: (events.append("io"), loop.remove_reader(a)))
-            b.send(b"x")  # readable from the first poll on
-
-            async def sender(i: int) -> None:
-                await budget.take()
-                events.append(f"send {i}")
-
-            await asyncio.gather(*(sender(i) for i in range(senders)))
-        finally:
-            a.close()
-            b.close()
-        assert budget.deferred > 0
-
-    asyncio.run(main())
-    assert events.index("io") == per_turn  # after the first chunk, before the second
-    assert sorted(e for e in events if e != "io") == sorted(f"send {i}" for i in range(senders))
-
-
-def test_turn_budget_checks_its_parameters():
-    with pytest.raises(ValueError, match="per_turn"):
-        TurnBudget(0)
-    with pytest.raises(ValueError, match="defer_s"):
-        TurnBudget(3, defer_s=0.0)
 
 
 def test_control_lane_runs_coroutines_on_its_own_thread():

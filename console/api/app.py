@@ -30,6 +30,7 @@ from console.api import (
 )
 from console.api.audit import AuditContext
 from console.api.context import ConsoleContext, ControlLane
+from console.api.fanout import TransportProbe
 from console.api.hostcheck import HostCheck
 from console.api.limits import BodySizeLimit
 from console.api.line_server import LineServer
@@ -134,6 +135,7 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
                 await watcher
             if line is not None:
                 await line.stop()
+            await ctx.fanout.close()
             ctx.lane = None
             lane.stop()
             await anyio.to_thread.run_sync(service.stop)
@@ -154,6 +156,7 @@ def create_app(service: ControlService, settings: ConsoleSettings | None = None)
     app.add_middleware(BodySizeLimit, max_bytes=settings.http_max_body_bytes)
     if is_loopback(settings.host):  # DNS rebinding: answer loopback names only
         app.add_middleware(HostCheck, allowed=settings.allowed_hosts)
+    app.add_middleware(TransportProbe)  # outermost: it sees the server's own ``send``
     _landing(app)
     for module in (
         routes_state,

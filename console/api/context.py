@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import anyio.to_thread
 
 from console.api.audit import Audit, default_state_dir, rest_client
+from console.api.fanout import OperatorPriority, StateFanout
 from console.api.ratelimit import RateLimiter
 from console.control.lease import LeaseManager
 from console.control.submit import submit_wire
@@ -123,62 +124,16 @@ class StateEncoder:
         return text
 
 
-class TurnBudget:
-    """At most ``per_turn`` state-stream sends per event-loop iteration.
-
-    The viewers of one rate wake on the same tick; sent all in one iteration, 100 of them
-    keep the loop from polling its sockets for tens of ms on a loaded machine, and an
-    operator command that arrives meanwhile waits for all of them. Past the budget a sender
-    waits on a timer of ``defer_s``: the loop polls its sockets (commands first) before
-    timers run, so a command waits for at most ``per_turn`` sends.
-
-    Parameters
-    ----------
-    per_turn : int
-        Sends per iteration, >= 1.
-    defer_s : float
-        Timer a sender over the budget waits on (s), > 0 (a zero delay would run before
-        the socket poll).
-    """
-
-    def __init__(self, per_turn: int = 10, *, defer_s: float = 1e-4) -> None:
-        if per_turn < 1:
-            raise ValueError(f"expected per_turn >= 1, got {per_turn!r}")
-        if not defer_s > 0.0:
-            raise ValueError(f"expected defer_s > 0, got {defer_s!r}")
-        self.per_turn = int(per_turn)
-        self.defer_s = float(defer_s)
-        self.deferred = 0
-        self._used = 0
-        self._reset: asyncio.Handle | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-
-    def _new_turn(self) -> None:
-        self._used, self._reset = 0, None
-
-    async def take(self) -> None:
-        """Return once this iteration has room for one more send (and count it)."""
-        loop = asyncio.get_running_loop()
-        if loop is not self._loop:  # a new loop (tests): a reset pending on the old is void
-            self._loop = loop
-            self._new_turn()
-        while self._used >= self.per_turn:
-            self.deferred += 1
-            await asyncio.sleep(self.defer_s)
-        self._used += 1
-        if self._reset is None:  # runs first thing next iteration
-            self._reset = loop.call_soon(self._new_turn)
-
-
 @dataclass
 class ClientStats:
     """One open connection (state stream, control websocket or line socket).
 
-    ``send_started`` is the monotonic time the frame being sent started waiting for room in
-    the connection's write buffer (None when no send is pending), ``pending_bytes`` that
-    frame's size (the most the server holds for this client beyond the transport's own
-    bounded write buffer), ``dropped`` whether the server ended the connection because it
-    stayed unwritable.
+    For a state-stream viewer (:mod:`console.api.fanout`), ``send_started`` is the
+    monotonic time since which its socket has been behind (a frame still being written;
+    None when it keeps up), ``pending_bytes`` what the server holds for it (the frame
+    handed over plus the unsent bytes in the transport's buffer, at most about one
+    frame), ``ticks_skipped`` the ticks it got no frame on because it was behind,
+    ``dropped`` whether the server ended the connection because it stayed behind.
     """
 
     id: int
@@ -408,13 +363,20 @@ class ConsoleContext:
     line_port: int | None = None
     holds: int = 0
     stream_stall_s: float = 10.0  # a viewer unwritable this long is dropped (s)
-    turn: TurnBudget = field(default_factory=TurnBudget)  # state sends per loop iteration
+    fanout: StateFanout | None = None  # the state stream's scheduler (made from the above)
+    priority: OperatorPriority = field(default_factory=OperatorPriority)  # operator first
     lane: ControlLane | None = None  # the control path's own thread (the app's lifespan)
     pending: PendingPool = field(default_factory=lambda: PendingPool(8, 64))
     audit: Audit = field(default_factory=lambda: Audit(None, stderr_level="off"))
     _lease_owner: str | None = field(default=None, init=False, repr=False)
     _faults_seen: set = field(default_factory=set, init=False, repr=False)
     _count_lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.fanout is None:
+            self.fanout = StateFanout(
+                self.encoder, self.service, stall_s=self.stream_stall_s, priority=self.priority
+            )
 
     @classmethod
     def from_settings(cls, service: ControlService, settings: ConsoleSettings) -> ConsoleContext:
@@ -480,7 +442,8 @@ class ConsoleContext:
         thread) and never stalls the event loop. Callers await it, so commands from one
         connection reach the service in the order they were sent.
         """
-        ack = await self._call_service(self._submit_audited, command, transport, client, lease)
+        with self.priority.serving():
+            ack = await self._call_service(self._submit_audited, command, transport, client, lease)
         self.count(transport, "ok" if ack.ok else "refused")
         return ack
 

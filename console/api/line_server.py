@@ -180,7 +180,8 @@ class LineServer:
 
     async def _handle(self, session: ControlSession, line: bytes):
         try:
-            return await session.handle(line)
+            with self.ctx.priority.serving():  # state frames wait meanwhile
+                return await session.handle(line)
         except Exception as e:  # an error reply, never a dropped connection
             self.ctx.count("line", "internal")
             msg = f"internal error: {type(e).__name__}"

@@ -7,6 +7,14 @@ reaches viser; viser itself refuses every connection that does not carry the pro
 secret (:class:`~console.view.app.ConsoleView`), so a page that talks to viser's port
 directly gets nothing.
 
+Slow browsers stay current without a backlog: the proxy forwards viser's next message only
+once the previous one has all gone to the browser's socket (its transport reports itself
+unwritable while anything is buffered, :func:`~console.api.fanout.tighten_writes`), and it
+reads at most ``UPSTREAM_QUEUE`` messages ahead from viser over a socket with a small
+receive buffer, so a slow browser pushes back on viser itself. viser then coalesces that
+browser's pending scene updates to the newest of each (its per-message redundancy keys)
+and sends them in one window when the browser catches up.
+
 The operator token, the way Jupyter does it: the URL printed at start-up,
 ``/console/?token=...``, sets an ``HttpOnly``, ``SameSite=Strict`` cookie holding a
 value derived from the token, and redirects to ``/console/``, so the token leaves the
@@ -21,21 +29,41 @@ import asyncio
 import contextlib
 import hashlib
 import hmac
+import socket
 from importlib.resources import files
 
 from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
 
+from console.api.fanout import TRANSPORT_KEY, limit_unsent, tighten_writes
 from console.api.security import origin_allowed, token_matches
 from console.api.tasks import cancel_and_wait
 
 router = APIRouter()
 
+#: viser messages the proxy reads ahead of a browser (then viser's sends wait).
+UPSTREAM_QUEUE = 1
+#: Receive buffer of the proxy's socket to viser (bytes): little to hold stale updates.
+UPSTREAM_RCVBUF = 64 * 1024
 #: Cookie holding the browser's proof of the operator token.
 COOKIE = "snakebed_console"
 #: Headers the proxy adds to its connection to viser.
 PROXY_HEADER = "X-Snakebed-Proxy"
 OPERATOR_HEADER = "X-Snakebed-Operator"
+
+
+async def _upstream_socket(port: int) -> socket.socket:
+    """A TCP socket connected to viser on 127.0.0.1:``port`` with a small receive buffer
+    (set before connecting, so the window is small from the start)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UPSTREAM_RCVBUF)
+        sock.setblocking(False)
+        await asyncio.get_running_loop().sock_connect(sock, ("127.0.0.1", port))
+    except BaseException:
+        sock.close()
+        raise
+    return sock
 
 
 def cookie_value(token: str) -> str:
@@ -103,14 +131,19 @@ async def console_socket(websocket: WebSocket) -> None:
     protocols = [p.strip() for p in asked.split(",") if p.strip().startswith("viser-v")]
     headers = {PROXY_HEADER: gate.secret, OPERATOR_HEADER: "1" if operator else "0"}
     try:
+        sock = await _upstream_socket(gate.port)
         upstream = await connect(f"ws://127.0.0.1:{gate.port}/", subprotocols=protocols or None,
                                  additional_headers=headers, max_size=None, compression=None,
-                                 open_timeout=10.0)  # fmt: skip
+                                 open_timeout=10.0, max_queue=UPSTREAM_QUEUE,
+                                 sock=sock)  # fmt: skip
     except (OSError, TimeoutError, Exception):
         resp = JSONResponse({"detail": "the browser console is not reachable"}, status_code=502)
         return await websocket.send_denial_response(resp)
     async with upstream:
         await websocket.accept(subprotocol=upstream.subprotocol)
+        transport = websocket.scope.get(TRANSPORT_KEY)
+        tighten_writes(transport)  # a send waits until the previous message is all out
+        limit_unsent(transport)
 
         async def down() -> None:
             async for message in upstream:

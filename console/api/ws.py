@@ -1,14 +1,15 @@
 """Websockets: ``/ws/state`` (telemetry at the client's rate) and ``/ws/control`` (operator).
 
-State stream: one sender task per client sends the newest snapshot, then sleeps to its next
-tick. ``send`` waits while the connection's write buffer is full (uvicorn's flow control), so
-a slow or stalled reader holds at most that buffer plus one frame; ticks that pass meanwhile
-are coalesced (counted as skipped) and the next frame sent is the newest state. Nothing is
-queued per client. A viewer whose send has waited ``ctx.stream_stall_s`` (10 s) is dropped
-by its stall watchdog: the stream ends, its slot is freed, and uvicorn closes the transport.
-Viewers of one rate share one encoding per tick, and at most ``ctx.turn.per_turn`` frames go
-out per event-loop iteration (:class:`~console.api.context.TurnBudget`), so the loop polls
-its sockets, the operator's included, between chunks of a tick's sends.
+State stream: one scheduler serves every viewer (:class:`~console.api.fanout.StateFanout`):
+at each of a viewer's ticks it hands the viewer's sender task the newest frame, unless the
+viewer's socket is still writing the previous one; then the tick is skipped (counted) and
+the viewer gets the newest frame once it has caught up, never a backlog. So each viewer's
+rate adapts to what its connection takes, the server holds at most about one frame per
+viewer, and a slow viewer delays nobody. Viewers served on one pass share one encoding,
+and at most ``per_turn`` frames are handed out per event-loop iteration, so the loop
+polls its sockets, the operator's included, between chunks of a pass. A viewer behind
+for ``ctx.stream_stall_s`` (10 s) in a row is dropped: the stream ends, its slot is
+freed, and uvicorn closes the transport.
 
 Control channel: commands in, one reply each, in order (see :mod:`console.api.session`). It
 carries no telemetry. Messages are handled on the control lane's thread
@@ -23,13 +24,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ValidationError
 
 from console.api.context import ClientStats, ConsoleContext
+from console.api.fanout import TRANSPORT_KEY, ViewerSlot, limit_unsent, send_frames
 from console.api.security import bearer_token, origin_allowed, token_matches
 from console.api.session import ControlSession, describe_validation
 from console.api.tasks import cancel_and_wait
@@ -40,8 +41,6 @@ router = APIRouter()
 #: Websocket close codes.
 CLOSE_POLICY = 1008
 CLOSE_TOO_BIG = 1009
-#: A viewer's stall watchdog looks this many times per stall limit.
-STALL_CHECKS = 4
 #: Control messages read ahead of their replies, per connection.
 PIPELINE_DEPTH = 64
 #: After the client leaves, how long its queued messages may take to be handled (s).
@@ -72,64 +71,11 @@ def _parse_bool(text: str) -> bool:
     raise ValueError(f"expected a boolean, got {text!r}")
 
 
-class _Subscription:
-    __slots__ = ("detail", "hz")
-
-    def __init__(self, hz: float, detail: bool) -> None:
-        self.hz = hz
-        self.detail = detail
-
-
 def _check_hz(ctx: ConsoleContext, hz: float) -> float:
     lo, hi = ctx.settings.stream_hz_min, ctx.settings.stream_hz_max
     if not (math.isfinite(hz) and lo <= hz <= hi):
         raise ValueError(f"expected hz in [{lo:g}, {hi:g}], got {hz!r}")
     return hz
-
-
-async def _send_states(
-    ws: WebSocket, ctx: ConsoleContext, sub: _Subscription, stats: ClientStats
-) -> None:
-    """Send the newest state on every tick of a grid shared by all viewers of the same rate.
-
-    Ticks are multiples of the period on the loop clock, so viewers at one rate wake
-    together and share one encoding. A tick that passes while a send is still waiting for
-    buffer room is skipped (counted), never queued. The send itself has no timeout (a
-    timeout per frame would cost a task per frame): :func:`_watch_stall` ends the stream.
-    """
-    loop = asyncio.get_running_loop()
-    period = 1.0 / sub.hz
-    tick = math.floor(loop.time() / period)
-    last_tick, last_period = None, None
-    while True:
-        await ctx.turn.take()  # a few sends per loop iteration: sockets are polled between
-        text = ctx.encoder.newest(ctx.service, detail=sub.detail, tick=(period, tick))
-        stats.send_started, stats.pending_bytes = time.monotonic(), len(text)
-        await ws.send_text(text)  # waits while this client's write buffer is full
-        stats.send_started, stats.pending_bytes = None, 0
-        stats.frames_sent += 1
-        stats.bytes_sent += len(text)
-        if last_tick is not None and period == last_period:
-            stats.ticks_skipped += max(0, tick - last_tick - 1)
-        last_tick, last_period = tick, period
-        period = 1.0 / sub.hz
-        now = loop.time()
-        tick = math.floor(now / period) + 1
-        await asyncio.sleep(tick * period - now)
-
-
-async def _watch_stall(ctx: ConsoleContext, stats: ClientStats) -> None:
-    """Return (marking the viewer dropped) once one send has waited ``ctx.stream_stall_s``.
-
-    Checks every quarter of the limit, so a stalled viewer is dropped between 1 and 1.25
-    times the limit after its send started waiting."""
-    limit = ctx.stream_stall_s
-    while True:
-        await asyncio.sleep(limit / STALL_CHECKS)
-        started = stats.send_started
-        if started is not None and time.monotonic() - started >= limit:
-            stats.dropped = True
-            return
 
 
 @router.websocket("/ws/state")
@@ -151,30 +97,33 @@ async def state_stream(websocket: WebSocket) -> None:
     if stats is None:
         return await _deny(websocket, 503, "too many state-stream clients")
     stats.hz, stats.detail = hz, detail
-    sub = _Subscription(hz, detail)
+    transport = websocket.scope.get(TRANSPORT_KEY)
+    limit_unsent(transport)
+    slot = ViewerSlot(stats, hz, detail, transport)
+    fanout = ctx.fanout
     tasks: list[asyncio.Task] = []
     try:
         await websocket.accept()
+        fanout.add(slot)
         tasks = [
-            asyncio.create_task(_send_states(websocket, ctx, sub, stats)),
-            asyncio.create_task(_receive_subscriptions(websocket, ctx, sub, stats)),
-            asyncio.create_task(_watch_stall(ctx, stats)),
+            asyncio.create_task(send_frames(websocket, slot)),
+            asyncio.create_task(_receive_subscriptions(websocket, ctx, slot)),
         ]
         # Ends when the client leaves (receiver), the sender fails or the viewer stalls.
-        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        await asyncio.wait([*tasks, slot.ended], return_when=asyncio.FIRST_COMPLETED)
     except (WebSocketDisconnect, RuntimeError, OSError):
         pass
     finally:
+        fanout.remove(slot)
         await cancel_and_wait(tasks)
         if stats.dropped:
             ctx.audit.log("viewer_dropped", client=stats.peer, stalled_s=ctx.stream_stall_s)
         ctx.clients.close(stats)
 
 
-async def _receive_subscriptions(
-    ws: WebSocket, ctx: ConsoleContext, sub: _Subscription, stats: ClientStats
-) -> None:
+async def _receive_subscriptions(ws: WebSocket, ctx: ConsoleContext, slot: ViewerSlot) -> None:
     """Apply the viewer's ``subscribe`` messages until it disconnects."""
+    stats = slot.stats
     while True:
         msg = await ws.receive()
         if msg["type"] == "websocket.disconnect":
@@ -187,9 +136,10 @@ async def _receive_subscriptions(
         try:
             change = Subscribe.model_validate_json(raw)
             if change.hz is not None:
-                sub.hz = stats.hz = _check_hz(ctx, change.hz)
+                slot.hz = stats.hz = _check_hz(ctx, change.hz)
+                ctx.fanout.retimed(slot)
             if change.detail is not None:
-                sub.detail = stats.detail = change.detail
+                slot.detail = stats.detail = change.detail
         except (ValueError, ValidationError) as e:  # the stream is read-only: nothing changes
             text = f"subscribe refused: {describe_validation(e, 'subscribe')}"
             if not isinstance(e, ValidationError):
@@ -213,6 +163,7 @@ class _Pipeline:
 
     def __init__(self, ctx: ConsoleContext, session: ControlSession, depth: int) -> None:
         self.session = session
+        self.priority = ctx.priority  # a message counts from read to reply
         self.main = asyncio.get_running_loop()
         lane = ctx.lane if ctx.lane is not None and ctx.lane.loop is not None else None
         self.loop = lane.loop if lane is not None else self.main
@@ -253,6 +204,7 @@ class _Pipeline:
         """Queue one message (waits while the pipeline is full)."""
         await self.room.acquire()
         self.pending += 1
+        self.priority.begin()
         self.drained.clear()
         try:
             self.loop.call_soon_threadsafe(self.inbox.put_nowait, raw)
@@ -277,6 +229,7 @@ class _Pipeline:
             self._replied()
 
     def _replied(self) -> None:
+        self.priority.end()
         self.pending -= 1
         self.room.release()
         if self.pending == 0:

@@ -50,6 +50,22 @@ from console.view.scene import SceneStyle, SceneView
 
 #: Drag updates of an obstacle are sent at most this often (Hz); the end is always sent.
 DRAG_SEND_HZ = 10.0
+#: Scene updates per second summed over all browsers (viser encodes each update once per
+#: browser): with more browsers than ``VIEW_BUDGET_HZ / rate_hz`` the redraw rate falls to
+#: share it, so a crowd of viewers cannot take the server's CPU from the operator.
+VIEW_BUDGET_HZ = 300.0
+#: Panel (status text and plots) updates per second summed over all browsers.
+PANEL_BUDGET_HZ = 50.0
+#: The shared rates never fall below this (Hz).
+MIN_SHARED_HZ = 0.5
+
+
+def shared_rate(rate_hz: float, budget_hz: float, n_browsers: int) -> float:
+    """The rate (Hz) each of ``n_browsers`` gets: ``rate_hz`` while ``budget_hz`` covers
+    them all, else an equal share of it, never below ``MIN_SHARED_HZ`` (or ``rate_hz``)."""
+    if n_browsers <= 0:
+        return rate_hz
+    return min(rate_hz, max(budget_hz / n_browsers, MIN_SHARED_HZ))
 
 
 def _is_loopback(host: str) -> bool:
@@ -86,6 +102,11 @@ class ConsoleView:
         Shown in the panel (where the REST API and the landing page are).
     out : text stream, optional
         Where :meth:`start` prints the URL (stdout).
+    view_budget_hz, panel_budget_hz : float
+        Scene and panel updates per second summed over all browsers (> 0): the redraw
+        and status rates are shared out when many browsers watch (:func:`shared_rate`).
+        A browser whose connection is slow gets fewer updates on top of that: viser
+        coalesces what it has not been sent yet to the newest of each.
     """
 
     def __init__(
@@ -104,11 +125,17 @@ class ConsoleView:
         api_url: str | None = None,
         out: TextIO | None = None,
         proxy_secret: str | None = None,
+        view_budget_hz: float = VIEW_BUDGET_HZ,
+        panel_budget_hz: float = PANEL_BUDGET_HZ,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0.0):
             raise ValueError(f"Expected `rate_hz` > 0, got {rate_hz!r}")
         if not (math.isfinite(status_hz) and 0.0 < status_hz <= rate_hz):
             raise ValueError(f"Expected 0 < `status_hz` <= rate_hz = {rate_hz}, got {status_hz!r}")
+        for name, v in (("view_budget_hz", view_budget_hz), ("panel_budget_hz", panel_budget_hz)):
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"Expected `{name}` > 0, got {v!r}")
+        self.view_budget_hz, self.panel_budget_hz = float(view_budget_hz), float(panel_budget_hz)
         if not _is_loopback(host) and not token:
             raise ValueError(
                 f"refusing to bind the console on non-loopback host {host!r} without a token"
@@ -234,12 +261,12 @@ class ConsoleView:
             self._notify(snap)
         self._heartbeat()
         if force_status or now >= self._next_status:
-            self._next_status = now + 1.0 / self.status_hz
+            n = len(self._panels)
+            self._next_status = now + 1.0 / shared_rate(self.status_hz, self.panel_budget_hz, n)
             self._refresh_panels(snap, plots=new)
         return new
 
     def _run(self) -> None:
-        period = 1.0 / self.rate_hz
         next_t = time.monotonic()
         while not self._stop.is_set():
             try:
@@ -247,8 +274,15 @@ class ConsoleView:
                     self.redraw()
             except Exception as exc:  # keep drawing; a bad frame must not kill the view
                 print(f"console view: redraw failed: {exc!r}", file=sys.stderr)
+            period = 1.0 / self.redraw_hz()
             next_t = max(next_t + period, time.monotonic())
             self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+    def redraw_hz(self) -> float:
+        """The redraw rate now: ``rate_hz``, shared out over many browsers."""
+        server = self.server
+        n = len(server.get_clients()) if server is not None else 0
+        return shared_rate(self.rate_hz, self.view_budget_hz, n)
 
     def _watched(self) -> bool:
         """Some browser is connected: with none, nothing is drawn (an idle console pays
