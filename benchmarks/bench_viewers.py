@@ -8,7 +8,7 @@ Phases, on one live server on loopback (the control loops in their own process):
    ``--heartbeat`` s, pipelined on a fixed schedule;
 2. **viewers**: the same operator while ``--viewers`` websocket clients read ``/ws/state`` at
    ``--hz`` with detail: ``--stalled`` of them never read (a raw socket with a 4 KiB
-   receive buffer), ``--slow`` read one frame every ``1/--slow-hz`` s (a 64 KiB receive
+   receive buffer), ``--slow`` read one frame every ``1/--slow-hz`` s (a 16 KiB receive
    buffer, no read-ahead in the client library), the rest read as fast as they can.
    The viewers run in a child process at a lower priority (in use they are on other
    machines);
@@ -53,8 +53,8 @@ from websockets.asyncio.client import connect  # noqa: E402
 from websockets.exceptions import ConnectionClosed  # noqa: E402
 
 ACK_P99_TARGET_S = 0.050
-#: Receive buffer of a slow reader's socket (bytes): what a slow link holds in flight.
-SLOW_RCVBUF = 64 * 1024
+#: Receive buffer of a slow reader's socket (bytes): frames in it are the client's own backlog.
+SLOW_RCVBUF = 16 * 1024
 #: Frames a slow reader's websocket library reads ahead (its own backlog, not the
 #: server's: the library default, 16, would make every frame it shows 16 reads old).
 SLOW_QUEUE = 1

@@ -288,3 +288,5 @@ def test_bad_parameters_are_refused(bad):
         StateFanout(PassEncoder(), None, stall_s=bad)
     with pytest.raises(ValueError, match="per_turn"):
         StateFanout(PassEncoder(), None, per_turn=0)
+    with pytest.raises(ValueError, match="duty"):
+        StateFanout(PassEncoder(), None, duty=bad)

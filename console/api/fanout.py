@@ -32,6 +32,11 @@ the REST command routes), the scheduler holds back its next chunk, for at most
 control lane handling it, the main loop sending the reply) never queues behind a burst
 of frames, and the threads on that path get the interpreter lock and the CPU at once.
 
+The viewers as a whole get at most a ``duty`` share of the event loop: after a pass that
+took ``T`` (handing out and sending), the next starts no sooner than ``T * (1 - duty) /
+duty`` later. When the machine is busy or the viewers many, every viewer's rate falls
+together, and the loop stays free for the operator at least ``1 - duty`` of the time.
+
 A viewer behind for ``stall_s`` in a row is dropped: its ``ended`` future is resolved
 and the connection's handler closes it.
 """
@@ -233,6 +238,8 @@ class StateFanout:
         Longest the scheduler holds a chunk back for the operator (s), >= 0.
     poll_s : float
         How often it looks whether the operator is done meanwhile (s), > 0.
+    duty : float
+        Largest share of the event loop's time the passes take, in (0, 1].
     clock : callable, optional
         Monotonic clock for the stall limit (s).
     """
@@ -247,6 +254,7 @@ class StateFanout:
         priority: OperatorPriority | None = None,
         max_defer_s: float = 0.02,
         poll_s: float = 0.001,
+        duty: float = 0.5,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if per_turn < 1:
@@ -257,6 +265,9 @@ class StateFanout:
             raise ValueError(f"expected max_defer_s >= 0, got {max_defer_s!r}")
         if not (math.isfinite(poll_s) and poll_s > 0.0):
             raise ValueError(f"expected poll_s > 0, got {poll_s!r}")
+        if not (math.isfinite(duty) and 0.0 < duty <= 1.0):
+            raise ValueError(f"expected duty in (0, 1], got {duty!r}")
+        self.duty = float(duty)
         self.priority = priority if priority is not None else OperatorPriority()
         self.max_defer_s = float(max_defer_s)
         self.poll_s = float(poll_s)
@@ -314,17 +325,23 @@ class StateFanout:
     # -- scheduling ---------------------------------------------------------------------
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
+        rest = (1.0 - self.duty) / self.duty
+        not_before = -math.inf
         while self._slots:
             now = loop.time()
             due = [s for s in self._slots.values() if s.due <= now]
-            if not due:
-                await self._sleep_until(min(s.due for s in self._slots.values()))
+            if not due or now < not_before:
+                nxt = max(not_before, min(s.due for s in self._slots.values()))
+                await self._sleep_until(nxt)
                 continue
             try:
                 await self.serve(due, now)
+                await asyncio.sleep(0)  # the last chunk's sends go out
             except Exception:  # e.g. a snapshot that failed to encode: keep serving
                 self.errors += 1
                 await asyncio.sleep(ERROR_PAUSE_S)
+            end = loop.time()
+            not_before = end + (end - now) * rest
 
     async def _sleep_until(self, when: float) -> None:
         loop = asyncio.get_running_loop()
