@@ -35,11 +35,24 @@ Randomness comes only from a ``numpy.random.Generator`` passed in. Every sweep d
 standard normal and one uniform per sensor, in sensor order, whatever the world holds,
 so a seeded run is reproducible and independent of obstacle layout.
 
-Testbed layout (§4.2, Fig. 10) — see :func:`testbed_layout` for ids and stations.
+Layouts
+-------
+* ``"testbed"`` (the default): the paper's 20 IR + 11 US (§4.2, Fig. 10) — see
+  :func:`testbed_layout` for ids and stations.
+* ``"skin"``: a dense proximity skin, the "massively redundant sensor arrays" the paper
+  leaves to future work — IR sensors on both sides at evenly spaced stations along the
+  whole arm (default 150 per side, 300 in all), with the paper's 11 sonars kept for the
+  FSM — see :func:`skin_layout`. More than 256 sensors need more than one sensor bus
+  (§4.1: 256 addresses per bus); the emulated testbed spreads them over several.
+
+Two sensors of one kind looking the same way (side and mount angle) closer together along
+the arm than :data:`MIN_SENSOR_PITCH` would sit on top of each other: :func:`check_overlap`
+refuses such a layout.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -60,6 +73,16 @@ MAX_SENSORS = 256
 """Sensors the CPU can address on the sensor bus (8-bit data path), §4.1."""
 
 KINDS = ("ir", "us")
+
+LAYOUTS = ("testbed", "skin")
+"""The named sensor layouts (see the module docstring)."""
+
+SKIN_PER_SIDE = 150
+"""IR stations per side of the default skin (300 IR in all)."""
+
+MIN_SENSOR_PITCH = 0.005
+"""Closest two sensors of one kind, side and mount angle may sit along the arm (m; assumed:
+the footprint of one sensor board's emitter and receiver)."""
 
 
 @dataclass(frozen=True)
@@ -271,6 +294,126 @@ def testbed_layout(
     out = tuple(specs)
     validate_layout(out, L)
     return out
+
+
+def skin_layout(
+    L: float = 4.88,
+    n_bays: int = 10,
+    per_side: int = SKIN_PER_SIDE,
+    *,
+    right=None,
+    left=None,
+    sonars: bool = True,
+    threshold: float = IR_THRESHOLD,
+) -> tuple[SensorSpec, ...]:
+    """A dense IR skin on both sides of the arm, optionally with the paper's sonars.
+
+    * IR: by default ``per_side`` stations evenly along the arm, at the centres of
+      ``per_side`` equal intervals, s_j = (j + 0.5) · L / per_side, each with one sensor on
+      side +1 (id 2j, ``skin-jR``) and one on side −1 (id 2j + 1, ``skin-jL``). With
+      ``right`` / ``left`` the stations of each side are given instead (m, in [0, L]); ids
+      then run over the right side's stations, then the left side's, in the given order.
+    * ``sonars``: the testbed's 11 ultrasonic sensors (pairs on the odd bays, one at the
+      front; :func:`testbed_layout`), ids continuing after the IR.
+
+    Every IR has the testbed's model (§4.2: 7.5° half-angle, ``threshold`` default 4 in).
+
+    Parameters
+    ----------
+    L : float
+        Backbone length (m).
+    n_bays : int
+        Number of bays (places the sonars).
+    per_side : int
+        Evenly spaced IR stations per side (>= 1), used when ``right`` and ``left`` are None.
+    right, left : array_like, shape (k,), optional
+        Explicit IR stations (m) on side +1 and side −1; give both or neither.
+    sonars : bool
+        Keep the paper's 11 sonars.
+    threshold : float
+        IR detection threshold (m).
+
+    Returns
+    -------
+    tuple[SensorSpec, ...]
+        Validated with :func:`validate_layout` (without the bus's 256 limit: see
+        :func:`console.testbed.modules.bus_layout` for how many buses it needs) and
+        :func:`check_overlap`.
+
+    Raises
+    ------
+    ValueError
+        Bad counts or stations (non-finite, off the mechanism), overlapping sensors.
+    """
+    L = positive("L", L)
+    n_bays = count("n_bays", n_bays, 1)
+    if (right is None) != (left is None):
+        raise ValueError("Expected both `right` and `left` stations, or neither")
+    specs: list[SensorSpec] = []
+    if right is None:
+        per_side = count("per_side", per_side, 1)
+        for j in range(per_side):
+            s = (j + 0.5) * L / per_side
+            specs.append(SensorSpec.infrared(len(specs), s, 1, name=f"skin-{j}R",
+                                             threshold=threshold))  # fmt: skip
+            specs.append(SensorSpec.infrared(len(specs), s, -1, name=f"skin-{j}L",
+                                             threshold=threshold))  # fmt: skip
+    else:
+        for side, tag, stations in ((1, "R", right), (-1, "L", left)):
+            st = finite_array(f"{'right' if side > 0 else 'left'} stations", stations, (None,))
+            for j, s in enumerate(st.tolist()):
+                specs.append(SensorSpec.infrared(len(specs), s, side, name=f"skin-{j}{tag}",
+                                                 threshold=threshold))  # fmt: skip
+    if sonars:
+        for sp in testbed_layout(L, n_bays):
+            if sp.kind == "us":
+                specs.append(replace(sp, id=len(specs)))
+    out = tuple(specs)
+    validate_layout(out, L, max_sensors=max(len(out), 1))
+    check_overlap(out)
+    return out
+
+
+def named_layout(
+    name: str, L: float = 4.88, n_bays: int = 10, *, extra_ir: bool = False, **skin
+) -> tuple[SensorSpec, ...]:
+    """The named layout (:data:`LAYOUTS`): ``"testbed"`` (:func:`testbed_layout`, with
+    ``extra_ir``) or ``"skin"`` (:func:`skin_layout`, keyword arguments passed on)."""
+    if name == "testbed":
+        if skin:
+            raise ValueError(f"Expected no skin parameters for the testbed layout, got {skin}")
+        return testbed_layout(L, n_bays, extra_ir)
+    if name == "skin":
+        return skin_layout(L, n_bays, **skin)
+    raise ValueError(f"Expected a sensor layout in {LAYOUTS}, got {name!r}")
+
+
+def check_overlap(specs: Sequence[SensorSpec], min_pitch: float = MIN_SENSOR_PITCH) -> None:
+    """Refuse two sensors of one kind looking the same way at (almost) the same station.
+
+    Two sensors overlap when they have the same kind, side and mount angle and their
+    stations are less than ``min_pitch`` (m) apart along the arm (an IR and a sonar may
+    share a station, as on the paper's boards; front sensors fanned at different mount
+    angles do not overlap).
+
+    Raises
+    ------
+    ValueError
+        Naming the two sensors (ids, names, stations and side).
+    """
+    min_pitch = non_negative("min_pitch", min_pitch)
+    groups: dict[tuple, list[SensorSpec]] = {}
+    for sp in specs:
+        groups.setdefault((sp.kind, sp.side, sp.mount_angle), []).append(sp)
+    for (kind, side, _), members in groups.items():
+        members = sorted(members, key=lambda x: (x.s, x.id))
+        for a, b in itertools.pairwise(members):
+            if b.s - a.s < min_pitch:
+                raise ValueError(
+                    f"Expected sensors of one kind and side at least {min_pitch * 1e3:g} mm "
+                    f"apart, got {kind} sensors {a.id} ({a.name!r}, s = {a.s:g} m) and "
+                    f"{b.id} ({b.name!r}, s = {b.s:g} m) on side {side} overlapping"
+                )
 
 
 def validate_layout(
@@ -509,6 +652,11 @@ class SensorArray:
     def testbed(cls, L: float = 4.88, n_bays: int = 10, extra_ir: bool = False) -> SensorArray:
         """The packed :func:`testbed_layout`."""
         return cls(testbed_layout(L, n_bays, extra_ir))
+
+    @classmethod
+    def skin(cls, L: float = 4.88, n_bays: int = 10, **kwargs) -> SensorArray:
+        """The packed :func:`skin_layout` (keyword arguments passed on)."""
+        return cls(skin_layout(L, n_bays, **kwargs))
 
     def __len__(self) -> int:
         return len(self.specs)

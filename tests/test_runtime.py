@@ -212,8 +212,13 @@ def test_silent_sensor_latches_after_three_periods():
     ctl = svc.controller
     # The sonar 25 stops answering: its module still answers other sensors' polls, so the
     # bus sees nothing wrong; only the missing readings reveal it.
-    poll = ctl.testbed.driver.poll
-    ctl.testbed.driver.poll = lambda now: [r for r in poll(now) if r.sensor_id != 25]
+    poll = ctl.testbed.driver.poll_block
+
+    def without_25(now):
+        items, blocks = poll(now)
+        return [r for r in items if r.sensor_id != 25], blocks
+
+    ctl.testbed.driver.poll_block = without_25
     svc.advance(3 * 0.176 - 0.05)
     assert not any(f.source == "sensor 25" for f in ctl.snapshot().faults)
     snap = svc.advance(0.2)

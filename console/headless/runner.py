@@ -70,6 +70,10 @@ class RunSummary:
     faults: list[str]
     max_stroke_usage: float
     mode: str
+    #: Contact faults latched (the realised truss overlapping an obstacle) and the deepest
+    #: overlap seen (m; 0: the arm never touched).
+    contacts: int = 0
+    max_contact_depth: float = 0.0
     samples: dict = field(default_factory=dict, repr=False)
 
     def text(self) -> str:
@@ -89,6 +93,8 @@ class RunSummary:
             f"{self.psm_max_push * 1e3:.1f} mm; FSM active {self.fsm_active_fraction:.0%}",
             f"  escalations {self.escalations}; faults {self.faults or 'none'}; "
             f"max stroke usage {self.max_stroke_usage:.2f}; final mode {self.mode}",
+            f"  contacts {self.contacts}"
+            + (f", deepest overlap {self.max_contact_depth * 1e3:.1f} mm" if self.contacts else ""),
         ]
         return "\n".join(lines)
 
@@ -248,6 +254,8 @@ def _summarise(model, ctl, samples, state, start_pose, t_end, wall) -> RunSummar
         faults=[f"{f.name} ({f.source})" for f in snap.faults],
         max_stroke_usage=state["usage"],
         mode=snap.mode,
+        contacts=ctl.contact.contacts,
+        max_contact_depth=ctl.contact.max_depth,
         samples=samples,
     )
 

@@ -81,7 +81,27 @@ class Mechanism(_Model):
     stroke_margin: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)] = 0.005
 
 
+Station = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1e3)]
+
+
+class Skin(_Model):
+    """The ``skin`` layout's parameters (``planner.sensors.skin_layout``)."""
+
+    #: IR stations per side, evenly along the arm (when `right` / `left` are not given).
+    per_side: Annotated[int, Field(ge=1, le=1024)] = 150
+    #: Explicit IR stations (m) on side +1 (right) and side −1 (left); give both or neither.
+    right: Annotated[list[Station], Field(max_length=2048)] | None = None
+    left: Annotated[list[Station], Field(max_length=2048)] | None = None
+    #: Keep the paper's 11 sonars beside the skin.
+    sonars: bool = True
+
+
 class Sensors(_Model):
+    #: The sensor layout: "testbed" (the paper's 20 IR + 11 US) or "skin" (dense IR).
+    layout: Literal["testbed", "skin"] = "testbed"
+    #: Sensor buses (256 addresses each); default the fewest that hold the layout.
+    buses: Annotated[int, Field(ge=1, le=8)] | None = None
+    skin: Skin | None = None
     extra_ir: bool = False
     ir_threshold: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1.0)] = 0.1016
     #: Ultrasonic 1-sigma relative range error (the paper's 2 %).
@@ -286,7 +306,78 @@ def parse_scenario(text: str, source: str = "<scenario>") -> ScenarioModel:
         build_world(model)
     except ValueError as exc:
         raise ScenarioError(f"{source}: obstacles: {exc}") from None
+    _check_sensors(model, text, source)
     return model
+
+
+def sensor_layout(model: ScenarioModel, length: float):
+    """The scenario's sensor layout (SensorSpec tuple) on an arm of ``length`` (m), with its
+    bus configuration checked; raises :class:`SensorLayoutError` naming the key."""
+    from console.testbed.modules import bus_layout
+    from planner.sensors import SensorArray, skin_layout, testbed_layout
+
+    s = model.sensors
+    n_bays = model.mechanism.n_bays
+    if s.layout == "testbed":
+        if s.skin is not None:
+            raise SensorLayoutError(
+                "sensors.skin",
+                'only the "skin" layout takes skin parameters: set layout = "skin" or remove '
+                "[sensors.skin]",
+            )
+        specs = testbed_layout(length, n_bays, s.extra_ir)
+    else:
+        skin = s.skin or Skin()
+        if s.extra_ir:
+            raise SensorLayoutError("sensors.extra_ir", "the extra IR belong to the testbed "
+                                    'layout; the "skin" layout has its own')  # fmt: skip
+        if (skin.right is None) != (skin.left is None):
+            key = "sensors.skin.left" if skin.left is None else "sensors.skin.right"
+            raise SensorLayoutError(key, "give the stations of both sides (right and left), "
+                                    "or neither (per_side evenly spaced)")  # fmt: skip
+        for side in ("right", "left"):
+            stations = getattr(skin, side)
+            off = [x for x in stations or () if x > length]
+            if off:
+                raise SensorLayoutError(
+                    f"sensors.skin.{side}", f"stations {off} m lie beyond the end of the "
+                    f"arm: expected each in [0, L] = [0, {length:g}] m")  # fmt: skip
+        try:
+            specs = skin_layout(length, n_bays, skin.per_side, right=skin.right,
+                                left=skin.left, sonars=skin.sonars)  # fmt: skip
+        except ValueError as exc:
+            key = "sensors.skin.per_side" if skin.right is None else "sensors.skin"
+            if "overlapping" in str(exc) and skin.right is not None:
+                key = "sensors.skin.right" if ("side 1 " in str(exc)) else "sensors.skin.left"
+            raise SensorLayoutError(key, str(exc)) from None
+    try:
+        bus_layout(SensorArray(specs), s.buses)
+    except ValueError as exc:
+        key = "sensors.buses" if s.buses is not None else f"sensors.{s.layout}"
+        if s.layout == "skin" and s.buses is None:
+            key = "sensors.skin.per_side" if (s.skin is None or s.skin.right is None) else (
+                "sensors.skin")  # fmt: skip
+        raise SensorLayoutError(key, str(exc)) from None
+    return specs
+
+
+class SensorLayoutError(ValueError):
+    """A sensor layout a scenario cannot have: ``key`` (dotted) and ``reason``."""
+
+    def __init__(self, key: str, reason: str):
+        super().__init__(f"key `{key}`: {reason}")
+        self.key, self.reason = key, reason
+
+
+def _check_sensors(model: ScenarioModel, text: str, source: str) -> None:
+    m = model.mechanism
+    try:
+        sensor_layout(model, m.n_bays * m.bay_height)
+    except SensorLayoutError as exc:
+        loc = tuple(exc.key.split("."))
+        line = locate(text, loc)
+        where = f"{source}:{line}" if line else source
+        raise ScenarioError(f"{where}: key `{exc.key}`: {exc.reason}") from None
 
 
 def scenario_names(directory: Path = SCENARIO_DIR) -> list[str]:

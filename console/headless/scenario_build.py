@@ -4,7 +4,13 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from console.headless.scenario import ScenarioError, ScenarioModel, build_world
+from console.headless.scenario import (
+    ScenarioError,
+    ScenarioModel,
+    SensorLayoutError,
+    build_world,
+    sensor_layout,
+)
 from console.runtime.controller import ControllerConfig
 from planner.mechanism import VGTSpec
 from planner.sensors import SensorArray, SensorSpec
@@ -23,8 +29,10 @@ def controller_config(model: ScenarioModel) -> ControllerConfig:
             stroke_margin=m.stroke_margin,
             singular_quality=VGTSpec.paper().singular_quality,
         )
-        sensors = SensorArray.testbed(spec.length, spec.n_bays, model.sensors.extra_ir)
+        sensors = SensorArray(sensor_layout(model, spec.length))
         sensors = _sensor_models(sensors, model.sensors)
+    except SensorLayoutError as exc:
+        raise ScenarioError(f"scenario {model.scenario.name!r}: {exc}") from None
     except ValueError as exc:
         raise ScenarioError(f"scenario {model.scenario.name!r}: mechanism/sensors: {exc}") from None
     base = ControllerConfig.testbed()
@@ -47,7 +55,7 @@ def controller_config(model: ScenarioModel) -> ControllerConfig:
         psm_enabled=p.psm,
         lsrf=p.lsrf,
         seed=model.scenario.seed,
-        extra_ir=model.sensors.extra_ir,
+        sensor_buses=model.sensors.buses,
     )
 
 

@@ -4,7 +4,8 @@ As on the paper's testbed (Fig. 1, §4.1) three activities run at three rates:
 
 * ``servo_tick`` (default 1 kHz): the actuator position servo;
 * ``fast_tick`` (default 500 Hz, the paper's second CPU): the commands handled, the
-  realised arm from the measured legs, the sensor bus polled, faults checked, then the
+  realised arm from the measured legs, the sensor buses polled, the truss tested for
+  contact with the obstacles (a ``contact`` fault), faults checked, then the
   shape commander (PSM (3.4.1)-(3.4.6), fitting, escalation, leg commands) and one frame;
 * ``slow_tick`` (every sonar interval, default 16 ms; the paper's workstation): the task
   planner moves the end-pose target and the slow planner (IK, FSM (3.3.2)-(3.3.8),
@@ -26,6 +27,7 @@ import numpy as np
 
 from console.runtime import commands as c
 from console.runtime.command_book import CommandBook
+from console.runtime.contact import ContactMonitor
 from console.runtime.controller_config import ControllerConfig, poll_schedule
 from console.runtime.handlers import CommandHandlers
 from console.runtime.inbox import Inbox, PendingCommand
@@ -58,7 +60,7 @@ class Controller:
         self.config, self.spec, self.sensors = config, config.spec, config.sensors
         spec, sensors = config.spec, config.sensors
         self.length = spec.length
-        self.testbed = Testbed.build(spec, sensors, extra_ir=config.extra_ir, seed=config.seed,
+        self.testbed = Testbed.build(spec, sensors, buses=config.sensor_buses, seed=config.seed,
                                      t0=t0, schedule=poll_schedule(config))  # fmt: skip
         self._ir_idx = np.flatnonzero(~sensors.us)
         self._us_side_idx = np.flatnonzero(sensors.us & ~sensors.front)
@@ -92,6 +94,9 @@ class Controller:
         self.t = self._last_fast = self._t_start = t0
         self.cycle = self.slow_cycles = self.fsm_active_cycles = 0
         self.sensing = SensorIntake(config, self.testbed, t0, self.latch.latch)
+        self.contact = ContactMonitor(
+            spec, self.latch.latch, lambda name, source: (name, source) in self.latch.faults
+        )
         self._placed_cache = None
         self._overruns_in_a_row = 0
         self._fsm_active = np.zeros(fsm_s.size, dtype=bool)
@@ -231,6 +236,8 @@ class Controller:
         placed = self._placed_world(t)
         self._servo_due()
         detected = self.sensing.sense(t, self.cycle, chain, placed, self._servo_due)
+        if self.config.contact_enabled:  # the truth: the arm of the true legs meets an obstacle
+            self.contact.check(self.testbed.axes.true_lengths, placed)
         why = self.shape.step(detected, dt, t, psm_enabled=self.book.psm_enabled,
                               holding=self.latch.holding)  # fmt: skip
         if why:

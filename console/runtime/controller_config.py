@@ -3,12 +3,12 @@ planner gains, safety limits."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from planner.fsm import FSMConfig
 from planner.mechanism import VGTSpec
 from planner.psm import IRPushModel
-from planner.sensors import SensorArray
+from planner.sensors import SensorArray, named_layout
 from planner.world import World
 
 
@@ -94,6 +94,12 @@ class ControllerConfig:
         Overruns in the first this-many seconds after start are counted but never latch.
     seed : int
         Seed of every random generator (sensor noise, ADC noise).
+    sensor_buses : int or None
+        Sensor buses carrying ``sensors`` (each addresses 256; default the fewest that
+        hold them all: one for the paper's layout, two for the 311 of the ``skin``).
+    contact_enabled : bool
+        Test the realised truss against every obstacle each fast cycle and latch a
+        ``contact`` fault on an overlap (``console.runtime.contact``).
     """
 
     spec: VGTSpec
@@ -132,16 +138,30 @@ class ControllerConfig:
     overrun_limit: int = 20
     overrun_grace_s: float = 1.0
     seed: int = 0
-    extra_ir: bool = False
+    sensor_buses: int | None = None
+    contact_enabled: bool = True
 
     @classmethod
-    def testbed(cls, world: World | None = None, **kwargs) -> ControllerConfig:
-        """The paper's testbed (assumed VGT dimensions, 20 IR + 11 US) in a world."""
+    def testbed(
+        cls,
+        world: World | None = None,
+        *,
+        layout: str = "testbed",
+        extra_ir: bool = False,
+        **kwargs,
+    ) -> ControllerConfig:
+        """The paper's testbed (assumed VGT dimensions) in a world, with a named sensor
+        layout (``planner.sensors.named_layout``): ``"testbed"`` (20 IR + 11 US, + 24 IR
+        with ``extra_ir``) or ``"skin"`` (300 IR + the 11 sonars)."""
         world = World() if world is None else world
         spec = kwargs.pop("spec", VGTSpec.paper())
-        extra = kwargs.get("extra_ir", False)
-        sensors = SensorArray.testbed(spec.length, spec.n_bays, extra)
-        return cls(spec=spec, sensors=sensors, world=world, **kwargs)
+        specs = named_layout(layout, spec.length, spec.n_bays, extra_ir=extra_ir)
+        return cls(spec=spec, sensors=SensorArray(specs), world=world, **kwargs)
+
+    def with_layout(self, layout: str) -> ControllerConfig:
+        """This configuration with a named sensor layout (default models, fewest buses)."""
+        specs = named_layout(layout, self.spec.length, self.spec.n_bays)
+        return replace(self, sensors=SensorArray(specs), sensor_buses=None)
 
 
 def poll_schedule(config: ControllerConfig):

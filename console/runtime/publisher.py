@@ -210,7 +210,7 @@ def compose_frame(ctl, chain, placed) -> Frame:
         true_legs=ctl.testbed.axes.true_lengths.copy(),
         target=ctl.task.target.as_array(), reference=shape.reference.points,
         modified=shape.modified.points,
-        legs_cmd=shape.legs_cmd.reshape(ctl.spec.n_bays, 3), latest=dict(ctl.sensing.latest),
+        legs_cmd=shape.legs_cmd.reshape(ctl.spec.n_bays, 3), latest=ctl.sensing.latest,
         sensors=ctl.sensors, positions=physics.positions, axes=physics.axes,
         psm_amplitudes=shape.psm_state.amplitudes,
         psm_active=ctl.psm_active_ids(), fsm_active=ctl.fsm_active_ids(),

@@ -1,18 +1,24 @@
-"""Sensor intake (fast loop): the emulated physics updated, the bus polled, readings kept,
+"""Sensor intake (fast loop): the emulated physics updated, the buses polled, readings kept,
 silent sensors and bus faults reported.
 
 The paper's sensor CPU polls every IR sensor each fast cycle and one sonar every sonar
 interval (§4.2); here the newest reading of each sensor is kept with its time, and a
 sensor that gives nothing for ``sensor_silence_periods`` of its period is a fault.
+
+The binary (IR) sensors are kept as arrays over the layout's IR rows, written from the
+buses' block reads (:meth:`console.testbed.driver.BusDriver.poll_block`) without a Python
+step per sensor, so a skin of hundreds of sensors costs about what the paper's 20 do;
+the few other items (sonar readings, faults, reads taken one at a time) come one by one.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from console.testbed.driver import Reading, SensorFault
+from console.testbed.driver import Reading, ReadingStatus, SensorFault
+from console.testbed.modules import SensorKind
 
 
 class SensorIntake:
@@ -23,7 +29,7 @@ class SensorIntake:
     config : ControllerConfig
         Sensors, rates and the silence limit.
     testbed : Testbed
-        Its ``physics`` (emulated beams) and ``driver`` (the bus).
+        Its ``physics`` (emulated beams) and ``driver`` (the buses).
     t0 : float
         Start time (s): every sensor counts as seen then.
     latch : callable
@@ -37,32 +43,74 @@ class SensorIntake:
         ir_idx = np.flatnonzero(~sensors.us)
         self.us_side_idx = np.flatnonzero(sensors.us & ~sensors.front)
         self._sensor_row = {int(i): k for k, i in enumerate(sensors.ids)}
-        self._ir_id_list = [int(i) for i in sensors.ids[ir_idx]]
+        self._ir_ids = sensors.ids[ir_idx]
+        self._ir_of = {int(i): j for j, i in enumerate(self._ir_ids)}  # IR id -> IR position
         self._silence_every = max(1, round(config.fast_hz * config.sonar_interval_s))
-        self.latest: dict[int, Reading] = {}
-        self._last_seen = {int(i): t0 for i in sensors.ids}
+        # Per IR sensor (layout order): newest reading's value, end and start time (s).
+        k_ir = ir_idx.size
+        self.ir_detected = np.zeros(k_ir, dtype=bool)
+        self.ir_t = np.full(k_ir, -np.inf)  # -inf: no reading yet
+        self.ir_t_start = np.full(k_ir, -np.inf)
+        self._ir_rows = ir_idx  # IR position -> layout row
+        #: Newest reading of each sensor read one item at a time (sonars; IR on the
+        #: transaction-at-a-time path, also written into the arrays).
+        self.items: dict[int, Reading] = {}
+        self._last_seen = np.full(len(sensors), float(t0))  # per layout row (s)
+        self._block_map: dict[int, np.ndarray] = {}  # bus -> binary row -> IR position
         self._last_sonar_slot = -1
 
     def sense(self, t: float, cycle: int, chain, placed, between) -> np.ndarray:
-        """Update the beams on the realised arm ``chain`` in world ``placed``, poll the bus,
-        check for silence; returns the IR detections (k,) bool."""
+        """Update the beams on the realised arm ``chain`` in world ``placed``, poll the buses,
+        check for silence; returns the IR detections (k,) bool (a fresh array)."""
         sonar_slot = int(t / self.config.sonar_interval_s)
         self.testbed.physics.update(chain.backbone(), placed,
                                     ultrasonic=sonar_slot != self._last_sonar_slot)  # fmt: skip
         self._last_sonar_slot = sonar_slot
         between()
-        for item in self.testbed.driver.poll(t):
+        items, blocks = self.testbed.driver.poll_block(t)
+        for item in items:
             if isinstance(item, SensorFault):
                 self._latch(f"sensor_{item.cause.value}", f"sensor {item.sensor_id}", str(item))
             else:
-                self.latest[item.sensor_id] = item
-                self._last_seen[item.sensor_id] = item.t
+                self._take(item)
+        for bus, block in blocks:
+            self._take_block(bus, block)
         between()
         if cycle % self._silence_every == 0:
             self._check_silence(t)
-        latest = self.latest
-        return np.array([bool(r.detected) if (r := latest.get(i)) else False
-                         for i in self._ir_id_list])  # fmt: skip
+        return self.ir_detected.copy()
+
+    def _take(self, r: Reading) -> None:
+        sid = r.sensor_id
+        self.items[sid] = r
+        self._last_seen[self._sensor_row[sid]] = r.t
+        j = self._ir_of.get(sid)
+        if j is not None:
+            self.ir_detected[j] = bool(r.detected)
+            self.ir_t[j], self.ir_t_start[j] = r.t, r.t_start
+
+    def _take_block(self, bus: int, block) -> None:
+        """A bus's block reads (in time order): the newest of each sensor wins."""
+        rows = block.rows
+        m = rows.shape[0]
+        if not m:
+            return
+        driver = self.testbed.driver.drivers[bus]
+        pos = self._block_map.get(bus)
+        if pos is None:
+            pos = np.array([self._ir_of[i] for i in driver.binary_order], dtype=np.intp)
+            self._block_map[bus] = pos
+        tail = slice(max(0, m - pos.shape[0]), m)  # distinct rows: one read of each at most
+        j = pos[rows[tail]]
+        self.ir_detected[j] = block.detected[tail]
+        self.ir_t[j] = block.t[tail]
+        self.ir_t_start[j] = block.t_start[tail]
+        self._last_seen[self._ir_rows[j]] = block.t[tail]
+
+    @property
+    def latest(self) -> LatestReadings:
+        """The newest reading of each sensor (a frozen copy, see :class:`LatestReadings`)."""
+        return LatestReadings(self)
 
     def sonar_distances(self, t: float, n_points: int) -> np.ndarray:
         """(n_points,) m: the side sonars' fresh ranges first (inf: none), then inf."""
@@ -70,7 +118,7 @@ class SensorIntake:
         period = self.testbed.driver.sonar_sweep_s
         ids = self.sensors.ids
         for j, row in enumerate(self.us_side_idx):
-            r = self.latest.get(int(ids[row]))
+            r = self.items.get(int(ids[row]))
             if r is not None and r.distance is not None and t - r.t <= 2.0 * period:
                 distances[j] = r.distance
         return distances
@@ -78,9 +126,58 @@ class SensorIntake:
     def _check_silence(self, t: float) -> None:
         limit, ir = self.config.sensor_silence_periods, self.config.ir_period_s
         sweep = self.testbed.driver.sonar_sweep_s
-        for sid, seen in self._last_seen.items():
-            period = sweep if self.sensors.us[self._sensor_row[sid]] else ir
-            if t - seen > limit * period + 2 * ir:
-                self._latch("sensor_silent", f"sensor {sid}",
-                            f"sensor {sid} gave no reading for {t - seen:.3f} s "
-                            f"(> {limit:g} periods of {period * 1e3:g} ms)")  # fmt: skip
+        period = np.where(self.sensors.us, sweep, ir)
+        late = np.flatnonzero(t - self._last_seen > limit * period + 2 * ir)
+        for row in late.tolist():  # in layout order
+            sid, seen, p = int(self.sensors.ids[row]), float(self._last_seen[row]), period[row]
+            self._latch("sensor_silent", f"sensor {sid}",
+                        f"sensor {sid} gave no reading for {t - seen:.3f} s "
+                        f"(> {limit:g} periods of {p * 1e3:g} ms)")  # fmt: skip
+
+
+class LatestReadings(Mapping):
+    """The newest :class:`~console.testbed.driver.Reading` of each sensor at one cycle, read
+    by the snapshot and the recorders: ``get(sensor_id)`` (None: no reading yet).
+
+    Made once per fast cycle: it copies the IR arrays (three small arrays) and the item
+    table; a reading is built only when asked for.
+    """
+
+    __slots__ = ("_detected", "_ir_of", "_items", "_t", "_t_start")
+
+    def __init__(self, intake: SensorIntake):
+        self._items = dict(intake.items)
+        self._ir_of = intake._ir_of  # fixed for the layout
+        self._detected = intake.ir_detected.copy()
+        self._t = intake.ir_t.copy()
+        self._t_start = intake.ir_t_start.copy()
+
+    def get(self, sensor_id: int, default=None) -> Reading | None:
+        j = self._ir_of.get(sensor_id)
+        if j is None:
+            return self._items.get(sensor_id, default)
+        t = float(self._t[j])
+        if t == -np.inf:
+            return default
+        item = self._items.get(sensor_id)
+        if item is not None and item.t == t:
+            return item
+        return Reading(sensor_id, SensorKind.IR, t, float(self._t_start[j]), ReadingStatus.OK,
+                       None, bool(self._detected[j]))  # fmt: skip
+
+    def __getitem__(self, sensor_id: int) -> Reading:
+        r = self.get(sensor_id)
+        if r is None:
+            raise KeyError(sensor_id)
+        return r
+
+    def __contains__(self, sensor_id) -> bool:
+        return self.get(sensor_id) is not None
+
+    def __len__(self) -> int:
+        return sum(1 for _ in self)
+
+    def __iter__(self):
+        ids = set(self._items)
+        ids.update(i for i, j in self._ir_of.items() if self._t[j] > -np.inf)
+        return iter(sorted(ids))

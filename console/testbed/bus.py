@@ -300,6 +300,23 @@ class SensorBus:
         self._data = CMD_READ_INVERTED
         return device.read_ir_direct(slot, t)
 
+    def settle_ir_read(self, address: int, value: int) -> None:
+        """Leave the wires and modules as an IR read of ``address`` answering ``value``
+        (0 or 1) by :meth:`read_ir_direct` leaves them, without asking the physics: the
+        driver's block path read a run of IR slots at once and this is its last read.
+
+        Only where :meth:`read_ir_direct` applies (``direct_ir[address]`` not None, the
+        device present, no wire held, no trace); the driver checks that.
+        """
+        device, slot = self._direct_ir[address]
+        selected = self._selected
+        if selected is not device:
+            if selected is not None:
+                selected.deselect()
+            self._selected = device
+        self._data = CMD_READ_INVERTED
+        device.latch_ir(slot, value)
+
     def decoder_of(self, address: int) -> BusDevice | None:
         """The device whose comparator matches ``address`` (ignores presence)."""
         if not 0 <= address < N_ADDRESSES:

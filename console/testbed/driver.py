@@ -51,6 +51,9 @@ from dataclasses import dataclass
 from enum import StrEnum
 from operator import attrgetter
 from types import MappingProxyType
+from typing import NamedTuple
+
+import numpy as np
 
 from console.testbed.bus import STATUS_IDLE, SensorBus
 from console.testbed.modules import (
@@ -68,11 +71,13 @@ from console.testbed.sonar import HardwareCounter, SonarSpec
 from planner._checks import positive
 
 __all__ = [
+    "BinaryBlock",
     "BusDriver",
     "FaultCause",
     "PollSchedule",
     "Reading",
     "ReadingStatus",
+    "SensorBuses",
     "SensorFault",
     "SensorPhysics",
 ]
@@ -148,6 +153,8 @@ class SensorFault:
         The bus address used.
     detail : str
         Human-readable explanation (lines involved, codes read).
+    bus : int
+        Which sensor bus (0 for the first; a layout of more than 256 sensors uses several).
     """
 
     sensor_id: int
@@ -156,11 +163,12 @@ class SensorFault:
     cause: FaultCause
     address: int
     detail: str
+    bus: int = 0
 
     def __str__(self) -> str:
         return (
-            f"sensor {self.sensor_id} ({self.kind.value} at 0x{self.address:02x}): "
-            f"{self.cause.value}: {self.detail}"
+            f"sensor {self.sensor_id} ({self.kind.value} on bus {self.bus} at "
+            f"0x{self.address:02x}): {self.cause.value}: {self.detail}"
         )
 
 
@@ -236,6 +244,8 @@ class BusDriver:
         Counter and acoustic constants (must match the modules').
     start_s : float
         Time (s) of the first sonar trigger and the first IR read.
+    bus_index : int
+        Which of the sensor CPU's buses this is (named in faults; default 0).
 
     Raises
     ------
@@ -252,12 +262,14 @@ class BusDriver:
         sonar: SonarSpec | None = None,
         *,
         start_s: float = 0.0,
+        bus_index: int = 0,
     ):
         schedule = PollSchedule() if schedule is None else schedule
         sonar = SonarSpec() if sonar is None else sonar
         if not math.isfinite(start_s):
             raise ValueError(f"Expected `start_s` to be a finite time in s, got {start_s!r}")
         self.bus, self.config, self.schedule, self.sonar = bus, config, schedule, sonar
+        self.bus_index = int(bus_index)
         us_default = config.sensor_ids(SensorKind.US)
         bin_default = config.sensor_ids(SensorKind.IR) + config.sensor_ids(SensorKind.SWITCH)
         self._sonars = _order(
@@ -285,6 +297,16 @@ class BusDriver:
                 f"({schedule.transaction_s * 1e6:.3g} µs): raise `ir_period_s`"
             )
         self._t0 = float(start_s)
+        # The block path (poll_block): the binary channels as arrays, the modules that read
+        # them and their shared physics (None: the path never applies to this bus).
+        self._binary_id_list = [ch.sensor_id for ch in self._binary]
+        self._binary_kinds = [ch.kind for ch in self._binary]
+        self._binary_id_array = np.array(self._binary_id_list, dtype=np.int64)
+        self._block_devices, self._block_physics = _block_parts(bus, self._binary)
+        n_bin = len(self._binary)
+        self._bin_t = np.full(n_bin, -math.inf)  # newest block read per binary row: end (s)
+        self._bin_start = np.full(n_bin, -math.inf)  # its start (s)
+        self._bin_detected = np.zeros(n_bin, dtype=bool)
         self._us_k = 0  # index of the next sonar trigger (all sweeps)
         self._ir_k = 0  # index of the next binary read (all sweeps)
         self._bus_free = -math.inf
@@ -330,14 +352,64 @@ class BusDriver:
 
     @property
     def latest(self) -> MappingProxyType:
-        """Newest outcome per sensor id (read-only view)."""
-        return MappingProxyType(self._latest)
+        """Newest outcome per sensor id (read-only view; built on each access when reads
+        were taken on the block path)."""
+        newer = np.flatnonzero(self._bin_t > -math.inf)
+        if not newer.size:
+            return MappingProxyType(self._latest)
+        out = dict(self._latest)
+        ids, kind, ok = self._binary_id_list, self._binary_kinds, ReadingStatus.OK
+        for r in newer.tolist():
+            sid, t = ids[r], float(self._bin_t[r])
+            item = out.get(sid)
+            if item is None or item.t <= t:
+                out[sid] = Reading(sid, kind[r], t, float(self._bin_start[r]), ok, None,
+                                   bool(self._bin_detected[r]))  # fmt: skip
+        return MappingProxyType(out)
 
     def poll(self, now: float) -> list[Reading | SensorFault]:
         """Run every transaction due by ``now`` (s); return what completed by then, by time.
 
         Calls must not go back in time: items already returned are not returned again.
+        Binary reads taken on the block path (:meth:`poll_block`) are returned as
+        :class:`Reading` values like the others.
         """
+        items, block = self.poll_block(now)
+        if block is None:
+            return items
+        ids, kind, ok = self._binary_id_list, self._binary_kinds, ReadingStatus.OK
+        new_reading = _new_reading
+        reads = [
+            new_reading(ids[r], kind[r], t, t0, ok, None, d)
+            for r, t, t0, d in zip(block.rows.tolist(), block.t.tolist(),
+                                   block.t_start.tolist(), block.detected.tolist(), strict=True)
+        ]  # fmt: skip
+        if not items:
+            return reads
+        out = items + reads
+        out.sort(key=_time_of)  # stable: equal times keep their order
+        return out
+
+    def poll_block(self, now: float) -> tuple[list[Reading | SensorFault], BinaryBlock | None]:
+        """:meth:`poll`, with the binary reads that completed by ``now`` as arrays.
+
+        Returns ``(items, block)``: ``items`` the sonar readings, faults and any binary
+        reads taken one transaction at a time, by time; ``block`` the binary reads taken on
+        the block path (:class:`BinaryBlock`, in transaction order), or None.
+
+        The block path applies to a whole poll when every binary sensor is an IR slot that
+        its module reads directly (:meth:`console.testbed.bus.SensorBus.read_ir_direct`),
+        every such module is present and shares one physics offering
+        ``ir_detect_many(sensor_ids, times) -> bool array``, no wire is held and the bus is
+        not traced. It runs the same transactions at the same times as the
+        transaction-at-a-time path: the reads between two sonar triggers are scheduled as
+        arrays (start = max(due time, bus free), exactly as one at a time), their values
+        asked of the physics in one call, and the bus left as the last read leaves it.
+        """
+        block_ok = self._block_physics is not None and self._block_applies()
+        starts: list = []
+        rows: list = []
+        early = None  # the block taken before falling back to one read at a time
         sonars, binary, binary_ids = self._sonars, self._binary, self._binary_ids
         t0, us_dt, ir_dt = self._t0, self.schedule.sonar_interval_s, self._ir_spacing
         busy = self.schedule.transaction_s
@@ -363,6 +435,23 @@ class BusDriver:
                     us_k += 1
                     t_us = t0 + us_k * us_dt
                     bus_free = start + busy
+                elif block_ok:
+                    start = t_ir if t_ir > bus_free else bus_free
+                    if start > now:
+                        break
+                    run = _block_run(ir_k, t0, ir_dt, busy, bus_free, start, t_us, now)
+                    if run is None:  # a delay that carries over reads: one at a time
+                        block_ok = False
+                        if rows:  # the reads so far happen before the ones to come
+                            early = self._take_block(rows, starts, busy, now)
+                            rows, starts = [], []
+                        continue
+                    ks, st = run
+                    rows.append(ks % n_bin)
+                    starts.append(st)
+                    ir_k += ks.shape[0]
+                    t_ir = t0 + ir_k * ir_dt
+                    bus_free = float(st[-1]) + busy
                 else:
                     start = t_ir if t_ir > bus_free else bus_free
                     if start > now:
@@ -382,9 +471,10 @@ class BusDriver:
                     bus_free = t_end
         finally:
             self._us_k, self._ir_k, self._bus_free = us_k, ir_k, bus_free
+        block = self._take_block(rows, starts, busy, now) if rows else early
         pending = self._pending
         if not pending:
-            return []
+            return [], block
         pending.sort(key=_time_of)  # stable: equal times keep their order
         k = len(pending)
         while k and pending[k - 1].t > now:
@@ -393,7 +483,45 @@ class BusDriver:
         latest = self._latest
         for item in done:  # in order, so the newest of a sensor's items wins
             latest[item.sensor_id] = item
-        return done
+        return done, block
+
+    def _block_applies(self) -> bool:
+        """The bus-side conditions of the block path hold now (see :meth:`poll_block`)."""
+        bus = self.bus
+        if bus._faulty or bus.trace is not None:
+            return False
+        for device in self._block_devices:
+            if not device.present:
+                return False
+        return True
+
+    def _take_block(self, rows: list, starts: list, busy: float, now: float) -> BinaryBlock:
+        """Read the scheduled binary transactions in one physics call; leave the bus as the
+        last one leaves it; keep reads that end after ``now`` pending as readings."""
+        r = rows[0] if len(rows) == 1 else np.concatenate(rows)
+        st = starts[0] if len(starts) == 1 else np.concatenate(starts)
+        detected = np.asarray(self._block_physics.ir_detect_many(self._binary_id_array[r], st),
+                              dtype=bool)  # fmt: skip
+        last = int(r[-1])
+        self.bus.settle_ir_read(self._binary_ids[last][2], 1 if detected[-1] else 0)
+        t_end = st + busy  # each transaction's end
+        k = t_end.shape[0]
+        if t_end[-1] > now:  # the last transactions end after now: pending, as readings
+            k = int(np.searchsorted(t_end, now, side="right"))
+            ids, kind, ok = self._binary_id_list, self._binary_kinds, ReadingStatus.OK
+            for j in range(k, t_end.shape[0]):
+                rj = int(r[j])
+                r_j = _new_reading(ids[rj], kind[rj], float(t_end[j]), float(st[j]), ok, None,
+                                   bool(detected[j]))  # fmt: skip
+                self._pending.append(r_j)
+        block = BinaryBlock(r[:k], t_end[:k], st[:k], detected[:k])
+        if k:  # the newest read of each row: the last len(binary) are distinct rows
+            tail = slice(max(0, k - len(self._binary)), k)
+            rr = block.rows[tail]
+            self._bin_t[rr] = block.t[tail]
+            self._bin_start[rr] = block.t_start[tail]
+            self._bin_detected[rr] = block.detected[tail]
+        return block
 
     # -- transactions --------------------------------------------------------------------
     def _exchange(self, ch: Channel, command: int, t: float) -> tuple[int, int]:
@@ -411,6 +539,7 @@ class BusDriver:
                 ch.address,
                 f"no interface module answered address 0x{ch.address:02x} "
                 f"(module {ch.module!r} missing or not responding)",
+                bus=self.bus_index,
             )
         same = ~(first ^ second) & 0xF
         if same:
@@ -424,6 +553,7 @@ class BusDriver:
                 FaultCause.STUCK_STATUS_BIT,
                 ch.address,
                 f"{lines} (read 0b{first:04b}, inverted read 0b{second:04b})",
+                bus=self.bus_index,
             )
         if first not in valid:
             return SensorFault(
@@ -433,6 +563,7 @@ class BusDriver:
                 FaultCause.BAD_STATUS,
                 ch.address,
                 f"status 0b{first:04b} is not a valid {ch.kind.value} answer",
+                bus=self.bus_index,
             )
         return None
 
@@ -463,6 +594,7 @@ class BusDriver:
                     f"IRQ line still asserted {self.schedule.irq_idle_timeout_s * 1e6:.3g} µs "
                     "after the trigger was due (stuck line or a ranging module that never "
                     "released it); sonar not fired",
+                    bus=self.bus_index,
                 )
             )
             return
@@ -485,6 +617,171 @@ class BusDriver:
             status, t_end = ReadingStatus.OK, edge
             distance = self.sonar.distance_from_ticks(ticks)  # d = c t / 2
         self._pending.append(_new_reading(ch.sensor_id, ch.kind, t_end, t, status, distance, None))
+
+
+class SensorBuses:
+    """The sensor CPU's buses, each polled by its own :class:`BusDriver` (§4.1: a bus
+    addresses 256 sensors; a larger layout has several, polled side by side).
+
+    Every bus runs the paper's schedule on its own sensors (each binary sensor read once
+    per ``ir_period_s``); the sonars all sit on bus 0 (see
+    :func:`console.testbed.modules.bus_layout`). Faults name their bus
+    (:attr:`SensorFault.bus`).
+
+    Parameters
+    ----------
+    drivers : sequence of BusDriver
+        One per bus, bus i first at index i.
+    """
+
+    def __init__(self, drivers):
+        self.drivers = tuple(drivers)
+        if not self.drivers:
+            raise ValueError("Expected at least one bus driver, got none")
+        for i, d in enumerate(self.drivers):
+            if d.bus_index != i:
+                raise ValueError(f"Expected driver {i} to drive bus {i}, got bus {d.bus_index}")
+
+    @classmethod
+    def build(cls, configs, physics: SensorPhysics, schedule: PollSchedule | None = None,
+              sonar: SonarSpec | None = None, *, start_s: float = 0.0,
+              trace: bool = False) -> SensorBuses:  # fmt: skip
+        """One bus (:func:`console.testbed.modules.build_bus`) and driver per configuration."""
+        sonar = SonarSpec() if sonar is None else sonar
+        drivers = [
+            BusDriver(
+                build_bus(c, physics, sonar, trace=trace),
+                c,
+                schedule,
+                sonar,
+                start_s=start_s,
+                bus_index=i,
+            )
+            for i, c in enumerate(configs)
+        ]
+        return cls(drivers)
+
+    @property
+    def bus(self) -> SensorBus:
+        """Bus 0 (the only one of the paper's layout)."""
+        return self.drivers[0].bus
+
+    @property
+    def buses(self) -> tuple[SensorBus, ...]:
+        return tuple(d.bus for d in self.drivers)
+
+    @property
+    def sonar_sweep_s(self) -> float:
+        """Time between two firings of the same sonar (s) (the sonars are on one bus)."""
+        return max(d.sonar_sweep_s for d in self.drivers)
+
+    @property
+    def latest(self) -> MappingProxyType:
+        """Newest outcome per sensor id over every bus (read-only)."""
+        if len(self.drivers) == 1:
+            return self.drivers[0].latest
+        out: dict = {}
+        for d in self.drivers:
+            out.update(d.latest)
+        return MappingProxyType(out)
+
+    def poll(self, now: float) -> list[Reading | SensorFault]:
+        """:meth:`BusDriver.poll` of every bus; items by time (bus order on equal times)."""
+        if len(self.drivers) == 1:
+            return self.drivers[0].poll(now)
+        out = [item for d in self.drivers for item in d.poll(now)]
+        out.sort(key=_time_of)
+        return out
+
+    def poll_block(self, now: float) -> tuple[list, list]:
+        """:meth:`BusDriver.poll_block` of every bus: (items by time, [(bus, block), ...])."""
+        items: list = []
+        blocks: list = []
+        for d in self.drivers:
+            more, block = d.poll_block(now)
+            items += more
+            if block is not None:
+                blocks.append((d.bus_index, block))
+        if len(self.drivers) > 1 and items:
+            items.sort(key=_time_of)
+        return items, blocks
+
+
+class BinaryBlock(NamedTuple):
+    """Binary (IR) reads of one poll taken on the block path, in transaction order.
+
+    Attributes
+    ----------
+    rows : ndarray, shape (m,)
+        Index of each read's sensor in the driver's ``binary_order``.
+    t : ndarray, shape (m,)
+        End of each transaction (s): the reading's time.
+    t_start : ndarray, shape (m,)
+        Its read strobe (s).
+    detected : ndarray, shape (m,)
+        The value read (bool).
+    """
+
+    rows: np.ndarray
+    t: np.ndarray
+    t_start: np.ndarray
+    detected: np.ndarray
+
+
+def _block_parts(bus: SensorBus, binary: tuple[Channel, ...]) -> tuple[tuple, object]:
+    """The modules reading ``binary`` and their one shared physics, when every channel is
+    a directly read IR slot and the physics offers ``ir_detect_many``; else ((), None)."""
+    if not binary:
+        return (), None
+    direct = bus.direct_ir
+    devices, physics = [], None
+    for ch in binary:
+        slot = direct[ch.address]
+        if ch.kind is not SensorKind.IR or slot is None:
+            return (), None
+        device = slot[0]
+        p = getattr(device, "physics", None)
+        if not callable(getattr(device, "latch_ir", None)):
+            return (), None
+        if p is None or (physics is not None and p is not physics):
+            return (), None
+        physics = p
+        if device not in devices:
+            devices.append(device)
+    if not callable(getattr(physics, "ir_detect_many", None)):
+        return (), None
+    return tuple(devices), physics
+
+
+def _block_run(ir_k, t0, ir_dt, busy, bus_free, first_start, t_us, now):
+    """The binary reads k = ir_k, ir_k + 1, … that run before the next sonar trigger
+    (due time < ``t_us``) and start by ``now``: (ks (m,), starts (m,)), m >= 1, or None
+    when a delay would carry over more than the first read.
+
+    The same floating-point operations as one read at a time: due t0 + k·ir_dt, start
+    max(due, bus free) with bus free = previous start + busy (the first read's start,
+    ``first_start``, is given). A read starts late only when a sonar trigger held the
+    bus; when the second or a later read would still be late (reads spaced less than two
+    transactions apart), None: the caller goes one read at a time.
+    """
+    top = min(now, t_us)
+    m = int((top - t0) / ir_dt) - ir_k + 2  # at least every read due by `top` (+1 spare)
+    ks = np.arange(ir_k, ir_k + max(m, 1), dtype=np.int64)
+    due = t0 + ks * ir_dt
+    starts = due.copy()
+    starts[0] = first_start
+    if ks.shape[0] > 1:
+        free = np.empty(ks.shape[0] - 1)
+        free[0] = first_start + busy
+        free[1:] = due[1:-1] + busy
+        starts[1:] = np.where(due[1:] > free, due[1:], free)
+        if not np.array_equal(starts[1:-1], due[1:-1]):
+            return None
+    # The run ends at the first read due at or after the sonar, or starting after now.
+    stop = np.flatnonzero((due >= t_us) | (starts > now))
+    n = int(stop[0]) if stop.size else ks.shape[0]
+    assert n >= 1  # the first read was checked by the caller
+    return ks[:n], starts[:n]
 
 
 class _ReadingShell:

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from console.testbed.actuators import ActuatorSpec, LeadScrewAxes
-from console.testbed.driver import BusDriver, PollSchedule
+from console.testbed.driver import PollSchedule, SensorBuses
+from console.testbed.modules import bus_layout
 from planner.backbone import Backbone
 from planner.mechanism import VGTSpec
 from planner.sensors import SensorArray
@@ -41,6 +42,8 @@ class EmulatedPhysics:
         self.surface_offset = float(surface_offset)
         self._rng = np.random.default_rng(seed)
         self._index = {int(i): k for k, i in enumerate(sensors.ids)}
+        self._row_of = np.full(int(sensors.ids.max(initial=-1)) + 1, -1, dtype=np.intp)
+        self._row_of[sensors.ids] = np.arange(len(sensors))  # sensor id -> row
         self._offset = np.where(sensors.front, 0.0, sensors.side * self.surface_offset)
         self._groups = []
         for kind in ("ir", "us"):
@@ -77,6 +80,11 @@ class EmulatedPhysics:
         self.positions, self.axes = positions, axes
         self.distance, self.detected = distance, detected
 
+    def ir_detect_many(self, sensor_ids: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """:meth:`ir_detect` of many reads at once: ``sensor_ids`` (m,) int, ``times`` (m,) s
+        (the reads of one cycle see its sweep); returns (m,) bool."""
+        return self.detected[self._row_of[sensor_ids]]
+
     def echo_distance(self, sensor_id: int, t: float) -> float | None:
         d = float(self.distance[self._index[sensor_id]])
         return d if np.isfinite(d) else None
@@ -87,10 +95,14 @@ class EmulatedPhysics:
 
 @dataclass
 class Testbed:
-    """The emulated hardware: physics, the sensor bus with its driver, the 30 actuators."""
+    """The emulated hardware: physics, the sensor buses with their drivers, the 30 actuators.
+
+    ``driver`` polls every bus (:class:`console.testbed.driver.SensorBuses`); the paper's
+    layout has one.
+    """
 
     physics: EmulatedPhysics
-    driver: BusDriver
+    driver: SensorBuses
     axes: LeadScrewAxes
 
     @classmethod
@@ -99,15 +111,20 @@ class Testbed:
         spec: VGTSpec,
         sensors: SensorArray,
         *,
-        extra_ir: bool = False,
+        buses: int | None = None,
         schedule: PollSchedule | None = None,
         actuator_spec: ActuatorSpec | None = None,
         seed: int = 0,
         t0: float = 0.0,
     ) -> Testbed:
-        """Assemble the paper's testbed for a mechanism and sensor layout."""
+        """Assemble the testbed for a mechanism and sensor layout.
+
+        The sensors sit on the buses of :func:`console.testbed.modules.bus_layout`
+        (``buses``: how many; default the fewest that address them all): the paper's
+        layout on its six boards on one bus, a larger one spread over several.
+        """
         physics = EmulatedPhysics(sensors, 0.5 * spec.plate_width, seed=seed)
-        driver = BusDriver.testbed(physics, extra_ir=extra_ir, schedule=schedule, start_s=t0)
+        driver = SensorBuses.build(bus_layout(sensors, buses), physics, schedule, start_s=t0)
         if actuator_spec is None:
             # 16-bit potentiometer ADC (assumed): 3 µm LSB over a 0.2 m stroke, so read-back
             # quantisation does not dominate the tip error of a 4.9 m, ten-bay chain.

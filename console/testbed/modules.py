@@ -273,6 +273,100 @@ class BusConfig:
         return None
 
 
+MAX_BUSES = 8
+"""Most sensor buses the sensor CPU drives (assumed: one parallel port each; §4.1 gives one)."""
+
+
+def bus_layout(sensors, n_buses: int | None = None) -> tuple[BusConfig, ...]:
+    """The sensor buses that carry a layout: one :class:`BusConfig` per bus.
+
+    The paper's layouts (:func:`planner.sensors.testbed_layout`, with or without the extra
+    IR: the same ids and kinds) get the testbed's boards on one bus
+    (:meth:`BusConfig.testbed`). Any other layout is packed in its own order: every
+    ultrasonic sensor on bus 0, two per board (the sonars fire one at a time and their
+    echoes are timed by the sensor CPU's one hardware counter, §4.2), then the IR on
+    boards of eight (the board maximum, §4.1), split in contiguous runs over the buses so
+    that each bus carries about the same number of sensors and none more than its 256
+    addresses. Boards are named ``b{bus}-us{k}`` and ``b{bus}-ir{k}``; each bus's
+    addresses are packed from 0.
+
+    Parameters
+    ----------
+    sensors : SensorArray
+        The layout (its ``ids`` and ``kinds``).
+    n_buses : int, optional
+        Number of buses, 1 … :data:`MAX_BUSES`; default the fewest that address every sensor.
+
+    Raises
+    ------
+    ValueError
+        The sensors do not fit on ``n_buses`` buses of 256 addresses (or on
+        :data:`MAX_BUSES`), or ``n_buses`` is out of range; the message says how many are
+        needed.
+    """
+    ids = [int(i) for i in sensors.ids]
+    kinds = list(sensors.kinds)
+    n = len(ids)
+    needed = max(1, -(-n // N_ADDRESSES))
+    if n_buses is not None and (
+        isinstance(n_buses, bool) or not isinstance(n_buses, int) or not 1 <= n_buses <= MAX_BUSES
+    ):
+        raise ValueError(f"Expected the number of sensor buses in 1..{MAX_BUSES}, got {n_buses!r}")
+    if needed > MAX_BUSES:
+        raise ValueError(
+            f"{n} sensors need {needed} sensor buses of {N_ADDRESSES} addresses, more than the "
+            f"{MAX_BUSES} the sensor CPU drives: at most {MAX_BUSES * N_ADDRESSES} sensors"
+        )
+    if n_buses is not None and n_buses < needed:
+        raise ValueError(
+            f"{n} sensors do not fit on {n_buses} sensor bus{'es' if n_buses > 1 else ''} of "
+            f"{N_ADDRESSES} addresses (8-bit data path, §4.1): they need at least {needed}"
+        )
+    buses = needed if n_buses is None else n_buses
+    us = [i for i, k in zip(ids, kinds, strict=True) if k == "us"]
+    ir = [i for i, k in zip(ids, kinds, strict=True) if k == "ir"]
+    for extra in (False, True):
+        tb = BusConfig.testbed(extra_ir=extra)
+        if (
+            buses == 1
+            and sorted(us) == list(tb.sensor_ids(SensorKind.US))
+            and sorted(ir) == list(tb.sensor_ids(SensorKind.IR))
+        ):
+            return (tb,)
+    if len(us) > N_ADDRESSES:
+        raise ValueError(
+            f"{len(us)} ultrasonic sensors do not fit on bus 0 ({N_ADDRESSES} addresses), "
+            "where every sonar sits (one hardware counter times their echoes)"
+        )
+    # IR per bus: even totals, bus 0 first holding the sonars.
+    share = -(-n // buses)
+    counts = [max(0, min(N_ADDRESSES - len(us), share - len(us)))]
+    rest = len(ir) - counts[0]
+    for b in range(1, buses):
+        k = -(-rest // (buses - b))
+        counts.append(k)
+        rest -= k
+    configs, start = [], 0
+    for b, k in enumerate(counts):
+        modules, base = [], 0
+        if b == 0:
+            for j in range(0, len(us), MAX_ULTRASONIC):
+                pair = tuple(us[j : j + MAX_ULTRASONIC])
+                modules.append(ModuleConfig(f"b0-us{j // MAX_ULTRASONIC}", base, ultrasonic=pair))
+                base += len(pair)
+        run = ir[start : start + k]
+        start += k
+        for j in range(0, len(run), MAX_INFRARED):
+            group = tuple(run[j : j + MAX_INFRARED])
+            modules.append(ModuleConfig(f"b{b}-ir{j // MAX_INFRARED}", base, infrared=group))
+            base += len(group)
+        if not modules:
+            raise ValueError(f"Expected sensors on every one of {buses} buses; bus {b} has none")
+        configs.append(BusConfig(tuple(modules)))
+    assert start == len(ir)
+    return tuple(configs)
+
+
 def _ranges(ids: list[int]) -> str:
     """Compact text for sorted ids: ``0-19, 31, 33-35``."""
     parts, i = [], 0
@@ -424,11 +518,21 @@ class InterfaceModule:
         driven, the transaction done. If the physics raises, the module is left as it was.
         """
         value = 1 if self._physics.ir_detect(slot.sensor_id, t) else 0
+        self.latch_ir(slot, value)
+        return value
+
+    def latch_ir(self, slot: Channel, value: int) -> None:
+        """The state an IR read of ``slot`` that sampled ``value`` (0 or 1) leaves: the slot
+        selected, the value latched, the inverted nibble driven, the transaction done."""
         self._slot = slot
         self._value = value
         self._out = value ^ 0xF  # == ~value & 0xF
         self._done = True
-        return value
+
+    @property
+    def physics(self) -> SensorPhysics:
+        """What this board asks when a sensor is triggered or polled."""
+        return self._physics
 
     def irq_asserted(self, t: float) -> bool:
         return any(r.irq_asserted(t) for r in self.rangers.values())

@@ -1,0 +1,151 @@
+"""Contact between the arm's bays and the obstacles: which bay overlaps which obstacle, by how
+much (the ground truth an emulator knows; on hardware, contact switches on the bays).
+
+The bay region
+--------------
+Bay i is the plane region its truss spans, with the mechanism's width: the base plate's
+nodes BL_i, BR_i and the top plate's TR_i, TL_i (``planner.mechanism.plate_nodes``: left
+node −w/2 along n, right node +w/2). It is the union of its two leg triangles,
+(BL, BR, TR) (the right and diagonal legs) and (BL, TR, TL) (the diagonal and left legs),
+each convex whatever the leg lengths, so the test is exact also for a sheared,
+non-convex quadrilateral. Obstacles are the world's solid convex shapes
+(``planner.world``): circles, convex polygons, thick walls (rectangles) and
+zero-thickness walls (segments).
+
+Overlap depth
+-------------
+For a triangle T and a convex obstacle O the overlap depth is the penetration depth, the
+length of the shortest translation that separates them (0 when they only touch or are
+apart):
+
+* polygon or segment O, by the separating-axis theorem: over the unit normals a of the
+  edges of T and O,
+
+  .. math::
+
+      d = \\max\\Big(0, \\min_a \\min\\big[\\max_T a·p - \\min_O a·p,\\;
+                                    \\max_O a·p - \\min_T a·p\\big]\\Big),
+
+  the shorter of the two shifts along a that part the projections (so a segment, whose
+  projection on its own normal is a single point, has a depth too);
+
+* circle (centre c, radius r): d = max(0, r − sd(c, T)), with sd the signed distance of c
+  to T (negative inside).
+
+A bay's depth is the larger of its two triangles'. A broad phase first drops every
+(bay, obstacle) pair whose obstacle is farther from the bay's centre (the mean of its four
+nodes) than the bay's circumradius about that centre (the exact signed distance of
+``PlacedWorld.obstacle_distances``): such a pair cannot overlap. Only the pairs left —
+none while the arm is clear — go through the narrow phase above, one obstacle at a time,
+vectorised over its bays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.world import Circle, PlacedWorld, Wall
+
+
+def bay_triangles(nodes: np.ndarray) -> np.ndarray:
+    """The two leg triangles of every bay.
+
+    Parameters
+    ----------
+    nodes : ndarray, shape (n_bays + 1, 2, 2)
+        Plate nodes ``[plate, node, xy]`` (m), node 0 left, node 1 right
+        (``ChainState.nodes``).
+
+    Returns
+    -------
+    ndarray, shape (n_bays, 2, 3, 2)
+        ``[bay, triangle, vertex, xy]`` (m): (BL, BR, TR) then (BL, TR, TL).
+    """
+    nodes = np.asarray(nodes, dtype=float)
+    if nodes.ndim != 3 or nodes.shape[1:] != (2, 2) or nodes.shape[0] < 2:
+        raise ValueError(f"Expected `nodes` to have shape (n_bays + 1, 2, 2), got {nodes.shape}")
+    bl, br = nodes[:-1, 0], nodes[:-1, 1]
+    tl, tr = nodes[1:, 0], nodes[1:, 1]
+    tri = np.empty((nodes.shape[0] - 1, 2, 3, 2))
+    tri[:, 0, 0], tri[:, 0, 1], tri[:, 0, 2] = bl, br, tr
+    tri[:, 1, 0], tri[:, 1, 1], tri[:, 1, 2] = bl, tr, tl
+    return tri
+
+
+def bay_overlaps(nodes: np.ndarray, placed: PlacedWorld) -> np.ndarray:
+    """Overlap depth of every bay with every obstacle (see the module docstring).
+
+    Parameters
+    ----------
+    nodes : ndarray, shape (n_bays + 1, 2, 2)
+        Plate nodes of the realised arm (m).
+    placed : PlacedWorld
+        The obstacles at that time.
+
+    Returns
+    -------
+    ndarray, shape (n_bays, n_obstacles)
+        Penetration depth (m, >= 0; 0: no overlap), obstacles in world order.
+    """
+    if not isinstance(placed, PlacedWorld):
+        raise ValueError(f"Expected `placed` to be a PlacedWorld, got {type(placed).__name__}")
+    nodes = np.asarray(nodes, dtype=float)
+    if nodes.ndim != 3 or nodes.shape[1:] != (2, 2) or nodes.shape[0] < 2:
+        raise ValueError(f"Expected `nodes` to have shape (n_bays + 1, 2, 2), got {nodes.shape}")
+    n_bays, n_obs = nodes.shape[0] - 1, len(placed.home)
+    depth = np.zeros((n_bays, n_obs))
+    if not n_obs:
+        return depth
+    corners = np.concatenate([nodes[:-1], nodes[1:]], axis=1)  # (n_bays, 4, 2)
+    centre = corners.mean(axis=1)
+    radius = np.sqrt(((corners - centre[:, None]) ** 2).sum(axis=2).max(axis=1))
+    near = placed.obstacle_distances(centre) < radius[:, None]  # (n_bays, n_obs)
+    if not near.any():
+        return depth
+    tri = bay_triangles(nodes)
+    for j in np.flatnonzero(near.any(axis=0)).tolist():
+        bays = np.flatnonzero(near[:, j])
+        shape = placed.obstacles[j]
+        t = tri[bays].reshape(-1, 3, 2)  # (2 m, 3, 2)
+        if isinstance(shape, Circle):
+            d = shape.radius - _signed_distance(t, shape.center)
+        else:
+            d = _sat_depth(t, _outline(shape))
+        depth[bays, j] = np.maximum(d, 0.0).reshape(-1, 2).max(axis=1)
+    return depth
+
+
+def _outline(shape) -> np.ndarray:
+    """Vertices (k, 2) of a convex polygon, a thick wall's rectangle or a segment (k = 2)."""
+    return shape.outline() if isinstance(shape, Wall) else np.asarray(shape.vertices)
+
+
+def _signed_distance(tri: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Signed distance (m, negative inside) of point c (2,) to each triangle (m, 3, 2)."""
+    a = tri
+    e = np.roll(a, -1, axis=1) - a  # (m, 3, 2) edge vectors
+    w = c[None, None, :] - a
+    e2 = (e * e).sum(axis=2)
+    t = np.clip((w * e).sum(axis=2) / np.where(e2 > 0.0, e2, 1.0), 0.0, 1.0)  # 0: a point
+    q = w - t[..., None] * e
+    dist = np.sqrt((q * q).sum(axis=2)).min(axis=1)
+    cross = e[..., 0] * w[..., 1] - e[..., 1] * w[..., 0]  # (m, 3)
+    inside = (cross >= 0.0).all(axis=1) | (cross <= 0.0).all(axis=1)
+    return np.where(inside, -dist, dist)
+
+
+def _sat_depth(tri: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Separating-axis overlap (m; <= 0: apart) of each triangle (m, 3, 2) with one convex
+    polygon or segment ``poly`` (k, 2)."""
+    m = tri.shape[0]
+    e_t = np.roll(tri, -1, axis=1) - tri  # (m, 3, 2)
+    e_p = (np.roll(poly, -1, axis=0) - poly) if poly.shape[0] > 2 else (poly[1:] - poly[:1])
+    axes = np.concatenate([e_t, np.broadcast_to(e_p, (m, *e_p.shape))], axis=1)
+    axes = np.stack([-axes[..., 1], axes[..., 0]], axis=-1)  # edge normals (m, a, 2)
+    norm = np.sqrt((axes * axes).sum(axis=2))
+    axes = axes / np.where(norm > 0.0, norm, 1.0)[..., None]  # a zero-length edge: no axis
+    pt = np.einsum("mvk,mak->mav", tri, axes)  # (m, a, 3) projections of the triangle
+    pp = np.einsum("vk,mak->mav", poly, axes)  # (m, a, k) of the obstacle
+    # the shortest shift along each axis that separates the two intervals (either way)
+    overlap = np.minimum(pt.max(axis=2) - pp.min(axis=2), pp.max(axis=2) - pt.min(axis=2))
+    return np.where(norm > 0.0, overlap, np.inf).min(axis=1)
