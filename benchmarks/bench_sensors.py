@@ -11,7 +11,12 @@ optional extra IR. Then: the cone-query sweeps alone (IR 20, US 11, all 31), sca
 obstacles (10, 100, 1000) and sensors (31, 300), and a baseline measured in the same run:
 a naive per-sensor, per-obstacle Python loop doing the same exact math.
 
-Run: ``python benchmarks/bench_sensors.py``
+Last, the whole fast cycle with the paper's layout and with the 300-IR skin (two buses),
+in the same run (``--fast-cycle`` runs only that; ``--baseline PATH`` also times the
+paper's layout on another checkout, e.g. main, for the "no slower than 20 %" check), and
+one PSM deformation with 20 and with 300 IR (target <= 100 µs).
+
+Run: ``python benchmarks/bench_sensors.py [--fast-cycle [--baseline PATH]]``
 """
 
 import os
@@ -282,5 +287,155 @@ def main():
     print_table(["obstacles", "World.at(t)"], rows, title="Placing a world (1/4 moving)")
 
 
+# -- the whole fast cycle: the paper's layout vs the 300-sensor skin ---------------------
+
+FAST_PERIOD_US = 2000.0  # the fast loop's period at its default 500 Hz
+PSM_TARGET_US = 100.0  # issue 14: the PSM with 300 sensors
+
+
+def _cycle_world() -> World:
+    """The §5 scene with a circle resting 5 cm off the right side at bay 3 (IR see it)."""
+    return World.static(
+        Wall("wall-left", (-1.2, 0.0), (-1.2, 5.5)),
+        Wall("wall-right", (1.2, 0.0), (1.2, 5.5)),
+        Circle("near", (0.15 + 0.05 + 0.1, 1.708), 0.1),
+        Circle("far", (-0.9, 3.66), 0.1),
+    )
+
+
+def fast_cycle_times(layout: str, cycles: int = 600) -> dict[str, float]:
+    """Median µs per fast cycle of a controller with ``layout`` (and of its stages).
+
+    The controller runs on the virtual clock (servo and slow ticks interleaved as the
+    scheduler would, not timed); after a 1 s warm-up (the PSM pushing against the circle
+    near the arm), every fast tick is timed with the thread CPU clock, and around it the
+    sensor intake (physics + every bus polled + readings kept), the contact check and the
+    shape commander. Works on older checkouts too (missing parts are left out).
+    """
+    from console.runtime.controller import Controller, ControllerConfig
+
+    try:
+        config = ControllerConfig.testbed(_cycle_world(), layout=layout)
+    except TypeError:  # a checkout without layouts: only the paper's
+        if layout != "testbed":
+            raise
+        config = ControllerConfig.testbed(_cycle_world())
+    ctl = Controller(config)
+    parts = {"intake": (ctl.sensing, "sense"), "shape": (ctl.shape, "step")}
+    if hasattr(ctl, "contact"):
+        parts["contact"] = (ctl.contact, "check")
+    spent = dict.fromkeys(parts, 0.0)
+
+    def timed(name, fn):
+        def run(*a, **k):
+            t0 = time.thread_time()
+            try:
+                return fn(*a, **k)
+            finally:
+                spent[name] += time.thread_time() - t0
+
+        return run
+
+    for name, (obj, attr) in parts.items():
+        setattr(obj, attr, timed(name, getattr(obj, attr)))
+    t, k = 0.0, 0
+    samples: dict[str, list[float]] = {"fast cycle": [], **{n: [] for n in parts}}
+
+    def step(record: bool):
+        nonlocal t, k
+        t += 0.002
+        k += 1
+        ctl.servo_tick(t - 0.001)
+        ctl.servo_tick(t)
+        if k % 8 == 0:
+            ctl.slow_tick(t)
+        before = dict(spent)
+        t0 = time.thread_time()
+        ctl.fast_tick(t)
+        dt = time.thread_time() - t0
+        if record:
+            samples["fast cycle"].append(dt)
+            for n in parts:
+                samples[n].append(spent[n] - before[n])
+
+    for _ in range(500):
+        step(False)
+    for _ in range(cycles):
+        step(True)
+    out = {n: statistics.median(v) * 1e6 for n, v in samples.items()}
+    out["p90"] = float(np.percentile(samples["fast cycle"], 90)) * 1e6
+    out["sensors"] = len(config.sensors)
+    out["psm active"] = float(ctl.shape.psm_active.sum())
+    out["faults"] = len(ctl.latch.faults)
+    return out
+
+
+def psm_deform_time(layout: str) -> float:
+    """Median µs of one PSM deformation (3.4.1)-(3.4.6) with every IR of ``layout``."""
+    from planner.psm import PSMPlanner
+    from planner.response import ResponseFunction
+    from planner.sensors import named_layout
+
+    arr = SensorArray(named_layout(layout, L))
+    ir = ~arr.us
+    planner = PSMPlanner(BACKBONE, arr.s[ir], arr.side[ir], ResponseFunction.triangle(0.537))
+    amps = np.zeros(int(ir.sum()))
+    amps[amps.size // 3 : amps.size // 3 + max(2, amps.size // 30)] = 0.02  # a few push
+    return cpu_median(lambda: planner.deform(amps), number=500) * 1e6
+
+
+def bench_fast_cycle(baseline: str | None = None) -> None:
+    """Fast cycle with the paper's layout and with the 300-IR skin (same run); with
+    ``baseline`` (another checkout's root) the paper's layout is also timed there."""
+    import json
+    import subprocess
+
+    rows, res = [], {}
+    for layout in ("testbed", "skin"):
+        res[layout] = r = fast_cycle_times(layout)
+        rows.append([
+            layout, r["sensors"], f"{r['fast cycle']:.0f} µs", f"{r['p90']:.0f} µs",
+            f"{r['intake']:.0f} µs", f"{r.get('contact', 0.0):.0f} µs", f"{r['shape']:.0f} µs",
+            f"{r['fast cycle'] / FAST_PERIOD_US:.0%}", int(r["psm active"]),
+        ])  # fmt: skip
+    if baseline:
+        code = (
+            "import json, sys; sys.path.insert(0, 'benchmarks'); import bench_sensors as b; "
+            "print(json.dumps(b.fast_cycle_times('testbed')))"
+        )
+        env = {**os.environ, "PYTHONPATH": baseline, "OPENBLAS_NUM_THREADS": "1"}
+        script_dir = os.path.dirname(os.path.abspath(__file__))
+        out = subprocess.run([sys.executable, "-c", code.replace("'benchmarks'", repr(script_dir))],
+                             env=env, cwd=baseline, capture_output=True, text=True,
+                             check=True)  # fmt: skip
+        b = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append([
+            f"testbed @ {baseline}", b["sensors"], f"{b['fast cycle']:.0f} µs",
+            f"{b['p90']:.0f} µs", f"{b['intake']:.0f} µs", "", f"{b['shape']:.0f} µs",
+            f"{b['fast cycle'] / FAST_PERIOD_US:.0%}", int(b["psm active"]),
+        ])  # fmt: skip
+    print_table(
+        ["layout", "sensors", "fast cycle", "p90", "intake", "contact", "shape", "of period",
+         "PSM pushing"],
+        rows,
+        title="Fast cycle (thread CPU, median of 600; 500 Hz: 2 ms period), a circle near bay 3",
+    )  # fmt: skip
+    tb, sk = res["testbed"]["fast cycle"], res["skin"]["fast cycle"]
+    print(f"skin / testbed fast cycle: {format_ratio(sk / tb)}; skin uses "
+          f"{sk / FAST_PERIOD_US:.0%} of the 2 ms period")  # fmt: skip
+    if baseline:
+        print(f"testbed here / testbed at {baseline}: {format_ratio(tb / b['fast cycle'])} "
+              "(target: at most 1.2x)")  # fmt: skip
+    p20, p300 = psm_deform_time("testbed"), psm_deform_time("skin")
+    status = "OK" if p300 <= PSM_TARGET_US else "ABOVE TARGET"
+    print(f"PSM deformation: 20 IR {p20:.1f} µs, 300 IR {p300:.1f} µs "
+          f"(target <= {PSM_TARGET_US:g} µs): {status}")  # fmt: skip
+
+
 if __name__ == "__main__":
-    main()
+    if "--fast-cycle" in sys.argv:
+        i = sys.argv.index("--baseline") if "--baseline" in sys.argv else -1
+        bench_fast_cycle(sys.argv[i + 1] if i >= 0 else None)
+    else:
+        main()
+        bench_fast_cycle()

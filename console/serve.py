@@ -61,17 +61,28 @@ def build_service(settings: ConsoleSettings) -> ControlService:
     server's work never delays them through the interpreter lock.
     """
     from console.headless.library import ScenarioLibrary
-    from console.headless.scenario import load_scenario
-    from console.headless.scenario_build import controller_config
     from console.runtime.process import DEFAULT_REALTIME, ProcessService
 
     realtime = DEFAULT_REALTIME if settings.realtime else None
     servo = settings.servo_process
-    if settings.scenario is None:
-        return ProcessService(realtime=realtime, servo_process=servo, scenarios=ScenarioLibrary())
-    config = controller_config(load_scenario(settings.scenario))
-    return ProcessService(config, realtime=realtime, servo_process=servo,
+    return ProcessService(start_config(settings), realtime=realtime, servo_process=servo,
                           scenarios=ScenarioLibrary())  # fmt: skip
+
+
+def start_config(settings: ConsoleSettings):
+    """The controller configuration the live service starts on: ``settings.scenario``'s
+    (default the testbed's), with ``settings.sensor_layout`` if given."""
+    from console.headless.scenario import load_scenario
+    from console.headless.scenario_build import controller_config
+    from console.runtime.controller_config import ControllerConfig
+
+    if settings.scenario is None:
+        config = ControllerConfig.testbed()
+    else:
+        config = controller_config(load_scenario(settings.scenario))
+    if settings.sensor_layout is not None:
+        config = config.with_layout(settings.sensor_layout)
+    return config
 
 
 def _base_url(settings: ConsoleSettings, port: int) -> str:

@@ -55,6 +55,10 @@ class ConsoleSettings(BaseSettings):
         Operator token (``CONSOLE_TOKEN``); generated when unset.
     scenario : str or None
         Scenario name or TOML path the live service starts on (None: the default).
+    sensor_layout : str or None
+        The sensor layout the live service starts with (``planner.sensors.LAYOUTS``:
+        ``testbed`` or ``skin``), replacing the scenario's; None keeps the scenario's (the
+        default configuration's: ``testbed``). Scenarios loaded later bring their own.
     realtime : bool
         Ask the OS for real-time scheduling of the control loops' thread (``SCHED_FIFO``,
         else a lower niceness; garbage collection between cycles): what is granted is
@@ -142,6 +146,11 @@ class ConsoleSettings(BaseSettings):
     )  # fmt: skip
     scenario: str | None = Field(
         None, description="scenario (a shipped name such as section5, or a TOML file) to start on"
+    )
+    sensor_layout: Literal["testbed", "skin"] | None = Field(
+        None,
+        description="sensor layout to start with: testbed (the paper's 20 IR + 11 US) or skin "
+        "(300 IR on both sides + the 11 sonars, on 2 buses); default the scenario's, else testbed",
     )
     realtime: bool = Field(
         True,

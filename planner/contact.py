@@ -32,19 +32,21 @@ apart):
 * circle (centre c, radius r): d = max(0, r − sd(c, T)), with sd the signed distance of c
   to T (negative inside).
 
-A bay's depth is the larger of its two triangles'. A broad phase first drops every
-(bay, obstacle) pair whose obstacle is farther from the bay's centre (the mean of its four
-nodes) than the bay's circumradius about that centre (the exact signed distance of
-``PlacedWorld.obstacle_distances``): such a pair cannot overlap. Only the pairs left —
-none while the arm is clear — go through the narrow phase above, one obstacle at a time,
-vectorised over its bays.
+A bay's depth is the larger of its two triangles'. A broad phase (:func:`near_pairs`)
+first drops every (bay, obstacle) pair whose obstacle is farther from the centre of each
+half of the bay (split at the legs' midpoints) than that half's farthest corner (exact
+signed distances, as ``PlacedWorld.obstacle_distances``): such a pair cannot overlap.
+Only the pairs left (none while the arm is clear) go through the narrow phase above, one
+obstacle at a time, vectorised over its bays.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from planner.world import Circle, PlacedWorld, Wall
+from planner.world import Circle, PlacedWorld, Wall, _distance_columns
+
+_NEXT = np.array([1, 2, 0])  # a triangle's next vertex
 
 
 def bay_triangles(nodes: np.ndarray) -> np.ndarray:
@@ -72,7 +74,7 @@ def bay_triangles(nodes: np.ndarray) -> np.ndarray:
     return tri
 
 
-def bay_overlaps(nodes: np.ndarray, placed: PlacedWorld) -> np.ndarray:
+def bay_overlaps(nodes: np.ndarray, placed: PlacedWorld, near=None) -> np.ndarray:
     """Overlap depth of every bay with every obstacle (see the module docstring).
 
     Parameters
@@ -81,6 +83,9 @@ def bay_overlaps(nodes: np.ndarray, placed: PlacedWorld) -> np.ndarray:
         Plate nodes of the realised arm (m).
     placed : PlacedWorld
         The obstacles at that time.
+    near : ndarray of bool, shape (n_bays, n_obstacles), optional
+        The pairs to test (a superset of those that overlap, e.g. :func:`near_pairs` of
+        nodes within its ``margin`` of these); default :func:`near_pairs` of ``nodes``.
 
     Returns
     -------
@@ -94,13 +99,8 @@ def bay_overlaps(nodes: np.ndarray, placed: PlacedWorld) -> np.ndarray:
         raise ValueError(f"Expected `nodes` to have shape (n_bays + 1, 2, 2), got {nodes.shape}")
     n_bays, n_obs = nodes.shape[0] - 1, len(placed.home)
     depth = np.zeros((n_bays, n_obs))
-    if not n_obs:
-        return depth
-    corners = np.concatenate([nodes[:-1], nodes[1:]], axis=1)  # (n_bays, 4, 2)
-    centre = corners.mean(axis=1)
-    radius = np.sqrt(((corners - centre[:, None]) ** 2).sum(axis=2).max(axis=1))
-    near = placed.obstacle_distances(centre) < radius[:, None]  # (n_bays, n_obs)
-    if not near.any():
+    near = near_pairs(nodes, placed) if near is None else near
+    if near is None:
         return depth
     tri = bay_triangles(nodes)
     for j in np.flatnonzero(near.any(axis=0)).tolist():
@@ -115,6 +115,51 @@ def bay_overlaps(nodes: np.ndarray, placed: PlacedWorld) -> np.ndarray:
     return depth
 
 
+def near_pairs(nodes: np.ndarray, placed: PlacedWorld, margin: float = 0.0) -> np.ndarray | None:
+    """The broad phase of :func:`bay_overlaps`: (bay, obstacle) pairs that may overlap.
+
+    Parameters
+    ----------
+    nodes : ndarray, shape (n_bays + 1, 2, 2)
+        Plate nodes (m), as for :func:`bay_overlaps` (not checked here).
+    placed : PlacedWorld
+        The obstacles.
+    margin : float
+        Also keep pairs up to this much farther apart (m, >= 0): for nodes known only
+        within ``margin`` of the arm to be tested.
+
+    Returns
+    -------
+    ndarray of bool, shape (n_bays, n_obstacles), or None
+        True where the obstacle's signed distance to the centre of either half of the bay
+        (base plate to the legs' midpoints, midpoints to top plate) is less than that
+        half's radius about it (its farthest corner) plus ``margin``; None when no pair
+        is (the common case, in one small distance query).
+    """
+    if not placed.home:
+        return None
+    n_bays = nodes.shape[0] - 1
+    base, top = nodes[:-1], nodes[1:]
+    mid = base + top
+    mid *= 0.5  # the legs' midpoints (left, right)
+    halves = np.concatenate([np.concatenate([base, mid], axis=1),
+                             np.concatenate([mid, top], axis=1)])  # (2 n_bays, 4, 2)  # fmt: skip
+    centre = halves.sum(axis=1)
+    centre *= 0.25
+    off = halves - centre[:, None]
+    radius = np.sqrt((off * off).sum(axis=2).max(axis=1))
+    radius += margin
+    cols, owners = _distance_columns(placed._geometry, centre)
+    near = np.zeros((n_bays, len(placed.home)), dtype=bool)
+    hit = False
+    for block, owner in zip(cols, owners, strict=True):
+        close = block < radius[:, None]
+        if close.any():
+            near[:, owner] = close[:n_bays] | close[n_bays:]
+            hit = True
+    return near if hit else None
+
+
 def _outline(shape) -> np.ndarray:
     """Vertices (k, 2) of a convex polygon, a thick wall's rectangle or a segment (k = 2)."""
     return shape.outline() if isinstance(shape, Wall) else np.asarray(shape.vertices)
@@ -123,7 +168,7 @@ def _outline(shape) -> np.ndarray:
 def _signed_distance(tri: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Signed distance (m, negative inside) of point c (2,) to each triangle (m, 3, 2)."""
     a = tri
-    e = np.roll(a, -1, axis=1) - a  # (m, 3, 2) edge vectors
+    e = a[:, _NEXT] - a  # (m, 3, 2) edge vectors
     w = c[None, None, :] - a
     e2 = (e * e).sum(axis=2)
     t = np.clip((w * e).sum(axis=2) / np.where(e2 > 0.0, e2, 1.0), 0.0, 1.0)  # 0: a point
@@ -138,7 +183,7 @@ def _sat_depth(tri: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """Separating-axis overlap (m; <= 0: apart) of each triangle (m, 3, 2) with one convex
     polygon or segment ``poly`` (k, 2)."""
     m = tri.shape[0]
-    e_t = np.roll(tri, -1, axis=1) - tri  # (m, 3, 2)
+    e_t = tri[:, _NEXT] - tri  # (m, 3, 2)
     e_p = (np.roll(poly, -1, axis=0) - poly) if poly.shape[0] > 2 else (poly[1:] - poly[:1])
     axes = np.concatenate([e_t, np.broadcast_to(e_p, (m, *e_p.shape))], axis=1)
     axes = np.stack([-axes[..., 1], axes[..., 0]], axis=-1)  # edge normals (m, a, 2)

@@ -311,21 +311,27 @@ def parse_scenario(text: str, source: str = "<scenario>") -> ScenarioModel:
 
 
 def sensor_layout(model: ScenarioModel, length: float):
-    """The scenario's sensor layout (SensorSpec tuple) on an arm of ``length`` (m), with its
-    bus configuration checked; raises :class:`SensorLayoutError` naming the key."""
+    """The scenario's sensor layout (a SensorSpec tuple) on an arm of ``length`` (m), its
+    bus configuration checked (``console.testbed.modules.bus_layout``).
+
+    Raises
+    ------
+    SensorLayoutError
+        Naming the key and the reason: skin parameters on the testbed layout, one side's
+        stations without the other's, stations off the arm, overlapping sensors, more
+        sensors than the buses address.
+    """
     from console.testbed.modules import bus_layout
-    from planner.sensors import SensorArray, skin_layout, testbed_layout
+    from planner.sensors import SensorArray, SensorSpec, check_overlap, skin_layout, testbed_layout
 
     s = model.sensors
     n_bays = model.mechanism.n_bays
     if s.layout == "testbed":
         if s.skin is not None:
-            raise SensorLayoutError(
-                "sensors.skin",
-                'only the "skin" layout takes skin parameters: set layout = "skin" or remove '
-                "[sensors.skin]",
-            )
+            why = 'only the "skin" layout takes skin parameters: set layout = "skin"'
+            raise SensorLayoutError("sensors.skin", why + " or remove [sensors.skin]")
         specs = testbed_layout(length, n_bays, s.extra_ir)
+        where = "sensors.layout"
     else:
         skin = s.skin or Skin()
         if s.extra_ir:
@@ -335,29 +341,28 @@ def sensor_layout(model: ScenarioModel, length: float):
             key = "sensors.skin.left" if skin.left is None else "sensors.skin.right"
             raise SensorLayoutError(key, "give the stations of both sides (right and left), "
                                     "or neither (per_side evenly spaced)")  # fmt: skip
-        for side in ("right", "left"):
-            stations = getattr(skin, side)
-            off = [x for x in stations or () if x > length]
+        for side, sign in (("right", 1), ("left", -1)):
+            stations = getattr(skin, side) or ()
+            off = [x for x in stations if x > length]
             if off:
                 raise SensorLayoutError(
                     f"sensors.skin.{side}", f"stations {off} m lie beyond the end of the "
                     f"arm: expected each in [0, L] = [0, {length:g}] m")  # fmt: skip
+            try:  # overlap on one side: name that side's key
+                check_overlap([SensorSpec.infrared(i, x, sign) for i, x in enumerate(stations)])
+            except ValueError as exc:
+                raise SensorLayoutError(f"sensors.skin.{side}", str(exc)) from None
+        where = "sensors.skin.per_side" if skin.right is None else "sensors.skin.right"
         try:
             specs = skin_layout(length, n_bays, skin.per_side, right=skin.right,
                                 left=skin.left, sonars=skin.sonars)  # fmt: skip
-        except ValueError as exc:
-            key = "sensors.skin.per_side" if skin.right is None else "sensors.skin"
-            if "overlapping" in str(exc) and skin.right is not None:
-                key = "sensors.skin.right" if ("side 1 " in str(exc)) else "sensors.skin.left"
-            raise SensorLayoutError(key, str(exc)) from None
+        except ValueError as exc:  # evenly spaced stations too close together
+            raise SensorLayoutError(where, str(exc)) from None
     try:
         bus_layout(SensorArray(specs), s.buses)
     except ValueError as exc:
-        key = "sensors.buses" if s.buses is not None else f"sensors.{s.layout}"
-        if s.layout == "skin" and s.buses is None:
-            key = "sensors.skin.per_side" if (s.skin is None or s.skin.right is None) else (
-                "sensors.skin")  # fmt: skip
-        raise SensorLayoutError(key, str(exc)) from None
+        raise SensorLayoutError("sensors.buses" if s.buses is not None else where,
+                                str(exc)) from None  # fmt: skip
     return specs
 
 

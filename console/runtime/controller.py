@@ -237,7 +237,7 @@ class Controller:
         self._servo_due()
         detected = self.sensing.sense(t, self.cycle, chain, placed, self._servo_due)
         if self.config.contact_enabled:  # the truth: the arm of the true legs meets an obstacle
-            self.contact.check(self.testbed.axes.true_lengths, placed)
+            self.contact.check(chain, self.testbed.axes.true_lengths, placed)
         why = self.shape.step(detected, dt, t, psm_enabled=self.book.psm_enabled,
                               holding=self.latch.holding)  # fmt: skip
         if why:

@@ -14,11 +14,30 @@ from console.runtime.escalation import Escalator
 from planner.backbone import Backbone
 from planner.fitting import fit_backbone
 from planner.psm import IRPushModel, PSMPlanner, PSMState, update_ir_push
-from planner.response import ResponseFunction, default_half_width
+from planner.response import ResponseFunction, adjacent_spacing, default_half_width
 
 
 def _nothing() -> None:
     return None
+
+
+#: w / spacing of the PSM response (``planner.response.default_half_width``'s factor).
+HALF_WIDTH_FACTOR = 1.1
+
+
+def psm_half_width(ir_s: np.ndarray, ir_sides: np.ndarray, bay_height: float) -> float:
+    """The PSM response half-width (m) for IR sensors at ``ir_s`` (k,) m on ``ir_sides`` (k,).
+
+    The paper's default, a little more than the spacing of adjacent sensors on one side
+    (``default_half_width``), but never less than that of one bay: the arm bends bay by
+    bay, so a dense skin (a sensor every few cm) tells where an obstacle is, not how
+    sharp a bump the mechanism can make. The paper's layout (one IR per side per bay)
+    keeps its value exactly.
+    """
+    spacing = adjacent_spacing(ir_s, ir_sides)
+    if spacing >= bay_height * (1.0 - 1e-9):
+        return default_half_width(ir_s, HALF_WIDTH_FACTOR, sides=ir_sides)
+    return HALF_WIDTH_FACTOR * bay_height
 
 
 class ShapeCommander:
@@ -45,7 +64,7 @@ class ShapeCommander:
         self.between = between
         spec, sensors = config.spec, config.sensors
         self.ir_s, self.ir_sides = sensors.s[ir_idx], sensors.side[ir_idx]
-        self.half_width = default_half_width(self.ir_s, sides=self.ir_sides)
+        self.half_width = psm_half_width(self.ir_s, self.ir_sides, spec.bay_height)
         self.lsrf = config.lsrf
         self.ir_push: IRPushModel = config.ir_push
         self.psm_state = PSMState.zeros(ir_idx.size)

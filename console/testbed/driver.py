@@ -397,8 +397,9 @@ class BusDriver:
         reads taken one transaction at a time, by time; ``block`` the binary reads taken on
         the block path (:class:`BinaryBlock`, in transaction order), or None.
 
-        The block path applies to a whole poll when every binary sensor is an IR slot that
-        its module reads directly (:meth:`console.testbed.bus.SensorBus.read_ir_direct`),
+        The block path applies to a whole poll when the bus carries at least
+        :data:`BLOCK_MIN_SENSORS` binary sensors, every one an IR slot that its module reads
+        directly (:meth:`console.testbed.bus.SensorBus.read_ir_direct`),
         every such module is present and shares one physics offering
         ``ir_detect_many(sensor_ids, times) -> bool array``, no wire is held and the bus is
         not traced. It runs the same transactions at the same times as the
@@ -728,10 +729,16 @@ class BinaryBlock(NamedTuple):
     detected: np.ndarray
 
 
+BLOCK_MIN_SENSORS = 64
+"""Fewest binary sensors on a bus for the block path (:meth:`BusDriver.poll_block`): below,
+a read at a time costs no more than the arrays (the paper's 20 IR keep that path)."""
+
+
 def _block_parts(bus: SensorBus, binary: tuple[Channel, ...]) -> tuple[tuple, object]:
-    """The modules reading ``binary`` and their one shared physics, when every channel is
-    a directly read IR slot and the physics offers ``ir_detect_many``; else ((), None)."""
-    if not binary:
+    """The modules reading ``binary`` and their one shared physics, when there are at least
+    :data:`BLOCK_MIN_SENSORS` channels, every one a directly read IR slot, and the physics
+    offers ``ir_detect_many``; else ((), None)."""
+    if len(binary) < BLOCK_MIN_SENSORS:
         return (), None
     direct = bus.direct_ir
     devices, physics = [], None
