@@ -81,7 +81,27 @@ class Mechanism(_Model):
     stroke_margin: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)] = 0.005
 
 
+Station = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1e3)]
+
+
+class Skin(_Model):
+    """The ``skin`` layout's parameters (``planner.sensors.skin_layout``)."""
+
+    #: IR stations per side, evenly along the arm (when `right` / `left` are not given).
+    per_side: Annotated[int, Field(ge=1, le=1024)] = 150
+    #: Explicit IR stations (m) on side +1 (right) and side −1 (left); give both or neither.
+    right: Annotated[list[Station], Field(max_length=2048)] | None = None
+    left: Annotated[list[Station], Field(max_length=2048)] | None = None
+    #: Keep the paper's 11 sonars beside the skin.
+    sonars: bool = True
+
+
 class Sensors(_Model):
+    #: The sensor layout: "testbed" (the paper's 20 IR + 11 US) or "skin" (dense IR).
+    layout: Literal["testbed", "skin"] = "testbed"
+    #: Sensor buses (256 addresses each); default the fewest that hold the layout.
+    buses: Annotated[int, Field(ge=1, le=8)] | None = None
+    skin: Skin | None = None
     extra_ir: bool = False
     ir_threshold: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1.0)] = 0.1016
     #: Ultrasonic 1-sigma relative range error (the paper's 2 %).
@@ -286,7 +306,83 @@ def parse_scenario(text: str, source: str = "<scenario>") -> ScenarioModel:
         build_world(model)
     except ValueError as exc:
         raise ScenarioError(f"{source}: obstacles: {exc}") from None
+    _check_sensors(model, text, source)
     return model
+
+
+def sensor_layout(model: ScenarioModel, length: float):
+    """The scenario's sensor layout (a SensorSpec tuple) on an arm of ``length`` (m), its
+    bus configuration checked (``console.testbed.modules.bus_layout``).
+
+    Raises
+    ------
+    SensorLayoutError
+        Naming the key and the reason: skin parameters on the testbed layout, one side's
+        stations without the other's, stations off the arm, overlapping sensors, more
+        sensors than the buses address.
+    """
+    from console.testbed.modules import bus_layout
+    from planner.sensors import SensorArray, SensorSpec, check_overlap, skin_layout, testbed_layout
+
+    s = model.sensors
+    n_bays = model.mechanism.n_bays
+    if s.layout == "testbed":
+        if s.skin is not None:
+            why = 'only the "skin" layout takes skin parameters: set layout = "skin"'
+            raise SensorLayoutError("sensors.skin", why + " or remove [sensors.skin]")
+        specs = testbed_layout(length, n_bays, s.extra_ir)
+        where = "sensors.layout"
+    else:
+        skin = s.skin or Skin()
+        if s.extra_ir:
+            raise SensorLayoutError("sensors.extra_ir", "the extra IR belong to the testbed "
+                                    'layout; the "skin" layout has its own')  # fmt: skip
+        if (skin.right is None) != (skin.left is None):
+            key = "sensors.skin.left" if skin.left is None else "sensors.skin.right"
+            raise SensorLayoutError(key, "give the stations of both sides (right and left), "
+                                    "or neither (per_side evenly spaced)")  # fmt: skip
+        for side, sign in (("right", 1), ("left", -1)):
+            stations = getattr(skin, side) or ()
+            off = [x for x in stations if x > length]
+            if off:
+                raise SensorLayoutError(
+                    f"sensors.skin.{side}", f"stations {off} m lie beyond the end of the "
+                    f"arm: expected each in [0, L] = [0, {length:g}] m")  # fmt: skip
+            try:  # overlap on one side: name that side's key
+                check_overlap([SensorSpec.infrared(i, x, sign) for i, x in enumerate(stations)])
+            except ValueError as exc:
+                raise SensorLayoutError(f"sensors.skin.{side}", str(exc)) from None
+        where = "sensors.skin.per_side" if skin.right is None else "sensors.skin.right"
+        try:
+            specs = skin_layout(length, n_bays, skin.per_side, right=skin.right,
+                                left=skin.left, sonars=skin.sonars)  # fmt: skip
+        except ValueError as exc:  # evenly spaced stations too close together
+            raise SensorLayoutError(where, str(exc)) from None
+    try:
+        bus_layout(SensorArray(specs), s.buses)
+    except ValueError as exc:
+        raise SensorLayoutError("sensors.buses" if s.buses is not None else where,
+                                str(exc)) from None  # fmt: skip
+    return specs
+
+
+class SensorLayoutError(ValueError):
+    """A sensor layout a scenario cannot have: ``key`` (dotted) and ``reason``."""
+
+    def __init__(self, key: str, reason: str):
+        super().__init__(f"key `{key}`: {reason}")
+        self.key, self.reason = key, reason
+
+
+def _check_sensors(model: ScenarioModel, text: str, source: str) -> None:
+    m = model.mechanism
+    try:
+        sensor_layout(model, m.n_bays * m.bay_height)
+    except SensorLayoutError as exc:
+        loc = tuple(exc.key.split("."))
+        line = locate(text, loc)
+        where = f"{source}:{line}" if line else source
+        raise ScenarioError(f"{where}: key `{exc.key}`: {exc.reason}") from None
 
 
 def scenario_names(directory: Path = SCENARIO_DIR) -> list[str]:
