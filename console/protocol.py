@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 
 from planner.bounds import Bounds
 from planner.fsm import FSM_BOUNDS
+from planner.obstacle_map import OBSTACLE_MAP_BOUNDS
 from planner.psm import IR_PUSH_BOUNDS
 
 # Bounds (SI). The arm is ~4.9 m long; anything far outside that is a typo, not a target.
@@ -42,12 +43,16 @@ MAX_PSM_PUSH_RATE_M_S = 10.0
 """PSM push growth (m/s): the default 0.10 m cap in 10 ms, five fast cycles."""
 MAX_SAFETY_DISTANCE_M = 3.0
 """FSM safety distance d_s (m): beyond the sonars' 2.5 m range, so every echo counts."""
+MAX_OBSTACLE_MAP_DECAY_S = 60.0
+"""Obstacle map decay time τ (s): a minute; the map is short-term memory, not a model of
+the environment."""
 
 SETTING_BOUNDS: MappingProxyType[str, Bounds] = MappingProxyType(
     {
         "fsm_push_gain": FSM_BOUNDS["push_gain"].capped(MAX_FSM_PUSH_GAIN),
         "psm_push_rate": IR_PUSH_BOUNDS["growth_rate"].capped(MAX_PSM_PUSH_RATE_M_S),
         "safety_distance": FSM_BOUNDS["safe_distance"].capped(MAX_SAFETY_DISTANCE_M),
+        "obstacle_map_decay_s": OBSTACLE_MAP_BOUNDS["decay_s"].capped(MAX_OBSTACLE_MAP_DECAY_S),
     }
 )
 """Range of each numeric field of :class:`PlannerSettings` (field name -> Bounds): the
@@ -86,6 +91,11 @@ PsmPushRate = bounded_float(
 SafetyDistance = bounded_float(
     SETTING_BOUNDS["safety_distance"],
     "FSM safety distance d_s (m): sonar readings below it push (planner FSMConfig.safe_distance)",
+)
+ObstacleMapDecay = bounded_float(
+    SETTING_BOUNDS["obstacle_map_decay_s"],
+    "obstacle map decay time (s): a mapped point no reading sees again is forgotten this long "
+    "after it was last seen (planner ObstacleMapConfig.decay_s)",
 )
 ObstacleId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
 CommandId = Annotated[str, Field(max_length=64)]
@@ -180,7 +190,8 @@ class ResetFaults(_Command):
 
 
 class PlannerSettings(_Command):
-    """Switch FSM/PSM and tune them; fields left out keep their value."""
+    """Switch FSM/PSM and the obstacle map and tune them; fields left out keep their value.
+    Switching the map or changing its decay time starts it empty."""
 
     type: Literal["planner_settings"] = "planner_settings"
     fsm: bool | None = None
@@ -189,6 +200,12 @@ class PlannerSettings(_Command):
     fsm_push_gain: FsmPushGain | None = None
     psm_push_rate: PsmPushRate | None = None
     safety_distance: SafetyDistance | None = None
+    obstacle_map: bool | None = Field(
+        default=None,
+        description="keep the short-term obstacle map and act on it (PSM and FSM); off: "
+        "no map and no effect",
+    )
+    obstacle_map_decay_s: ObstacleMapDecay | None = None
 
 
 class AddCircle(_Command):

@@ -61,8 +61,10 @@ Within one update the free sectors act first, the new evidence second (a point s
 is kept even where another sensor's cone calls it free: the positive reading wins).
 
 A new point refreshes the point its sensor (and arc index) made last instead of adding
-one when it lies within ρ_m = max(``merge_radius``, κ ε r) of it: q_i ← q, t_i ← t,
-c_i ← 1. A fixed obstacle seen every cycle is one point per sensor, not a growing trail.
+one when it lies within ρ_m = max(``merge_radius``, κ ε r) of it: t_i ← t, c_i ← 1, and
+q_i stays where it is. A fixed obstacle seen every cycle is one point per sensor, not a
+growing trail; a sensor sliding past an obstacle leaves a point every ρ_m where it saw
+it, not one dragged along with the sensor.
 The map holds at most ``max_points`` points; beyond that the lowest weights (the oldest or
 least confident) are dropped first, the older first among equal weights.
 
@@ -433,12 +435,10 @@ class ObstacleMap:
             dd = self._xy[j] - xy[found]
             near = np.hypot(dd[:, 0], dd[:, 1]) <= merge[found]
             found[np.flatnonzero(found)[~near]] = False
-        if found.any():
+        if found.any():  # refreshed where it is: a sliding sensor leaves no dragged point
             j = idx_c[found]
-            self._xy[j] = xy[found]
             self._seen[j] = t
             self._conf[j] = 1.0
-            self._sigma[j] = sigma[found]
         fresh = ~found
         m = int(fresh.sum())
         if m:

@@ -120,8 +120,9 @@ def test_an_echo_within_its_noise_refreshes_the_arc_instead_of_adding_one():
     echo(m, 0.0, 0.8)
     echo(m, 0.5, 0.8 * 1.02)  # one sigma farther: merged (ρ_m = 3 ε r = 0.049 m)
     assert len(m) == 5
-    np.testing.assert_allclose(np.hypot(*(m.points() - P).T), 0.816, atol=1e-12)
-    np.testing.assert_allclose(m.ages(), 0.0)
+    np.testing.assert_allclose(np.hypot(*(m.points() - P).T), 0.8, atol=1e-12)  # kept
+    np.testing.assert_allclose(m.ages(), 0.0)  # refreshed
+    np.testing.assert_allclose(m.weights(), 1.0)
 
 
 def test_a_silent_ir_clears_its_own_detection_but_not_a_point_beside_its_cone():

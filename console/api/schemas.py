@@ -105,6 +105,11 @@ class State(_Open):
     min_clearance: float | None = Field(description="smallest obstacle clearance (m)")
     timing: list[LoopTimingOut]
     settings: dict[str, Any] = Field(description="planner settings")
+    obstacle_map: list[list[float]] | None = Field(
+        None,
+        description="(M, 3) the obstacle map's points: x, y (m), weight 0..1; absent while "
+        "the map is off",
+    )
     backbone: list[list[float]] | None = Field(
         None, description="(n+1, 2) modified backbone (m); with detail=true"
     )

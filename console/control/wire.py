@@ -61,7 +61,9 @@ def to_domain(cmd) -> c.Command:
     if isinstance(cmd, w.PlannerSettings):
         return c.ChangeSettings(
             fsm=cmd.fsm, psm=cmd.psm, lsrf=cmd.lsrf, fsm_push_gain=cmd.fsm_push_gain,
-            psm_push_rate=cmd.psm_push_rate, safety_distance=cmd.safety_distance, id=cmd.id,
+            psm_push_rate=cmd.psm_push_rate, safety_distance=cmd.safety_distance,
+            obstacle_map=cmd.obstacle_map, obstacle_map_decay_s=cmd.obstacle_map_decay_s,
+            id=cmd.id,
         )  # fmt: skip
     if isinstance(cmd, w.AddCircle | w.AddPolygon | w.AddWall):
         try:

@@ -19,7 +19,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from console.protocol import Command, SafetyDistance, ViaPoint
+from console.protocol import Command, ObstacleMapDecay, SafetyDistance, ViaPoint
 from console.resources import PackageDataError, package_dir
 from planner.world import (
     Circle,
@@ -106,6 +106,9 @@ class Planner(_Model):
     safety_distance: SafetyDistance = 0.30  # the planner settings' range
     #: FSM push gain g (1/cycle); None keeps the testbed's (ControllerConfig.testbed()).
     push_gain: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=10.0)] | None = None
+    #: The short-term obstacle map (ControllerConfig.obstacle_map) and its decay time (s).
+    obstacle_map: bool = True
+    obstacle_map_decay_s: ObstacleMapDecay = 2.0  # the planner settings' range
 
 
 class StaticMotion(_Model):

@@ -48,6 +48,8 @@ def controller_config(model: ScenarioModel) -> ControllerConfig:
         lsrf=p.lsrf,
         seed=model.scenario.seed,
         extra_ir=model.sensors.extra_ir,
+        obstacle_map=p.obstacle_map,
+        obstacle_map_decay_s=p.obstacle_map_decay_s,
     )
 
 

@@ -129,6 +129,8 @@ class ChangeSettings(Command):
     fsm_push_gain: float | None = None
     psm_push_rate: float | None = None
     safety_distance: float | None = None
+    obstacle_map: bool | None = None
+    obstacle_map_decay_s: float | None = None
 
 
 @dataclass(frozen=True)

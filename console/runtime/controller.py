@@ -4,8 +4,9 @@ As on the paper's testbed (Fig. 1, §4.1) three activities run at three rates:
 
 * ``servo_tick`` (default 1 kHz): the actuator position servo;
 * ``fast_tick`` (default 500 Hz, the paper's second CPU): the commands handled, the
-  realised arm from the measured legs, the sensor bus polled, faults checked, then the
-  shape commander (PSM (3.4.1)-(3.4.6), fitting, escalation, leg commands) and one frame;
+  realised arm from the measured legs, the sensor bus polled, faults checked, the
+  obstacle map fed (``obstacle_memory``), then the shape commander (PSM (3.4.1)-(3.4.6),
+  fitting, escalation, leg commands) and one frame;
 * ``slow_tick`` (every sonar interval, default 16 ms; the paper's workstation): the task
   planner moves the end-pose target and the slow planner (IK, FSM (3.3.2)-(3.3.8),
   stroke redistribution) updates the reference backbone.
@@ -29,6 +30,7 @@ from console.runtime.command_book import CommandBook
 from console.runtime.controller_config import ControllerConfig, poll_schedule
 from console.runtime.handlers import CommandHandlers
 from console.runtime.inbox import Inbox, PendingCommand
+from console.runtime.obstacle_memory import ObstacleMemory
 from console.runtime.publisher import Frame, Publisher, clearances, compose_frame, truss_samples
 from console.runtime.reachability import Reachability
 from console.runtime.safety import EStopLane, SafetyLatch
@@ -84,8 +86,10 @@ class Controller:
                                     self._ir_idx, self._servo_due)  # fmt: skip
         self.lane = EStopLane() if lane is None else lane
         self.latch = SafetyLatch(self.lane, self._on_hold, self._on_release, lambda: self.t)
+        self.memory = ObstacleMemory(sensors, config.obstacle_map, config.obstacle_map_decay_s,
+                                     t0)  # fmt: skip
         self.handlers = CommandHandlers(self.book, self.latch, self.task, self.shape,
-                                        self._on_reset)  # fmt: skip
+                                        self._on_reset, self.memory)  # fmt: skip
         self.publisher = Publisher()
         self.inbox = Inbox()
         self.applied = 0  # commands handled so far (accepted or refused)
@@ -231,6 +235,9 @@ class Controller:
         placed = self._placed_world(t)
         self._servo_due()
         detected = self.sensing.sense(t, self.cycle, chain, placed, self._servo_due)
+        physics = self.testbed.physics
+        detected = self.memory.step(t, self.sensing.polled, physics.positions, physics.axes,
+                                    detected)  # fmt: skip
         why = self.shape.step(detected, dt, t, psm_enabled=self.book.psm_enabled,
                               holding=self.latch.holding)  # fmt: skip
         if why:
@@ -285,6 +292,7 @@ class Controller:
             distances=distances, fsm_config=book.fsm_config, fsm_enabled=book.fsm_enabled,
             fit=self.shape.fit, psm_deforming=self.shape.deforming,
             reference_a=self._reference_a, via_solution=self.task.via_solution(),
+            obstacle_points=self.memory.points(),
         )  # fmt: skip
 
     def _apply_slow(self, result: SlowResult) -> None:

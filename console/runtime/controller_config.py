@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from planner.fsm import FSMConfig
 from planner.mechanism import VGTSpec
+from planner.obstacle_map import OBSTACLE_MAP_BOUNDS
 from planner.psm import IRPushModel
 from planner.sensors import SensorArray
 from planner.world import World
@@ -94,6 +95,14 @@ class ControllerConfig:
         Overruns in the first this-many seconds after start are counted but never latch.
     seed : int
         Seed of every random generator (sensor noise, ADC noise).
+    obstacle_map : bool
+        Keep the short-term obstacle map (``planner.obstacle_map``) and act on it: its
+        points in an IR station's strip push that station's PSM, and they are the slow
+        job's ``obstacle_points``. False: no map, no effect (the runs of a controller
+        without one, bit for bit).
+    obstacle_map_decay_s : float
+        The map's decay time τ (s): a point no reading sees again is forgotten this long
+        after it was last seen (``planner.obstacle_map.OBSTACLE_MAP_BOUNDS``).
     """
 
     spec: VGTSpec
@@ -133,6 +142,13 @@ class ControllerConfig:
     overrun_grace_s: float = 1.0
     seed: int = 0
     extra_ir: bool = False
+    obstacle_map: bool = True
+    obstacle_map_decay_s: float = 2.0
+
+    def __post_init__(self):
+        if not isinstance(self.obstacle_map, bool):
+            raise ValueError(f"Expected `obstacle_map` to be a bool, got {self.obstacle_map!r}")
+        OBSTACLE_MAP_BOUNDS["decay_s"].check("obstacle_map_decay_s", self.obstacle_map_decay_s)
 
     @classmethod
     def testbed(cls, world: World | None = None, **kwargs) -> ControllerConfig:

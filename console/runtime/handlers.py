@@ -17,6 +17,7 @@ import numpy as np
 from console.runtime import commands as c
 from console.runtime.command_book import MAX_QUEUED_VIA_POINTS
 from console.runtime.world_edits import fresh_id, move_obstacle_to
+from planner.obstacle_map import OBSTACLE_MAP_BOUNDS
 from planner.world import MovingObstacle, Static
 
 
@@ -31,10 +32,13 @@ class CommandHandlers:
     shape : ShapeCommander
     on_reset : callable
         Called when faults are reset (the controller clears its fault sources).
+    memory : ObstacleMemory, optional
+        The obstacle map the settings switch and tune (none: those settings are refused).
     """
 
-    def __init__(self, book, latch, task, shape, on_reset: Callable[[], None]):
+    def __init__(self, book, latch, task, shape, on_reset: Callable[[], None], memory=None):
         self.book, self.latch, self.task, self.shape = book, latch, task, shape
+        self.memory = memory
         self._on_reset = on_reset
         self._table: dict[type, str] = {
             c.AddViaPoints: "via_points",
@@ -173,6 +177,10 @@ class CommandHandlers:
             return f"planner settings refused: {exc}"
         if cmd.lsrf is not None and cmd.lsrf not in ("triangle", "cosine"):
             return f"unknown response function {cmd.lsrf!r}; expected 'triangle' or 'cosine'"
+        why = self._check_map_settings(cmd)
+        if why:
+            return why
+        decay = cmd.obstacle_map_decay_s
         if cmd.fsm is not None:
             book.fsm_enabled = cmd.fsm
         if cmd.psm is not None:
@@ -180,6 +188,27 @@ class CommandHandlers:
         if cmd.lsrf is not None:
             shape.set_lsrf(cmd.lsrf)
         book.fsm_config, shape.ir_push = fsm_config, ir_push
+        if cmd.obstacle_map is not None or decay is not None:
+            self.memory.configure(cmd.obstacle_map, decay)
+        return ""
+
+    def _check_map_settings(self, cmd: c.ChangeSettings) -> str:
+        """'' or why the obstacle map settings of ``cmd`` are refused (the map's bounds)."""
+        if cmd.obstacle_map is None and cmd.obstacle_map_decay_s is None:
+            return ""
+        if self.memory is None:
+            return "planner settings refused: this controller has no obstacle map"
+        if cmd.obstacle_map is not None and not isinstance(cmd.obstacle_map, bool):
+            return (
+                f"planner settings refused: `obstacle_map` must be a bool, got {cmd.obstacle_map!r}"
+            )
+        decay = cmd.obstacle_map_decay_s
+        bounds = OBSTACLE_MAP_BOUNDS["decay_s"]
+        if decay is not None and not bounds.contains(decay):
+            return (
+                f"planner settings refused: Expected `obstacle_map_decay_s` to be "
+                f"{bounds.describe()}, got {decay!r}"
+            )
         return ""
 
     def add_obstacle(self, cmd: c.AddObstacle, t: float) -> str:

@@ -66,7 +66,8 @@ class Frame:
     """What one fast cycle publishes: references to values no one mutates afterwards.
 
     ``safety`` is the latch's state (armed, held, estopped, faulted), ``estops`` the e-stop
-    requests applied so far, ``fit`` the commanded shape's FitResult (legs, usage).
+    requests applied so far, ``fit`` the commanded shape's FitResult (legs, usage),
+    ``obstacle_map`` the mapped points (M, 3): x, y (m), weight (None: no map).
     """
 
     t: float
@@ -98,6 +99,7 @@ class Frame:
     placed: object
     timing: tuple
     settings: dict
+    obstacle_map: np.ndarray | None = None
 
 
 def build_snapshot(f: Frame) -> Snapshot:
@@ -159,6 +161,7 @@ def build_snapshot(f: Frame) -> Snapshot:
         min_clearance=min_clear,
         timing=f.timing,
         settings=dict(f.settings),
+        obstacle_map=None if f.obstacle_map is None else _ro(f.obstacle_map),
     )
 
 
@@ -222,5 +225,7 @@ def compose_frame(ctl, chain, placed) -> Frame:
             "fsm_push_gain": book.fsm_config.push_gain,
             "safety_distance": book.fsm_config.safe_distance,
             "psm_push_rate": shape.ir_push.growth_rate,
+            "obstacle_map": ctl.memory.enabled, "obstacle_map_decay_s": ctl.memory.decay_s,
         },
+        obstacle_map=ctl.memory.table(),
     )  # fmt: skip

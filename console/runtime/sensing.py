@@ -40,23 +40,28 @@ class SensorIntake:
         self._ir_id_list = [int(i) for i in sensors.ids[ir_idx]]
         self._silence_every = max(1, round(config.fast_hz * config.sonar_interval_s))
         self.latest: dict[int, Reading] = {}
+        self.polled: list[Reading] = []  # the readings the last poll delivered
         self._last_seen = {int(i): t0 for i in sensors.ids}
         self._last_sonar_slot = -1
 
     def sense(self, t: float, cycle: int, chain, placed, between) -> np.ndarray:
         """Update the beams on the realised arm ``chain`` in world ``placed``, poll the bus,
-        check for silence; returns the IR detections (k,) bool."""
+        check for silence; returns the IR detections (k,) bool. The readings this poll
+        delivered are kept in :attr:`polled` (for the obstacle map)."""
         sonar_slot = int(t / self.config.sonar_interval_s)
         self.testbed.physics.update(chain.backbone(), placed,
                                     ultrasonic=sonar_slot != self._last_sonar_slot)  # fmt: skip
         self._last_sonar_slot = sonar_slot
         between()
+        polled = []
         for item in self.testbed.driver.poll(t):
             if isinstance(item, SensorFault):
                 self._latch(f"sensor_{item.cause.value}", f"sensor {item.sensor_id}", str(item))
             else:
                 self.latest[item.sensor_id] = item
                 self._last_seen[item.sensor_id] = item.t
+                polled.append(item)
+        self.polled = polled
         between()
         if cycle % self._silence_every == 0:
             self._check_silence(t)

@@ -33,7 +33,9 @@ class SlowJob:
     ``distances`` (n_fsm_points,) m are the sonar ranges and escalated IR points (inf: no
     obstacle); ``fit`` the commanded shape's last fit; ``reference_a`` (N,) the factors
     the current reference was built from; ``via_solution`` (N,) the reachability check's
-    shape for the via point the target stands on (None elsewhere).
+    shape for the via point the target stands on (None elsewhere); ``obstacle_points``
+    (M, 2) m, base frame, the mapped obstacle points the whole-arm FSM must keep clear of
+    (None or empty: none).
     """
 
     generation: int
@@ -46,6 +48,7 @@ class SlowJob:
     psm_deforming: bool
     reference_a: np.ndarray
     via_solution: np.ndarray | None = None
+    obstacle_points: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

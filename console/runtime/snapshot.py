@@ -159,6 +159,9 @@ class Snapshot:
     applied : int
         Commands the controller had applied by this cycle (counted from its start, in the
         order accepted): a snapshot with ``applied >= n`` shows the n-th accepted command.
+    obstacle_map : ndarray, shape (M, 3), or None
+        The obstacle map's points: x, y (m, base frame) and weight in [0, 1]; None when
+        the map is off (the public state then has no ``obstacle_map`` key).
     """
 
     t: float
@@ -190,6 +193,7 @@ class Snapshot:
     timing: tuple[LoopTiming, ...] = ()
     settings: dict = field(default_factory=dict)
     applied: int = 0
+    obstacle_map: np.ndarray | None = None
 
     def to_public(self, *, detail: bool = True) -> dict:
         """The JSON-ready dict of ``GET /api/state`` (lists and plain numbers only).
@@ -277,6 +281,8 @@ class Snapshot:
             ],
             "settings": dict(self.settings),
         }
+        if self.obstacle_map is not None:
+            out["obstacle_map"] = _rounded(self.obstacle_map)
         if detail:
             out["backbone"] = _rounded(self.modified)
             out["reference"] = _rounded(self.reference)

@@ -1,0 +1,153 @@
+"""Obstacle memory (fast loop): the obstacle map fed with every cycle's readings, and what
+it means for the PSM and the FSM.
+
+Each fast cycle the readings the sensor intake polled in that cycle become evidence in a
+:class:`planner.obstacle_map.ObstacleMap` (ultrasonic arcs and free cones, IR points and
+free segments), at the poses the emulated beams were read from on the realised arm (the
+ones sensing uses). Then:
+
+* **PSM**: a mapped point in an IR station's strip counts as a detection for that station
+  (:meth:`ObstacleMap.station_hits`): the rectangle from the station's surface out to its
+  threshold (its reach) and along the arm half-way to the neighbouring stations on the
+  same side. An IR sensor sees only its narrow cone; the strip between two stations is
+  watched by none of them, and an obstacle that slid there (or that the arm slid past) is
+  remembered by the map for its decay time. The test is conservative in the sense that
+  matters: a station pushes only while a point the map still holds lies in its strip, so
+  once later readings see the place free (or the point ages out) the push is released as
+  after any detection (held ``ir_hold_s``, then relaxed).
+* **FSM**: :meth:`ObstacleMemory.points` are the job's ``obstacle_points``.
+
+``enabled = False`` (the ``obstacle_map`` setting off) feeds nothing and changes nothing:
+the detections pass through as they are and the job has no obstacle points, so runs are
+bit-identical to a controller without the map.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.obstacle_map import ObstacleMap, ObstacleMapConfig
+from planner.sensors import SensorArray
+
+
+def station_half_lengths(sensors: SensorArray, rows: np.ndarray) -> np.ndarray:
+    """Half the larger arc-length gap from each station to its neighbours on the same side.
+
+    Parameters
+    ----------
+    sensors : SensorArray
+        The layout.
+    rows : ndarray of int, shape (k,)
+        The stations' rows in ``sensors``.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        h_k (m); 0 for a station alone on its side.
+    """
+    s, side = sensors.s[rows], sensors.side[rows] + 2.0 * sensors.front[rows]
+    half = np.zeros(rows.size)
+    for value in np.unique(side):
+        group = np.flatnonzero(side == value)
+        order = group[np.argsort(s[group], kind="stable")]
+        gaps = np.diff(s[order])
+        if gaps.size:
+            before = np.concatenate([[0.0], gaps])
+            after = np.concatenate([gaps, [0.0]])
+            half[order] = 0.5 * np.maximum(before, after)
+    return half
+
+
+class ObstacleMemory:
+    """The controller's obstacle map and its use (module docstring).
+
+    Parameters
+    ----------
+    sensors : SensorArray
+        The layout (rows as in the sensor intake and the emulated physics).
+    enabled : bool
+        Feed and use the map.
+    decay_s : float
+        The map's decay time τ (s, see :class:`ObstacleMapConfig`).
+    t0 : float
+        Start time (s).
+    """
+
+    def __init__(self, sensors: SensorArray, enabled: bool, decay_s: float, t0: float = 0.0):
+        self.sensors = sensors
+        self._row = {int(i): k for k, i in enumerate(sensors.ids)}
+        self._ir_rows = np.flatnonzero(~sensors.us)
+        self._reach = sensors.max_range[self._ir_rows]
+        self._half = station_half_lengths(sensors, self._ir_rows)
+        self.enabled = bool(enabled)
+        self.map = ObstacleMap(sensors, ObstacleMapConfig(decay_s=decay_s), t0)
+        self.station_hits = np.zeros(self._ir_rows.size, dtype=bool)
+
+    @property
+    def decay_s(self) -> float:
+        return self.map.config.decay_s
+
+    def configure(self, enabled: bool | None = None, decay_s: float | None = None) -> None:
+        """Switch the map on or off, or change its decay time (s); either starts it empty.
+
+        Raises ValueError (naming ``decay_s`` and its bound) for a decay time the map
+        refuses, changing nothing.
+        """
+        config = self.map.config
+        if decay_s is not None and decay_s != config.decay_s:
+            config = ObstacleMapConfig(decay_s=decay_s)  # checks the bound
+        if enabled is not None and bool(enabled) != self.enabled:
+            self.enabled = bool(enabled)
+        else:
+            if config is self.map.config:
+                return
+        self.map = ObstacleMap(self.sensors, config, self.map.t)
+        self.station_hits = np.zeros(self._ir_rows.size, dtype=bool)
+
+    def step(self, t: float, polled, positions: np.ndarray, axes: np.ndarray,
+             detected: np.ndarray) -> np.ndarray:  # fmt: skip
+        """Feed this cycle's readings; return the IR detections the PSM acts on.
+
+        Parameters
+        ----------
+        t : float
+            Controller time (s).
+        polled : sequence of Reading
+            The readings the bus delivered in this cycle (``console.testbed.driver``).
+        positions, axes : ndarray, shape (n_sensors, 2)
+            Every sensor's position (m) and unit axis when last read (the emulated
+            physics' arrays, rows as in the layout).
+        detected : ndarray of bool, shape (n_ir,)
+            The IR sensors' own detections (the sensor intake's).
+
+        Returns
+        -------
+        ndarray of bool, shape (n_ir,)
+            ``detected``, or where the map holds a point in a station's strip as well.
+        """
+        if not self.enabled:
+            return detected
+        newest = {self._row[r.sensor_id]: r for r in polled}  # one reading per sensor
+        k = len(newest)
+        rows = np.fromiter(newest, dtype=np.int64, count=k)
+        ranges = np.empty(k)
+        det = np.zeros(k, dtype=bool)
+        for j, r in enumerate(newest.values()):
+            ranges[j] = np.inf if r.distance is None else r.distance
+            det[j] = bool(r.detected)
+        self.map.update(t, rows, positions[rows], axes[rows], ranges, det)
+        if len(self.map) == 0:
+            self.station_hits = np.zeros(self._ir_rows.size, dtype=bool)
+            return detected
+        ir = self._ir_rows
+        self.station_hits = self.map._station_hits(positions[ir], axes[ir], self._reach,
+                                                   self._half)  # fmt: skip
+        return detected | self.station_hits
+
+    def points(self) -> np.ndarray | None:
+        """The job's ``obstacle_points`` (M, 2) m, base frame; None when disabled."""
+        return self.map.points() if self.enabled else None
+
+    def table(self) -> np.ndarray | None:
+        """(M, 3) x, y (m), weight for the snapshot; None when disabled."""
+        return self.map.table() if self.enabled else None
