@@ -15,6 +15,7 @@ ORDER = [
     "fsm",
     "ik",
     "psm",
+    "obstacle_map",
     "fitting",
     "sensors",
     "bus",

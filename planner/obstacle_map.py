@@ -113,6 +113,10 @@ OBSTACLE_MAP_BOUNDS: MappingProxyType[str, Bounds] = MappingProxyType(
 _AXIS_TOLERANCE = 1e-6
 """|‖a‖ − 1| allowed for a measurement axis (the poses come from sin/cos)."""
 
+_DENSE_PAIRS = 4096
+"""Up to this many sensor-point pairs the free-cone and station tests take every pair as
+(k, M) arrays: cheaper than culling (:func:`_near_pairs`) for a small map and few sensors."""
+
 _CONE_SLACK = 1e-12
 """Slack (m) of the cone test (q − p)·a ≥ ρ cos α, so the arc points a sensor put at ±α
 exactly are inside its own cone despite rounding."""
@@ -373,19 +377,24 @@ class ObstacleMap:
         if not use.any():
             return
         p, a, ca, f = pos[use], ax[use], cos_a[use], free[use]
-        si, pi = _near_pairs(self._xy, p, f)
-        if si.size == 0:
-            return
-        # 1-D gathers (a row gather of an (M, 2) array is many times slower)
-        dx = self._xy[:, 0][pi] - p[:, 0][si]
-        dy = self._xy[:, 1][pi] - p[:, 1][si]
+        x, y = self._xy[:, 0], self._xy[:, 1]
+        if p.shape[0] * x.size <= _DENSE_PAIRS:  # every pair, as (k, M) arrays
+            dx, dy = x[None, :] - p[:, 0:1], y[None, :] - p[:, 1:2]
+            along = dx * a[:, 0:1] + dy * a[:, 1:2]
+            f2, ca_ = (f * f)[:, None], ca[:, None]
+        else:  # the pairs of the slabs; 1-D gathers (a row gather of (M, 2) is slower)
+            si, pi = _near_pairs(self._xy, p, f)
+            dx, dy = x[pi] - p[:, 0][si], y[pi] - p[:, 1][si]
+            along = dx * a[:, 0][si] + dy * a[:, 1][si]
+            f2, ca_ = (f * f)[si], ca[si]
         rho2 = dx * dx + dy * dy
-        along = dx * a[:, 0][si] + dy * a[:, 1][si]
-        fs = f[si]
-        inside = (rho2 < fs * fs) & (along >= ca[si] * np.sqrt(rho2) - _CONE_SLACK)
+        inside = (rho2 < f2) & (along >= ca_ * np.sqrt(rho2) - _CONE_SLACK)
         if not inside.any():
             return
-        m = np.bincount(pi[inside], minlength=self._id.size)
+        if inside.ndim == 2:
+            m = np.count_nonzero(inside, axis=0)
+        else:
+            m = np.bincount(pi[inside], minlength=self._id.size)
         hit = m > 0
         self._conf[hit] *= self.config.clear_factor ** m[hit]
         keep = self._conf >= self.config.drop_below
@@ -498,15 +507,21 @@ class ObstacleMap:
         xy = self._xy if w_min <= 0.0 else self._xy[self._weights() >= w_min]
         if xy.shape[0] == 0:
             return hits
-        si, pi = _near_pairs(xy, pos, np.hypot(reach, half))
-        if si.size == 0:
-            return hits
-        dx = xy[:, 0][pi] - pos[:, 0][si]  # 1-D gathers, as in _clear_free
-        dy = xy[:, 1][pi] - pos[:, 1][si]
-        ax_x, ax_y = ax[:, 0][si], ax[:, 1][si]
+        x, y = xy[:, 0], xy[:, 1]
+        if pos.shape[0] * x.size <= _DENSE_PAIRS:  # every pair, as (k, M) arrays
+            dx, dy = x[None, :] - pos[:, 0:1], y[None, :] - pos[:, 1:2]
+            ax_x, ax_y = ax[:, 0:1], ax[:, 1:2]
+            ell, h = reach[:, None], half[:, None]
+        else:  # the pairs of the slabs; 1-D gathers as in _clear_free
+            si, pi = _near_pairs(xy, pos, np.hypot(reach, half))
+            dx, dy = x[pi] - pos[:, 0][si], y[pi] - pos[:, 1][si]
+            ax_x, ax_y = ax[:, 0][si], ax[:, 1][si]
+            ell, h = reach[si], half[si]
         along = dx * ax_x + dy * ax_y
         across = dy * ax_x - dx * ax_y
-        inside = (along >= 0.0) & (along <= reach[si]) & (np.abs(across) <= half[si])
+        inside = (along >= 0.0) & (along <= ell) & (np.abs(across) <= h)
+        if inside.ndim == 2:
+            return inside.any(axis=1)
         hits[si[inside]] = True
         return hits
 
@@ -517,7 +532,8 @@ def _near_pairs(xy: np.ndarray, centers: np.ndarray, radii: np.ndarray):
 
     The points are sorted along the coordinate in which they spread most; each center takes
     the slab |coordinate − its own| ≤ radius (two binary searches). For points along an arm
-    and short-range sensors that is a few percent of all k·M pairs.
+    and short-range sensors that is a few percent of all k·M pairs. (Callers test every
+    pair directly, as (k, M) arrays, up to ``_DENSE_PAIRS`` pairs.)
 
     Parameters
     ----------

@@ -135,7 +135,9 @@ class ObstacleMemory:
         for j, r in enumerate(newest.values()):
             ranges[j] = np.inf if r.distance is None else r.distance
             det[j] = bool(r.detected)
-        self.map.update(t, rows, positions[rows], axes[rows], ranges, det)
+        # the unchecked update: rows come from the layout, poses from the emulated beams
+        # (finite, unit axes), ranges from the bus (>= 0 m or none), t from the loop clock
+        self.map._update(t, rows, positions[rows], axes[rows], ranges, det)
         if len(self.map) == 0:
             self.station_hits = np.zeros(self._ir_rows.size, dtype=bool)
             return detected
