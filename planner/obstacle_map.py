@@ -209,6 +209,7 @@ class ObstacleMap:
         self._slot = np.full((k, n), -1, dtype=np.int64)
         self._next_id = 0
         self._xy = np.zeros((0, 2))
+        self._sorted = None  # (axis, order, sorted coordinate) of _xy, see _slabs
         self._seen = np.zeros(0)
         self._conf = np.zeros(0)
         self._sigma = np.zeros(0)
@@ -378,23 +379,29 @@ class ObstacleMap:
             return
         p, a, ca, f = pos[use], ax[use], cos_a[use], free[use]
         x, y = self._xy[:, 0], self._xy[:, 1]
-        if p.shape[0] * x.size <= _DENSE_PAIRS:  # every pair, as (k, M) arrays
-            dx, dy = x[None, :] - p[:, 0:1], y[None, :] - p[:, 1:2]
-            along = dx * a[:, 0:1] + dy * a[:, 1:2]
-            f2, ca_ = (f * f)[:, None], ca[:, None]
+        k, n_pts = p.shape[0], x.size
+        if k * n_pts <= _DENSE_PAIRS:  # every pair, as (k, M) arrays, flattened
+            dx = (x[None, :] - p[:, 0:1]).ravel()
+            dy = (y[None, :] - p[:, 1:2]).ravel()
+            si, pi = None, None
+            f2 = np.repeat(f * f, n_pts)
         else:  # the pairs of the slabs; 1-D gathers (a row gather of (M, 2) is slower)
-            si, pi = _near_pairs(self._xy, p, f)
+            si, pi = _near_pairs(self._xy, p, f, self._slabs())
             dx, dy = x[pi] - p[:, 0][si], y[pi] - p[:, 1][si]
-            along = dx * a[:, 0][si] + dy * a[:, 1][si]
-            f2, ca_ = (f * f)[si], ca[si]
+            f2 = (f * f)[si]
         rho2 = dx * dx + dy * dy
-        inside = (rho2 < f2) & (along >= ca_ * np.sqrt(rho2) - _CONE_SLACK)
+        near = np.flatnonzero(rho2 < f2)  # closer than the free range; then the angle
+        if near.size == 0:
+            return
+        if si is None:
+            si, pi = near // n_pts, near % n_pts
+        else:
+            si, pi = si[near], pi[near]
+        along = dx[near] * a[:, 0][si] + dy[near] * a[:, 1][si]
+        inside = along >= ca[si] * np.sqrt(rho2[near]) - _CONE_SLACK
         if not inside.any():
             return
-        if inside.ndim == 2:
-            m = np.count_nonzero(inside, axis=0)
-        else:
-            m = np.bincount(pi[inside], minlength=self._id.size)
+        m = np.bincount(pi[inside], minlength=n_pts)
         hit = m > 0
         self._conf[hit] *= self.config.clear_factor ** m[hit]
         keep = self._conf >= self.config.drop_below
@@ -460,8 +467,16 @@ class ObstacleMap:
             self._sigma = np.concatenate([self._sigma, sigma[fresh]])
             self._src = np.concatenate([self._src, row[fresh]])
             self._id = np.concatenate([self._id, ids])
+            self._sorted = None
+
+    def _slabs(self):
+        """The points sorted for :func:`_near_pairs`, kept while they do not change."""
+        if self._sorted is None:
+            self._sorted = _sort_points(self._xy)
+        return self._sorted
 
     def _keep(self, mask: np.ndarray) -> None:
+        self._sorted = None
         self._xy, self._seen = self._xy[mask], self._seen[mask]
         self._conf, self._sigma = self._conf[mask], self._sigma[mask]
         self._src, self._id = self._src[mask], self._id[mask]
@@ -513,7 +528,8 @@ class ObstacleMap:
             ax_x, ax_y = ax[:, 0:1], ax[:, 1:2]
             ell, h = reach[:, None], half[:, None]
         else:  # the pairs of the slabs; 1-D gathers as in _clear_free
-            si, pi = _near_pairs(xy, pos, np.hypot(reach, half))
+            slabs = self._slabs() if xy is self._xy else None
+            si, pi = _near_pairs(xy, pos, np.hypot(reach, half), slabs)
             dx, dy = x[pi] - pos[:, 0][si], y[pi] - pos[:, 1][si]
             ax_x, ax_y = ax[:, 0][si], ax[:, 1][si]
             ell, h = reach[si], half[si]
@@ -526,7 +542,16 @@ class ObstacleMap:
         return hits
 
 
-def _near_pairs(xy: np.ndarray, centers: np.ndarray, radii: np.ndarray):
+def _sort_points(xy: np.ndarray):
+    """(axis, order, sorted coordinate): the points (M, 2) sorted along the coordinate in
+    which they spread most."""
+    axis = int(np.ptp(xy[:, 1]) > np.ptp(xy[:, 0]))
+    coord = xy[:, axis]
+    order = np.argsort(coord, kind="stable")
+    return axis, order, coord[order]
+
+
+def _near_pairs(xy: np.ndarray, centers: np.ndarray, radii: np.ndarray, slabs=None):
     """Candidate (center, point) pairs: every pair closer than the center's radius is among
     them (a superset; callers test exactly).
 
@@ -540,15 +565,14 @@ def _near_pairs(xy: np.ndarray, centers: np.ndarray, radii: np.ndarray):
     xy : ndarray, shape (M, 2)
     centers : ndarray, shape (k, 2)
     radii : ndarray, shape (k,)
+    slabs : tuple, optional
+        :func:`_sort_points` of ``xy`` if already known.
 
     Returns
     -------
     center_index, point_index : ndarray of int, shape (P,) each
     """
-    axis = int(np.ptp(xy[:, 1]) > np.ptp(xy[:, 0]))
-    coord = xy[:, axis]
-    order = np.argsort(coord, kind="stable")
-    sorted_c = coord[order]
+    axis, order, sorted_c = _sort_points(xy) if slabs is None else slabs
     c = centers[:, axis]
     lo = np.searchsorted(sorted_c, c - radii, side="left")
     hi = np.searchsorted(sorted_c, c + radii, side="right")
