@@ -56,6 +56,8 @@ def controller_config(model: ScenarioModel) -> ControllerConfig:
         lsrf=p.lsrf,
         seed=model.scenario.seed,
         sensor_buses=model.sensors.buses,
+        obstacle_map=p.obstacle_map,
+        obstacle_map_decay_s=p.obstacle_map_decay_s,
     )
 
 

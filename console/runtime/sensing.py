@@ -14,11 +14,41 @@ the few other items (sonar readings, faults, reads taken one at a time) come one
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from typing import NamedTuple
 
 import numpy as np
 
 from console.testbed.driver import Reading, ReadingStatus, SensorFault
 from console.testbed.modules import SensorKind
+
+
+class Polled(NamedTuple):
+    """The readings one poll delivered, one per sensor (the newest), as arrays (m,).
+
+    ``rows``: layout rows (int); ``ranges``: m, ``inf`` for no echo and for IR;
+    ``detected``: IR presence / sonar echo received (bool).
+    """
+
+    rows: np.ndarray
+    ranges: np.ndarray
+    detected: np.ndarray
+
+    @classmethod
+    def empty(cls) -> Polled:
+        return cls(np.empty(0, dtype=np.intp), np.empty(0), np.empty(0, dtype=bool))
+
+    @classmethod
+    def newest(cls, parts: list[Polled]) -> Polled:
+        """The parts (each in time order, the later parts newer) with the newest reading
+        of each sensor kept."""
+        if len(parts) == 1 and np.unique(parts[0].rows).size == parts[0].rows.size:
+            return parts[0]
+        rows = np.concatenate([p.rows for p in parts])
+        ranges = np.concatenate([p.ranges for p in parts])
+        det = np.concatenate([p.detected for p in parts])
+        _, last = np.unique(rows[::-1], return_index=True)  # first from the end = newest
+        keep = rows.size - 1 - last
+        return cls(rows[keep], ranges[keep], det[keep])
 
 
 class SensorIntake:
@@ -58,23 +88,32 @@ class SensorIntake:
         self._last_seen = np.full(len(sensors), float(t0))  # per layout row (s)
         self._block_map: dict[int, np.ndarray] = {}  # bus -> binary row -> IR position
         self._last_sonar_slot = -1
+        self.polled = Polled.empty()
 
     def sense(self, t: float, cycle: int, chain, placed, between) -> np.ndarray:
         """Update the beams on the realised arm ``chain`` in world ``placed``, poll the buses,
-        check for silence; returns the IR detections (k,) bool (a fresh array)."""
+        check for silence; returns the IR detections (k,) bool (a fresh array). What this
+        poll delivered is kept in :attr:`polled` (for the obstacle map)."""
         sonar_slot = int(t / self.config.sonar_interval_s)
         self.testbed.physics.update(chain.backbone(), placed,
                                     ultrasonic=sonar_slot != self._last_sonar_slot)  # fmt: skip
         self._last_sonar_slot = sonar_slot
         between()
         items, blocks = self.testbed.driver.poll_block(t)
+        rows, ranges, det = [], [], []
         for item in items:
             if isinstance(item, SensorFault):
                 self._latch(f"sensor_{item.cause.value}", f"sensor {item.sensor_id}", str(item))
             else:
                 self._take(item)
+                rows.append(self._sensor_row[item.sensor_id])
+                ranges.append(np.inf if item.distance is None else item.distance)
+                det.append(bool(item.detected))
+        parts = [Polled(np.array(rows, dtype=np.intp), np.array(ranges, dtype=float),
+                        np.array(det, dtype=bool))]  # fmt: skip
         for bus, block in blocks:
-            self._take_block(bus, block)
+            parts.append(self._take_block(bus, block))
+        self.polled = Polled.newest(parts)
         between()
         if cycle % self._silence_every == 0:
             self._check_silence(t)
@@ -89,12 +128,13 @@ class SensorIntake:
             self.ir_detected[j] = bool(r.detected)
             self.ir_t[j], self.ir_t_start[j] = r.t, r.t_start
 
-    def _take_block(self, bus: int, block) -> None:
-        """A bus's block reads (in time order): the newest of each sensor wins."""
+    def _take_block(self, bus: int, block) -> Polled:
+        """A bus's block reads (in time order): the newest of each sensor wins; returns
+        them as layout rows."""
         rows = block.rows
         m = rows.shape[0]
         if not m:
-            return
+            return Polled.empty()
         driver = self.testbed.driver.drivers[bus]
         pos = self._block_map.get(bus)
         if pos is None:
@@ -105,7 +145,9 @@ class SensorIntake:
         self.ir_detected[j] = block.detected[tail]
         self.ir_t[j] = block.t[tail]
         self.ir_t_start[j] = block.t_start[tail]
-        self._last_seen[self._ir_rows[j]] = block.t[tail]
+        layout_rows = self._ir_rows[j]
+        self._last_seen[layout_rows] = block.t[tail]
+        return Polled(layout_rows, np.full(j.shape[0], np.inf), block.detected[tail])
 
     @property
     def latest(self) -> LatestReadings:
