@@ -72,6 +72,49 @@ and the spring still releases the offset through it. Avoidance from the straight
 cost reach at second order, which no shape of the same length can give back: a set with
 a stretch mode (``ModeSet.fourier(n, 1)``) has full rank there and holds the end exactly.
 
+Step metric (``metric``). The damped solve above measures z in participation factors,
+μ in m. On a long arm one unit of participation moves the backbone by metres while a
+sensor point in the null space may move by millimetres: along such a weak direction
+(σ ≈ μ) the solve returns ‖z‖ ≈ |r| / (2μ), a step at the cap ``max_offset_step`` that
+swings the unwatched arm and moves the end at second order far beyond the linearisation.
+``metric="backbone"`` measures a step by the motion it causes instead: with W the mean of
+J_jᵀ J_j over backbone samples on the straight arm (:class:`planner.clearance.ArmSamples`),
+‖δa‖_W is the RMS displacement (m) of the backbone, and every pseudo-inverse above is the
+W-weighted one (the unweighted formulas in b = R a, W = Rᵀ R):
+
+.. math::
+
+    J_e^{+W} = W^{-1} J_e^T (J_e W^{-1} J_e^T)^{-1}, \\qquad
+    P_W = I - J_e^{+W} J_e, \\qquad
+    z = W^{-1} A^T (A W^{-1} A^T + ν^2 I)^{-1} r
+
+(ν = ``motion_damping``, dimensionless: metres of RMS arm motion against metres of push
+left undone). P_W is still a projector onto the null space of J_e, so the end task keeps
+its priority; the pseudo-spring releases P_W d. The Gram algebra is unchanged with
+[E W⁻¹; dᵀ] and [E; (W d)ᵀ] for [E; dᵀ] on either side.
+
+Held intrusions (``hold_release`` = h < 1). A beam cone reports nothing once the obstacle
+slides past its edge, however near it is: the push switches off, the spring moves the
+point back, the cone sees the obstacle again, and the FSM alternates every cycle (a relay
+limit cycle whose amplitude is one step). Holding e_k(t) = max(d_s − d_k, (1 − h) e_k(t−1),
+0) (state ``held``) makes the push fade over about 1/h cycles instead.
+
+Limit cycles and the settle threshold. With the paper's modal form on the testbed arm
+(ControllerConfig's gains, L = 4.88 m, ``ModeSet.fourier(5, 1)`` or ``(9, 1)``), seeded
+random three-obstacle scenes (``tests/_fsm_scenes.py``) end in both cycles above: the
+relay at a cone edge, with steps up to the cap (‖δa‖ ≈ 1 every cycle, the end up to
+0.27 L off while it lasts). The controller's default therefore uses the backbone metric and
+a hold of h = 0.1. The FSM counts as *settled* when ‖δa‖ (2-norm, participation units)
+per slow cycle is below ``SETTLE_THRESHOLD`` = 1e-3; on 100 seeded scenes at 5 and 9
+modes the default settles below 2.5e-4 within 2 s (125 slow cycles) of the obstacles
+stopping, the end within 1e-7 L of its target, where the modal form leaves 39 of 100
+(5 modes) and 8 of 100 (9 modes) above the threshold.
+
+Whole-arm rows (``obstacle_points``): backbone samples near mapped obstacle points add
+rows of the form (3.3.4) under the sensor rows, and a clearance guard scales the cycle's
+null-space motion so that no sample comes closer to a mapped point than the safety
+distance (:mod:`planner.clearance`).
+
 Precision: the small algebra uses the Gram matrix of E = [J_e; J_o] and a Schur complement
 (see :func:`_fsm_step`); z agrees with a dense pseudo-inverse evaluation to ~1e-9 relative,
 and J_e z is zero to rounding ε |y| ‖J_o‖ cond(J_e J_eᵀ) (y = (S + μ² I)⁻¹ r, so
@@ -90,6 +133,7 @@ import numpy as np
 
 from planner._checks import finite_array, non_negative, positive
 from planner.bounds import Bounds
+from planner.clearance import ArmSamples, arm_rows, check_obstacle_points, guard_scale
 from planner.kinematics import ModalKinematics
 from planner.pose import Pose
 
@@ -116,8 +160,18 @@ FSM_BOUNDS: MappingProxyType[str, Bounds] = MappingProxyType(
         "singular_tol": Bounds.non_negative(),
         "singular_damping": Bounds.positive(),
         "rest_tol": Bounds.positive(),
+        "motion_damping": Bounds.positive(),
+        "hold_release": _UNIT,
+        "arm_margin": Bounds.non_negative(),
     }
 )
+
+SETTLE_THRESHOLD = 1e-3
+"""‖δa‖ per slow cycle (participation units) below which the FSM counts as settled (module
+doc, "Limit cycles and the settle threshold")."""
+
+METRICS = ("modal", "backbone")
+"""The step metrics of :attr:`FSMConfig.metric`."""
 
 
 @dataclass(frozen=True)
@@ -166,6 +220,27 @@ class FSMConfig:
     rest_tol : float
         ‖x_d − x(a_rest)‖ (task units) below which the rest shape counts as positioned and
         is no longer evaluated each cycle. Default 1e-12.
+    metric : str
+        How a step's size is measured in the damped solves. ``"modal"`` (default, the
+        paper's form): ‖z‖ in participation units, damped by ``damping`` (m).
+        ``"backbone"``: ‖z‖_W, the RMS motion (m) of the backbone samples
+        (:class:`planner.clearance.ArmSamples`), damped by ``motion_damping``; positioning,
+        projector and pseudo-spring then use the W-weighted pseudo-inverse (module doc,
+        "Step metric"), and ``max_offset_step`` caps ‖K z‖_W in m.
+    motion_damping : float
+        ν > 0 (dimensionless): damping of the null-space solve with ``metric="backbone"``,
+        metres of RMS backbone motion traded against metres of obstacle-point push.
+        Default 0.3.
+    hold_release : float
+        h in (0, 1]: an obstacle point's intrusion max(0, d_s − d_k) is held from cycle to
+        cycle and released by this fraction per cycle, so a reading that vanishes (the
+        obstacle slid out of the beam cone, not free space) fades instead of switching the
+        push off. 1 (default): no hold.
+    arm_margin : float
+        m ≥ 0: backbone samples within d_s + m of a mapped obstacle point contribute a row
+        (those beyond d_s with zero push). Default 0.05.
+    max_arm_rows : int
+        Cap on the whole-arm rows per cycle (closest samples first). Default 50.
     """
 
     end_gain: float = 1.0
@@ -182,18 +257,29 @@ class FSMConfig:
     singular_tol: float = 1e-10
     singular_damping: float = 1e-3
     rest_tol: float = 1e-12
+    metric: str = "modal"
+    motion_damping: float = 0.3
+    hold_release: float = 1.0
+    arm_margin: float = 0.05
+    max_arm_rows: int = 50
 
     def __post_init__(self):
         for name, bounds in FSM_BOUNDS.items():
             bounds.check(name, getattr(self, name))
         if not isinstance(self.axis_only, bool):
             raise ValueError(f"Expected `axis_only` to be a bool, got {self.axis_only!r}")
+        if self.metric not in METRICS:
+            raise ValueError(f"Expected `metric` in {METRICS}, got {self.metric!r}")
+        m = self.max_arm_rows
+        if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 0:
+            raise ValueError(f"Expected `max_arm_rows` to be an integer >= 0, got {m!r}")
 
     def scaled(self, length: float) -> FSMConfig:
         """This config with every metre-valued field multiplied by ``length`` (m per unit L).
 
-        Scales ``safe_distance``, ``damping``, ``max_position_step`` and ``rest_tol``; the
-        push gain is per metre of intrusion, so ``push_gain`` is unchanged.
+        Scales ``safe_distance``, ``damping``, ``max_position_step``, ``rest_tol`` and
+        ``arm_margin``; the push gain is per metre of intrusion, so ``push_gain`` is
+        unchanged (and ``motion_damping`` is dimensionless).
         """
         length = positive("length", length)
         return FSMConfig(
@@ -203,6 +289,7 @@ class FSMConfig:
                 "damping": self.damping * length,
                 "max_position_step": self.max_position_step * length,
                 "rest_tol": self.rest_tol * length,
+                "arm_margin": self.arm_margin * length,
             }
         )
 
@@ -220,12 +307,15 @@ class FSMState(NamedTuple):
         Participation factors of the commanded shape, a_rest + offset.
     rest_pose : ndarray, shape (3,), or None
         Cached x(a_rest) (m, m, rad) once the rest shape is positioned; None while unknown.
+    held : ndarray, shape (K,), or None
+        Held intrusion of each obstacle point (m, ``FSMConfig.hold_release``); None: none.
     """
 
     a_rest: np.ndarray
     offset: np.ndarray
     a: np.ndarray
     rest_pose: np.ndarray | None = None
+    held: np.ndarray | None = None
 
     @classmethod
     def at_rest(cls, a) -> FSMState:
@@ -281,6 +371,13 @@ class FSMStep(NamedTuple):
         True when J_e J_e^T was singular and the damped inverse stood in for M⁻¹.
     config : FSMConfig
         The settings of the cycle.
+    arm_rows : int
+        Number of whole-arm rows (mapped obstacle points, :mod:`planner.clearance`) at the
+        end of ``stacked_jacobian``. 0 without obstacle points.
+    metric_inverse : ndarray, shape (N, N), or None
+        W⁻¹ of ``metric="backbone"`` (J_e^+ δx = W⁻¹ Eᵀ c_u); None for the modal metric.
+    guard : float
+        α of the clearance guard, the fraction of the null-space motion kept (1: all).
     """
 
     state: FSMState
@@ -296,16 +393,28 @@ class FSMStep(NamedTuple):
     gram_rows: list
     singular: bool
     config: FSMConfig
+    arm_rows: int = 0
+    metric_inverse: np.ndarray | None = None
+    guard: float = 1.0
+
+    @property
+    def intrusion(self) -> np.ndarray:
+        """max(0, d_s − d_k) (m), or the held intrusion with a hold, shape (K,)."""
+        if self.state.held is not None:
+            return self.state.held
+        return np.maximum(self.config.safe_distance - self.distances, 0.0)
 
     @property
     def active(self) -> np.ndarray:
-        """Points whose reading is below the safety distance, bool (K,)."""
+        """Points pushed this cycle (reading below the safety distance, or held), (K,)."""
+        if self.state.held is not None:
+            return self.state.held > 0.0
         return self.distances < self.config.safe_distance
 
     @property
     def commanded(self) -> np.ndarray:
         """Commanded obstacle-point velocities Ȯ_k (m per cycle), shape (K, 2) (3.3.4)."""
-        speed = self.config.push_gain * np.maximum(self.config.safe_distance - self.distances, 0)
+        speed = self.config.push_gain * self.intrusion
         return (-self.sides * speed)[:, None] * self.normals
 
     @property
@@ -316,12 +425,16 @@ class FSMStep(NamedTuple):
     @property
     def positioning(self) -> np.ndarray:
         """J_e^+ δx (N,): end-pose feedback of the curve against its rest shape (offset)."""
-        return np.dot(self.coefficients[0], self.stacked_jacobian)
+        return self._rows_to_factors(self.coefficients[0])
 
     @property
     def avoidance(self) -> np.ndarray:
-        """K z (N,): the damped null-space term of (3.3.6) times K, before the cap."""
-        return np.dot(self.coefficients[1], self.stacked_jacobian)
+        """K z (N,): the damped null-space term of (3.3.6) times K, before cap and guard."""
+        return self._rows_to_factors(self.coefficients[1])
+
+    def _rows_to_factors(self, coef) -> np.ndarray:
+        v = np.dot(coef, self.stacked_jacobian)  # Eᵀ c
+        return v if self.metric_inverse is None else self.metric_inverse @ v
 
     @property
     def gram(self) -> np.ndarray:
@@ -410,6 +523,9 @@ def fsm_step(
     distances,
     sides,
     config: FSMConfig = FSMConfig(),
+    *,
+    obstacle_points=None,
+    arm: ArmSamples | None = None,
 ) -> FSMStep:
     """One FSM cycle (3.3.2)-(3.3.8) with input checks.
 
@@ -429,6 +545,12 @@ def fsm_step(
         query points at the same s with sides +1 and −1.
     config : FSMConfig
         Gains, damping and caps.
+    obstacle_points : array_like, shape (M, 2), optional
+        Mapped obstacle points (m, base frame): every backbone sample near one gets a row
+        and the clearance guard (:mod:`planner.clearance`). None or empty: none (the cycle
+        is then exactly the sensor-point FSM).
+    arm : ArmSamples, optional
+        The backbone samples (default ``ArmSamples.of(kin)``, built once per ``kin``).
 
     Returns
     -------
@@ -452,8 +574,18 @@ def fsm_step(
     k = kin.query_s.size
     d = _check_distances(distances, k).copy()
     sd = check_sides(sides, k)
-    st = FSMState(a_rest.copy(), offset.copy(), a_rest + offset, rest_pose)
-    return _fsm_step(kin, st, target.as_array(), d, sd, config)
+    held = state.held
+    if held is not None:
+        held = finite_array("state.held", held, (k,)).copy()
+        if np.any(held < 0.0):
+            raise ValueError(f"Expected `state.held` to be >= 0 m, got min {held.min():g}")
+    points = check_obstacle_points(obstacle_points)
+    if arm is not None and not isinstance(arm, ArmSamples):
+        raise ValueError(f"Expected `arm` to be an ArmSamples, got {type(arm).__name__}")
+    if arm is not None and (arm.kin.modes is not kin.modes or arm.kin.length != kin.length):
+        raise ValueError("Expected `arm` to sample the same mode set and length as `kin`")
+    st = FSMState(a_rest.copy(), offset.copy(), a_rest + offset, rest_pose, held)
+    return _fsm_step(kin, st, target.as_array(), d, sd, config, points, arm)
 
 
 def check_sides(sides, k: int) -> np.ndarray:
@@ -488,8 +620,11 @@ def _fsm_step(
     distances: np.ndarray,
     sides: np.ndarray,
     cfg: FSMConfig,
+    points: np.ndarray | None = None,
+    arm: ArmSamples | None = None,
 ) -> FSMStep:
-    """:func:`fsm_step` without input checks (validated arrays, x_des (3,) as an array).
+    """:func:`fsm_step` without input checks (validated arrays, x_des (3,) as an array;
+    ``points`` (M, 2) or None).
 
     Small-matrix algebra runs on Python floats through the Gram matrix of the stacked
     Jacobian E = [J_e; J_o] (one matrix product). With M = J_e J_eᵀ, C = J_o J_eᵀ,
@@ -501,7 +636,7 @@ def _fsm_step(
     so the whole offset update of (3.3.8) is Eᵀ times one coefficient vector (one more
     matrix product); J_e^+ δx and K z are kept as coefficients for the diagnostics.
     """
-    a_rest, offset, a, rest_pose = state
+    a_rest, offset, a, rest_pose = state[:4]
     n = a.shape[0]
     xd = x_des.tolist()
     ks = None
@@ -536,10 +671,21 @@ def _fsm_step(
 
     d_safe = cfg.safe_distance
     dl = distances.tolist()
-    act = [i for i, di in enumerate(dl) if di < d_safe]
+    new_held = state.held
+    if cfg.hold_release < 1.0:  # held intrusions: max(d_s − d_k, (1 − h) held_k, 0)
+        keep = 1.0 - cfg.hold_release
+        prev = state.held.tolist() if state.held is not None else [0.0] * len(dl)
+        intr = [max(d_safe - di, keep * hi, 0.0) for di, hi in zip(dl, prev, strict=True)]
+        act = [i for i, e in enumerate(intr) if e > 0.0]
+        new_held = np.array(intr)
+    else:
+        act = [i for i, di in enumerate(dl) if di < d_safe]
+        intr = None
     jo = ks.point_jacobians  # (K, 2, N), J_o of (3.3.4)
     normals = ks.normals
     o = len(act)
+    rows = None
+    o_dot = []
     if o:
         if o < len(dl):
             jo_a, nrm = jo[act], normals[act]
@@ -549,18 +695,48 @@ def _fsm_step(
             rows = np.matmul(nrm[:, None, :], jo_a)[:, 0, :]  # n_kᵀ J_o,k, (o, N)
             g = cfg.push_gain
             sl = sides.tolist()
-            o_dot = [-sl[i] * g * (d_safe - dl[i]) for i in act]  # (3.3.4) Ȯ along n_k
+            if intr is None:
+                o_dot = [-sl[i] * g * (d_safe - dl[i]) for i in act]  # (3.3.4) Ȯ along n_k
+            else:
+                o_dot = [-sl[i] * g * intr[i] for i in act]
         else:
             rows = jo_a.reshape(2 * o, -1)  # (2o, N)
-            sp = cfg.push_gain * (d_safe - distances[act]) * -sides[act]
+            depth = d_safe - distances[act] if intr is None else new_held[act]
+            sp = cfg.push_gain * depth * -sides[act]
             o_dot = (sp[:, None] * nrm).ravel().tolist()  # (3.3.4) Ȯ_k = −σ_k n_k g(d_s − d_k)
             o = 2 * o
+    found = None
+    if points is not None and points.shape[0]:
+        if arm is None:
+            arm = ArmSamples.of(kin)
+        found = arm_rows(arm, a, points, cfg)  # whole-arm rows (planner.clearance)
+        n_arm = found.rows.shape[0]
+        if n_arm:
+            rows = found.rows if rows is None else np.concatenate((rows, found.rows))
+            o_dot = [*o_dot, *found.o_dot]
+            o += n_arm
+    else:
+        n_arm = 0
+    if o:
         e_ext = np.concatenate((je, rows, offset[None, :]))  # [J_e; J_o; dᵀ], (4 + o, N)
     else:
         e_ext = np.concatenate((je, offset[None, :]))
     e_mat = e_ext[:-1]  # E = [J_e; J_o], (3 + o, N)
     nr = 4 + o  # row stride of the Gram below (its last row/column holds E d)
-    gm = np.dot(e_ext, e_ext.T).ravel().tolist()  # Gram of [E; dᵀ]: M, C, R blocks and E d
+    if cfg.metric == "backbone":  # b = R a with W = RᵀR: every product below in b-space
+        if arm is None:
+            arm = ArmSamples.of(kin)
+        g_inv = arm.metric_inverse  # W⁻¹
+        e_w = e_ext.copy()
+        e_w[-1] = arm.metric @ offset  # [E; (W d)ᵀ]
+        h_mat = np.dot(e_w, g_inv)  # [E W⁻¹; dᵀ]
+        gm = np.dot(h_mat, e_w.T).ravel().tolist()  # E W⁻¹ Eᵀ blocks and E d
+        mu2 = cfg.motion_damping**2
+    else:
+        g_inv = None
+        h_mat = e_ext
+        gm = np.dot(e_ext, e_ext.T).ravel().tolist()  # Gram of [E; dᵀ]: M, C, R blocks and E d
+        mu2 = cfg.damping**2
     m00, m01, m02 = gm[0:3]
     m11, m12 = gm[nr + 1 : nr + 3]
     m22 = gm[2 * nr + 2]
@@ -600,7 +776,7 @@ def _fsm_step(
     if o:
         inv = (i00, i01, i02, i11, i12, i22)
         coef_z, gram_rows, zz = _null_space_coefficients(
-            gm, nr, o, inv, (dx0, dx1, dx2), o_dot, cfg.damping**2
+            gm, nr, o, inv, (dx0, dx1, dx2), o_dot, mu2
         )
         kk = cfg.avoid_gain
         scale_z = (
@@ -625,10 +801,20 @@ def _fsm_step(
         coef_u = [w0, w1, w2]
         coef_kz = [0.0, 0.0, 0.0]
     # the Gram's extra row is d itself: one product gives (1 − k_s) d + Eᵀ total
-    new_offset = np.dot([*total, 1.0 - ksp], e_ext)
+    # (with the backbone metric, (1 − k_s) d + W⁻¹ Eᵀ total)
+    new_offset = np.dot([*total, 1.0 - ksp], h_mat)
+    guard = 1.0
+    if found is not None:  # clearance guard: scale the null-space motion (planner.clearance)
+        fixed = np.dot(coef_u, h_mat[:-1])  # J_e^+ δx, never scaled
+        if rest_step is not None:
+            fixed = fixed + rest_step
+        free = new_offset - offset - np.dot(coef_u, h_mat[:-1])
+        guard = guard_scale(arm, found, points, a, fixed, free, d_safe)
+        if guard < 1.0:
+            new_offset = new_offset - (1.0 - guard) * free
     new_rest = a_rest if rest_step is None else a_rest + rest_step  # (3.3.7)
     return FSMStep(
-        FSMState(new_rest, new_offset, new_rest + new_offset, new_rest_pose),
+        FSMState(new_rest, new_offset, new_rest + new_offset, new_rest_pose, new_held),
         a,
         end_error,
         _zeros(n) if rest_step is None else rest_step,
@@ -641,6 +827,9 @@ def _fsm_step(
         gram_rows,
         singular,
         cfg,
+        n_arm,
+        g_inv,
+        guard,
     )
 
 

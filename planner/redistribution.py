@@ -153,7 +153,7 @@ def null_space_descent(
         delta *= max_step / norm
     st = step.state
     offset = st.offset + delta
-    return FSMState(st.a_rest, offset, st.a_rest + offset, st.rest_pose)
+    return st._replace(offset=offset, a=st.a_rest + offset)
 
 
 def project_out(e: np.ndarray, g: np.ndarray, damping: float, end_damping: float = 0.0):

@@ -40,7 +40,10 @@ class ControllerConfig:
     grid : int
         FSM backbone grid segments and PSM segments n_d.
     fsm : FSMConfig
-        FSM gains (push gain, safety distance, damping, spring).
+        FSM gains (push gain, safety distance, damping, spring). The default measures steps
+        by the backbone's motion (``metric="backbone"``) and holds an obstacle point's
+        intrusion with a release of 0.1 per cycle: together they remove the limit cycles
+        of the paper's modal form on this 4.88 m arm (``planner.fsm``, "Limit cycles").
     fsm_enabled, psm_enabled : bool
         Planner switches.
     lsrf : str
@@ -106,7 +109,9 @@ class ControllerConfig:
     fsm_modes: int = 9
     fsm_stretch_modes: int = 1
     grid: int = 100
-    fsm: FSMConfig = FSMConfig(push_gain=0.05, safe_distance=0.30, spring=0.02)
+    fsm: FSMConfig = FSMConfig(
+        push_gain=0.05, safe_distance=0.30, spring=0.02, metric="backbone", hold_release=0.1
+    )
     fsm_enabled: bool = True
     psm_enabled: bool = True
     lsrf: str = "triangle"

@@ -33,7 +33,10 @@ class SlowJob:
     ``distances`` (n_fsm_points,) m are the sonar ranges and escalated IR points (inf: no
     obstacle); ``fit`` the commanded shape's last fit; ``reference_a`` (N,) the factors
     the current reference was built from; ``via_solution`` (N,) the reachability check's
-    shape for the via point the target stands on (None elsewhere).
+    shape for the via point the target stands on (None elsewhere); ``obstacle_points``
+    (M, 2) m, base frame, the mapped obstacle points every backbone point is kept clear of
+    (whole-arm rows and clearance guard of ``planner.clearance``; None or empty: none, and
+    the planning is exactly the sensor-point FSM).
     """
 
     generation: int
@@ -46,6 +49,7 @@ class SlowJob:
     psm_deforming: bool
     reference_a: np.ndarray
     via_solution: np.ndarray | None = None
+    obstacle_points: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -104,7 +108,7 @@ class SlowPlanner:
         between()
         try:
             step = fsm_step(self.kin, positioned, job.target, job.distances, self.sides,
-                            job.fsm_config)  # fmt: skip
+                            job.fsm_config, obstacle_points=job.obstacle_points)  # fmt: skip
         except ValueError as exc:
             fault = ("solver_error", "fsm", f"FSM step refused its input: {exc}")
             return SlowResult(job.generation, positioned, fault=fault)
@@ -129,6 +133,7 @@ class SlowPlanner:
         return (
             _at(job.state.rest_pose, job.target)
             and not np.isfinite(job.distances).any()
+            and (job.obstacle_points is None or np.size(job.obstacle_points) == 0)
             and not job.psm_deforming
             and float(job.fit.demand.max()) <= self.tuning.stroke_start
         )
@@ -173,7 +178,7 @@ class SlowPlanner:
             result = solve_ik(self.check_kin, target, via_solution, tolerance=1e-9,
                               max_iterations=iterations)  # fmt: skip
         rest_pose = result.end_pose if result.converged else None
-        return FSMState(result.a, state.offset, result.a + state.offset, rest_pose)
+        return state._replace(a_rest=result.a, a=result.a + state.offset, rest_pose=rest_pose)
 
 
 def _at(rest, target: Pose) -> bool:

@@ -1,0 +1,218 @@
+"""Whole-arm obstacle constraints for the FSM: every backbone point near a mapped obstacle.
+
+The paper's obstacle points (3.3.4) are the sensor stations: a part of the arm between two
+stations that no sensor currently reads is free in the null-space response, and the FSM's
+answer to one obstacle can swing it into another. Here the obstacle points are *backbone
+samples* s_j (J of them, by default every grid node but the base) checked against
+*mapped obstacle points* o_m (M, 2) m in the base frame (what the sensors saw, kept by the
+obstacle map).
+
+Constraint rows (3.3.4) with a distance instead of a reading. For sample j with position
+p_j (m) and point Jacobian J_j = ∂p_j/∂a (2, N) from the analytic modal Jacobians (2.7)
+(:mod:`planner.kinematics`), its nearest mapped point o_j, distance d_j = ‖p_j − o_j‖ and
+outward unit direction u_j = (p_j − o_j) / d_j:
+
+.. math::
+
+    \\text{row}_j = u_j^T J_j \\ (1 \\times N), \\qquad
+    \\dot O_j = g \\max(0, d_s - d_j)
+
+(g = ``push_gain``, d_s = ``safe_distance``, the same law as a sensor's push along its
+axis). Every sample with d_j < d_s + ``arm_margin`` contributes a row, the closest
+``max_arm_rows`` first; a row in the margin band asks for Ȯ_j = 0 (do not approach). The
+rows are stacked under the sensor rows of (3.3.5)-(3.3.6), so the avoidance stays in the
+null space of the end task and the end pose keeps its priority.
+
+Clearance guard. The least-squares solve cannot promise that *no* sample approaches a
+point, so the cycle's null-space motion v (avoidance K z and the pseudo-spring) is scaled
+by the largest α in [0, 1] for which the first-order clearances
+
+.. math:: d_j + u_j^T J_j (δa_{pos} + α v) \\ge b_j, \\qquad b_j = \\min(d_j, d_s)
+
+hold for every sample (δa_pos the end-pose feedback, never scaled): a sample farther than
+d_s may not come closer than d_s, one inside may not come closer than it is. The new
+shape is then evaluated exactly (distances to every mapped point, not only the nearest);
+while some sample breaks its bound by more than ``CLEARANCE_TOL`` the step is halved,
+at most ``GUARD_HALVINGS`` times, and otherwise refused (α = 0).
+
+Backbone-motion metric (used by ``FSMConfig.metric = "backbone"``, see
+:mod:`planner.fsm`): W = (1/J) Σ_j J_j(0)ᵀ J_j(0) (N x N, m² per unit participation²) on
+the straight arm a = 0, so ‖δa‖_W is the RMS displacement (m) of the backbone samples.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from planner._checks import count
+from planner.kinematics import KinematicState, ModalKinematics
+
+CLEARANCE_TOL = 1e-4
+"""Slack (m) of the exact clearance check of the guard (first-order steps err at second
+order; a step whose exact clearance falls short by more than this is halved)."""
+
+GUARD_HALVINGS = 4
+"""Halvings of a guarded step before its null-space motion is refused."""
+
+
+class ArmSamples:
+    """Backbone samples of one mode set and grid: their kinematics and the motion metric.
+
+    Parameters
+    ----------
+    kin : ModalKinematics
+        The FSM's kinematics (mode set, length, grid); its query points are not used.
+    samples : int, optional
+        Number J of samples, evenly spaced in (0, L] (s_j = j L / J, j = 1 … J). Default:
+        ``kin.n`` (every grid node but the base, which never moves).
+    """
+
+    def __init__(self, kin: ModalKinematics, samples: int | None = None):
+        if not isinstance(kin, ModalKinematics):
+            raise ValueError(f"Expected `kin` to be a ModalKinematics, got {type(kin).__name__}")
+        j = kin.n if samples is None else count("samples", samples, 1)
+        self.s = kin.length * np.arange(1, j + 1) / j  # (J,) m
+        self.kin = ModalKinematics(kin.modes, kin.length, kin.n, self.s)
+        jac0 = self.kin.evaluate(kin.modes.zeros()).point_jacobians.reshape(-1, kin.size)
+        w = jac0.T @ jac0 / j  # (N, N): mean over samples of J_jᵀ J_j at a = 0
+        self.metric = 0.5 * (w + w.T)
+        g = np.linalg.inv(self.metric)
+        self.metric_inverse = 0.5 * (g + g.T)  # W⁻¹, (N, N)
+        self.metric.setflags(write=False)
+        self.metric_inverse.setflags(write=False)
+
+    @classmethod
+    def of(cls, kin: ModalKinematics) -> ArmSamples:
+        """The default samples of ``kin``, built once and kept on it."""
+        arm = getattr(kin, "_arm_samples", None)
+        if arm is None:
+            arm = cls(kin)
+            kin._arm_samples = arm
+        return arm
+
+
+def check_obstacle_points(points) -> np.ndarray:
+    """Validate mapped obstacle points: shape (M, 2) (M ≥ 0), finite, in m. Returns floats.
+
+    ``None`` is the empty (0, 2) array.
+    """
+    if points is None:
+        return np.zeros((0, 2))
+    try:
+        p = np.asarray(points, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            f"Expected `obstacle_points` to be numeric with shape (M, 2), got "
+            f"{type(points).__name__}"
+        ) from exc
+    if p.size == 0:
+        return np.zeros((0, 2))
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"Expected `obstacle_points` to have shape (M, 2) m, got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError("Expected `obstacle_points` to hold only finite values (m)")
+    return p
+
+
+def nearest_points(xy: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance (J,) m and index (J,) of the nearest of ``points`` (M, 2), M ≥ 1, to each
+    of ``xy`` (J, 2)."""
+    diff = xy[:, None, :] - points[None, :, :]  # (J, M, 2)
+    d2 = np.einsum("jmk,jmk->jm", diff, diff)
+    idx = np.argmin(d2, axis=1)
+    return np.sqrt(d2[np.arange(xy.shape[0]), idx]), idx
+
+
+class ArmRows(NamedTuple):
+    """The whole-arm constraint rows of one cycle and what the guard needs.
+
+    Attributes
+    ----------
+    rows : ndarray, shape (o, N)
+        u_jᵀ J_j of the constrained samples, closest first.
+    o_dot : list of float
+        Ȯ_j = g max(0, d_s − d_j) (m per cycle), length o.
+    samples : ndarray, shape (o,)
+        Index j of each constrained sample.
+    distances : ndarray, shape (J,)
+        d_j of every sample to its nearest mapped point (m).
+    directions : ndarray, shape (J, 2)
+        u_j, the unit direction from that point to the sample.
+    state : KinematicState
+        The samples' kinematics at the cycle's input shape.
+    """
+
+    rows: np.ndarray
+    o_dot: list
+    samples: np.ndarray
+    distances: np.ndarray
+    directions: np.ndarray
+    state: KinematicState
+
+
+def arm_rows(arm: ArmSamples, a: np.ndarray, points: np.ndarray, cfg) -> ArmRows:
+    """The rows (3.3.4) of every sample within d_s + margin of a mapped point, at shape a.
+
+    ``points`` (M, 2) m, M ≥ 1; ``cfg`` an :class:`~planner.fsm.FSMConfig`.
+    """
+    ks = arm.kin._evaluate(a)
+    d, idx = nearest_points(ks.points, points)
+    diff = ks.points - points[idx]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = diff / d[:, None]
+    u[~np.isfinite(u)] = 0.0  # a sample exactly on a point: no direction to push along
+    near = np.flatnonzero(d < cfg.safe_distance + cfg.arm_margin)
+    if near.size > cfg.max_arm_rows:
+        near = near[np.argsort(d[near], kind="stable")[: cfg.max_arm_rows]]
+    else:
+        near = near[np.argsort(d[near], kind="stable")]
+    rows = np.einsum("jk,jkn->jn", u[near], ks.point_jacobians[near])  # u_jᵀ J_j, (o, N)
+    g, ds = cfg.push_gain, cfg.safe_distance
+    o_dot = [g * (ds - x) if x < ds else 0.0 for x in d[near].tolist()]
+    return ArmRows(rows, o_dot, near, d, u, ks)
+
+
+def guard_scale(
+    arm: ArmSamples,
+    found: ArmRows,
+    points: np.ndarray,
+    a: np.ndarray,
+    fixed: np.ndarray,
+    free: np.ndarray,
+    safe_distance: float,
+) -> float:
+    """The largest α in [0, 1] (halved on exact check) with a + fixed + α free keeping every
+    sample's clearance bound b_j = min(d_j, d_s) (module doc). ``fixed``, ``free`` (N,)."""
+    jac = found.state.point_jacobians  # (J, 2, N)
+    u = found.directions
+    d = found.distances
+    bound = np.minimum(d, safe_distance)
+    c = d + np.einsum("jk,jk->j", u, jac @ fixed) - bound  # slack after the fixed part
+    w = np.einsum("jk,jk->j", u, jac @ free)
+    alpha = 1.0
+    shrink = w < 0.0
+    if shrink.any():
+        lim = np.where(c[shrink] > 0.0, c[shrink], 0.0) / -w[shrink]
+        alpha = float(min(1.0, lim.min()))
+    if alpha <= 0.0:
+        return 0.0
+    for _ in range(GUARD_HALVINGS + 1):
+        xy = arm.kin._evaluate(a + fixed + alpha * free).points
+        d_new, _ = nearest_points(xy, points)  # exact clearances of the candidate step
+        if np.all(d_new >= bound - CLEARANCE_TOL):
+            return alpha
+        alpha *= 0.5
+    return 0.0
+
+
+def min_clearance(arm: ArmSamples, a, points) -> float:
+    """Smallest distance (m) from any backbone sample at shape a (N,) to ``points`` (M, 2);
+    inf with no point."""
+    p = check_obstacle_points(points)
+    if p.shape[0] == 0:
+        return math.inf
+    xy = arm.kin.evaluate(a).points
+    return float(nearest_points(xy, p)[0].min())
