@@ -33,7 +33,12 @@ hold for every sample (δa_pos the end-pose feedback, never scaled): a sample fa
 d_s may not come closer than d_s, one inside may not come closer than it is. The new
 shape is then evaluated exactly (distances to every mapped point, not only the nearest);
 while some sample breaks its bound by more than ``CLEARANCE_TOL`` the step is halved,
-at most ``GUARD_HALVINGS`` times, and otherwise refused (α = 0).
+at most ``GUARD_HALVINGS`` times, and otherwise refused (α = 0). The first-order bound
+has a slack of ``LINEAR_TOL`` (else a sample sitting on its bound would refuse every step
+for a vanishing approach), so a sample inside d_s may creep inward by at most
+``CLEARANCE_TOL`` per cycle where the least squares cannot push every row out. The
+end-pose feedback δa_pos is never scaled: it corrects the previous cycle's second-order
+end error and may move a sample by as much (sub-millimetre with the default gains).
 
 Backbone-motion metric (used by ``FSMConfig.metric = "backbone"``, see
 :mod:`planner.fsm`): W = (1/J) Σ_j J_j(0)ᵀ J_j(0) (N x N, m² per unit participation²) on
@@ -50,9 +55,13 @@ import numpy as np
 from planner._checks import count
 from planner.kinematics import KinematicState, ModalKinematics
 
-CLEARANCE_TOL = 1e-4
+CLEARANCE_TOL = 2e-5
 """Slack (m) of the exact clearance check of the guard (first-order steps err at second
 order; a step whose exact clearance falls short by more than this is halved)."""
+
+LINEAR_TOL = 1e-5
+"""Slack (m) of the first-order bound: a sample may be predicted to approach by this much,
+so that a sample sitting on its bound does not refuse every step for a vanishing w_j."""
 
 GUARD_HALVINGS = 4
 """Halvings of a guarded step before its null-space motion is refused."""
@@ -190,7 +199,7 @@ def guard_scale(
     u = found.directions
     d = found.distances
     bound = np.minimum(d, safe_distance)
-    c = d + np.einsum("jk,jk->j", u, jac @ fixed) - bound  # slack after the fixed part
+    c = d + np.einsum("jk,jk->j", u, jac @ fixed) - bound + LINEAR_TOL  # slack after it
     w = np.einsum("jk,jk->j", u, jac @ free)
     alpha = 1.0
     shrink = w < 0.0

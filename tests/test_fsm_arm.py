@@ -1,0 +1,288 @@
+"""Whole-arm FSM constraints (planner.clearance) and the FSM's settling (no limit cycles).
+
+References: finite differences of the backbone integrated by planner.backbone (not the
+modal Jacobians under test); distances to mapped points computed here with numpy; the
+controller's default FSM settings; seeded random scenes of tests/_fsm_scenes.py.
+"""
+
+import dataclasses
+import math
+
+import _fsm_scenes as fs
+import numpy as np
+import pytest
+
+from console.runtime.controller_config import ControllerConfig
+from planner.clearance import CLEARANCE_TOL, ArmSamples, arm_rows, min_clearance
+from planner.fsm import SETTLE_THRESHOLD, FSMConfig, FSMState, fsm_step
+from planner.modes import ModeSet
+from planner.pose import Pose
+from planner.world import Circle, PlacedWorld
+
+DEFAULT = next(f.default for f in dataclasses.fields(ControllerConfig) if f.name == "fsm")
+MODAL = dataclasses.replace(DEFAULT, metric="modal", hold_release=1.0)  # the paper's form
+KIN9 = fs.kinematics(9)
+ARM9 = ArmSamples.of(KIN9)
+RING = np.stack([np.cos(t := np.linspace(0, 2 * np.pi, 24, endpoint=False)), np.sin(t)], -1)
+
+
+def sample_xy(kin, arm, a):
+    """Sample positions (J, 2) from the backbone integrated by planner.backbone."""
+    return kin.backbone(a).at(arm.s).points
+
+
+def clearances(kin, arm, a, points):
+    xy = sample_xy(kin, arm, a)
+    return np.linalg.norm(xy[:, None, :] - points[None, :, :], axis=-1).min(axis=1)
+
+
+def test_rows_match_finite_differences_of_the_distance():
+    rng = np.random.default_rng(3)
+    a = rng.normal(0.0, 0.1, KIN9.size)
+    xy = sample_xy(KIN9, ARM9, a)
+    points = xy[[20, 55, 80]] + rng.normal(0.0, 0.1, (3, 2))  # near three samples
+    cfg = dataclasses.replace(DEFAULT, max_arm_rows=200)
+    found = arm_rows(ARM9, a, points, cfg)
+    assert found.rows.shape[0] > 3
+    h = 1e-6
+    for r, j in zip(found.rows, found.samples, strict=True):
+        fd = np.empty(KIN9.size)
+        for i in range(KIN9.size):
+            e = np.zeros(KIN9.size)
+            e[i] = h
+            dp = clearances(KIN9, ARM9, a + e, points)[j]
+            dm = clearances(KIN9, ARM9, a - e, points)[j]
+            fd[i] = (dp - dm) / (2 * h)
+        np.testing.assert_allclose(r, fd, rtol=1e-5, atol=1e-7)  # ∂d_j/∂a = u_jᵀ J_j
+    np.testing.assert_allclose(found.distances, clearances(KIN9, ARM9, a, points), atol=1e-12)
+    d = found.distances[found.samples]
+    assert np.all(np.diff(d) >= 0)  # closest first
+    assert np.all(d < cfg.safe_distance + cfg.arm_margin)
+    assert np.sum(found.distances < cfg.safe_distance + cfg.arm_margin) == d.size
+
+
+def test_row_cap_keeps_the_closest():
+    a = np.zeros(KIN9.size)
+    points = np.array([[0.2, s] for s in np.linspace(0.5, 4.5, 30)])
+    cfg = dataclasses.replace(DEFAULT, max_arm_rows=7)
+    found = arm_rows(ARM9, a, points, cfg)
+    assert found.rows.shape[0] == 7
+    assert np.max(found.distances[found.samples]) <= np.sort(found.distances)[6]
+
+
+def test_backbone_metric_is_the_mean_square_motion_of_the_samples():
+    rng = np.random.default_rng(1)
+    da = rng.normal(0.0, 1e-4, KIN9.size)
+    zero = np.zeros(KIN9.size)
+    disp = sample_xy(KIN9, ARM9, da) - sample_xy(KIN9, ARM9, zero)
+    ms = np.mean(np.sum(disp**2, axis=1))
+    assert da @ ARM9.metric @ da == pytest.approx(ms, rel=1e-3)
+    np.testing.assert_allclose(ARM9.metric_inverse @ ARM9.metric, np.eye(KIN9.size), atol=1e-8)
+
+
+def _between_stations_scene():
+    """Obstacle A right of the arm at the last side-sonar station; B left of it at
+    s = 4.2 m, between stations, 6 cm from the surface, seen by no sensor."""
+    a_circle = Circle("A", (0.15 + 0.05 + 0.1, float(fs.S[-1])), 0.1)
+    b_circle = Circle("B", (-(0.15 + 0.06 + 0.1), 4.2), 0.1)
+    pts_a = np.array(a_circle.center) + 0.1 * RING
+    pts_b = np.array(b_circle.center) + 0.1 * RING
+    return PlacedWorld.of(a_circle, b_circle), pts_a, pts_b
+
+
+def _run_fixed(kin, cfg, world, points, cycles, a0=None):
+    a0 = np.zeros(kin.size) if a0 is None else a0
+    target = Pose(*kin.end_pose(a0))
+    state = FSMState.at_rest(a0)
+    steps = []
+    for _ in range(cycles):
+        d = fs.readings(kin, state.a, world)
+        step = fsm_step(kin, state, target, d, fs.SIDES, cfg, obstacle_points=points)
+        steps.append(step)
+        state = step.state
+    return steps
+
+
+def test_an_obstacle_between_stations_is_no_longer_swung_into():
+    world, pts_a, pts_b = _between_stations_scene()
+    arm = ArmSamples.of(KIN9)
+    assert np.isinf(
+        fs.readings(KIN9, np.zeros(KIN9.size), PlacedWorld.of(world.obstacles[1]))
+    ).all()
+    old = _run_fixed(KIN9, MODAL, world, None, 200)
+    old_min = min(clearances(KIN9, arm, s.state.a, pts_b).min() for s in old)
+    assert old_min - 0.15 < -0.1  # the sensor-point FSM swings the arm 10+ cm into B
+    new = _run_fixed(KIN9, DEFAULT, world, np.vstack([pts_a, pts_b]), 200)
+    start = clearances(KIN9, arm, np.zeros(KIN9.size), pts_b).min()
+    new_min = min(clearances(KIN9, arm, s.state.a, pts_b).min() for s in new)
+    assert new_min >= start - CLEARANCE_TOL  # B's gap (6 cm) is never reduced
+    assert max(np.hypot(*s.end_error[:2]) for s in new[10:]) < 1e-6 * fs.L  # end held
+    assert any(s.arm_rows for s in new)
+
+
+@pytest.mark.parametrize("n_modes", [5, 9])
+def test_no_sample_comes_closer_than_the_safety_distance(n_modes):
+    kin = fs.kinematics(n_modes)
+    arm = ArmSamples.of(kin)
+    ds = DEFAULT.safe_distance
+    guarded = 0
+    for seed in range(4):
+        sc = fs.scene(seed, kin)
+        points = fs.surface_points(sc)
+        world = fs.world_at(sc, fs.APPROACH)
+        target = Pose(*kin.end_pose(sc.a0))
+        state = FSMState.at_rest(sc.a0)
+        before = first = clearances(kin, arm, state.a, points)
+        lowest = before.copy()
+        for _ in range(40):
+            d = fs.readings(kin, state.a, world)
+            step = fsm_step(kin, state, target, d, fs.SIDES, DEFAULT, obstacle_points=points)
+            after = clearances(kin, arm, step.state.a, points)
+            # the end-pose feedback is never scaled: allow the sample motion it causes
+            xy = sample_xy(kin, arm, state.a)
+            moved = np.linalg.norm(sample_xy(kin, arm, state.a + step.positioning) - xy, axis=1)
+            bound = np.minimum(before, ds) - CLEARANCE_TOL - moved - 1e-9
+            assert np.all(after >= bound), (seed, (bound - after).max())
+            guarded += step.guard < 1.0
+            lowest = np.minimum(lowest, after)
+            before, state = after, step.state
+        far = first >= ds  # started farther than d_s: never closer than d_s (within 1 mm)
+        assert np.all(lowest[far] >= ds - 1e-3), (seed, ds - lowest[far].min())
+        assert np.hypot(*step.end_error[:2]) < 1e-5 * fs.L
+    assert guarded > 0  # the guard did act in these scenes
+
+
+def test_guard_refuses_null_space_motion_into_a_point_but_keeps_positioning():
+    # the arm bent away from A; A gone, the spring returns it: a mapped point sits in its way
+    world, _, _ = _between_stations_scene()
+    bent = _run_fixed(KIN9, DEFAULT, PlacedWorld.of(world.obstacles[0]), None, 150)[-1].state
+    rest = bent.a_rest
+    xy_bent, xy_rest = sample_xy(KIN9, ARM9, bent.a), sample_xy(KIN9, ARM9, rest)
+    j = int(np.argmax(np.linalg.norm(xy_bent - xy_rest, axis=1)))
+    assert np.linalg.norm(xy_bent[j] - xy_rest[j]) > 0.05
+    point = xy_bent[j] + 0.31 * (xy_rest[j] - xy_bent[j]) / np.linalg.norm(xy_rest[j] - xy_bent[j])
+    target = Pose(*KIN9.end_pose(rest))
+    state, free_state = bent._replace(held=None), bent._replace(held=None)
+    nothing = np.full(10, np.inf)
+    d0 = clearances(KIN9, ARM9, state.a, point[None])
+    guarded = 0
+    for _ in range(150):
+        step = fsm_step(
+            KIN9, state, target, nothing, fs.SIDES, DEFAULT, obstacle_points=point[None]
+        )
+        d1 = clearances(KIN9, ARM9, step.state.a, point[None])
+        assert np.all(d1 >= np.minimum(d0, DEFAULT.safe_distance) - CLEARANCE_TOL - 1e-6)
+        guarded += step.guard < 1.0
+        state, d0 = step.state, d1
+        free_state = fsm_step(KIN9, free_state, target, nothing, fs.SIDES, DEFAULT).state
+    assert guarded > 0
+    free_min = clearances(KIN9, ARM9, free_state.a, point[None]).min()
+    assert free_min < DEFAULT.safe_distance - 0.05  # unguarded, the spring runs through it
+    assert np.hypot(*(KIN9.end_pose(state.a) - target.as_array())[:2]) < 1e-6 * fs.L
+
+
+def test_none_or_empty_points_are_the_sensor_point_fsm_bit_for_bit():
+    world, _, _ = _between_stations_scene()
+    for cfg in (DEFAULT, MODAL):
+        ref = _run_fixed(KIN9, cfg, world, None, 30)
+        empty = _run_fixed(KIN9, cfg, world, np.zeros((0, 2)), 30)
+        for r, e in zip(ref, empty, strict=True):
+            np.testing.assert_array_equal(r.state.a, e.state.a)
+            assert e.arm_rows == 0 and e.guard == 1.0
+
+
+def test_arm_rows_keep_the_end_pose_to_first_order():
+    sc = fs.scene(2, KIN9)
+    points = fs.surface_points(sc)
+    world = fs.world_at(sc, fs.APPROACH)
+    state = FSMState.at_rest(sc.a0)
+    target = Pose(*KIN9.end_pose(sc.a0))
+    for _ in range(20):
+        d = fs.readings(KIN9, state.a, world)
+        step = fsm_step(KIN9, state, target, d, fs.SIDES, DEFAULT, obstacle_points=points)
+        je = KIN9.evaluate(step.previous_a).end_jacobian
+        kz = step.avoidance
+        assert np.abs(je @ kz).max() <= 1e-9 * max(1.0, np.abs(kz).max())
+        state = step.state
+
+
+def _settle_trials(n_modes, cfg, seeds):
+    kin = fs.kinematics(n_modes)
+    window = fs.APPROACH + round(2.0 * fs.SLOW_HZ)  # 2 s of slow cycles after the stop
+    out = []
+    for seed in seeds:
+        t = fs.run(seed, kin, cfg, window + 10)
+        out.append((seed, t.delta_a[window:].max(), t.end_error[window:].max()))
+    return out
+
+
+@pytest.mark.parametrize("n_modes", [5, 9])
+def test_default_fsm_settles_within_two_seconds_on_random_scenes(n_modes):
+    for seed, da, err in _settle_trials(n_modes, DEFAULT, range(12)):
+        assert da < SETTLE_THRESHOLD, (seed, da)
+        assert err < 1e-5 * fs.L, (seed, err)
+
+
+def test_the_modal_form_does_not_settle_on_the_same_scenes():
+    # the defect the default removes: the same scenes, the paper's modal form
+    trials = _settle_trials(5, MODAL, range(12))
+    assert sum(da >= SETTLE_THRESHOLD for _, da, _ in trials) >= 3
+
+
+def test_held_intrusion_fades_geometrically():
+    a = np.zeros(KIN9.size)
+    target = Pose(*KIN9.end_pose(a))
+    d = np.full(10, np.inf)
+    d[4] = 0.2
+    state = FSMState.at_rest(a)
+    state = fsm_step(KIN9, state, target, d, fs.SIDES, DEFAULT).state
+    e0 = DEFAULT.safe_distance - 0.2
+    assert state.held[4] == pytest.approx(e0)
+    for t in range(1, 5):
+        step = fsm_step(KIN9, state, target, np.full(10, np.inf), fs.SIDES, DEFAULT)
+        state = step.state
+        assert state.held[4] == pytest.approx(e0 * (1 - DEFAULT.hold_release) ** t)
+        assert step.active[4] and np.count_nonzero(step.active) == 1
+
+
+@pytest.mark.parametrize(
+    ("points", "match"),
+    [
+        (np.zeros((3, 3)), r"shape \(M, 2\)"),
+        (np.zeros(4), r"shape \(M, 2\)"),
+        (np.array([[0.0, math.nan]]), "finite"),
+        (np.array([[0.0, math.inf]]), "finite"),
+        ([["a", "b"]], "numeric"),
+    ],
+)
+def test_bad_obstacle_points_are_refused(points, match):
+    a = np.zeros(KIN9.size)
+    with pytest.raises(ValueError, match=f"`obstacle_points`.*{match}|{match}.*"):
+        fsm_step(KIN9, FSMState.at_rest(a), Pose(*KIN9.end_pose(a)), np.full(10, np.inf),
+                 fs.SIDES, DEFAULT, obstacle_points=points)  # fmt: skip
+
+
+def test_bad_arm_state_and_config_are_refused():
+    a = np.zeros(KIN9.size)
+    target = Pose(*KIN9.end_pose(a))
+    d = np.full(10, np.inf)
+    other = ArmSamples(fs.kinematics(5))
+    with pytest.raises(ValueError, match="`arm` to sample the same mode set"):
+        fsm_step(KIN9, FSMState.at_rest(a), target, d, fs.SIDES, DEFAULT, arm=other)
+    with pytest.raises(ValueError, match="`arm` to be an ArmSamples"):
+        fsm_step(KIN9, FSMState.at_rest(a), target, d, fs.SIDES, DEFAULT, arm="x")
+    bad = FSMState.at_rest(a)._replace(held=np.full(9, 0.1))
+    with pytest.raises(ValueError, match=r"`state.held` to have shape \(10,\)"):
+        fsm_step(KIN9, bad, target, d, fs.SIDES, DEFAULT)
+    with pytest.raises(ValueError, match=r"`state\.held` to be >= 0"):
+        fsm_step(KIN9, bad._replace(held=np.full(10, -0.1)), target, d, fs.SIDES, DEFAULT)
+    with pytest.raises(ValueError, match="`metric` in"):
+        FSMConfig(metric="euclid")
+    with pytest.raises(ValueError, match="`max_arm_rows` to be an integer >= 0"):
+        FSMConfig(max_arm_rows=-1)
+    with pytest.raises(ValueError, match="`hold_release`"):
+        FSMConfig(hold_release=0.0)
+    with pytest.raises(ValueError, match="`samples`"):
+        ArmSamples(KIN9, 0)
+    assert min_clearance(ARM9, a, None) == math.inf
+    assert ModeSet.fourier(9, 1).size == KIN9.size
