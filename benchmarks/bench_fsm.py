@@ -13,9 +13,18 @@ geometric Jacobians of the end (3 x 30) and of the three points (2 x 30 each), J
 np.linalg.pinv, P = I − J_e⁺ J_e, the null-space term by np.linalg.pinv of J_o P (6 x 30,
 the paper's 2 x 3 stacking), q ← q + J_e⁺ δx + [J_o P]⁺ (Ȯ − J_o J_e⁺ δx).
 
+Whole-arm row (issue 14): the controller's FSM (``ModeSet.fourier(9, 1)``, L = 4.88 m, the
+ten side sonars as sensor points, backbone metric) on a straight arm with 50 mapped
+obstacle points 0.2 m beside it, so that 50 backbone samples get a row (the cap); one
+cycle adds the samples' kinematics, the nearest-point search, the 50 rows and the
+clearance guard (its exact check). Baseline in the same run: today's sensor-point step
+(the same kinematics and settings, three sonars reading, no mapped points). Target:
+≤ 100 µs median.
+
 Run: ``python benchmarks/bench_fsm.py`` (single-threaded BLAS: OPENBLAS_NUM_THREADS=1).
 """
 
+import dataclasses
 import math
 import os
 import sys
@@ -26,6 +35,7 @@ os.environ["OPENBLAS_NUM_THREADS"] = "1"
 import numpy as np
 from _timing import format_ratio, format_time, median_time, print_table
 
+from planner.clearance import ArmSamples
 from planner.fsm import FSMConfig, FSMState, _fsm_step, fsm_step
 from planner.kinematics import ModalKinematics
 from planner.modes import ModeSet
@@ -91,6 +101,9 @@ def main():
     assert np.all(np.isfinite(q_next))
     t_chain = median_time(lambda: chain_mk_step(q, xd, d, sides, idx, link, cfg), repeat=REPEAT)
 
+    t_arm, t_sensor, n_rows = whole_arm_times()
+    arm_label = f"whole-arm FSM step ({n_rows} obstacle constraints)"
+
     rows = [
         ["modal kinematics alone (end + 3 points)", format_time(t_kin), ""],
         ["FSM cycle, unchecked (_fsm_step)", format_time(t_fsm), format_ratio(t_chain / t_fsm)],
@@ -106,10 +119,46 @@ def main():
         f"FSM cycle / kinematics alone: {t_fsm / t_kin:.2f} (load-independent view of the "
         f"algebra's cost: {format_time(t_fsm - t_kin)} on top of the kinematics)"
     )
+    print_table(
+        ["step (fourier(9, 1), L = 4.88 m, 10 sonars)", "median", "vs sensor-point step"],
+        [
+            ["sensor-point FSM step (3 active sonars)", format_time(t_sensor), "1x"],
+            [arm_label, format_time(t_arm), format_ratio(t_arm / t_sensor)],
+        ],
+        title="Whole-arm FSM step (issue 14)",
+    )
+    print(f"target whole-arm step ≤ 100 µs: {'met' if t_arm <= 100e-6 else 'NOT met'} "
+          f"({format_time(t_arm)})")  # fmt: skip
     ok_abs = t_fsm <= 30e-6
     ok_rel = t_chain / t_fsm >= 3.0
     print(f"target ≤ 30 µs: {'met' if ok_abs else 'NOT met'} ({format_time(t_fsm)})")
     print(f"target ≥ 3x vs chain: {'met' if ok_rel else 'NOT met'} ({t_chain / t_fsm:.2f}x)")
+
+
+def whole_arm_times():
+    """(whole-arm step, sensor-point step, rows): medians (s) of the unchecked step."""
+    from console.runtime.controller_config import ControllerConfig
+    from planner.sensors import SensorArray
+
+    us = SensorArray.testbed(LENGTH).select("us")
+    side = [i for i, sp in enumerate(us.specs) if sp.side != "front"]
+    kin = ModalKinematics(ModeSet.fourier(9, 1), LENGTH, GRID, us.s[side])
+    sides = us.side[side]
+    cfg = next(f.default for f in dataclasses.fields(ControllerConfig) if f.name == "fsm")
+    arm = ArmSamples.of(kin)
+    a = np.zeros(kin.size)
+    xd = kin.end_pose(a)
+    d = np.full(len(side), np.inf)
+    d[[2, 4, 7]] = [0.2, 0.25, 0.22]  # three sonars read inside the safety distance
+    pts = np.stack([np.full(50, 0.2), np.linspace(1.0, 4.5, 50)], axis=-1)  # (50, 2) m
+    state = FSMState.at_rest(a)
+    for _ in range(5):  # steady: rest pose cached, offset non-zero
+        state = _fsm_step(kin, state, xd, d, sides, cfg, pts, arm).state
+    step = _fsm_step(kin, state, xd, d, sides, cfg, pts, arm)
+    assert step.arm_rows == 50, step.arm_rows
+    t_arm = median_time(lambda: _fsm_step(kin, state, xd, d, sides, cfg, pts, arm), repeat=REPEAT)
+    t_sensor = median_time(lambda: _fsm_step(kin, state, xd, d, sides, cfg), repeat=REPEAT)
+    return t_arm, t_sensor, step.arm_rows
 
 
 if __name__ == "__main__":

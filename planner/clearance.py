@@ -37,8 +37,11 @@ at most ``GUARD_HALVINGS`` times, and otherwise refused (α = 0). The first-orde
 has a slack of ``LINEAR_TOL`` (else a sample sitting on its bound would refuse every step
 for a vanishing approach), so a sample inside d_s may creep inward by at most
 ``CLEARANCE_TOL`` per cycle where the least squares cannot push every row out. The
-end-pose feedback δa_pos is never scaled: it corrects the previous cycle's second-order
-end error and may move a sample by as much (sub-millimetre with the default gains).
+exact check is skipped when α = 1 and every sample keeps a first-order slack of at least
+the largest first-order sample motion ρ of the step (the distance's second-order error
+is at most ρ² / d_j < ρ). The end-pose feedback δa_pos is never scaled: it corrects the
+previous cycle's second-order end error and may move a sample by as much (sub-millimetre
+with the default gains).
 
 Backbone-motion metric (used by ``FSMConfig.metric = "backbone"``, see
 :mod:`planner.fsm`): W = (1/J) Σ_j J_j(0)ᵀ J_j(0) (N x N, m² per unit participation²) on
@@ -53,6 +56,7 @@ from typing import NamedTuple
 import numpy as np
 
 from planner._checks import count
+from planner.backbone import cumulative_trapezoid
 from planner.kinematics import KinematicState, ModalKinematics
 
 CLEARANCE_TOL = 2e-5
@@ -85,6 +89,7 @@ class ArmSamples:
         j = kin.n if samples is None else count("samples", samples, 1)
         self.s = kin.length * np.arange(1, j + 1) / j  # (J,) m
         self.kin = ModalKinematics(kin.modes, kin.length, kin.n, self.s)
+        self._on_nodes = j == kin.n
         jac0 = self.kin.evaluate(kin.modes.zeros()).point_jacobians.reshape(-1, kin.size)
         w = jac0.T @ jac0 / j  # (N, N): mean over samples of J_jᵀ J_j at a = 0
         self.metric = 0.5 * (w + w.T)
@@ -92,6 +97,20 @@ class ArmSamples:
         self.metric_inverse = 0.5 * (g + g.T)  # W⁻¹, (N, N)
         self.metric.setflags(write=False)
         self.metric_inverse.setflags(write=False)
+
+    def positions(self, a: np.ndarray) -> np.ndarray:
+        """Sample positions (J, 2) m at shape a (N,) without Jacobians (the grid's
+        cumulative trapezoid (2.3)-(2.4), linear in between, as the kinematics)."""
+        kin = self.kin
+        theta, stretch = kin.grid_shape(a)
+        f = np.empty((theta.size, 2))
+        np.multiply(stretch, np.sin(theta), out=f[:, 0])
+        np.multiply(stretch, np.cos(theta), out=f[:, 1])
+        xy = cumulative_trapezoid(f, kin.s[1] - kin.s[0])
+        if self._on_nodes:
+            return xy[1:]
+        return np.stack([np.interp(self.s, kin.s, xy[:, 0]), np.interp(self.s, kin.s, xy[:, 1])],
+                        axis=-1)  # fmt: skip
 
     @classmethod
     def of(cls, kin: ModalKinematics) -> ArmSamples:
@@ -129,10 +148,11 @@ def check_obstacle_points(points) -> np.ndarray:
 def nearest_points(xy: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distance (J,) m and index (J,) of the nearest of ``points`` (M, 2), M ≥ 1, to each
     of ``xy`` (J, 2)."""
-    diff = xy[:, None, :] - points[None, :, :]  # (J, M, 2)
-    d2 = np.einsum("jmk,jmk->jm", diff, diff)
+    d2 = (xy * xy).sum(axis=1)[:, None] + (points * points).sum(axis=1)[None, :]
+    d2 -= 2.0 * (xy @ points.T)  # ‖p − o‖², (J, M), to rank the candidates
     idx = np.argmin(d2, axis=1)
-    return np.sqrt(d2[np.arange(xy.shape[0]), idx]), idx
+    diff = xy - points[idx]  # exact distance of the nearest (no cancellation)
+    return np.sqrt(np.einsum("jk,jk->j", diff, diff)), idx
 
 
 class ArmRows(NamedTuple):
@@ -208,8 +228,14 @@ def guard_scale(
         alpha = float(min(1.0, lim.min()))
     if alpha <= 0.0:
         return 0.0
+    move = jac @ (fixed + alpha * free)  # (J, 2) first-order motion of every sample
+    reach = float(np.sqrt(np.einsum("jk,jk->j", move, move).max()))
+    if alpha == 1.0 and np.all(c + w - LINEAR_TOL >= reach):
+        # every sample keeps a first-order slack of the largest sample motion: the
+        # second-order error (≤ reach² / d_j, d_j > reach here) cannot use it up
+        return 1.0
     for _ in range(GUARD_HALVINGS + 1):
-        xy = arm.kin._evaluate(a + fixed + alpha * free).points
+        xy = arm.positions(a + fixed + alpha * free)
         d_new, _ = nearest_points(xy, points)  # exact clearances of the candidate step
         if np.all(d_new >= bound - CLEARANCE_TOL):
             return alpha

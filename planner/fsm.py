@@ -730,13 +730,14 @@ def _fsm_step(
         e_w = e_ext.copy()
         e_w[-1] = arm.metric @ offset  # [E; (W d)ᵀ]
         h_mat = np.dot(e_w, g_inv)  # [E W⁻¹; dᵀ]
-        gm = np.dot(h_mat, e_w.T).ravel().tolist()  # E W⁻¹ Eᵀ blocks and E d
+        gram = np.dot(h_mat, e_w.T)  # E W⁻¹ Eᵀ blocks and E d
         mu2 = cfg.motion_damping**2
     else:
         g_inv = None
         h_mat = e_ext
-        gm = np.dot(e_ext, e_ext.T).ravel().tolist()  # Gram of [E; dᵀ]: M, C, R blocks and E d
+        gram = np.dot(e_ext, e_ext.T)  # Gram of [E; dᵀ]: M, C, R blocks and E d
         mu2 = cfg.damping**2
+    gm = gram[:3].ravel().tolist() if n_arm else gram.ravel().tolist()
     m00, m01, m02 = gm[0:3]
     m11, m12 = gm[nr + 1 : nr + 3]
     m22 = gm[2 * nr + 2]
@@ -775,9 +776,14 @@ def _fsm_step(
     p2 = i02 * q0 + i12 * q1 + i22 * q2
     if o:
         inv = (i00, i01, i02, i11, i12, i22)
-        coef_z, gram_rows, zz = _null_space_coefficients(
-            gm, nr, o, inv, (dx0, dx1, dx2), o_dot, mu2
-        )
+        if n_arm:
+            coef_z, gram_rows, zz = _null_space_coefficients_np(
+                gram, o, inv, (dx0, dx1, dx2), o_dot, mu2
+            )
+        else:
+            coef_z, gram_rows, zz = _null_space_coefficients(
+                gm, nr, o, inv, (dx0, dx1, dx2), o_dot, mu2
+            )
         kk = cfg.avoid_gain
         scale_z = (
             kk
@@ -907,6 +913,20 @@ def _null_space_coefficients(gm, nr, o, inv, dx, o_dot, mu2):
     coef = [-sum(y[i] * wr[i][c] for i in range(o)) for c in range(3)] + list(y)
     zz = sum(y[i] * s_mat[i][j] * y[j] for i in range(o) for j in range(o))
     return coef, s_mat, zz
+
+
+def _null_space_coefficients_np(g, o, inv, dx, o_dot, mu2):
+    """:func:`_null_space_coefficients` in numpy on the Gram array g (4 + o, 4 + o), for
+    the many rows of the whole arm."""
+    i00, i01, i02, i11, i12, i22 = inv
+    m_inv = np.array(((i00, i01, i02), (i01, i11, i12), (i02, i12, i22)))
+    c = g[3 : 3 + o, :3]  # C = J_o J_eᵀ (o, 3)
+    w = c @ m_inv  # W = C M⁻¹ (o, 3)
+    s_mat = g[3 : 3 + o, 3 : 3 + o] - w @ c.T  # S = R − W Cᵀ
+    r = np.asarray(o_dot) - w @ np.asarray(dx)  # (3.3.6) Ȯ − J_o J_e^+ δx
+    y = np.linalg.solve(s_mat + mu2 * np.eye(o), r)
+    coef = [*(-(w.T @ y)).tolist(), *y.tolist()]
+    return coef, s_mat.tolist(), float(y @ s_mat @ y)
 
 
 def _zeros(n: int) -> np.ndarray:

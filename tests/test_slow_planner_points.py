@@ -1,0 +1,49 @@
+"""SlowJob.obstacle_points: the slow planner's whole-arm input (contract with the map)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from console.runtime.clock import VirtualClock
+from console.runtime.controller import ControllerConfig
+from console.runtime.live import LiveService
+from planner.world import Circle, World
+
+
+def _job():
+    """A slow job of the testbed with an obstacle in a side sonar's range (FSM active)."""
+    world = World.static(Circle("c", (0.33, 1.71), 0.1))
+    svc = LiveService(ControllerConfig.testbed(world), VirtualClock())
+    svc.advance(0.5)
+    ctl = svc.controller
+    job = ctl._slow_job(ctl.t)
+    assert np.isfinite(job.distances).any()
+    return ctl.planner, job
+
+
+def test_none_or_empty_points_plan_exactly_as_without_them():
+    planner, job = _job()
+    assert job.obstacle_points is None  # nothing fills it yet (the map work does)
+    ref = planner.plan(job)
+    empty = planner.plan(replace(job, obstacle_points=np.zeros((0, 2))))
+    np.testing.assert_array_equal(ref.state.a, empty.state.a)
+    np.testing.assert_array_equal(ref.active, empty.active)
+    assert ref.fault is None and empty.fault is None
+
+
+def test_points_are_used_and_bad_points_latch_a_named_fault():
+    planner, job = _job()
+    ref = planner.plan(job)
+    arm = planner.kin.backbone(job.state.a).at(np.linspace(2.5, 3.5, 6)).points
+    points = arm + np.array([0.2, 0.0])  # 20 cm beside the arm, inside d_s = 0.30 m
+    near = planner.plan(replace(job, obstacle_points=points))
+    assert near.fault is None
+    assert not np.array_equal(near.state.a, ref.state.a)
+    assert not planner.is_light(replace(job, obstacle_points=points))
+    bad = planner.plan(replace(job, obstacle_points=np.full((2, 3), 0.0)))
+    assert bad.fault is not None and bad.fault[0] == "solver_error"
+    assert "obstacle_points" in bad.fault[2] and "(M, 2)" in bad.fault[2]
+    nan = planner.plan(replace(job, obstacle_points=np.array([[np.nan, 0.0]])))
+    assert nan.fault is not None and "finite" in nan.fault[2]
