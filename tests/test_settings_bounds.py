@@ -208,7 +208,9 @@ def test_zero_psm_push_rate_holds_the_push_exactly():
     svc = _service()
     held = svc.snapshot().psm_amplitudes.copy()
     assert held.max() > 0.0
-    assert svc.submit(to_domain(PlannerSettings(psm_push_rate=0.0))).ok
+    # the FSM off, so that the arm does not deform away from the circle and sensor 10
+    # keeps detecting (the default FSM clears it within the 0.5 s)
+    assert svc.submit(to_domain(PlannerSettings(psm_push_rate=0.0, fsm=False))).ok
     snap = svc.advance(0.5)
     assert 10 in snap.psm_active
     assert snap.psm_amplitudes.tolist() == held.tolist()

@@ -44,6 +44,8 @@ class ControllerConfig:
         by the backbone's motion (``metric="backbone"``) and holds an obstacle point's
         intrusion with a release of 0.1 per cycle: together they remove the limit cycles
         of the paper's modal form on this 4.88 m arm (``planner.fsm``, "Limit cycles").
+        Its ``max_offset_step`` is then in m of RMS backbone motion per cycle: 0.02 m, above
+        what the default push asks (≤ g d_s = 0.015 m of point motion per cycle).
     fsm_enabled, psm_enabled : bool
         Planner switches.
     lsrf : str
@@ -110,7 +112,12 @@ class ControllerConfig:
     fsm_stretch_modes: int = 1
     grid: int = 100
     fsm: FSMConfig = FSMConfig(
-        push_gain=0.05, safe_distance=0.30, spring=0.02, metric="backbone", hold_release=0.1
+        push_gain=0.05,
+        safe_distance=0.30,
+        spring=0.02,
+        metric="backbone",
+        hold_release=0.1,
+        max_offset_step=0.02,
     )
     fsm_enabled: bool = True
     psm_enabled: bool = True
