@@ -216,9 +216,14 @@ def _settle_trials(n_modes, cfg, seeds):
     return out
 
 
+#: Seeds per mode count: the first ones, and at 9 modes four where the sensor-point modal
+#: form (the default before) chatters above the threshold (of the first 100).
+SETTLE_SEEDS = {5: range(12), 9: [*range(8), 39, 64, 75, 81]}
+
+
 @pytest.mark.parametrize("n_modes", [5, 9])
 def test_default_fsm_settles_within_two_seconds_on_random_scenes(n_modes):
-    for seed, da, err in _settle_trials(n_modes, DEFAULT, range(12)):
+    for seed, da, err in _settle_trials(n_modes, DEFAULT, SETTLE_SEEDS[n_modes]):
         assert da < SETTLE_THRESHOLD, (seed, da)
         assert err < 1e-5 * fs.L, (seed, err)
 
