@@ -41,7 +41,12 @@ class ControllerConfig:
     grid : int
         FSM backbone grid segments and PSM segments n_d.
     fsm : FSMConfig
-        FSM gains (push gain, safety distance, damping, spring).
+        FSM gains (push gain, safety distance, damping, spring). The default measures steps
+        by the backbone's motion (``metric="backbone"``) and holds an obstacle point's
+        intrusion with a release of 0.1 per cycle: together they remove the limit cycles
+        of the paper's modal form on this 4.88 m arm (``planner.fsm``, "Limit cycles").
+        Its ``max_offset_step`` is then in m of RMS backbone motion per cycle: 0.02 m, above
+        what the default push asks (≤ g d_s = 0.015 m of point motion per cycle).
     fsm_enabled, psm_enabled : bool
         Planner switches.
     lsrf : str
@@ -121,7 +126,14 @@ class ControllerConfig:
     fsm_modes: int = 9
     fsm_stretch_modes: int = 1
     grid: int = 100
-    fsm: FSMConfig = FSMConfig(push_gain=0.05, safe_distance=0.30, spring=0.02)
+    fsm: FSMConfig = FSMConfig(
+        push_gain=0.05,
+        safe_distance=0.30,
+        spring=0.02,
+        metric="backbone",
+        hold_release=0.1,
+        max_offset_step=0.02,
+    )
     fsm_enabled: bool = True
     psm_enabled: bool = True
     lsrf: str = "triangle"
