@@ -12,10 +12,11 @@ from console.runtime.live import LiveService
 from planner.world import Circle, World
 
 
-def _job():
+def _job(obstacle_map: bool = True):
     """A slow job of the testbed with an obstacle in a side sonar's range (FSM active)."""
     world = World.static(Circle("c", (0.33, 1.71), 0.1))
-    svc = LiveService(ControllerConfig.testbed(world), VirtualClock())
+    config = ControllerConfig.testbed(world, obstacle_map=obstacle_map)
+    svc = LiveService(config, VirtualClock())
     svc.advance(0.5)
     ctl = svc.controller
     job = ctl._slow_job(ctl.t)
@@ -24,8 +25,8 @@ def _job():
 
 
 def test_none_or_empty_points_plan_exactly_as_without_them():
-    planner, job = _job()
-    assert job.obstacle_points is None  # nothing fills it yet (the map work does)
+    planner, job = _job(obstacle_map=False)
+    assert job.obstacle_points is None  # the map is off: nothing fills it
     ref = planner.plan(job)
     empty = planner.plan(replace(job, obstacle_points=np.zeros((0, 2))))
     np.testing.assert_array_equal(ref.state.a, empty.state.a)
@@ -33,8 +34,17 @@ def test_none_or_empty_points_plan_exactly_as_without_them():
     assert ref.fault is None and empty.fault is None
 
 
-def test_points_are_used_and_bad_points_latch_a_named_fault():
+def test_the_map_fills_the_jobs_points():
     planner, job = _job()
+    pts = job.obstacle_points
+    assert pts is not None and pts.ndim == 2 and pts.shape[1] == 2 and len(pts) > 0
+    # mapped from the obstacle: every point within a few cm of the circle's surface
+    gap = np.hypot(pts[:, 0] - 0.33, pts[:, 1] - 1.71) - 0.1
+    assert np.all(np.abs(gap) < 0.05)
+
+
+def test_points_are_used_and_bad_points_latch_a_named_fault():
+    planner, job = _job(obstacle_map=False)
     ref = planner.plan(job)
     arm = planner.kin.backbone(job.state.a).at(np.linspace(2.5, 3.5, 6)).points
     points = arm + np.array([0.2, 0.0])  # 20 cm beside the arm, inside d_s = 0.30 m
