@@ -237,6 +237,12 @@ class Static:
         return self
 
     @property
+    def rest_span(self) -> tuple[float, float]:
+        """(a, b) s: the offset is the same at every t <= a, and at every t >= b (here
+        always: (inf, -inf))."""
+        return (math.inf, -math.inf)
+
+    @property
     def is_static(self) -> bool:
         return True
 
@@ -278,6 +284,12 @@ class Linear:
                     f"Expected `stop_time` >= `start_time` = {t0:g} s, got {self.stop_time!r}"
                 )
             object.__setattr__(self, "stop_time", t1)
+
+    @property
+    def rest_span(self) -> tuple[float, float]:
+        """(a, b) s: the offset is the same at every t <= a (it waits at ``start``), and at
+        every t >= b (it holds after ``stop_time``; inf if it never stops)."""
+        return (self.start_time, math.inf if self.stop_time is None else self.stop_time)
 
     def delayed(self, dt: float) -> Linear:
         """The same motion ``dt`` seconds later: offset'(t) = offset(t − dt)."""
@@ -336,6 +348,12 @@ class Waypoints:
         object.__setattr__(self, "times", _readonly(t))
         object.__setattr__(self, "positions", _readonly(p))
 
+    @property
+    def rest_span(self) -> tuple[float, float]:
+        """(a, b) s: the offset is the same at every t <= a (the first waypoint's time), and
+        at every t >= b (the last's)."""
+        return (float(self.times[0]), float(self.times[-1]))
+
     def delayed(self, dt: float) -> Waypoints:
         """The same motion ``dt`` seconds later: offset'(t) = offset(t − dt)."""
         return Waypoints(self.times + _time("dt", dt), self.positions)
@@ -385,6 +403,11 @@ class Periodic:
         object.__setattr__(self, "period", positive("period", self.period))
         ph = finite_array("phase", np.broadcast_to(np.asarray(self.phase, dtype=float), (2,)))
         object.__setattr__(self, "phase", _readonly(ph))
+
+    @property
+    def rest_span(self) -> tuple[float, float]:
+        """(a, b) s as for the other laws: a periodic motion never rests, (-inf, inf)."""
+        return (-math.inf, math.inf)
 
     def delayed(self, dt: float) -> Periodic:
         """The same motion ``dt`` seconds later: offset'(t) = offset(t − dt), the phase
@@ -1377,6 +1400,27 @@ class World:
             for i, o in enumerate(self.obstacles)
             if not o.motion.is_static
         )
+
+    @cached_property
+    def _rest_spans(self) -> tuple[tuple[float, float], ...]:
+        """The ``rest_span`` of each moving obstacle, in world order."""
+        return tuple(o.motion.rest_span for o in self.obstacles if not o.motion.is_static)
+
+    def rest_phase(self, t: float) -> tuple[bool, ...] | None:
+        """Where every moving obstacle rests at time ``t`` (s): for each, in world order,
+        False while it waits before its motion, True once it holds after it; None when one
+        of them is moving at ``t``. Two times with the same phase have the same
+        :meth:`offsets`, bit for bit (each law gives its resting offset by the same
+        operations at every time of a rest); () for a world without motion."""
+        out = []
+        for a, b in self._rest_spans:
+            if t <= a:
+                out.append(False)
+            elif t >= b:
+                out.append(True)
+            else:
+                return None
+        return tuple(out)
 
     def offsets(self, t: float) -> np.ndarray:
         """Offsets (n, 2) m of every obstacle at time ``t`` (s), in world order."""

@@ -9,7 +9,15 @@ import pytest
 
 from console.headless.runner import replay, run_scenario
 from console.runtime.clock import VirtualClock
-from console.runtime.commands import AddObstacle, AddViaPoints, EStop, Execute, Rearm, ResetFaults
+from console.runtime.commands import (
+    AddObstacle,
+    AddViaPoints,
+    ChangeSettings,
+    EStop,
+    Execute,
+    Rearm,
+    ResetFaults,
+)
 from console.runtime.controller import Controller, ControllerConfig
 from console.runtime.live import LiveService
 from planner.pose import Pose
@@ -106,6 +114,36 @@ def test_via_point_is_reached_and_end_effector_held():
     assert snap.via_index == 1
     assert math.hypot(snap.end_pose[0] - 0.4, snap.end_pose[1] - 4.75) < 2e-3
     assert abs(snap.end_pose[2] - 0.15) < 2e-3
+
+
+def test_frames_follow_settings_and_target_changes_and_hold_every_field():
+    # A frame shares what did not change with the one before (the settings, the target's
+    # array); after a change the next frame shows the new values and the old keeps its own.
+    from dataclasses import fields
+
+    from console.runtime.publisher import Frame
+
+    svc = service()
+    svc.advance(0.1)
+    f0 = svc.controller.frame
+    assert set(vars(f0)) == {f.name for f in fields(Frame)}
+    assert f0.settings == {"fsm": True, "psm": True, "lsrf": "triangle",
+                           "fsm_push_gain": 0.05, "safety_distance": 0.30,
+                           "psm_push_rate": 0.005}  # ControllerConfig's defaults  # fmt: skip
+    np.testing.assert_array_equal(f0.target, (0.0, 4.88, 0.0))  # the straight arm's end
+    assert svc.submit(ChangeSettings(fsm=False, lsrf="cosine", psm_push_rate=0.01)).ok
+    assert svc.submit(AddViaPoints(points=[Pose(0.4, 4.75, 0.15)])).ok
+    assert svc.submit(Execute()).ok
+    svc.advance(1.0)
+    f1 = svc.controller.frame
+    assert f1.settings == {**f0.settings, "fsm": False, "lsrf": "cosine", "psm_push_rate": 0.01}
+    assert f0.settings["fsm"] is True and f0.settings["lsrf"] == "triangle"
+    target = svc.controller.task.target
+    np.testing.assert_array_equal(f1.target, (target.x, target.y, target.theta))
+    assert 0.0 < f1.target[0] < 0.4  # on its way to the via point
+    np.testing.assert_array_equal(f0.target, (0.0, 4.88, 0.0))
+    with pytest.raises(ValueError):
+        f1.target[0] = 1.0  # shared by frames: read-only
 
 
 def test_unreachable_via_point_is_refused_and_never_queued():
@@ -264,13 +302,17 @@ class StubController:
         self.timing = ()
         self.overran: list[bool] = []
         self.servo_times: list[float] = []
+        self.servo_args: list[float] = []
+        self.fast_args: list[float] = []
         self.between_stages = None
 
     def servo_tick(self, t):
         self.servo_times.append(self.clock.now())
+        self.servo_args.append(t)
         self.clock.work(self.servo_work)
 
     def fast_tick(self, t):
+        self.fast_args.append((t, self.clock.now()))
         work = self.fast_work(len(self.overran))
         self.clock.work(work / 2)
         if self.between_stages is not None:
@@ -321,6 +363,20 @@ def test_sustained_overruns_are_reported_every_cycle():
     sch.run_until(0.2)
     fast = sch.loops[1]
     assert fast.overruns == fast.cycles and all(ctl.overran)
+
+
+def test_a_late_servo_integrates_to_its_due_time_and_the_fast_tick_sees_its_start():
+    # Every wait ends 400 µs late: the servo is still stepped to its due times, exactly one
+    # period apart (so the emulated servo takes one 1-ms step per cycle, not two of half),
+    # while the fast tick is told the time it starts at.
+    _clock, ctl, sch = scripted(lambda k: 1e-4, wake_late=4e-4)
+    sch.run_until(0.05)
+    assert len(ctl.servo_args) >= 45
+    assert ctl.servo_args == [k * 1e-3 for k in range(len(ctl.servo_args))]
+    late = [s - t for t, s in zip(ctl.servo_args, ctl.servo_times, strict=True)]
+    assert min(late[1:]) >= 3.9e-4  # every cycle after the first started 400 µs late
+    for t, now in ctl.fast_args[1:]:
+        assert t == now and t % 2e-3 > 3e-4  # its start, 400 µs past an even ms
 
 
 def test_the_servo_runs_between_the_stages_of_a_long_fast_tick():

@@ -455,6 +455,25 @@ def test_periodic_motion():
         assert np.hypot(*(m.at(t) - (1.0, 0.0))) == pytest.approx(0.5)
 
 
+def test_rest_phase_says_when_every_obstacle_rests_and_equal_phases_place_alike():
+    world = World.of(
+        Circle("c", (0.0, 1.0), 0.1),
+        (Circle("m", (0.0, 0.0), 0.1), Linear((0.3, 0.0), (-0.05, 0.0), 1.0, 2.0)),
+        MovingObstacle(Wall("w", (0, 0), (0, 1)), Waypoints([3.0, 4.0], [(0, 0), (2, 0)])),
+    )
+    # the line moves during [1, 2] s, the wall during [3, 4] s; the circle never
+    assert world.rest_phase(0.0) == world.rest_phase(1.0) == (False, False)
+    assert world.rest_phase(1.5) is None and world.rest_phase(3.5) is None
+    assert world.rest_phase(2.0) == world.rest_phase(2.99) == (True, False)
+    assert world.rest_phase(4.0) == world.rest_phase(1e6) == (True, True)
+    for t0, t1 in ((0.0, 1.0), (2.0, 2.99), (4.0, 1e6)):  # the same bits at both times
+        assert world.offsets(t0).tobytes() == world.offsets(t1).tobytes()
+    np.testing.assert_allclose(world.offsets(2.5)[1], (0.25, 0.0))  # 0.3 − 0.05 · 1 s
+    assert World.static(Circle("c", (0.0, 1.0), 0.1)).rest_phase(5.0) == ()
+    spin = World.of((Circle("p", (0, 0), 0.1), Periodic((0, 0), (1, 1), 2.0)))
+    assert spin.rest_phase(-10.0) is None and spin.rest_phase(10.0) is None
+
+
 def test_world_at_places_moving_obstacles():
     world = World.of(
         Circle("c", (0.0, 1.0), 0.1),

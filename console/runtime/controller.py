@@ -29,7 +29,7 @@ from console.runtime.command_book import CommandBook
 from console.runtime.controller_config import ControllerConfig, poll_schedule
 from console.runtime.handlers import CommandHandlers
 from console.runtime.inbox import Inbox, PendingCommand
-from console.runtime.publisher import Frame, Publisher, clearances, compose_frame, truss_samples
+from console.runtime.publisher import Frame, FrameComposer, Publisher, clearances, truss_samples
 from console.runtime.reachability import Reachability
 from console.runtime.safety import EStopLane, SafetyLatch
 from console.runtime.sensing import SensorIntake
@@ -96,6 +96,9 @@ class Controller:
         self._overruns_in_a_row = 0
         self._fsm_active = np.zeros(fsm_s.size, dtype=bool)
         self._fsm_ids = np.concatenate([sensors.ids[self._us_side_idx], self._ir_ids])
+        self._psm_ids: tuple[bytes, tuple[int, ...]] = (b"", ())  # (flags' bytes, their ids)
+        self._fsm_ids_of: tuple = (None, ())  # (the _fsm_active array, its ids)
+        self.composer = FrameComposer()
         self.timing: tuple = ()
         self.servo_remote = False  # the servo runs in a process of its own
         self.slow_worker = None  # plans the slow loop on its own thread (wall clock)
@@ -251,7 +254,7 @@ class Controller:
         except Exception as exc:
             self._internal_fault("slow loop", exc)
         self.slow_cycles += 1
-        self.fsm_active_cycles += bool(self._fsm_active.any())
+        self.fsm_active_cycles += bool(np.count_nonzero(self._fsm_active))
 
     def _slow(self, t: float) -> None:
         if self.latch.holding:
@@ -322,12 +325,16 @@ class Controller:
         before and after their motion), so the geometry is built only when it changes."""
         world = self.book.world
         cached = self._placed_cache
+        phase = world.rest_phase(t)  # equal phases: the same offsets, nothing to compare
         if cached is not None and cached[0] is world:
-            if cached[2] is None or np.array_equal(world.offsets(t), cached[2]):
+            if cached[2] is None or (phase is not None and phase == cached[3]):
+                return cached[1]
+            if np.array_equal(world.offsets(t), cached[2]):
+                self._placed_cache = (*cached[:3], phase)
                 return cached[1]
         placed = world.at(t)
         static = all(o.motion.is_static for o in world.obstacles)
-        self._placed_cache = (world, placed, None if static else placed.offsets)
+        self._placed_cache = (world, placed, None if static else placed.offsets, phase)
         return placed
 
     def _chain(self):
@@ -350,11 +357,18 @@ class Controller:
 
     def psm_active_ids(self) -> tuple[int, ...]:
         """Ids of the IR sensors whose pushes deform the shape now."""
-        return tuple(int(i) for i in self._ir_ids[self.shape.psm_active])
+        active = self.shape.psm_active
+        key = active.tobytes()  # a new array each cycle, mostly with the same flags
+        if key != self._psm_ids[0]:
+            self._psm_ids = (key, tuple(int(i) for i in self._ir_ids[active]))
+        return self._psm_ids[1]
 
     def fsm_active_ids(self) -> tuple[int, ...]:
         """Ids of the sensors that are active FSM obstacle points."""
-        return tuple(int(i) for i in self._fsm_ids[self._fsm_active])
+        active = self._fsm_active  # replaced, never written, by the slow loop's results
+        if active is not self._fsm_ids_of[0]:
+            self._fsm_ids_of = (active, tuple(int(i) for i in self._fsm_ids[active]))
+        return self._fsm_ids_of[1]
 
     def mode(self) -> str:
         latch = self.latch
@@ -363,7 +377,7 @@ class Controller:
     def _publish(self, chain=None, placed=None) -> None:
         chain = self._chain() if chain is None else chain
         placed = self.book.world.at(self.t) if placed is None else placed
-        self.publisher.publish(compose_frame(self, chain, placed))
+        self.publisher.publish(self.composer.compose(self, chain, placed))
 
 
 def _nothing() -> None:

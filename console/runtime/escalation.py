@@ -46,12 +46,15 @@ class Escalator:
     def update(self, fit, psm_active: np.ndarray, detected: np.ndarray, saturated: bool,
                t: float) -> None:  # fmt: skip
         """Flag PSM deformations that would need legs beyond their strokes (or singular)."""
+        pushed = psm_active & detected
+        if not np.count_nonzero(pushed):
+            return  # no pushing sensor detects: nothing escalates, whatever the fit
         near = self.near
         usage = fit.demand.max(axis=1)
         strained = (usage >= self.usage_limit * 0.95) | fit.singular
         if saturated:
             strained |= usage >= usage.max() * 0.999  # the bays that stopped the push
-        need = psm_active & detected & (near & strained[None, :]).any(axis=1)
+        need = pushed & (near & strained[None, :]).any(axis=1)
         if need.any():
             newly = need & (self.until < t)
             self.until[need] = t + self.hold_s

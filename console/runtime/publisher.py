@@ -201,26 +201,54 @@ def _obstacle_state(placed_shape, world: World, clearance: float) -> ObstacleSta
 def compose_frame(ctl, chain, placed) -> Frame:
     """The frame of controller ``ctl``'s current cycle, on the realised arm ``chain`` in
     the world ``placed`` (references to the parts' current values, a few copies)."""
-    book, shape, latch = ctl.book, ctl.shape, ctl.latch
-    physics = ctl.testbed.physics
-    return Frame(
-        t=ctl.t, cycle=ctl.cycle, applied=ctl.applied, mode=ctl.mode(),
-        estop=latch.estop, faults=tuple(latch.faults.values()), safety=latch.state.value,
-        estops=latch.estops_applied, fit=shape.fit, chain=chain,
-        true_legs=ctl.testbed.axes.true_lengths.copy(),
-        target=ctl.task.target.as_array(), reference=shape.reference.points,
-        modified=shape.modified.points,
-        legs_cmd=shape.legs_cmd.reshape(ctl.spec.n_bays, 3), latest=dict(ctl.sensing.latest),
-        sensors=ctl.sensors, positions=physics.positions, axes=physics.axes,
-        psm_amplitudes=shape.psm_state.amplitudes,
-        psm_active=ctl.psm_active_ids(), fsm_active=ctl.fsm_active_ids(),
-        escalations=tuple(shape.escalator.escalations),
-        via=tuple(v.pose for v in book.via), via_index=book.via_index, world=book.world,
-        placed=placed, timing=ctl.timing,
-        settings={
-            "fsm": book.fsm_enabled, "psm": book.psm_enabled, "lsrf": shape.lsrf,
-            "fsm_push_gain": book.fsm_config.push_gain,
-            "safety_distance": book.fsm_config.safe_distance,
-            "psm_push_rate": shape.ir_push.growth_rate,
-        },
-    )  # fmt: skip
+    return FrameComposer().compose(ctl, chain, placed)
+
+
+class FrameComposer:
+    """Composes one controller's frames, cycle after cycle (loop thread).
+
+    What a frame holds that changes only on a command or a slow cycle (the target pose as
+    an array, the planner settings) is built when it changes and shared, read-only, by the
+    frames that follow; the frame itself is built without the dataclass's per-field
+    ``__setattr__`` of a frozen ``__init__``.
+    """
+
+    def __init__(self) -> None:
+        self._target: tuple = (None, None)  # (the task's target Pose, its array)
+        self._settings: tuple = (None, None)  # (what the settings are made of, the dict)
+
+    def compose(self, ctl, chain, placed) -> Frame:
+        """The frame of controller ``ctl``'s current cycle (see :func:`compose_frame`)."""
+        book, shape, latch = ctl.book, ctl.shape, ctl.latch
+        physics = ctl.testbed.physics
+        pose = ctl.task.target
+        if pose is not self._target[0]:
+            target = pose.as_array()
+            target.setflags(write=False)
+            self._target = (pose, target)
+        fsm_config, ir_push = book.fsm_config, shape.ir_push
+        key = (book.fsm_enabled, book.psm_enabled, shape.lsrf, fsm_config, ir_push)
+        if key != self._settings[0]:
+            self._settings = (key, {
+                "fsm": book.fsm_enabled, "psm": book.psm_enabled, "lsrf": shape.lsrf,
+                "fsm_push_gain": fsm_config.push_gain,
+                "safety_distance": fsm_config.safe_distance,
+                "psm_push_rate": ir_push.growth_rate,
+            })  # fmt: skip
+        frame = object.__new__(Frame)
+        frame.__dict__.update(
+            t=ctl.t, cycle=ctl.cycle, applied=ctl.applied, mode=ctl.mode(),
+            estop=latch.estop, faults=tuple(latch.faults.values()), safety=latch.state.value,
+            estops=latch.estops_applied, fit=shape.fit, chain=chain,
+            true_legs=ctl.testbed.axes.true_lengths.copy(),
+            target=self._target[1], reference=shape.reference.points,
+            modified=shape.modified.points,
+            legs_cmd=shape.legs_cmd.reshape(ctl.spec.n_bays, 3), latest=dict(ctl.sensing.latest),
+            sensors=ctl.sensors, positions=physics.positions, axes=physics.axes,
+            psm_amplitudes=shape.psm_state.amplitudes,
+            psm_active=ctl.psm_active_ids(), fsm_active=ctl.fsm_active_ids(),
+            escalations=tuple(shape.escalator.escalations),
+            via=tuple(v.pose for v in book.via), via_index=book.via_index, world=book.world,
+            placed=placed, timing=ctl.timing, settings=self._settings[1],
+        )  # fmt: skip
+        return frame

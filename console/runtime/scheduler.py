@@ -11,6 +11,10 @@ within ``overrun_margin`` periods of its due time. The cycles that could not are
 starts a few hundred µs late, or ends a little after the next due time, is late, not an
 overrun: the next cycle starts late and the loop catches up.
 
+The servo's tick is called with its due time (the emulated servo samples at its own
+instants, one period apart, however late the thread wakes up), the other loops' with the
+time they start at (never before their due time).
+
 Wall clock only:
 
 * idle work (loop statistics, garbage collection, snapshot publication) runs between
@@ -153,6 +157,7 @@ class Scheduler:
         ]
         for loop in self.loops:
             loop.window_start = t0
+        self._servo = self.loops[0]
         self.timing_every = timing_every
         self.overrun_margin = float(overrun_margin)
         self.idle_min_s = float(idle_min_s)
@@ -224,7 +229,10 @@ class Scheduler:
     def _cycle(self, loop: Loop, due: float) -> None:
         clock = self.clock
         start = clock.now()
-        loop.tick(start if start > due else due)
+        # The servo is a sampled system: it integrates to its due times, one period a cycle
+        # (on the wall clock a start a few µs past the period would split the step in two);
+        # the other loops see the time they start at.
+        loop.tick(due if loop is self._servo or start <= due else start)
         end = clock.now()
         period = loop.period
         loop.cycles += 1

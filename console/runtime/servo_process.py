@@ -131,7 +131,7 @@ def serve(start: ServoStart) -> None:
             if commanded > applied:  # a clear or a jam re-sends the targets: not again
                 axes.command(targets)
                 applied = commanded
-        axes.update(now - origin)
+        axes.update(due - origin)  # sampled at its due times: one period per cycle
         late[cycles % WINDOW] = max(now - due, 0.0)
         cycles += 1
         rate_cycles += 1

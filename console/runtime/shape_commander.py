@@ -8,6 +8,8 @@ legs at a bounded rate. On a hold it freezes the legs at their measured lengths.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from console.runtime.escalation import Escalator
@@ -15,6 +17,8 @@ from planner.backbone import Backbone
 from planner.fitting import fit_backbone
 from planner.psm import IRPushModel, PSMPlanner, PSMState, update_ir_push
 from planner.response import ResponseFunction, default_half_width
+
+_count, _sum = np.count_nonzero, np.add.reduce  # cheaper than .any() on these small arrays
 
 
 def _nothing() -> None:
@@ -82,7 +86,7 @@ class ShapeCommander:
     @property
     def deforming(self) -> bool:
         """The PSM deforms the commanded shape away from the reference."""
-        return bool(self.psm_active.any()) and self.modified is not self.reference
+        return bool(_count(self.psm_active)) and self.modified is not self.reference
 
     # -- fast tick ----------------------------------------------------------------------
     def step(self, detected: np.ndarray, dt: float, t: float, *, psm_enabled: bool,
@@ -95,7 +99,8 @@ class ShapeCommander:
             self.psm_state = PSMState.zeros(detected.size)
         amps = self.psm_state.amplitudes
         self.psm_active = amps > 0.0
-        if self.psm_active.any():
+        pushing = bool(_count(self.psm_active))
+        if pushing:
             self.modified, self.fit, scale = self.deform_within_strokes(amps)
             self._fit_source = self.modified
             if scale < 1.0:  # PSM did what it could; the rest is the FSM's (escalation)
@@ -107,7 +112,7 @@ class ShapeCommander:
             self._fit_source = self.modified
         fit = self.fit
         self.between()
-        if self.psm_active.any():
+        if pushing:
             self.escalator.update(fit, self.psm_active, detected, self._saturated, t)
             self._saturated = False
         if not holding:
@@ -193,7 +198,7 @@ class ShapeCommander:
         chatters: the push clears the detection, relaxes, detects again, and the arm keeps
         moving (and the end effector with it, through the servo's following error).
         """
-        if not detected.any() and not self.psm_state.amplitudes.any():
+        if not _count(detected) and not _count(self.psm_state.amplitudes):
             return self.psm_state  # nothing pushes and nothing detects: stays zero
         self.ir_last_detect[detected] = t
         held = ~detected & (t - self.ir_last_detect < self.config.ir_hold_s)
@@ -215,7 +220,8 @@ class ShapeCommander:
         if goal is self._curve_cmd and goal is self.reference and not self.rate_limited:
             return ""  # already there: the axes hold their last target
         goal_legs = fit.legs.reshape(-1)
-        if not np.all(np.isfinite(goal_legs)):
+        # a finite sum: every leg finite (the elementwise test only when it is not)
+        if not math.isfinite(_sum(goal_legs)) and not np.isfinite(goal_legs).all():
             return "fitting produced non-finite legs; arm held"
         axes = self.testbed.axes
         limit = self.config.leg_rate_fraction * axes.spec.v_max * dt
