@@ -146,6 +146,23 @@ def test_frames_follow_settings_and_target_changes_and_hold_every_field():
         f1.target[0] = 1.0  # shared by frames: read-only
 
 
+def test_a_snapshot_pickles_to_the_dataclasses_state_and_back_unchanged():
+    import pickle
+    from dataclasses import fields
+
+    from console.runtime.snapshot import LoopTiming, SensorState
+
+    svc = service(World.static(Circle("c", (0.5, 2.0), 0.1)))
+    snap = svc.advance(0.6)  # loop statistics after 250 fast cycles
+    back = pickle.loads(pickle.dumps(snap, protocol=pickle.HIGHEST_PROTOCOL))
+    assert back.to_public() == snap.to_public()
+    assert back.sensors == snap.sensors and back.timing == snap.timing
+    sensor, timing = snap.sensors[0], snap.timing[0]
+    assert isinstance(sensor, SensorState) and isinstance(timing, LoopTiming)
+    for record in (sensor, timing, snap.obstacles[0]):  # the state format of dataclasses
+        assert record.__getstate__() == [getattr(record, f.name) for f in fields(record)]
+
+
 def test_unreachable_via_point_is_refused_and_never_queued():
     svc = service()
     ack = svc.submit(AddViaPoints(points=[Pose(6.0, 0.5, 0.0)]))

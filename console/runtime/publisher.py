@@ -108,13 +108,13 @@ def build_snapshot(f: Frame) -> Snapshot:
     err[2] = wrap_angle(err[2])
     faulted = {fault.source: fault.name for fault in f.faults}
     sensors = []
+    positions, axes = f.positions.tolist(), f.axes.tolist()  # Python floats, as float()
     for k, sp in enumerate(f.sensors.specs):
         r = f.latest.get(sp.id)
         sensors.append(
             SensorState(
                 sp.id, sp.name, sp.kind, sp.s, 0 if sp.side == "front" else int(sp.side),
-                (float(f.positions[k, 0]), float(f.positions[k, 1])),
-                (float(f.axes[k, 0]), float(f.axes[k, 1])),
+                tuple(positions[k]), tuple(axes[k]),
                 sp.half_angle, sp.max_range,
                 None if r is None else r.distance,
                 None if r is None else r.detected,

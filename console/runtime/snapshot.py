@@ -7,11 +7,33 @@ contract of ``GET /api/state`` (see docs/API.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from operator import attrgetter
 
 import numpy as np
 
 
+def _quick_pickle(cls):
+    """Give a frozen slotted dataclass a ``__getstate__`` / ``__setstate__`` on its field
+    names taken once: the dataclasses' own look the fields up on every call, most of the
+    time a snapshot (some 40 of these records) takes to pickle 30 times a second. The state
+    is the same list of field values, in field order."""
+    names = tuple(f.name for f in fields(cls))
+    values = attrgetter(*names)
+    setattr_ = object.__setattr__
+
+    def __getstate__(self):
+        return list(values(self)) if len(names) > 1 else [values(self)]
+
+    def __setstate__(self, state):
+        for name, value in zip(names, state, strict=True):
+            setattr_(self, name, value)
+
+    cls.__getstate__, cls.__setstate__ = __getstate__, __setstate__
+    return cls
+
+
+@_quick_pickle
 @dataclass(frozen=True, slots=True)
 class Fault:
     """A latched fault: stays until the operator resets it.
@@ -38,6 +60,7 @@ class Fault:
     bays: tuple[int, ...] = ()
 
 
+@_quick_pickle
 @dataclass(frozen=True, slots=True)
 class Escalation:
     """PSM could not do the deformation locally; the FSM was asked to redistribute."""
@@ -48,6 +71,7 @@ class Escalation:
     t: float
 
 
+@_quick_pickle
 @dataclass(frozen=True, slots=True)
 class SensorState:
     """One sensor's pose on the realised arm and its latest reading.
@@ -73,6 +97,7 @@ class SensorState:
     fault: str | None = None
 
 
+@_quick_pickle
 @dataclass(frozen=True, slots=True)
 class ObstacleState:
     """An obstacle where it is now: ``kind`` is circle, polygon or wall.
@@ -90,6 +115,7 @@ class ObstacleState:
     clearance: float
 
 
+@_quick_pickle
 @dataclass(frozen=True, slots=True)
 class LoopTiming:
     """Achieved rate and lateness of one loop over a recent window."""
@@ -104,6 +130,7 @@ class LoopTiming:
     lateness_max: float
 
 
+@_quick_pickle
 @dataclass(frozen=True, slots=True)
 class Snapshot:
     """Everything about one fast cycle (m, rad, s).
