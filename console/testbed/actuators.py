@@ -350,8 +350,9 @@ class LeadScrewAxes:
             If ``targets`` does not have shape (n_axes,) or is not numeric.
         """
         arr = check_targets(targets, self.spec.n_axes)
-        bad = ~np.isfinite(arr)
-        if bad.any():
+        finite = np.isfinite(arr)
+        if _count(finite) < arr.shape[0]:
+            bad = ~finite
             for axis in np.flatnonzero(bad & ~self._faulted):
                 self._latch(
                     int(axis),
@@ -359,7 +360,8 @@ class LeadScrewAxes:
                     f"non-finite target {arr[axis]!r} rejected; axis holds",
                 )
             return False
-        new = np.where(self._faulted, self._target, arr)
+        # faulted axes keep their targets (no fault latched: every axis takes the command)
+        new = np.where(self._faulted, self._target, arr) if self._faults else arr.copy()
         if self._t > self._t_cmd:
             vff = (new - self._target) / (self._t - self._t_cmd)
             self._vff = np.clip(vff, -self.spec.v_max, self.spec.v_max)
