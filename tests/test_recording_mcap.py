@@ -46,8 +46,8 @@ radius = 0.1
 [[obstacles]]
 kind = "wall"
 id = "w"
-a = [-1.0, 3.5]
-b = [1.0, 3.5]
+a = [0.5, 3.5]
+b = [1.5, 3.5]
 thickness = 0.05
 
 [[via_points]]
