@@ -94,6 +94,7 @@ def _start_view(service, settings: ConsoleSettings, app, port: int):
         api_url=_base_url(settings, port),
         out=io.StringIO(),
         proxy_secret=secret,
+        audit=app.state.console.audit,
     )
     view.start()
     app.state.view_gate = ViewGate(view.port, secret)

@@ -117,6 +117,23 @@ class Audit:
             done.wait(DURABLE_WAIT_S)
         return record
 
+    def command(self, command_type: str, ack, *, transport: str, client, lease) -> dict:
+        """The record of a command the service answered (``ack``, a ``protocol.Ack``):
+        event ``estop``, ``rearm`` or ``command``, durable before it returns (call it from
+        the thread that waited for the service, never from an event loop)."""
+        event = command_type if command_type in ("estop", "rearm") else "command"
+        level = logging.WARNING if event == "estop" else logging.INFO
+        return self.log(event, level=level, durable=True, transport=transport, client=client,
+                        lease=lease[:12] if lease else None, command=command_type,
+                        id=ack.id, ok=ack.ok, reason=ack.message)  # fmt: skip
+
+    def refused(self, transport: str, client, code: int, error: str, reason: str,
+                command: str | None = None) -> dict:  # fmt: skip
+        """The record of a message refused before it reached the service (``code`` as the
+        HTTP status of the refusal; never waits for the disk)."""
+        return self.log("refused", level=logging.WARNING, transport=transport, client=client,
+                        command=command, code=code, error=error, reason=reason)  # fmt: skip
+
     def flush(self, timeout_s: float = 5.0) -> None:
         """Return once every record queued so far is written (or after ``timeout_s``)."""
         if self._thread.is_alive():

@@ -494,17 +494,12 @@ class ConsoleContext:
         return ack
 
     def audit_command(self, command, ack: Ack, transport: str, client, lease) -> None:
-        event = command.type if command.type in ("estop", "rearm") else "command"
-        level = logging.WARNING if event == "estop" else logging.INFO
-        self.audit.log(event, level=level, durable=True, transport=transport, client=client,
-                       lease=lease[:12] if lease else None, command=command.type,
-                       id=ack.id, ok=ack.ok, reason=ack.message)  # fmt: skip
+        self.audit.command(command.type, ack, transport=transport, client=client, lease=lease)
 
     def audit_refused(self, transport: str, client, code: int, error: str, reason: str,
                       command: str | None = None) -> None:  # fmt: skip
         """A message refused before it reached the service (never waits for the disk)."""
-        self.audit.log("refused", level=logging.WARNING, transport=transport, client=client,
-                       command=command, code=code, error=error, reason=reason)  # fmt: skip
+        self.audit.refused(transport, client, code, error, reason, command)
 
     def audit_watch(self) -> None:
         """Lease changes and newly latched faults, as audit records (the lease watcher

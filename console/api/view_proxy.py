@@ -4,8 +4,8 @@ websocket to the viser server, which listens on loopback only.
 So the view obeys the API's rules. Its websocket passes the API's ``Origin`` check (and,
 on a loopback bind, the ``Host`` check of :mod:`console.api.hostcheck`) before anything
 reaches viser; viser itself refuses every connection that does not carry the proxy's
-secret (:class:`~console.view.app.ConsoleView`), so a page that talks to viser's port
-directly gets nothing.
+secret at its opening handshake (:mod:`console.view.handshake`), so a page or program
+that talks to viser's port directly is answered 403 and gets no message at all.
 
 The operator token, the way Jupyter does it: the URL printed at start-up,
 ``/console/?token=...``, sets an ``HttpOnly``, ``SameSite=Strict`` cookie holding a
@@ -28,14 +28,12 @@ from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Resp
 
 from console.api.security import origin_allowed, token_matches
 from console.api.tasks import cancel_and_wait
+from console.view.handshake import CLIENT_HEADER, OPERATOR_HEADER, PROXY_HEADER
 
 router = APIRouter()
 
 #: Cookie holding the browser's proof of the operator token.
 COOKIE = "snakebed_console"
-#: Headers the proxy adds to its connection to viser.
-PROXY_HEADER = "X-Snakebed-Proxy"
-OPERATOR_HEADER = "X-Snakebed-Operator"
 
 
 def cookie_value(token: str) -> str:
@@ -101,7 +99,9 @@ async def console_socket(websocket: WebSocket) -> None:
     operator = hmac.compare_digest(cookie.encode(), cookie_value(ctx.settings.token).encode())
     asked = websocket.headers.get("sec-websocket-protocol", "")
     protocols = [p.strip() for p in asked.split(",") if p.strip().startswith("viser-v")]
-    headers = {PROXY_HEADER: gate.secret, OPERATOR_HEADER: "1" if operator else "0"}
+    peer = f"{websocket.client.host}:{websocket.client.port}" if websocket.client else "?"
+    headers = {PROXY_HEADER: gate.secret, OPERATOR_HEADER: "1" if operator else "0",
+               CLIENT_HEADER: peer}  # fmt: skip
     try:
         upstream = await connect(f"ws://127.0.0.1:{gate.port}/", subprotocols=protocols or None,
                                  additional_headers=headers, max_size=None, compression=None,

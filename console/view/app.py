@@ -44,6 +44,7 @@ from console.protocol import (
 )
 from console.runtime.service import ControlService
 from console.runtime.snapshot import Snapshot
+from console.view import handshake
 from console.view.geometry import plane_hit
 from console.view.panel import Panel, PanelSpec
 from console.view.scene import SceneStyle, SceneView
@@ -86,6 +87,12 @@ class ConsoleView:
         Shown in the panel (where the REST API and the landing page are).
     out : text stream, optional
         Where :meth:`start` prints the URL (stdout).
+    proxy_secret : str, optional
+        Behind the API's ``/console`` proxy: the per-launch secret the proxy sends; viser's
+        handshake refuses every request without it (:mod:`console.view.handshake`).
+    audit : console.api.audit.Audit, optional
+        Where the browsers' commands, refusals and lease changes are recorded (transport
+        ``view``, client ``browser <id> <address>``); None records nothing.
     """
 
     def __init__(
@@ -104,6 +111,7 @@ class ConsoleView:
         api_url: str | None = None,
         out: TextIO | None = None,
         proxy_secret: str | None = None,
+        audit=None,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0.0):
             raise ValueError(f"Expected `rate_hz` > 0, got {rate_hz!r}")
@@ -122,6 +130,9 @@ class ConsoleView:
         self.panel_spec = panel if panel is not None else PanelSpec(need_token=bool(token))
         self.api_url = api_url
         self.proxy_secret = proxy_secret
+        self.audit = audit
+        #: Each browser's address (behind the proxy: the browser's, as the proxy saw it).
+        self._peers: dict[int, str] = {}
         #: Browsers that proved the operator token (the proxy's cookie, or typed it);
         #: only they may press any button, E-STOP included.
         self._operators: set[int] = set()
@@ -164,6 +175,11 @@ class ConsoleView:
             if self.server is not None:
                 return self.url
             server = viser.ViserServer(host=self.host, port=self._want_port, verbose=False)
+            try:  # before anything is drawn: a refused request gets no byte of the scene
+                handshake.install(server, self._admit)
+            except Exception:
+                server.stop()
+                raise
             server.gui.configure_theme(
                 control_width="medium", show_logo=False, show_share_button=False
             )
@@ -353,24 +369,36 @@ class ConsoleView:
 
     def take_control(self, client, token: str = "") -> str:
         """Acquire the lease for ``client``; returns "" on success, else the reason."""
+        refusal = self._take_control(client, token)
+        if refusal is not None:
+            self._audit_refused(client, *refusal, "lease_acquire")
+            return refusal[2]
+        self._audit_lease(client, "lease_acquire")
+        return ""
+
+    def _take_control(self, client, token: str) -> tuple[int, str, str] | None:
+        """None once ``client`` holds the lease, else (code, error, reason) as the sockets
+        would answer."""
         cid = client.client_id
         if not self.is_operator(cid):
             if not (self.token and secrets.compare_digest(token.encode(), self.token.encode())):
-                return "wrong operator token" if token else "enter the operator token first"
+                why = "wrong operator token" if token else "enter the operator token first"
+                return 401, "unauthorized", why
             with self._lock:
                 self._operators.add(cid)
         with self._lock:
             grant = self._grant
             if grant is not None and grant[0] != cid and self.holds_lease(grant[0]):
-                return f"the operator lease is held by another browser (browser {grant[0]})"
+                why = f"the operator lease is held by another browser (browser {grant[0]})"
+                return 409, "lease_busy", why
             mine = grant[1] if grant is not None and grant[0] == cid else None
             try:
                 grant = self.lease.acquire(f"browser {cid}", mine)
             except LeaseError as exc:
-                return exc.message
+                return 409, exc.reason, exc.message
             self._grant = (cid, grant.lease_id)
         self._refresh_control()
-        return ""
+        return None
 
     def release_control(self, client) -> None:
         with self._lock:
@@ -379,7 +407,35 @@ class ConsoleView:
                 return
             self.lease.release(grant[1])
             self._grant = None
+        self._audit_lease(client, "lease_release", grant[1])
         self._refresh_control()
+
+    # -- audit ----------------------------------------------------------------------------
+    def client_label(self, client) -> str:
+        """How the audit trail names browser ``client``: ``browser <id> <address>``."""
+        if client is None:
+            return "browser ?"
+        with self._lock:
+            peer = self._peers.get(client.client_id, "?")
+        return f"browser {client.client_id} {peer}"
+
+    def _lease_of(self, client) -> str | None:
+        with self._lock:
+            grant = self._grant
+        if grant is None or client is None or grant[0] != client.client_id:
+            return None
+        return grant[1]
+
+    def _audit_refused(self, client, code: int, error: str, reason: str, command: str) -> None:
+        if self.audit is not None:
+            self.audit.refused("view", self.client_label(client), code, error, reason, command)
+
+    def _audit_lease(self, client, command: str, lease: str | None = None) -> None:
+        if self.audit is not None:
+            lease = lease if lease is not None else self._lease_of(client)
+            self.audit.log("lease", transport="view", client=self.client_label(client),
+                           command=command, ok=True,
+                           lease=lease[:12] if lease else None)  # fmt: skip
 
     def _heartbeat(self) -> None:
         with self._lock:
@@ -402,13 +458,19 @@ class ConsoleView:
                 message="this browser is read-only: enter the operator token (or open the "
                 "console URL printed at start-up, which carries it)",
             )  # fmt: skip
+            self._audit_refused(client, 401, "unauthorized", ack.message, cmd.type)
         elif not isinstance(cmd, EStop) and not self.holds_lease(client.client_id):
             ack = Ack(
                 command=cmd.type, ok=False, t=t,
                 message="this browser does not hold the operator lease: take control first",
             )  # fmt: skip
+            self._audit_refused(client, 409, "no_lease", ack.message, cmd.type)
         else:
             ack = submit_wire(self.service, cmd)
+            if self.audit is not None:  # durable before the browser sees the outcome
+                self.audit.command(cmd.type, ack, transport="view",
+                                   client=self.client_label(client),
+                                   lease=self._lease_of(client))  # fmt: skip
         if not ack.ok:
             try:
                 client.add_notification(
@@ -479,31 +541,44 @@ class ConsoleView:
         with self._lock:
             return client_id in self._operators
 
-    def _handshake(self, client) -> tuple[bool, bool]:
-        """(admitted, operator) for a new browser, from its websocket handshake.
-
-        Behind the API's proxy (``proxy_secret``) only connections carrying the secret
-        are admitted, the proxy saying whether the browser had the operator cookie;
-        without one (a stand-alone view) the API's Origin and Host rules apply."""
+    def _admit(self, headers) -> str | None:
+        """Viser's handshake check (:mod:`console.view.handshake`): None lets a request
+        through, else the reason it is refused. Behind the API's proxy (``proxy_secret``)
+        only requests carrying the proxy's secret pass; a stand-alone view applies the
+        API's Origin rule and, on a loopback bind, its Host rule."""
         from console.api.hostcheck import host_allowed
         from console.api.security import origin_allowed
 
+        if self.proxy_secret is not None:
+            given = headers.get(handshake.PROXY_HEADER, "")
+            if not secrets.compare_digest(given.encode(), self.proxy_secret.encode()):
+                return "refused: the browser console is served behind the API, at /console/"
+            return None
+        host = headers.get("Host")
+        if _is_loopback(self.host) and not host_allowed(host):
+            return f"refused: Host {str(host)[:100]!r} is not a loopback name"
+        if not origin_allowed(headers.get("Origin"), host, []):
+            return "refused: foreign Origin"
+        return None
+
+    def _handshake(self, client) -> tuple[bool, bool, str]:
+        """(admitted, operator, address) of a new browser, from its handshake's headers.
+
+        Viser's handshake already refused what :meth:`_admit` refuses; this checks again
+        (a connection is never served on a guess). Behind the proxy the proxy says
+        whether the browser had the operator cookie, and its address."""
         try:
             conn = self.server._websock_server._live_connections[client.client_id]
             headers = conn.request.headers
         except (AttributeError, KeyError):
-            return False, False
+            return False, False, "?"
+        if self._admit(headers) is not None:
+            return False, False, "?"
         if self.proxy_secret is not None:
-            given = headers.get("X-Snakebed-Proxy", "")
-            if not secrets.compare_digest(given.encode(), self.proxy_secret.encode()):
-                return False, False
-            return True, headers.get("X-Snakebed-Operator") == "1"
-        host = headers.get("Host")
-        if not origin_allowed(headers.get("Origin"), host, []):
-            return False, False
-        if _is_loopback(self.host) and not host_allowed(host):
-            return False, False
-        return True, False
+            operator = headers.get(handshake.OPERATOR_HEADER) == "1"
+            return True, operator, headers.get(handshake.CLIENT_HEADER, "?")[:64]
+        peer = conn.remote_address
+        return True, False, f"{peer[0]}:{peer[1]}" if peer else "?"
 
     def _refuse(self, client) -> None:
         import asyncio
@@ -519,12 +594,13 @@ class ConsoleView:
 
     def _connect(self, client) -> None:
         assert self.scene is not None
-        admitted, operator = self._handshake(client)
+        admitted, operator, peer = self._handshake(client)
         if not admitted:
             self._refuse(client)
             return
-        if operator:
-            with self._lock:
+        with self._lock:
+            self._peers[client.client_id] = peer
+            if operator:
                 self._operators.add(client.client_id)
         spec = self.panel_spec
         if self.token:
@@ -552,6 +628,7 @@ class ConsoleView:
         with self._lock:
             self._panels.pop(client.client_id, None)
             self._operators.discard(client.client_id)
+            self._peers.pop(client.client_id, None)
             grant = self._grant
             if grant is not None and grant[0] == client.client_id:
                 self.lease.release(grant[1])
