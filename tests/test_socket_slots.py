@@ -1,24 +1,23 @@
 """Connections that never authenticate cannot keep the operator out, and nesting or size
 never costs a connection.
 
-Against a real server (subprocess, fake service): 64 junk connections on the line socket
-(some sending a blank line now and then, some 70 KB without a newline) and 64 on the
-control websocket (upgraded, then silent) are open when the operator connects; its
-``auth`` is answered ``auth_ok``, not ``busy``. In process: 30,000 nested ``[`` and an
-oversized message get an ``error`` on the line socket and the control websocket, and the
-connection answers the next command; REST answers 400.
+Against a real server (subprocess, fake service): 64 junk connections of the kinds seen
+(tests/_junk.py: idle, trickling, 70 KB never finished; on the websocket also slow
+headers), from the operator's own address or from eight others, are open when the
+operator connects; its ``auth`` is answered ``auth_ok``, not ``busy``, within the issue's
+1 s (#15 item 2; the latencies themselves: benchmarks/bench_auth.py). In process: 30,000
+nested ``[`` and an oversized message get an ``error`` on the line socket and the control
+websocket, and the connection answers the next command; REST answers 400.
 """
 
 from __future__ import annotations
 
-import base64
 import json
-import os
-import socket
 import time
 
 import pytest
 from _fake_service import FakeService
+from _junk import JUNK, line_junk, line_login, ws_junk, ws_login
 from _server import ServerProcess
 from fastapi.testclient import TestClient
 from test_line_server import Line
@@ -28,22 +27,9 @@ from console.settings import ConsoleSettings
 
 TOKEN = "slots-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-JUNK = 64
+#: The operator authenticates within this long of connecting, junk or not (s; #15 item 2).
+AUTH_BOUND_S = 1.0
 NESTED = "[" * 30_000
-
-
-def _junk_ws(port: int) -> socket.socket:
-    """A control-websocket upgrade with no token, then nothing."""
-    s = socket.create_connection(("127.0.0.1", port), timeout=10.0)
-    key = base64.b64encode(os.urandom(16)).decode()
-    s.sendall(
-        (
-            f"GET /ws/control HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
-            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
-            "Sec-WebSocket-Version: 13\r\n\r\n"
-        ).encode()
-    )
-    return s
 
 
 @pytest.fixture(scope="module")
@@ -55,46 +41,67 @@ def server():
     srv.close()
 
 
-def test_line_junk_never_keeps_the_operator_out(server):
-    junk = []
+def _ended_with(s, marker: bytes) -> bool:
+    """Whether the server wrote ``marker`` to junk socket ``s`` before ending it."""
+    s.settimeout(10.0)
+    seen = b""
+    while marker not in seen:
+        try:
+            chunk = s.recv(4096)
+        except OSError:
+            break
+        if not chunk:
+            break
+        seen += chunk
+    return marker in seen
+
+
+@pytest.mark.parametrize("addresses", [1, 8], ids=["operator's address", "eight others"])
+def test_line_junk_never_keeps_the_operator_out(server, addresses):
+    """64 junk connections (idle, a blank line every 2 s, 70 KB without a newline), all
+    from the operator's own address or from eight others: the operator's ``auth`` is
+    answered ``auth_ok`` within the issue's 1 s (#15 item 2), and the lease is its."""
+    junk = line_junk(server.line_port, JUNK, addresses)
     try:
-        for i in range(JUNK):
-            s = socket.create_connection(("127.0.0.1", server.line_port), timeout=10.0)
-            s.sendall(b"\n" if i % 2 else b"x" * 70_000)
-            junk.append(s)
-        time.sleep(0.5)  # let the server take them all in
+        time.sleep(0.5)  # the server has taken them all in
+        took, reply = line_login(server.line_port, TOKEN)
+        assert reply.get("type") == "auth_ok", reply
+        assert took < AUTH_BOUND_S, f"auth_ok after {took:.3f} s with {JUNK} junk connections"
         op = Line(server.line_port)
-        t0 = time.monotonic()
-        reply = op.ask({"type": "auth", "token": TOKEN})
-        took = time.monotonic() - t0
-        assert reply["type"] == "auth_ok", reply
+        assert op.ask({"type": "auth", "token": TOKEN})["type"] == "auth_ok"
         assert op.ask({"type": "lease_acquire"})["held"] is True
         assert op.ask({"type": "lease_release"})["held"] is False
-        assert took < 30.0  # far below the junk's 60 s deadline: it never waited for it
         op.close()
-        # The oldest junk was told why it was ended.
-        first = junk[1].makefile("rb").readline()
-        assert json.loads(first)["error"] == "evicted", first
+        # The oldest junk (idle) was ended to make room, and told why.
+        kind, oldest = junk.sockets[0]
+        assert kind == "idle" and _ended_with(oldest, b'"evicted"')
     finally:
-        for s in junk:
-            s.close()
+        junk.close()
 
 
-def test_websocket_junk_never_keeps_the_operator_out(server):
+@pytest.mark.parametrize("addresses", [1, 8], ids=["operator's address", "eight others"])
+def test_websocket_junk_never_keeps_the_operator_out(server, addresses):
+    """64 junk connections on the control websocket (upgraded and idle, a ping every 2 s,
+    70 KB of a message that never ends, the upgrade's headers one line every 2 s): the
+    operator's ``auth`` is answered ``auth_ok`` within 1 s, and the lease is its."""
     from websockets.sync.client import connect
 
-    junk = [_junk_ws(server.port) for _ in range(JUNK)]
+    junk = ws_junk(server.port, JUNK, addresses)
     try:
         time.sleep(0.5)
+        took, reply = ws_login(server.port, TOKEN)
+        assert reply.get("type") == "auth_ok", reply
+        assert took < AUTH_BOUND_S, f"auth_ok after {took:.3f} s with {JUNK} junk connections"
         with connect(f"{server.ws_url}/ws/control", open_timeout=10.0) as ws:
             ws.send(json.dumps({"type": "auth", "token": TOKEN}))
-            reply = json.loads(ws.recv(timeout=10.0))
-            assert reply["type"] == "auth_ok", reply
+            assert json.loads(ws.recv(timeout=10.0))["type"] == "auth_ok"
             ws.send(json.dumps({"type": "lease_acquire"}))
             assert json.loads(ws.recv(timeout=10.0))["held"] is True
+        if addresses == 1:  # over the per-address cap: the oldest was ended to make room
+            kind, oldest = junk.sockets[0]
+            assert kind == "idle" and _ended_with(oldest, b"evicted")  # in the close frame
     finally:
-        for s in junk:
-            s.close()
+        junk.close()
 
 
 def test_line_deadline_counts_from_connecting():
