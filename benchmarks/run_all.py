@@ -21,6 +21,7 @@ ORDER = [
     "runtime",
     "idle",
     "api",
+    "auth",
     "view",
 ]
 
