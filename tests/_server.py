@@ -32,7 +32,7 @@ from console.settings import ConsoleSettings
 service = None
 if {service!r} == "fake":
     from _fake_service import FakeService
-    service = FakeService()
+    service = FakeService(rate_hz={fake_hz!r})
 sys.exit(serve(ConsoleSettings(port=0, line_port=0, **{overrides!r}), service=service))
 """
 
@@ -43,12 +43,16 @@ class ServerProcess:
         *,
         service: str = "live",
         token: str = "test-token-0123456789",
+        fake_hz: float = 200.0,
         **overrides,
     ):
-        """The keywords are :class:`ConsoleSettings` fields (e.g. ``stream_stall_s``)."""
+        """The keywords are :class:`ConsoleSettings` fields (e.g. ``stream_stall_s``);
+        ``fake_hz`` is the rate of the fake service's new snapshots (0: only when a
+        command changes something, so a browser view redraws only then)."""
         self.token = token
         env = dict(os.environ, CONSOLE_TOKEN=token, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-        script = SCRIPT.format(tests=str(TESTS), service=service, overrides=overrides)
+        script = SCRIPT.format(tests=str(TESTS), service=service, overrides=overrides,
+                               fake_hz=float(fake_hz))  # fmt: skip
         self.proc = subprocess.Popen(
             [sys.executable, "-c", script],
             stdout=subprocess.PIPE,

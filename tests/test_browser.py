@@ -38,6 +38,8 @@ ARGS = [
     "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
 ]  # fmt: skip
 WAIT_S = 20.0
+#: A page's first load through the server subprocess (slow when the machine is busy) (s).
+LOAD_S = 60.0
 
 try:
     from playwright.sync_api import sync_playwright
@@ -94,6 +96,7 @@ class Console:
         page = self.context.new_page()
         page.goto(self.view.url)
         page.get_by_role("button", name="E-STOP").wait_for(timeout=WAIT_S * 1000)
+        settle(page)
         close = page.locator('[class*="Notification"] button')  # the "software WebGL" notice
         try:
             close.first.click(timeout=3000)
@@ -151,6 +154,13 @@ class Console:
                 pass
         page.screenshot(path=str(path))
         return np.asarray(Image.open(path).convert("RGB")).astype(int)
+
+
+def settle(page) -> None:
+    """Wait out a fresh page's start-up: its first input event is handled only once the
+    software renderer is through it (8-25 s seen at load 9 on two cores, where a click's
+    30 s timeout ran out); a mouse move has no timeout, and later clicks take ms."""
+    page.mouse.move(1, 1)
 
 
 def near_color(img: np.ndarray, xy, color, *, radius: int = 3, tol: int = 45) -> bool:
@@ -333,14 +343,15 @@ def test_the_console_behind_the_api_needs_the_token(console):
     import httpx
     from _server import ServerProcess
 
-    srv = ServerProcess(service="fake", view_port=0)
-    try:
+    srv = ServerProcess(service="fake", view_port=0, fake_hz=0.0)  # a still scene: the
+    try:  # software renderer keeps up, and clicks are not queued behind frames
         state = lambda: httpx.get(f"{srv.base_url}/api/state", timeout=10).json()  # noqa: E731
         lease = lambda: httpx.get(f"{srv.base_url}/api/lease", timeout=10).json()["held"]  # noqa: E731
         # Read-only: a fresh page without the cookie.
         page = console.context.new_page()
         page.goto(f"{srv.base_url}/console/")
-        page.get_by_role("button", name="E-STOP").wait_for(timeout=WAIT_S * 1000)
+        page.get_by_role("button", name="E-STOP").wait_for(timeout=LOAD_S * 1000)
+        settle(page)
         page.get_by_role("button", name="E-STOP").click()
         page.get_by_role("button", name="Take control").click()
         time.sleep(1.0)
@@ -355,7 +366,8 @@ def test_the_console_behind_the_api_needs_the_token(console):
         # The printed URL: token in once, kept as a cookie, gone from the address bar.
         page = console.context.new_page()
         page.goto(f"{srv.base_url}/console/?token={srv.token}")
-        page.get_by_role("button", name="E-STOP").wait_for(timeout=WAIT_S * 1000)
+        page.get_by_role("button", name="E-STOP").wait_for(timeout=LOAD_S * 1000)
+        settle(page)
         assert "token" not in page.url
         names = {c["name"] for c in console.context.cookies(f"{srv.base_url}/console/")}
         assert "snakebed_console" in names
@@ -364,14 +376,91 @@ def test_the_console_behind_the_api_needs_the_token(console):
         page.get_by_role("button", name="E-STOP").click()
         wait_until(lambda: state()["estop"], "the e-stop from the operator's page")
         page.close()
-        # viser's own port, not through the proxy: the connection is closed, no panel.
+        # viser's own port, not through the proxy: refused, no page and no panel.
         out = "".join(srv.output)
         viser_port = next(int(m) for m in re.findall(r"ws://127\.0\.0\.1:(\d+)", out)
                           if int(m) != srv.port)  # fmt: skip
         page = console.context.new_page()
-        page.goto(f"http://127.0.0.1:{viser_port}/")
+        assert page.goto(f"http://127.0.0.1:{viser_port}/").status == 403
         with pytest.raises(Exception, match="Timeout"):
-            page.get_by_role("button", name="E-STOP").wait_for(timeout=8000)
+            page.get_by_role("button", name="E-STOP").wait_for(timeout=3000)
         page.close()
     finally:
         srv.close()
+
+
+def test_buttons_pressed_in_the_view_leave_audit_records(console, tmp_path):
+    """Through the served console (the path an operator's browser takes: the ``/console``
+    proxy, viser, the view's command path): a read-only page's E-STOP and Take control
+    are refused, the operator's Take control, E-STOP, Re-arm and a via point placed on the
+    canvas are accepted, and each leaves one audit record with transport ``view``, the
+    browser, the command and the outcome."""
+    import json
+
+    import httpx
+    from _server import ServerProcess
+
+    token = "view-audit-token-0123456789"
+    srv = ServerProcess(service="fake", view_port=0, token=token, state_dir=str(tmp_path),
+                        fake_hz=0.0)  # a still scene: the software renderer keeps up  # fmt: skip
+    auth = {"Authorization": f"Bearer {token}"}
+
+    def view_records() -> list[dict]:
+        r = httpx.get(f"{srv.base_url}/api/audit", headers=auth, timeout=10)
+        return [x for x in r.json()["records"] if x.get("transport") == "view"]
+
+    def state() -> dict:
+        return httpx.get(f"{srv.base_url}/api/state", timeout=10).json()
+
+    def press(page, name: str, n_records: int) -> dict:
+        page.get_by_role("button", name=name).click()
+        return wait_until(lambda: (v := view_records()) and len(v) >= n_records and v[-1],
+                          f"the audit record of {name!r}")  # fmt: skip
+
+    console.context.clear_cookies()  # no operator cookie from an earlier test
+    try:
+        page = console.context.new_page()  # read-only: no cookie, no token typed
+        page.goto(f"{srv.base_url}/console/")
+        page.get_by_role("button", name="E-STOP").wait_for(timeout=LOAD_S * 1000)
+        settle(page)
+        refused_estop = press(page, "E-STOP", 1)
+        refused_take = press(page, "Take control", 2)
+        page.close()
+        assert state()["estop"] is False
+
+        page = console.context.new_page()  # the printed URL: the operator's cookie
+        page.goto(f"{srv.base_url}/console/?token={token}")
+        page.get_by_role("button", name="E-STOP").wait_for(timeout=LOAD_S * 1000)
+        settle(page)
+        take = press(page, "Take control", 3)
+        estop = press(page, "E-STOP", 4)
+        assert state()["estop"] is True
+        rearm = press(page, "Re-arm", 5)
+        assert state()["estop"] is False
+        box = page.locator("canvas").first.bounding_box()  # its centre: the camera's
+        page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        via = wait_until(lambda: (v := view_records()) and len(v) >= 6 and v[-1], "via")
+        assert len(state()["via_points"]) == 1
+        page.close()
+    finally:
+        srv.close()
+
+    on_disk = [json.loads(x) for x in (tmp_path / "audit.jsonl").read_text().splitlines()]
+    on_disk = [r for r in on_disk if r.get("transport") == "view"]
+    records = [refused_estop, refused_take, take, estop, rearm, via]
+    assert [(r["event"], r["command"], r.get("ok"), r.get("code")) for r in records] == [
+        ("refused", "estop", None, 401),
+        ("refused", "lease_acquire", None, 401),
+        ("lease", "lease_acquire", True, None),
+        ("estop", "estop", True, None),
+        ("rearm", "rearm", True, None),
+        ("command", "via_points", True, None),
+    ]
+    assert [r["ts"] for r in on_disk] == [r["ts"] for r in records]  # the file holds them
+    assert "read-only" in refused_estop["reason"] and "token" in refused_take["reason"]
+    for r in records:
+        assert re.fullmatch(r"browser \d+ 127\.0\.0\.1:\d+", r["client"]), r
+    reader, operator = refused_estop["client"], take["client"]
+    assert refused_take["client"] == reader and reader != operator
+    assert {r["client"] for r in (estop, rearm, via)} == {operator}
+    assert take["lease"] and {r["lease"] for r in (rearm, via)} == {take["lease"]}

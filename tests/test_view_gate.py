@@ -111,3 +111,31 @@ def test_a_stand_alone_view_applies_the_origin_and_host_rules_at_the_handshake()
         assert status == 101 and received > 0
     finally:
         view.stop()
+
+
+def test_connections_accepted_before_the_check_are_ended():
+    """A connection that reached viser before the check was installed (the instant
+    between viser binding its port and the check) is aborted by ``install``."""
+    from console.view import handshake
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    port = server.get_port()
+
+    async def go() -> tuple[int, bool]:
+        async with connect(f"ws://127.0.0.1:{port}/", subprotocols=PROTO,
+                           open_timeout=10.0, max_size=None) as ws:  # fmt: skip
+            await asyncio.wait_for(ws.recv(), 10.0)  # in: viser sends its backlog
+            aborted = await asyncio.to_thread(handshake.install, server, lambda h: "no")
+            try:
+                while True:
+                    await asyncio.wait_for(ws.recv(), 10.0)
+            except ConnectionClosed:
+                return aborted, True
+            except TimeoutError:
+                return aborted, False
+
+    try:
+        assert asyncio.run(go()) == (1, True)
+        assert asyncio.run(_direct(port, f"http://127.0.0.1:{port}")) == (403, 0)
+    finally:
+        server.stop()

@@ -6,6 +6,9 @@ stderr from a chosen level (``CONSOLE_AUDIT_STDERR_LEVEL``). Each record is one 
 ``ts`` (Unix time, s), ``level``, ``event`` (``command``, ``estop``, ``rearm``,
 ``refused``, ``lease``, ``fault``, ``viewer_dropped``) and the event's fields
 (``transport``, ``client``, ``lease``, ``command``, ``id``, ``ok``, ``reason``, ...).
+Transports are ``rest``, ``ws``, ``line`` and ``view`` (the browser console: client
+``browser <id> <address>``; its Take and Release control are ``lease`` records with
+``command`` ``lease_acquire`` / ``lease_release``).
 
 A writer thread of its own does the writing and flushes after every record, so neither
 the control loops (another process) nor an event loop ever waits for the disk. A
