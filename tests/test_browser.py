@@ -38,7 +38,7 @@ ARGS = [
     "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
 ]  # fmt: skip
 WAIT_S = 20.0
-#: A page's first load through the server subprocess (slow when the machine is busy) (s).
+#: A page's load and its first inputs (slow when the machine is busy) (s).
 LOAD_S = 60.0
 
 try:
@@ -87,6 +87,9 @@ class Console:
             tmp, executable_path=CHROMIUM, args=ARGS, headless=True,
             viewport={"width": 1280, "height": 800},
         )  # fmt: skip
+        # A page's first inputs wait until the software renderer is through its start-up:
+        # 8-25 s were seen at load 9 on two cores, where a click's default 30 s ran out.
+        self.context.set_default_timeout(LOAD_S * 1000)
         self.page, self.operator = self.open_page()
         self.page.get_by_role("button", name="Take control").click()
         wait_until(lambda: self.view.holds_lease(self.operator.client_id), "the lease")
@@ -96,7 +99,6 @@ class Console:
         page = self.context.new_page()
         page.goto(self.view.url)
         page.get_by_role("button", name="E-STOP").wait_for(timeout=WAIT_S * 1000)
-        settle(page)
         close = page.locator('[class*="Notification"] button')  # the "software WebGL" notice
         try:
             close.first.click(timeout=3000)
@@ -154,13 +156,6 @@ class Console:
                 pass
         page.screenshot(path=str(path))
         return np.asarray(Image.open(path).convert("RGB")).astype(int)
-
-
-def settle(page) -> None:
-    """Wait out a fresh page's start-up: its first input event is handled only once the
-    software renderer is through it (8-25 s seen at load 9 on two cores, where a click's
-    30 s timeout ran out); a mouse move has no timeout, and later clicks take ms."""
-    page.mouse.move(1, 1)
 
 
 def near_color(img: np.ndarray, xy, color, *, radius: int = 3, tol: int = 45) -> bool:
@@ -351,7 +346,6 @@ def test_the_console_behind_the_api_needs_the_token(console):
         page = console.context.new_page()
         page.goto(f"{srv.base_url}/console/")
         page.get_by_role("button", name="E-STOP").wait_for(timeout=LOAD_S * 1000)
-        settle(page)
         page.get_by_role("button", name="E-STOP").click()
         page.get_by_role("button", name="Take control").click()
         time.sleep(1.0)
@@ -367,7 +361,6 @@ def test_the_console_behind_the_api_needs_the_token(console):
         page = console.context.new_page()
         page.goto(f"{srv.base_url}/console/?token={srv.token}")
         page.get_by_role("button", name="E-STOP").wait_for(timeout=LOAD_S * 1000)
-        settle(page)
         assert "token" not in page.url
         names = {c["name"] for c in console.context.cookies(f"{srv.base_url}/console/")}
         assert "snakebed_console" in names
@@ -422,7 +415,6 @@ def test_buttons_pressed_in_the_view_leave_audit_records(console, tmp_path):
         page = console.context.new_page()  # read-only: no cookie, no token typed
         page.goto(f"{srv.base_url}/console/")
         page.get_by_role("button", name="E-STOP").wait_for(timeout=LOAD_S * 1000)
-        settle(page)
         refused_estop = press(page, "E-STOP", 1)
         refused_take = press(page, "Take control", 2)
         page.close()
@@ -431,7 +423,6 @@ def test_buttons_pressed_in_the_view_leave_audit_records(console, tmp_path):
         page = console.context.new_page()  # the printed URL: the operator's cookie
         page.goto(f"{srv.base_url}/console/?token={token}")
         page.get_by_role("button", name="E-STOP").wait_for(timeout=LOAD_S * 1000)
-        settle(page)
         take = press(page, "Take control", 3)
         estop = press(page, "E-STOP", 4)
         assert state()["estop"] is True
