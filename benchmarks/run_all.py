@@ -22,6 +22,7 @@ ORDER = [
     "runtime",
     "idle",
     "api",
+    "auth",
     "view",
 ]
 

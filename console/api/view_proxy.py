@@ -4,8 +4,8 @@ websocket to the viser server, which listens on loopback only.
 So the view obeys the API's rules. Its websocket passes the API's ``Origin`` check (and,
 on a loopback bind, the ``Host`` check of :mod:`console.api.hostcheck`) before anything
 reaches viser; viser itself refuses every connection that does not carry the proxy's
-secret (:class:`~console.view.app.ConsoleView`), so a page that talks to viser's port
-directly gets nothing.
+secret at its opening handshake (:mod:`console.view.handshake`), so a page or program
+that talks to viser's port directly is answered 403 and gets no message at all.
 
 Slow browsers stay current without a backlog: the proxy forwards viser's next message only
 once the previous one has all gone to the browser's socket (its transport reports itself
@@ -38,6 +38,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Resp
 from console.api.fanout import TRANSPORT_KEY, limit_unsent, tighten_writes
 from console.api.security import origin_allowed, token_matches
 from console.api.tasks import cancel_and_wait
+from console.view.handshake import CLIENT_HEADER, OPERATOR_HEADER, PROXY_HEADER
 
 router = APIRouter()
 
@@ -47,9 +48,6 @@ UPSTREAM_QUEUE = 1
 UPSTREAM_RCVBUF = 64 * 1024
 #: Cookie holding the browser's proof of the operator token.
 COOKIE = "snakebed_console"
-#: Headers the proxy adds to its connection to viser.
-PROXY_HEADER = "X-Snakebed-Proxy"
-OPERATOR_HEADER = "X-Snakebed-Operator"
 
 
 async def _upstream_socket(port: int) -> socket.socket:
@@ -129,7 +127,9 @@ async def console_socket(websocket: WebSocket) -> None:
     operator = hmac.compare_digest(cookie.encode(), cookie_value(ctx.settings.token).encode())
     asked = websocket.headers.get("sec-websocket-protocol", "")
     protocols = [p.strip() for p in asked.split(",") if p.strip().startswith("viser-v")]
-    headers = {PROXY_HEADER: gate.secret, OPERATOR_HEADER: "1" if operator else "0"}
+    peer = f"{websocket.client.host}:{websocket.client.port}" if websocket.client else "?"
+    headers = {PROXY_HEADER: gate.secret, OPERATOR_HEADER: "1" if operator else "0",
+               CLIENT_HEADER: peer}  # fmt: skip
     try:
         sock = await _upstream_socket(gate.port)
         upstream = await connect(f"ws://127.0.0.1:{gate.port}/", subprotocols=protocols or None,
