@@ -38,6 +38,13 @@ half of the bay (split at the legs' midpoints) than that half's farthest corner 
 signed distances, as ``PlacedWorld.obstacle_distances``): such a pair cannot overlap.
 Only the pairs left (none while the arm is clear) go through the narrow phase above, one
 obstacle at a time, vectorised over its bays.
+
+Both phases also bound the distance of a clear pair from below, which lets a caller skip
+later tests while nothing has moved by more (``console.runtime.contact``): the broad
+phase's gap (:func:`screen_gaps`: the centre's signed distance less the half's radius) and
+the narrow phase before it is clipped at 0 (:func:`signed_overlaps`: minus the exact
+distance for a circle, minus the widest gap between the projections on one tested axis
+for a polygon or segment).
 """
 
 from __future__ import annotations
@@ -97,11 +104,36 @@ def bay_overlaps(nodes: np.ndarray, placed: PlacedWorld, near=None) -> np.ndarra
     nodes = np.asarray(nodes, dtype=float)
     if nodes.ndim != 3 or nodes.shape[1:] != (2, 2) or nodes.shape[0] < 2:
         raise ValueError(f"Expected `nodes` to have shape (n_bays + 1, 2, 2), got {nodes.shape}")
-    n_bays, n_obs = nodes.shape[0] - 1, len(placed.home)
-    depth = np.zeros((n_bays, n_obs))
     near = near_pairs(nodes, placed) if near is None else near
     if near is None:
-        return depth
+        return np.zeros((nodes.shape[0] - 1, len(placed.home)))
+    return np.maximum(signed_overlaps(nodes, placed, near), 0.0)
+
+
+def signed_overlaps(nodes: np.ndarray, placed: PlacedWorld, near: np.ndarray) -> np.ndarray:
+    """The narrow phase of :func:`bay_overlaps` before it is clipped at 0, for given pairs.
+
+    Where positive it is the overlap depth; where negative, minus a lower bound on the
+    distance between the bay and the obstacle: for a circle −(sd(c, T) − r), the exact
+    distance; for a polygon or segment minus the widest gap between the projections on
+    one of the tested axes (a projection onto a unit axis does not lengthen any
+    distance). Over a bay, the larger of its two triangles' values.
+
+    Parameters
+    ----------
+    nodes : ndarray, shape (n_bays + 1, 2, 2)
+        Plate nodes (m), as for :func:`bay_overlaps` (not checked here).
+    placed : PlacedWorld
+        The obstacles.
+    near : ndarray of bool, shape (n_bays, n_obstacles)
+        The pairs to test.
+
+    Returns
+    -------
+    ndarray, shape (n_bays, n_obstacles)
+        Signed overlap (m) of the tested pairs; −inf for the others (nothing known).
+    """
+    out = np.full((nodes.shape[0] - 1, len(placed.home)), -np.inf)
     tri = bay_triangles(nodes)
     for j in np.flatnonzero(near.any(axis=0)).tolist():
         bays = np.flatnonzero(near[:, j])
@@ -111,8 +143,8 @@ def bay_overlaps(nodes: np.ndarray, placed: PlacedWorld, near=None) -> np.ndarra
             d = shape.radius - _signed_distance(t, shape.center)
         else:
             d = _sat_depth(t, _outline(shape))
-        depth[bays, j] = np.maximum(d, 0.0).reshape(-1, 2).max(axis=1)
-    return depth
+        out[bays, j] = d.reshape(-1, 2).max(axis=1)
+    return out
 
 
 def near_pairs(nodes: np.ndarray, placed: PlacedWorld, margin: float = 0.0) -> np.ndarray | None:
@@ -136,6 +168,29 @@ def near_pairs(nodes: np.ndarray, placed: PlacedWorld, margin: float = 0.0) -> n
         half's radius about it (its farthest corner) plus ``margin``; None when no pair
         is (the common case, in one small distance query).
     """
+    gap = screen_gaps(nodes, placed, margin)
+    if gap is None:
+        return None
+    near = gap < 0.0
+    return near if near.any() else None
+
+
+def screen_gaps(nodes: np.ndarray, placed: PlacedWorld, margin: float = 0.0) -> np.ndarray | None:
+    """What :func:`near_pairs` decides on: per (bay, obstacle), how far the pair is from
+    being kept.
+
+    For bay b and obstacle j the gap is min over the two halves h of the bay of
+    ``sd(c_h, O_j) − (r_h + margin)``, with c_h the mean of the half's four corners and
+    r_h its farthest corner's distance from c_h; the pair is near when the gap is < 0.
+    Every point of a bay lies within r_h of c_h for one of its halves and the signed
+    distance is 1-Lipschitz, so ``gap + margin`` is a lower bound on the distance between
+    the bay and the obstacle (m; <= 0: they may overlap).
+
+    Returns
+    -------
+    ndarray, shape (n_bays, n_obstacles), or None
+        The gaps (m); None for a world without obstacles.
+    """
     if not placed.home:
         return None
     n_bays = nodes.shape[0] - 1
@@ -150,14 +205,14 @@ def near_pairs(nodes: np.ndarray, placed: PlacedWorld, margin: float = 0.0) -> n
     radius = np.sqrt((off * off).sum(axis=2).max(axis=1))
     radius += margin
     cols, owners = _distance_columns(placed._geometry, centre)
-    near = np.zeros((n_bays, len(placed.home)), dtype=bool)
-    hit = False
-    for block, owner in zip(cols, owners, strict=True):
-        close = block < radius[:, None]
-        if close.any():
-            near[:, owner] = close[:n_bays] | close[n_bays:]
-            hit = True
-    return near if hit else None
+    if len(cols) == 1:  # circles only, or polygons and walls only: owners in world order
+        gap = cols[0]
+    else:
+        gap = np.empty((2 * n_bays, len(placed.home)))
+        for block, owner in zip(cols, owners, strict=True):
+            gap[:, owner] = block
+    gap = gap - radius[:, None]  # sign: that of block - radius, so gap < 0 iff block < radius
+    return np.fmin(gap[:n_bays], gap[n_bays:])  # a NaN half (NaN nodes) is not near
 
 
 def _outline(shape) -> np.ndarray:

@@ -5,17 +5,20 @@ Reference values are closed forms on the straight arm: its bays are the rectangl
 centred at x = w/2 + r - d overlaps by d, and a square pushed in by d overlaps by d.
 """
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from console.headless.runner import run_scenario
 from console.runtime.clock import VirtualClock
 from console.runtime.commands import Home, MoveObstacle, RemoveObstacle, ResetFaults
+from console.runtime.contact import ContactMonitor
 from console.runtime.controller_config import ControllerConfig
 from console.runtime.live import LiveService
-from planner.contact import bay_overlaps, bay_triangles
-from planner.mechanism import VGTSpec, chain_forward
-from planner.world import Circle, ConvexPolygon, PlacedWorld, Wall, World
+from planner.contact import bay_overlaps, bay_triangles, screen_gaps
+from planner.mechanism import VGTSpec, chain_forward, plate_nodes
+from planner.world import Circle, ConvexPolygon, Linear, Periodic, PlacedWorld, Wall, World
 
 SPEC = VGTSpec.paper()
 W, H = SPEC.plate_width, SPEC.bay_height
@@ -191,3 +194,227 @@ stop_time = 0.7
     assert "contacts 1, deepest overlap" in summary.text()
     clear = run_scenario(text.replace("stop_time = 0.74", "stop_time = 0.6"))
     assert clear.contacts == 0 and clear.max_contact_depth == 0.0
+
+
+# -- skipping the test while nothing can have changed ------------------------------------
+#
+# The monitor skips the test on cycles where neither the arm nor the obstacles moved far
+# enough since the last clear test to close its clearance (console.runtime.contact). The
+# reference is the same monitor testing every cycle (skip=False: the screen and, for the
+# pairs it keeps, the exact test, each cycle): both must latch the same faults on the
+# same cycles.
+
+
+class Recorder:
+    """Stands for the safety latch: records every latch with the cycle it happened on."""
+
+    def __init__(self):
+        self.cycle = 0
+        self.events = []
+        self.faults = set()
+
+    def latch(self, name, source, message, bays):
+        self.faults.add((name, source))
+        self.events.append((self.cycle, source, bays, message))
+
+    def latched(self, name, source):
+        return (name, source) in self.faults
+
+
+def monitors():
+    """(skipping monitor, its recorder), (every-cycle monitor, its recorder)."""
+    out = []
+    for skip in (True, False):
+        rec = Recorder()
+        out.append((ContactMonitor(SPEC, rec.latch, rec.latched, skip=skip), rec))
+    return out
+
+
+def run_both(legs_at, world, n_cycles, dt=0.002, readback=0.0, seed=0):
+    """Both monitors on the arm of ``legs_at(t)`` (n_bays, 3) m (true legs; the measured
+    ones ``readback`` m of noise off) in ``world`` for ``n_cycles`` fast cycles."""
+    rng = np.random.default_rng(seed)
+    (fast, fast_rec), (ref, ref_rec) = monitors()
+    for k in range(n_cycles):
+        t = k * dt
+        true_legs = legs_at(t)
+        measured = true_legs + readback * rng.standard_normal(true_legs.shape)
+        chain = chain_forward(measured, SPEC)
+        placed = world.at(t)
+        fast_rec.cycle = ref_rec.cycle = k
+        kind, skips = fast.certificate, fast.skips
+        got = fast.check(chain, true_legs, placed)
+        want = ref.check(chain, true_legs, placed)
+        if got is not None:  # when it tests, it finds what the every-cycle test finds
+            np.testing.assert_array_equal(got, want)
+        else:  # a skip (or nothing near): no overlap
+            assert want is None or not want.any(), k
+        if fast.skips > skips and kind == "screened":  # the screen would keep no pair
+            assert want is None, k
+    assert fast.max_depth == ref.max_depth and fast.contacts == ref.contacts
+    return fast, fast_rec.events, ref_rec.events
+
+
+def straight_legs(t):
+    return np.tile(SPEC.nominal_legs, (SPEC.n_bays, 1))
+
+
+@pytest.mark.parametrize("speed", [0.5, 5.0, 50.0])
+def test_an_obstacle_driven_straight_in_is_caught_on_the_cycle_it_touches(speed):
+    # A circle 40 cm off the right side of bay 6 runs straight at the arm and on through
+    # it. It first touches when its near edge reaches x = w/2: at t = 0.4 m / speed; the
+    # first cycle at or after that is where the every-cycle test latches. At 50 m/s it
+    # moves 10 cm per cycle: farther than any clearance the monitor could have kept.
+    r, y = 0.1, 6.5 * H
+    x0 = 0.5 * W + 0.4 + r
+    world = World.of((Circle("ram", (x0, y), r), Linear((0.0, 0.0), (-speed, 0.0))))
+    dt = 0.002
+    n = int(0.5 / speed / dt) + 5
+    fast, got, want = run_both(straight_legs, world, n, dt)
+    first = int(np.ceil((0.4 / speed) / dt - 1e-9))
+    first += (x0 - r - speed * first * dt) >= 0.5 * W  # exactly touching is no overlap
+    assert [e[0] for e in want] == [first]
+    assert got == want
+    assert want[0][2] == (6,)
+    if speed == 0.5:  # the approach took 400 cycles: most of them were skipped
+        assert fast.skips > 0.8 * first
+
+
+def test_an_obstacle_moved_by_the_operator_into_the_arm_is_caught_at_once():
+    # The operator holds the circle 30 cm off, then (in one step) 2 cm into bay 2.
+    r, y = 0.1, 2.5 * H
+    far, into = (0.5 * W + 0.3 + r, y), (0.5 * W + r - 0.02, y)
+    base = World.of(Circle("rock", (0.0, 0.0), r))
+    (fast, fast_rec), (ref, ref_rec) = monitors()
+    legs = straight_legs(0.0)
+    for k, where in enumerate([far] * 20 + [into] * 3):
+        placed = base.with_moved("rock", where).at(k * 0.002)
+        fast_rec.cycle = ref_rec.cycle = k
+        fast.check(STRAIGHT, legs, placed)
+        ref.check(STRAIGHT, legs, placed)
+    assert fast.skips >= 18  # the far cycles after the first were skipped
+    assert [e[0] for e in ref_rec.events] == [20]
+    assert fast_rec.events == ref_rec.events
+    assert fast.max_depth == pytest.approx(0.02, abs=1e-12)
+
+
+def test_an_arm_bending_into_a_static_obstacle_is_caught_on_the_cycle_it_touches():
+    # The arm bends to the right (every bay's left leg lengthening, the right one
+    # shortening) into a circle held beside bay 8; the measured legs are a few µm off.
+    lo, hi = SPEC.side_min + 0.01, SPEC.side_max - 0.01
+
+    def legs_at(t):
+        legs = straight_legs(t).copy()
+        a = min(t / 0.6, 1.0) * 0.5 * (hi - lo)
+        legs[:, 0] += a
+        legs[:, 1] -= a
+        return legs
+
+    world = World.static(Circle("post", (0.5 * W + 0.1 + 0.45, 8.5 * H), 0.1))
+    fast, got, want = run_both(legs_at, world, 400, readback=3e-6)
+    assert want, "the arm reaches the post"
+    assert got == want
+    assert fast.skips > 50 and fast.exact_tests > 0
+
+
+def random_world(rng, n=4):
+    """Obstacles around the arm running at it at up to 3 m/s (6 mm per 2 ms cycle) or
+    swinging across it."""
+    items = []
+    for i in range(n):
+        y = rng.uniform(0.3, 4.6)
+        side = rng.choice([-1.0, 1.0])
+        x = side * rng.uniform(0.25, 0.7)
+        kind = i % 3
+        if kind == 0:
+            shape = Circle(f"c{i}", (x, y), rng.uniform(0.05, 0.15))
+        elif kind == 1:
+            ang = np.linspace(0, 2 * np.pi, 5, endpoint=False) + rng.uniform(0, 1)
+            shape = ConvexPolygon(f"p{i}", np.c_[x + 0.08 * np.cos(ang), y + 0.08 * np.sin(ang)])
+        else:
+            d = rng.uniform(-0.3, 0.3, 2)
+            shape = Wall(f"w{i}", (x, y), (x + d[0], y + d[1]), thickness=0.02 * (i % 2))
+        if rng.uniform() < 0.7:
+            speed = rng.uniform(0.05, 3.0)
+            motion = Linear((0.0, 0.0), (-side * speed, rng.uniform(-0.2, 0.2)),
+                            start_time=rng.uniform(0.0, 0.3))  # fmt: skip
+        else:
+            motion = Periodic((0.0, 0.0), (-side * rng.uniform(0.1, 0.4), 0.05),
+                              rng.uniform(0.3, 1.5))  # fmt: skip
+        items.append((shape, motion))
+    return World.of(*items)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_skipping_latches_what_testing_every_cycle_latches_on_random_scenes(seed):
+    rng = np.random.default_rng(seed)
+    world = random_world(rng)
+    amp = rng.uniform(0.0, 0.04, (SPEC.n_bays, 3))  # m: the legs swing (within strokes)
+    omega, phase = rng.uniform(2.0, 12.0, (SPEC.n_bays, 3)), rng.uniform(0, 6.3, (SPEC.n_bays, 3))
+
+    def legs_at(t):
+        return straight_legs(t) + amp * np.sin(omega * t + phase)
+
+    fast, got, want = run_both(legs_at, world, 300, readback=3e-6, seed=seed)
+    assert got == want
+    assert fast.skips > 0
+
+
+@pytest.mark.parametrize("readback", [3e-6, 1e-3])
+@pytest.mark.parametrize("seed", range(4))
+def test_skipping_holds_for_an_arm_jerking_beside_obstacles_at_the_screen_margin(seed, readback):
+    # Obstacles rest 3-8 cm off the straight arm's sides (about where the screen starts
+    # keeping them) while every leg takes random steps of ~0.2 mm per cycle, bending and
+    # twisting the bays: the certificates are used up to their limits, and a bound too
+    # loose in any term lets a skip through where the every-cycle screen keeps a pair or
+    # the exact test finds an overlap.
+    rng = np.random.default_rng(100 + seed)
+    shapes = []
+    for i in range(4):
+        side, y = (-1.0) ** i, rng.uniform(0.5, 4.5)
+        gap, r = rng.uniform(0.03, 0.08), rng.uniform(0.05, 0.15)
+        if i % 2:
+            shapes.append(Circle(f"c{i}", (side * (0.5 * W + gap + r), y), r))
+        else:
+            x = side * (0.5 * W + gap)
+            shapes.append(Wall(f"w{i}", (x, y - 0.2), (x + side * 0.1, y + 0.2)))
+    world = World.static(*shapes)
+    lo = np.array([SPEC.side_min, SPEC.side_min, SPEC.diagonal_min]) + 0.01
+    hi = np.array([SPEC.side_max, SPEC.side_max, SPEC.diagonal_max]) - 0.01
+    walk = [straight_legs(0.0)]
+    for _ in range(300):
+        walk.append(np.clip(walk[-1] + 2e-4 * rng.standard_normal(walk[-1].shape), lo, hi))
+
+    def legs_at(t):
+        return walk[round(t / 0.002)]
+
+    fast, got, want = run_both(legs_at, world, 300, readback=readback, seed=seed)
+    assert got == want
+    assert fast.skips > 20
+
+
+def test_a_plate_turning_about_its_centre_counts_as_motion():
+    # The measured tip plate turns about its own centre (its frame's position fixed): its
+    # corners swing, the last bay's upper half reaches farther, and a circle resting
+    # 3 mm beyond the screen's reach above it is kept once the plate has turned ~0.1 rad.
+    # A skip on a screened certificate must never hide that from the screen.
+    def measured(theta):
+        f = STRAIGHT.frames.copy()
+        f[-1, 2] += theta
+        return SimpleNamespace(frames=f, nodes=plate_nodes(f, SPEC))
+
+    above = Circle("lid", (0.0, SPEC.length + 0.5), 0.1)
+    gap0 = screen_gaps(STRAIGHT.nodes, PlacedWorld.of(above), 0.01)[-1, 0]
+    placed = PlacedWorld.of(Circle("lid", (0.0, SPEC.length + 0.5 - gap0 + 0.003), 0.1))
+    (fast, _), (ref, _) = monitors()
+    legs = straight_legs(0.0)
+    kept = 0
+    for k in range(200):
+        chain = measured(-0.002 * k)  # clockwise: the right corner rises
+        kind, skips = fast.certificate, fast.skips
+        fast.check(chain, legs, placed)
+        want = ref.check(chain, legs, placed)
+        kept += want is not None
+        if fast.skips > skips and kind == "screened":
+            assert want is None, k
+    assert 0 < kept < 200 and fast.skips > 0
