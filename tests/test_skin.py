@@ -14,6 +14,7 @@ import pytest
 from console.headless.scenario import ScenarioError, parse_scenario
 from console.headless.scenario_build import controller_config
 from console.runtime.clock import VirtualClock
+from console.runtime.commands import MoveObstacle
 from console.runtime.controller_config import ControllerConfig
 from console.runtime.live import LiveService
 from console.serve import start_config
@@ -274,3 +275,29 @@ def test_psm_half_width_is_at_least_a_bay_for_a_dense_skin():
     ir = ~skin.us
     assert psm_half_width(skin.s[ir], skin.side[ir], L / 10) == pytest.approx(1.1 * L / 10)
     assert math.isclose(default_half_width(skin.s[ir], 1.1, sides=skin.side[ir]), 1.1 * L / 150)
+
+
+@pytest.mark.parametrize("layout", ["testbed", "skin"])
+def test_the_intake_keeps_what_the_buses_read(layout):
+    # A circle beside bay 3 (some IR see it), later moved off: after every fast cycle the
+    # intake's newest readings are the bus drivers' own, and the detections it hands the
+    # PSM are those readings' values, IR in layout order.
+    world = World.static(Circle("near", (0.3, 1.708), 0.1))
+    config = ControllerConfig.testbed(world, layout=layout, fsm_enabled=False)
+    svc = LiveService(config, VirtualClock())
+    ctl = svc.controller
+    sense, seen = ctl.sensing.sense, []
+    ctl.sensing.sense = lambda *a: seen.append(sense(*a)) or seen[-1]
+    ir_ids = [int(i) for i in config.sensors.ids[~config.sensors.us]]
+    changed, before = 0, None
+    for k in range(40):
+        if k == 20:
+            assert svc.submit(MoveObstacle("near", (2.0, 0.0))).ok
+        svc.advance(0.01)
+        want = dict(ctl.testbed.driver.latest)
+        assert dict(ctl.sensing.latest) == want
+        detected = [bool(want[i].detected) if i in want else False for i in ir_ids]
+        np.testing.assert_array_equal(seen[-1], detected)
+        changed += before is not None and not np.array_equal(seen[-1], before)
+        before = seen[-1]
+    assert changed and not any(seen[-1])

@@ -5,10 +5,13 @@ The paper's sensor CPU polls every IR sensor each fast cycle and one sonar every
 interval (§4.2); here the newest reading of each sensor is kept with its time, and a
 sensor that gives nothing for ``sensor_silence_periods`` of its period is a fault.
 
-The binary (IR) sensors are kept as arrays over the layout's IR rows, written from the
-buses' block reads (:meth:`console.testbed.driver.BusDriver.poll_block`) without a Python
-step per sensor, so a skin of hundreds of sensors costs about what the paper's 20 do;
-the few other items (sonar readings, faults, reads taken one at a time) come one by one.
+The binary (IR) sensors of a bus read on the block path are kept as arrays over the
+layout's IR rows, written from the buses' block reads
+(:meth:`console.testbed.driver.BusDriver.poll_block`) without a Python step per sensor,
+so a skin of hundreds of sensors costs about what the paper's 20 do. On a bus too small
+for the block path (the paper's layout) every reading comes one at a time and is only
+filed by sensor id; the detections and the silence times are gathered from that table
+once per cycle (the detections) or per silence check (the times), not per reading.
 """
 
 from __future__ import annotations
@@ -44,18 +47,31 @@ class SensorIntake:
         self.us_side_idx = np.flatnonzero(sensors.us & ~sensors.front)
         self._sensor_row = {int(i): k for k, i in enumerate(sensors.ids)}
         self._ir_ids = sensors.ids[ir_idx]
-        self._ir_of = {int(i): j for j, i in enumerate(self._ir_ids)}  # IR id -> IR position
+        ir_of = {int(i): j for j, i in enumerate(self._ir_ids)}  # IR id -> IR position
         self._silence_every = max(1, round(config.fast_hz * config.sonar_interval_s))
-        # Per IR sensor (layout order): newest reading's value, end and start time (s).
+        # IR on a bus with the block path: their newest reading is kept in the arrays below
+        # (layout order; a reading taken one at a time there is written into them too).
+        # The others (IR of small buses, sonars) only in `items`.
+        block_ids = {int(i) for d in _drivers(testbed.driver) if d.reads_blocks
+                     for i in d.binary_order}  # fmt: skip
+        self._ir_of = {i: j for i, j in ir_of.items() if i in block_ids}
+        item_ir = [(i, j) for i, j in ir_of.items() if i not in block_ids]
+        self._item_ir_ids = [i for i, _ in item_ir]  # small-bus IR ids (layout order)
+        self._item_ir_pos = np.array([j for _, j in item_ir], dtype=np.intp)
+        self._all_items = not self._ir_of  # no bus reads blocks (the paper's layout)
+        # Per IR sensor (layout order): newest reading's value, end and start time (s);
+        # ir_t and ir_t_start are kept for the block buses' IR only.
         k_ir = ir_idx.size
         self.ir_detected = np.zeros(k_ir, dtype=bool)
         self.ir_t = np.full(k_ir, -np.inf)  # -inf: no reading yet
         self.ir_t_start = np.full(k_ir, -np.inf)
         self._ir_rows = ir_idx  # IR position -> layout row
-        #: Newest reading of each sensor read one item at a time (sonars; IR on the
-        #: transaction-at-a-time path, also written into the arrays).
+        #: Newest reading of each sensor read one item at a time (sonars, small buses' IR;
+        #: a block bus's IR on the transaction-at-a-time path, also written into the arrays).
         self.items: dict[int, Reading] = {}
-        self._last_seen = np.full(len(sensors), float(t0))  # per layout row (s)
+        # Newest reading time per layout row (s) of the block buses' IR; the others' is
+        # their item's time, gathered when silence is checked.
+        self._last_seen = np.full(len(sensors), float(t0))
         self._block_map: dict[int, np.ndarray] = {}  # bus -> binary row -> IR position
         self._last_sonar_slot = -1
 
@@ -68,13 +84,23 @@ class SensorIntake:
         self._last_sonar_slot = sonar_slot
         between()
         items, blocks = self.testbed.driver.poll_block(t)
-        for item in items:
-            if isinstance(item, SensorFault):
-                self._latch(f"sensor_{item.cause.value}", f"sensor {item.sensor_id}", str(item))
-            else:
-                self._take(item)
+        if items:
+            store, take = self.items, None if self._all_items else self._take
+            for item in items:
+                if item.__class__ is SensorFault:
+                    self._latch(f"sensor_{item.cause.value}", f"sensor {item.sensor_id}",
+                                str(item))  # fmt: skip
+                elif take is None:
+                    store[item.sensor_id] = item
+                else:
+                    take(item)
         for bus, block in blocks:
             self._take_block(bus, block)
+        if self._item_ir_ids:
+            get = self.items.get
+            self.ir_detected[self._item_ir_pos] = [
+                r is not None and bool(r.detected) for r in map(get, self._item_ir_ids)
+            ]
         between()
         if cycle % self._silence_every == 0:
             self._check_silence(t)
@@ -83,9 +109,9 @@ class SensorIntake:
     def _take(self, r: Reading) -> None:
         sid = r.sensor_id
         self.items[sid] = r
-        self._last_seen[self._sensor_row[sid]] = r.t
         j = self._ir_of.get(sid)
-        if j is not None:
+        if j is not None:  # an IR of a block bus read one at a time
+            self._last_seen[self._sensor_row[sid]] = r.t
             self.ir_detected[j] = bool(r.detected)
             self.ir_t[j], self.ir_t_start[j] = r.t, r.t_start
 
@@ -127,9 +153,14 @@ class SensorIntake:
         limit, ir = self.config.sensor_silence_periods, self.config.ir_period_s
         sweep = self.testbed.driver.sonar_sweep_s
         period = np.where(self.sensors.us, sweep, ir)
-        late = np.flatnonzero(t - self._last_seen > limit * period + 2 * ir)
+        last_seen = self._last_seen.copy()
+        rows, block = self._sensor_row, self._ir_of
+        for sid, r in self.items.items():  # sensors read one at a time: their newest item
+            if sid not in block:
+                last_seen[rows[sid]] = r.t
+        late = np.flatnonzero(t - last_seen > limit * period + 2 * ir)
         for row in late.tolist():  # in layout order
-            sid, seen, p = int(self.sensors.ids[row]), float(self._last_seen[row]), period[row]
+            sid, seen, p = int(self.sensors.ids[row]), float(last_seen[row]), period[row]
             self._latch("sensor_silent", f"sensor {sid}",
                         f"sensor {sid} gave no reading for {t - seen:.3f} s "
                         f"(> {limit:g} periods of {p * 1e3:g} ms)")  # fmt: skip
@@ -139,18 +170,19 @@ class LatestReadings(Mapping):
     """The newest :class:`~console.testbed.driver.Reading` of each sensor at one cycle, read
     by the snapshot and the recorders: ``get(sensor_id)`` (None: no reading yet).
 
-    Made once per fast cycle: it copies the IR arrays (three small arrays) and the item
-    table; a reading is built only when asked for.
+    Made once per fast cycle: it copies the item table and, when some bus reads blocks,
+    the IR arrays (three small arrays); a reading of those is built only when asked for.
     """
 
     __slots__ = ("_detected", "_ir_of", "_items", "_t", "_t_start")
 
     def __init__(self, intake: SensorIntake):
         self._items = dict(intake.items)
-        self._ir_of = intake._ir_of  # fixed for the layout
-        self._detected = intake.ir_detected.copy()
-        self._t = intake.ir_t.copy()
-        self._t_start = intake.ir_t_start.copy()
+        self._ir_of = intake._ir_of  # fixed for the layout: the block buses' IR
+        if self._ir_of:
+            self._detected = intake.ir_detected.copy()
+            self._t = intake.ir_t.copy()
+            self._t_start = intake.ir_t_start.copy()
 
     def get(self, sensor_id: int, default=None) -> Reading | None:
         j = self._ir_of.get(sensor_id)
@@ -179,5 +211,11 @@ class LatestReadings(Mapping):
 
     def __iter__(self):
         ids = set(self._items)
-        ids.update(i for i, j in self._ir_of.items() if self._t[j] > -np.inf)
+        if self._ir_of:
+            ids.update(i for i, j in self._ir_of.items() if self._t[j] > -np.inf)
         return iter(sorted(ids))
+
+
+def _drivers(driver) -> tuple:
+    """The bus drivers behind a testbed's ``driver`` (one BusDriver, or SensorBuses)."""
+    return tuple(getattr(driver, "drivers", (driver,)))

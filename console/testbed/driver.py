@@ -351,6 +351,13 @@ class BusDriver:
         return tuple(ch.sensor_id for ch in self._binary)
 
     @property
+    def reads_blocks(self) -> bool:
+        """Whether this bus's binary reads may take the block path of :meth:`poll_block`
+        (fixed by the bus's modules; whether it applies to a poll also depends on the
+        wires and the modules' presence then)."""
+        return self._block_physics is not None
+
+    @property
     def latest(self) -> MappingProxyType:
         """Newest outcome per sensor id (read-only view; built on each access when reads
         were taken on the block path)."""
@@ -696,6 +703,9 @@ class SensorBuses:
 
     def poll_block(self, now: float) -> tuple[list, list]:
         """:meth:`BusDriver.poll_block` of every bus: (items by time, [(bus, block), ...])."""
+        if len(self.drivers) == 1:  # the paper's layout: bus 0's own lists
+            items, block = self.drivers[0].poll_block(now)
+            return items, ([] if block is None else [(0, block)])
         items: list = []
         blocks: list = []
         for d in self.drivers:
