@@ -16,7 +16,7 @@ in the same run (``--fast-cycle`` runs only that; ``--baseline PATH`` also times
 paper's layout on another checkout, e.g. main, for the "no slower than 20 %" check), and
 one PSM deformation with 20 and with 300 IR (target <= 100 µs).
 
-Run: ``python benchmarks/bench_sensors.py [--fast-cycle [--baseline PATH]]``
+Run: ``python benchmarks/bench_sensors.py [--fast-cycle [--baseline PATH [--rounds N]]]``
 """
 
 import os
@@ -365,6 +365,10 @@ def fast_cycle_times(layout: str, cycles: int = 600) -> dict[str, float]:
     out = {n: statistics.median(v) * 1e6 for n, v in samples.items()}
     out["p90"] = float(np.percentile(samples["fast cycle"], 90)) * 1e6
     out["sensors"] = len(config.sensors)
+    contact = getattr(ctl, "contact", None)
+    if contact is not None and hasattr(contact, "skips"):  # share of all cycles run
+        out["contact skipped"] = contact.skips / max(1, contact.skips + contact.tests)
+        out["contact exact"] = contact.exact_tests / max(1, contact.skips + contact.tests)
     out["psm active"] = float(ctl.shape.psm_active.sum())
     out["faults"] = len(ctl.latch.faults)
     return out
@@ -384,9 +388,10 @@ def psm_deform_time(layout: str) -> float:
     return cpu_median(lambda: planner.deform(amps), number=500) * 1e6
 
 
-def bench_fast_cycle(baseline: str | None = None) -> None:
+def bench_fast_cycle(baseline: str | None = None, rounds: int = 3) -> None:
     """Fast cycle with the paper's layout and with the 300-IR skin (same run); with
-    ``baseline`` (another checkout's root) the paper's layout is also timed there."""
+    ``baseline`` (another checkout's root) the paper's layout is also timed there, and
+    in ``rounds`` interleaved pairs of fresh processes (here, there, there, here, ...)."""
     import json
     import subprocess
 
@@ -398,17 +403,32 @@ def bench_fast_cycle(baseline: str | None = None) -> None:
             f"{r['intake']:.0f} µs", f"{r.get('contact', 0.0):.0f} µs", f"{r['shape']:.0f} µs",
             f"{r['fast cycle'] / FAST_PERIOD_US:.0%}", int(r["psm active"]),
         ])  # fmt: skip
-    if baseline:
+    script_dir = os.path.dirname(os.path.abspath(__file__))
+    here_root = os.path.dirname(script_dir)
+
+    def in_checkout(root: str) -> dict:
+        """fast_cycle_times('testbed') in a fresh process on the checkout at ``root``."""
         code = (
-            "import json, sys; sys.path.insert(0, 'benchmarks'); import bench_sensors as b; "
+            "import json, sys; sys.path.insert(0, SCRIPTS); import bench_sensors as b; "
             "print(json.dumps(b.fast_cycle_times('testbed')))"
-        )
-        env = {**os.environ, "PYTHONPATH": baseline, "OPENBLAS_NUM_THREADS": "1"}
-        script_dir = os.path.dirname(os.path.abspath(__file__))
-        out = subprocess.run([sys.executable, "-c", code.replace("'benchmarks'", repr(script_dir))],
-                             env=env, cwd=baseline, capture_output=True, text=True,
-                             check=True)  # fmt: skip
-        b = json.loads(out.stdout.strip().splitlines()[-1])
+        ).replace("SCRIPTS", repr(script_dir))
+        env = {**os.environ, "PYTHONPATH": root, "OPENBLAS_NUM_THREADS": "1"}
+        out = subprocess.run([sys.executable, "-c", code], env=env, cwd=root,
+                             capture_output=True, text=True, check=True)  # fmt: skip
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    if baseline:
+        # Interleaved rounds, each checkout in a fresh process (the order alternating), so
+        # a change in the machine's load during the run weighs on both alike.
+        pairs = []
+        for i in range(rounds):
+            order = (here_root, baseline) if i % 2 == 0 else (baseline, here_root)
+            got = {root: in_checkout(root) for root in order}
+            pairs.append((got[here_root], got[baseline]))
+        b = pairs[0][1] | {
+            k: statistics.median(p[1][k] for p in pairs) for k in ("fast cycle", "p90", "intake",
+                                                                    "shape")
+        }  # fmt: skip
         rows.append([
             f"testbed @ {baseline}", b["sensors"], f"{b['fast cycle']:.0f} µs",
             f"{b['p90']:.0f} µs", f"{b['intake']:.0f} µs", "", f"{b['shape']:.0f} µs",
@@ -426,6 +446,19 @@ def bench_fast_cycle(baseline: str | None = None) -> None:
     if baseline:
         print(f"testbed here / testbed at {baseline}: {format_ratio(tb / b['fast cycle'])} "
               "(target: at most 1.2x)")  # fmt: skip
+        ratios = [h["fast cycle"] / o["fast cycle"] for h, o in pairs]
+        here_med = statistics.median(h["fast cycle"] for h, _ in pairs)
+        ratio = statistics.median(ratios)
+        status = "OK" if ratio <= 1.2 else "ABOVE TARGET"
+        print(f"interleaved, {rounds} rounds in fresh processes: testbed here "
+              f"{here_med:.0f} µs, at {baseline} {b['fast cycle']:.0f} µs; ratio per round "
+              f"{', '.join(format_ratio(r) for r in ratios)}; median {format_ratio(ratio)} "
+              f"(target: at most 1.2x): {status}")  # fmt: skip
+    for layout in ("testbed", "skin"):
+        r = res[layout]
+        if "contact skipped" in r:
+            print(f"contact test ({layout}): skipped on {r['contact skipped']:.0%} of the "
+                  f"cycles, exact test on {r['contact exact']:.0%}")  # fmt: skip
     p20, p300 = psm_deform_time("testbed"), psm_deform_time("skin")
     status = "OK" if p300 <= PSM_TARGET_US else "ABOVE TARGET"
     print(f"PSM deformation: 20 IR {p20:.1f} µs, 300 IR {p300:.1f} µs "
@@ -435,7 +468,9 @@ def bench_fast_cycle(baseline: str | None = None) -> None:
 if __name__ == "__main__":
     if "--fast-cycle" in sys.argv:
         i = sys.argv.index("--baseline") if "--baseline" in sys.argv else -1
-        bench_fast_cycle(sys.argv[i + 1] if i >= 0 else None)
+        j = sys.argv.index("--rounds") if "--rounds" in sys.argv else -1
+        bench_fast_cycle(sys.argv[i + 1] if i >= 0 else None,
+                         int(sys.argv[j + 1]) if j >= 0 else 3)  # fmt: skip
     else:
         main()
         bench_fast_cycle()

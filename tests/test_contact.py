@@ -418,3 +418,18 @@ def test_a_plate_turning_about_its_centre_counts_as_motion():
         if fast.skips > skips and kind == "screened":
             assert want is None, k
     assert 0 < kept < 200 and fast.skips > 0
+
+
+def test_an_arm_stretching_into_an_obstacle_beyond_its_tip_is_caught_on_the_cycle_it_touches():
+    # Every bay lengthens (straight: sides h, diagonal sqrt(h^2 + w^2)) from 0.45 m to
+    # 0.55 m in 0.4 s, the tip rising 1 m into a circle 0.5 m above its start.
+    def legs_at(t):
+        h = 0.45 + 0.1 * min(t / 0.4, 1.0)
+        return np.tile([h, h, np.hypot(h, W)], (SPEC.n_bays, 1))
+
+    y_tip = SPEC.n_bays * 0.45
+    world = World.static(Circle("ceiling", (0.0, y_tip + 0.5 + 0.2), 0.2))
+    fast, got, want = run_both(legs_at, world, 250, readback=3e-6)
+    assert [e[0] for e in want] and want[0][2] == (SPEC.n_bays - 1,)
+    assert got == want
+    assert fast.skips > 20

@@ -76,6 +76,7 @@ class _Certificate(NamedTuple):
     home: tuple  # the obstacles' home shapes (identity)
     offsets: np.ndarray  # (n_obstacles, 2) their offsets (m)
     slack: np.ndarray  # (n_bays, n_obstacles) s_bj − ε (m)
+    least: float  # its smallest entry (m)
 
 
 class ContactMonitor:
@@ -116,6 +117,7 @@ class ContactMonitor:
         self.skip = bool(skip)
         self._latch, self._latched = latch, latched
         self._half_width = 0.5 * spec.plate_width
+        self._weights = np.array([1.0, 1.0, self._half_width])  # |Δx| + |Δy| + (w/2)|Δθ|
         self._cert: _Certificate | None = None
         self.contacts = 0
         self.max_depth = 0.0
@@ -151,8 +153,9 @@ class ContactMonitor:
         near = gap < 0.0
         if not near.any():
             if self.skip:
+                slack = gap - SKIP_TOLERANCE
                 self._cert = _Certificate(False, chain.frames, placed.home, placed.offsets,
-                                          gap - SKIP_TOLERANCE)  # fmt: skip
+                                          slack, float(slack.min()))  # fmt: skip
             return None
         self.exact_tests += 1
         if true_chain is None:
@@ -196,17 +199,28 @@ class ContactMonitor:
         return chain_forward(legs, self.spec)
 
     def _holds(self, cert: _Certificate, frames: np.ndarray, offsets: np.ndarray) -> bool:
-        """k Δ_b + |δ_j| < s_bj − ε for every pair (False on NaN)."""
+        """k Δ_b + |δ_j| < s_bj − ε for every pair (False on NaN).
+
+        First in one comparison, the largest motion against the smallest clearance, with
+        |Δx| + |Δy| for |Δp| (larger, so this implies every pair's inequality); then pair
+        by pair.
+        """
         d = frames - cert.frames
+        k = 1.0 if cert.true_arm else 3.0
+        same = offsets is cert.offsets  # the same placed world: no obstacle moved
+        if same:
+            obs = 0.0
+        else:
+            o = offsets - cert.offsets
+            obs = np.hypot(o[:, 0], o[:, 1])
+        coarse = k * float((np.abs(d) @ self._weights).max())
+        if coarse + (obs if same else float(obs.max())) < cert.least:
+            return True
         move = np.hypot(d[:, 0], d[:, 1])
         move += self._half_width * np.abs(d[:, 2])
         bay = np.maximum(move[:-1], move[1:])
-        if not cert.true_arm:
-            bay *= 3.0
-        if offsets is cert.offsets:  # the same placed world: nothing moved
-            return bool((bay[:, None] < cert.slack).all())
-        o = offsets - cert.offsets
-        return bool((bay[:, None] + np.hypot(o[:, 0], o[:, 1]) < cert.slack).all())
+        bay *= k
+        return bool((bay[:, None] + obs < cert.slack).all())
 
     def _tested(self, nodes, true_chain, true_nodes, placed, gap, near, signed):
         """The certificate of an exact test that found no overlap (kind 2)."""
@@ -215,7 +229,8 @@ class ContactMonitor:
         slack = gap + (self.margin - np.maximum(e[:-1], e[1:]))[:, None]
         slack[near] = np.fmax(slack[near], -signed[near])  # the better of two lower bounds
         slack -= SKIP_TOLERANCE
-        return _Certificate(True, true_chain.frames, placed.home, placed.offsets, slack)
+        return _Certificate(True, true_chain.frames, placed.home, placed.offsets, slack,
+                            float(slack.min()))  # fmt: skip
 
 
 def _same_shapes(a: tuple, b: tuple) -> bool:
