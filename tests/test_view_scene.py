@@ -193,6 +193,7 @@ class FakeScene:
     def __init__(self):
         self.nodes: dict[str, FakeHandle] = {}
         self.assignments: list[tuple[str, str]] = []
+        self.background = None
 
     def _add(self, kind, name, **props):
         h = FakeHandle(self, kind, name, **props)
@@ -207,6 +208,14 @@ class FakeScene:
 
     def add_label(self, name, text, **kw):
         return self._add("label", name, text=text, **kw)
+
+    def add_point_cloud(self, name, points, colors, **kw):
+        return self._add("points", name, points=np.asarray(points), colors=np.asarray(colors),
+                         **kw)  # fmt: skip
+
+    def set_background_image(self, image, format="auto", **kw):
+        self.background = None if image is None else np.asarray(image)
+        self.assignments.append(("/background", "image"))
 
 
 @pytest.fixture(scope="module")

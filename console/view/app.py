@@ -13,7 +13,10 @@ except E-STOP, which never needs the lease.
 
 Mouse: a click on the plane places a via point (or an obstacle, per the panel's "Click
 places"); obstacles are dragged to move them (``MoveObstacle``); via points are dragged
-(``MoveViaPoint``) or shift-clicked to remove them (``RemoveViaPoint``).
+(``MoveViaPoint``), turned by dragging the ring ahead of the pin (``MoveViaPoint`` with the
+new θ) or shift-clicked to remove them (``RemoveViaPoint``); a ctrl-click only reads the
+coordinates. Every click and drag shows its plane point in the panel's cursor line (viser
+reports the pointer on clicks and drags, not on hover). The grid is labelled in metres.
 """
 
 from __future__ import annotations
@@ -50,6 +53,11 @@ from console.view.scene import SceneStyle, SceneView
 
 #: Drag updates of an obstacle are sent at most this often (Hz); the end is always sent.
 DRAG_SEND_HZ = 10.0
+#: The floor grid: centre (m), size (m), and the spacing of its metre labels (m).
+GRID_CENTER = (0.0, 2.5)
+GRID_SIZE = 8.0
+SCALE_X = (-3.0, 3.0)
+SCALE_Y = (-0.5, 6.0)
 
 
 def _is_loopback(host: str) -> bool:
@@ -138,6 +146,11 @@ class ConsoleView:
         self._seen_faults: set[tuple] = set()
         self._seen_escalations: set[tuple] = set()
         self._drag_sent: dict[str, float] = {}
+        #: Who pressed the e-stop the console last sent, and what the banner says about
+        #: the e-stop latched now (set on the redraw that first sees it).
+        self._estop_by: str | None = None
+        self._estop_reason = ""
+        self._was_estopped = False
         self._next_status = 0.0
         #: Server time of recent whole-scene updates (s): wall clock, CPU time of the
         #: redraw thread, and the updates' monotonic stamps (guarded by ``_stats_lock``).
@@ -171,15 +184,18 @@ class ConsoleView:
             server.scene.set_up_direction("+y")
             self._place_camera(server)
             server.scene.add_grid(
-                "/grid", width=8.0, height=8.0, plane="xy", position=(0.0, 2.5, -0.01),
-                cell_size=0.5, section_size=1.0,
+                "/grid", width=GRID_SIZE, height=GRID_SIZE, plane="xy",
+                position=(*GRID_CENTER, -0.01), cell_size=0.5, section_size=1.0,
             )  # fmt: skip
             self.server = server
             self.scene = SceneView(
                 server.scene, self.style, on_obstacle_drag=self._obstacle_drag,
-                on_via_drag=self._via_drag, on_via_click=self._via_click, atomic=server.atomic,
+                on_via_drag=self._via_drag, on_via_click=self._via_click,
+                on_via_turn=self._via_turn, atomic=server.atomic,
             )  # fmt: skip
+            self.scene.add_scale((SCALE_X[0] - 0.5, SCALE_X[1]), SCALE_Y, 1.0)
             server.scene.on_click()(self._plane_click)
+            server.scene.on_click(modifier="cmd/ctrl")(self._read_click)
             server.on_client_connect(self._connect)
             server.on_client_disconnect(self._disconnect)
             self._stop.clear()
@@ -232,6 +248,7 @@ class ConsoleView:
                 self.update_stamps.append(now)
             self._last = snap
             self._notify(snap)
+            self._track_estop(snap)
         self._heartbeat()
         if force_status or now >= self._next_status:
             self._next_status = now + 1.0 / self.status_hz
@@ -309,9 +326,19 @@ class ConsoleView:
                 text = "watching (nobody has control)"
             try:
                 panel.set_control(holder == cid)
-                panel.update(snap, text, plots=plots)
+                panel.update(snap, text, plots=plots, estop_reason=self._estop_reason)
             except Exception as exc:  # a closing browser; its panel goes on disconnect
                 print(f"console view: panel {cid} update failed: {exc!r}", file=sys.stderr)
+
+    def _track_estop(self, snap: Snapshot) -> None:
+        """Note when (and, if it came from a browser here, by whom) the e-stop latched."""
+        if snap.estop and not self._was_estopped:
+            by = self._estop_by or "the API, the line socket or another client"
+            self._estop_reason = f"E-stop #{snap.estops} latched at t = {snap.t:.2f} s by {by}."
+            self._estop_by = None
+        elif not snap.estop:
+            self._estop_reason = ""
+        self._was_estopped = snap.estop
 
     def _notify(self, snap: Snapshot) -> None:
         fresh = []
@@ -408,6 +435,8 @@ class ConsoleView:
                 message="this browser does not hold the operator lease: take control first",
             )  # fmt: skip
         else:
+            if isinstance(cmd, EStop):
+                self._estop_by = f"browser {client.client_id}"
             ack = submit_wire(self.service, cmd)
         if not ack.ok:
             try:
@@ -418,9 +447,22 @@ class ConsoleView:
                 pass
         return ack
 
+    def _cursor(self, client_id: int, xy, what: str = "") -> None:
+        panel = self._panels.get(client_id)
+        if panel is not None and xy is not None:
+            try:
+                panel.set_cursor(xy, what)
+            except Exception:  # a closing browser
+                pass
+
+    def _read_click(self, event) -> None:
+        """A ctrl-click: show the coordinates, change nothing."""
+        self._cursor(event.client_id, plane_hit(event.ray_origin, event.ray_direction, 0.0))
+
     def _plane_click(self, event) -> None:
         xy = plane_hit(event.ray_origin, event.ray_direction, 0.0)
         assert self.scene is not None
+        self._cursor(event.client_id, xy)
         if xy is None or self.scene.hit(xy) is not None:
             return
         panel = self._panels.get(event.client_id)
@@ -438,6 +480,8 @@ class ConsoleView:
             self.redraw()
 
     def _obstacle_drag(self, client, obstacle_id: str, xy, phase: str) -> None:
+        if client is not None:
+            self._cursor(client.client_id, xy, obstacle_id)
         now = time.monotonic()
         if phase == "update" and now - self._drag_sent.get(obstacle_id, 0.0) < 1.0 / DRAG_SEND_HZ:
             return
@@ -446,11 +490,29 @@ class ConsoleView:
         self.command(client, MoveObstacle(obstacle_id=obstacle_id, x=x, y=y))
 
     def _via_drag(self, client, index: int, xy, phase: str) -> None:
+        if client is not None:
+            self._cursor(client.client_id, xy, f"via point {index}")
         if phase != "end":
             return
         snap = self.service.snapshot()
         theta = float(snap.via_points[index, 2]) if index < snap.via_points.shape[0] else 0.0
         x, y = (max(-49.0, min(49.0, v)) for v in xy)
+        self.command(client, MoveViaPoint(index=index, point=ViaPoint(x=x, y=y, theta=theta)))
+
+    def _via_turn(self, client, index: int, theta: float, phase: str) -> None:
+        """The orientation handle of via point ``index`` was dragged to heading ``theta``."""
+        if client is not None:
+            panel = self._panels.get(client.client_id)
+            if panel is not None:
+                panel.cursor.content = (
+                    f"via point {index}: θ = **{math.degrees(theta):+.1f}°** (drag the ring)"
+                )
+        if phase != "end":
+            return
+        snap = self.service.snapshot()
+        if index >= snap.via_points.shape[0]:
+            return
+        x, y = (float(v) for v in snap.via_points[index, :2])
         self.command(client, MoveViaPoint(index=index, point=ViaPoint(x=x, y=y, theta=theta)))
 
     def _via_click(self, client, index: int, modifier) -> None:
@@ -536,7 +598,7 @@ class ConsoleView:
             release=self.release_control,
             set_layer=self.scene.set_layer,
             scenarios=self.service.scenario_names(),
-            spec=spec,
+            spec=dataclasses.replace(spec, style=self.style),
             layers=self.scene.visible,
             recorder=self.record,
         )

@@ -524,3 +524,140 @@ def point_in_convex(point, vertices) -> bool:
     e = np.roll(v, -1, axis=0) - v
     w = p - v
     return bool(np.all(e[:, 0] * w[:, 1] - e[:, 1] * w[:, 0] >= 0.0))
+
+
+def in_sectors(points, apexes, axes, half_angles, radii) -> np.ndarray:
+    """Which points lie inside which circular sectors (sensor cones in the plane).
+
+    A point q is inside sector k when ``|q − apex_k| ≤ radius_k`` and the angle between
+    ``q − apex_k`` and ``axis_k`` is at most ``half_angle_k`` (the apex itself counts).
+
+    Parameters
+    ----------
+    points : array_like, shape (p, 2)
+        Query points (m).
+    apexes : array_like, shape (k, 2)
+        Sector apexes (sensor positions, m).
+    axes : array_like, shape (k, 2)
+        Boresight directions; normalised here (a zero axis sees only its apex).
+    half_angles : array_like, shape (k,)
+        Half-opening angles (rad), in [0, π].
+    radii : array_like, shape (k,)
+        Ranges (m), ≥ 0.
+
+    Returns
+    -------
+    ndarray, shape (k, p), bool
+    """
+    q = _as_points("points", points)
+    c = _as_points("apexes", apexes)
+    ax = _as_points("axes", axes)
+    h = np.asarray(half_angles, dtype=float).reshape(-1)
+    r = np.asarray(radii, dtype=float).reshape(-1)
+    k = c.shape[0]
+    if ax.shape[0] != k or h.shape[0] != k or r.shape[0] != k:
+        raise ValueError(
+            f"Expected `axes`, `half_angles`, `radii` to have {k} rows like `apexes`, got "
+            f"{ax.shape[0]}, {h.shape[0]}, {r.shape[0]}"
+        )
+    d = q[None, :, :] - c[:, None, :]  # (k, p, 2)
+    dist = np.hypot(d[..., 0], d[..., 1])
+    norm = np.hypot(ax[:, 0], ax[:, 1])
+    unit = ax / np.where(norm > 0.0, norm, 1.0)[:, None]
+    along = d[..., 0] * unit[:, None, 0] + d[..., 1] * unit[:, None, 1]
+    # cos(angle) >= cos(half), written without dividing by the distance
+    inside_angle = along >= dist * np.cos(h)[:, None] - 1e-12
+    return (dist <= r[:, None]) & (inside_angle | (dist == 0.0))
+
+
+def boundary_samples(vertices, spacing: float) -> np.ndarray:
+    """Points along a closed polygon's boundary, at most ``spacing`` apart (m).
+
+    Parameters
+    ----------
+    vertices : array_like, shape (k, 2)
+        Polygon vertices in order (the closing edge is implied), k ≥ 1.
+    spacing : float
+        Largest gap between consecutive samples (m), > 0.
+
+    Returns
+    -------
+    ndarray, shape (q, 2)
+        Every vertex and points along each edge.
+    """
+    v = _as_points("vertices", vertices)
+    if not spacing > 0.0:
+        raise ValueError(f"Expected `spacing` > 0, got {spacing!r}")
+    if v.shape[0] == 1:
+        return v.copy()
+    a, b = v, np.roll(v, -1, axis=0)
+    out = [a]
+    length = np.hypot(*(b - a).T)
+    for i in np.flatnonzero(length > spacing):
+        n = int(np.ceil(length[i] / spacing))
+        t = np.arange(1, n)[:, None] / n
+        out.append(a[i] + t * (b[i] - a[i]))
+    return np.concatenate(out, axis=0)
+
+
+def covered(boundary, inside_apex, apexes, axes, half_angles, radii) -> bool:
+    """Whether some sensor cone reaches an obstacle: a sensor sits inside it, or a point of
+    its boundary lies in a cone.
+
+    For an apex outside the obstacle this is exact up to the boundary sampling: a cone is
+    star-shaped about its apex, so the segment from the apex to any obstacle point inside
+    the cone stays in the cone and crosses the obstacle's boundary there.
+
+    Parameters
+    ----------
+    boundary : array_like, shape (q, 2)
+        Boundary samples of the obstacle (m), e.g. from :func:`boundary_samples`.
+    inside_apex : array_like, shape (k,), bool
+        Whether each sensor lies inside the obstacle.
+    apexes, axes, half_angles, radii
+        The sensor cones, as in :func:`in_sectors`.
+    """
+    if np.any(inside_apex):
+        return True
+    if np.asarray(apexes).shape[0] == 0:
+        return False
+    return bool(np.any(in_sectors(boundary, apexes, axes, half_angles, radii)))
+
+
+def weight_colors(weights, low=(235, 200, 235), high=(120, 0, 120)) -> np.ndarray:
+    """Confidence weights in [0, 1] (clipped; NaN as 0) to RGB between ``low`` and ``high``.
+
+    Returns
+    -------
+    ndarray, shape (m, 3), uint8
+    """
+    w = np.asarray(weights, dtype=float).reshape(-1)
+    w = np.where(np.isfinite(w), np.clip(w, 0.0, 1.0), 0.0)[:, None]
+    lo, hi = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+    return np.rint(lo + w * (hi - lo)).astype(np.uint8)
+
+
+def heading_to(origin, point) -> float | None:
+    """The paper's heading θ (rad, clockwise from +y) of the direction origin → point, or
+    None when the two coincide: u = (sin θ, cos θ) ∥ point − origin."""
+    o = np.asarray(origin, dtype=float).reshape(2)
+    p = np.asarray(point, dtype=float).reshape(2)
+    d = p - o
+    if not np.all(np.isfinite(d)) or float(np.hypot(*d)) == 0.0:
+        return None
+    return float(np.arctan2(d[0], d[1]))
+
+
+def usage_gradient_css(stops=USAGE_STOPS) -> str:
+    """A CSS ``linear-gradient`` from usage 0 to 1 through the stops (the legend bar)."""
+    parts = ", ".join(f"rgb{tuple(int(v) for v in c)} {100 * k // 2}%" for k, c in enumerate(stops))
+    return f"linear-gradient(to right, {parts})"
+
+
+def points_in_convex(points, vertices) -> np.ndarray:
+    """Which of ``points`` (p, 2) lie inside or on a convex polygon (k, 2): (p,) bool."""
+    v = ccw(_as_points("vertices", vertices))
+    p = _as_points("points", points)
+    e = np.roll(v, -1, axis=0) - v  # (k, 2)
+    w = p[:, None, :] - v[None, :, :]  # (p, k, 2)
+    return np.all(e[None, :, 0] * w[..., 1] - e[None, :, 1] * w[..., 0] >= 0.0, axis=1)

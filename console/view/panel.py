@@ -1,17 +1,21 @@
-"""The operator panel of one browser: buttons, planner settings, display, world, plots.
+"""The operator panel of one browser: help, alarm banner, buttons, settings, legend, plots.
 
 Every connected browser gets its own :class:`Panel` (built on ``client.gui``), so each one
 can show its own lease state: controls are disabled unless this browser holds the
 operator lease; E-STOP is never disabled (it needs no lease). Buttons do not talk to the
 controller themselves: they hand a typed command from :mod:`console.protocol` to the
 console's ``command(client, cmd)`` (the lease check and ``service.submit`` live there), so
-the panel is the same path as the API.
+the panel is the same path as the API. Keys (viser's command hotkeys) go the same way.
+
+While the e-stop or a fault is latched a banner at the top says so and why, with the one
+button that clears it: "Re-arm" after an e-stop, "Reset faults and re-arm" after a fault.
 """
 
 from __future__ import annotations
 
+import html
 import math
-from collections import deque
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -35,22 +39,94 @@ from console.protocol import (
     Resume,
 )
 from console.runtime.snapshot import Snapshot
-from console.view.scene import LAYERS
+from console.view.geometry import usage_gradient_css
+from console.view.plots import LivePlots
+from console.view.scene import LAYERS, SceneStyle
 
 LAYER_LABELS = {
     "truss": "Truss",
     "reference": "Reference backbone",
     "modified": "PSM backbone",
-    "us_cones": "Ultrasonic cones",
+    "coverage": "Sensor coverage",
+    "us_cones": "Ultrasonic echoes",
     "us_fields": "Ultrasonic fields",
     "ir_arcs": "IR detections",
     "obstacles": "Obstacles",
+    "obstacle_map": "Obstacle map",
     "labels": "Labels",
     "via": "Via points and path",
     "poses": "End poses",
     "faults": "Fault / escalation bays",
 }
 CLICK_MODES = ("via point", "obstacle")
+
+#: The on-screen help (the "How to" folder, and the overlay the H key opens).
+HELP_MD = """\
+**Mouse** (on the floor, with control taken)
+- **click**: place a via point (or an obstacle: *Click places*), heading *Via θ*
+- **drag** an obstacle or a via point: move it
+- **drag the small ring** ahead of a via pin: turn the via point (its θ)
+- **shift-click** a via point: remove it
+- **ctrl-click**: read the coordinates only (the *cursor* line)
+- drag the empty floor: pan / orbit; wheel: zoom
+
+**Keys** (not while typing in a box)
+- **space**: E-STOP (always, no control needed)
+- **P** pause · **R** resume · **V** / **O**: clicks place via points / obstacles
+- **H**: this help
+
+**Then**: *Execute* runs the via points; after an E-STOP or a fault the red banner on
+top has the one button that clears it.
+"""
+
+
+def _css(rgb) -> str:
+    return "rgb({}, {}, {})".format(*(int(v) for v in rgb))
+
+
+def legend_html(style: SceneStyle) -> str:
+    """The colour legend: stroke usage as a gradient bar, then the scene's symbols."""
+    bar = (
+        f'<div style="height:12px;border-radius:3px;background:{usage_gradient_css()}"></div>'
+        '<div style="display:flex;justify-content:space-between;font-size:11px">'
+        "<span>0 mid-stroke</span><span>0.5</span><span>1 at a limit</span></div>"
+    )
+    rows = (
+        (style.us_cone, "sonar cone: faint = coverage, bright = echo range"),
+        (style.ir_axis_idle, "IR axis (coverage); bright when detecting"),
+        (style.ir, "IR detection arc"),
+        (style.ir_push, "IR detection that PSM acts on"),
+        (style.modified, "PSM backbone (solid); reference dashed grey"),
+        (style.obstacle_near, "obstacle inside the safety distance"),
+        (style.unseen, "obstacle no sensor can see (label: unseen)"),
+        ((120, 0, 120), "obstacle map point (darker = more confident)"),
+        (style.via, "via point; its ring turns it"),
+        (style.target, "end-pose target"),
+    )
+    items = "".join(
+        f'<div><span style="display:inline-block;width:10px;height:10px;margin-right:6px;'
+        f'background:{_css(c)}"></span>{html.escape(t)}</div>'
+        for c, t in rows
+    )
+    return (
+        '<div class="snakebed-legend" style="font-size:12px">'
+        f'<b>Leg stroke usage</b> (truss legs){bar}<div style="margin-top:6px">{items}</div>'
+        "</div>"
+    )
+
+
+def banner_html(kind: str, reason: str) -> str:
+    """The alarm banner: ``kind`` "estop" or "fault", ``reason`` plain text."""
+    title, color = (
+        ("E-STOP LATCHED", "#c92a2a") if kind == "estop" else ("FAULT LATCHED", "#d9480f")
+    )
+    body = html.escape(reason).replace("\n", "<br>")
+    return (
+        f'<div class="snakebed-banner" role="alert" style="background:{color};color:white;'
+        'padding:8px 10px;border-radius:4px;margin:4px 0">'
+        f'<div style="font-size:16px;font-weight:700">{title}</div>'
+        f'<div style="font-size:12px">{body}</div></div>'
+    )
 
 
 def _input_range(field: str, step: float) -> dict[str, float]:
@@ -75,11 +151,14 @@ class PanelSpec:
         Radius of an obstacle added from the panel or by clicking (m).
     need_token : bool
         Ask for the operator token before taking control.
+    style : SceneStyle
+        The scene's colours, for the legend.
     """
 
     plot_window: int = 300
     default_radius: float = 0.1
     need_token: bool = False
+    style: SceneStyle = SceneStyle()
 
 
 class Panel:
@@ -121,10 +200,16 @@ class Panel:
         self._controls: list[Any] = []
         self._held: bool | None = None
         self._settings_seen: dict = {}
+        self._lock = threading.RLock()  # update() may be called from several threads
+        self._alarm: tuple[str, str] | None = None
         gui = client.gui
         sub = self._submit
 
+        self.banner = gui.add_html("", visible=False)
+        self.clear = self._ctl(gui.add_button("Re-arm", color="orange", visible=False))
+        self.clear.on_click(lambda e: self._clear_alarm())
         self.status = gui.add_markdown("**connecting…**")
+        self.cursor = gui.add_markdown("cursor: click the floor (ctrl-click only reads)")
         with gui.add_folder("Operator lease"):
             self.token = (
                 gui.add_text("Operator token", initial_value="") if self.spec.need_token else None
@@ -134,16 +219,16 @@ class Panel:
         self.take.on_click(lambda e: self._take(take))
         self.release.on_click(lambda e: release(client))
 
-        self.estop = gui.add_button("E-STOP", color="red")
+        self.estop = gui.add_button("E-STOP", color="red", hint="key: space")
         self.estop.on_click(lambda e: sub(EStop()))
+        with gui.add_folder("How to"):
+            self.help = gui.add_markdown(HELP_MD)
         with gui.add_folder("Motion"):
             self._button("Execute", Execute, color="green")
             self._button("Pause", Pause)
             self._button("Resume", Resume)
             self._button("Clear via points", ClearViaPoints)
             self._button("Home (straight)", Home)
-            self._button("Re-arm", Rearm, color="orange")
-            self._button("Reset faults", ResetFaults)
             self.click_mode = self._ctl(
                 gui.add_dropdown("Click places", CLICK_MODES, initial_value=CLICK_MODES[0])
             )
@@ -214,40 +299,11 @@ class Panel:
                 for label, action in (("Start recording", "start"), ("Stop recording", "stop")):
                     button = self._ctl(gui.add_button(label))
                     button.on_click(lambda e, a=action: self._record(recorder, a))
+        with gui.add_folder("Legend", expand_by_default=False):
+            self.legend = gui.add_html(legend_html(self.spec.style))
         with gui.add_folder("Plots"):
-            n = self.spec.plot_window
-            self._t: deque[float] = deque(maxlen=n)
-            self._cols: dict[str, deque[float]] = {
-                k: deque(maxlen=n) for k in ("e_xy", "e_th", "clear", "servo", "fast", "slow")
-            }
-            empty = (np.zeros(1), np.zeros(1))
-            self.plot_error = gui.add_uplot(
-                (*empty, np.zeros(1)),
-                (
-                    {"label": "t (s)"},
-                    {"label": "|e xy| (mm)", "stroke": "#d62728", "width": 2},
-                    {"label": "|e θ| (mrad)", "stroke": "#1f77b4", "width": 2},
-                ),
-                title="End-effector error",
-                aspect=2.0,
-            )
-            self.plot_clear = gui.add_uplot(
-                empty,
-                ({"label": "t (s)"}, {"label": "min clearance (cm)", "stroke": "#2ca02c"}),
-                title="Minimum clearance",
-                aspect=2.0,
-            )
-            self.plot_rates = gui.add_uplot(
-                (*empty, np.zeros(1), np.zeros(1)),
-                (
-                    {"label": "t (s)"},
-                    {"label": "servo (Hz)", "stroke": "#9467bd"},
-                    {"label": "fast (Hz)", "stroke": "#ff7f0e"},
-                    {"label": "slow (Hz)", "stroke": "#17becf"},
-                ),
-                title="Loop rates",
-                aspect=2.0,
-            )
+            self.plots = LivePlots(gui, self.spec.plot_window, getattr(client, "atomic", None))
+        self._keys(gui)
         self.set_control(False)
 
     # -- construction helpers -------------------------------------------------------------
@@ -261,6 +317,51 @@ class Panel:
 
     def _submit(self, cmd: Command) -> Ack:
         return self._command(self.client, cmd)
+
+    def _keys(self, gui) -> None:
+        """Hotkeys (viser's command palette): each one is the same path as its button."""
+        add = getattr(gui, "add_command", None)
+        if add is None:
+            return
+
+        def mode(value: str):
+            def go(event) -> None:
+                if not self.click_mode.disabled:
+                    self.click_mode.value = value
+
+            return go
+
+        for label, key, action in (
+            ("E-STOP", "space", lambda e: self._submit(EStop())),
+            ("Pause", "P", lambda e: self._submit(Pause())),
+            ("Resume", "R", lambda e: self._submit(Resume())),
+            ("Clicks place via points", "V", mode("via point")),
+            ("Clicks place obstacles", "O", mode("obstacle")),
+            ("Help", "H", lambda e: self.show_help()),
+        ):
+            add(label, hotkey=key).on_trigger(action)
+
+    def show_help(self) -> None:
+        """The help as an overlay (the H key), closed by its button."""
+        gui = self.client.gui
+        with gui.add_modal("How to use the console") as modal:
+            gui.add_markdown(HELP_MD)
+            gui.add_button("Close").on_click(lambda e: modal.close())
+
+    def _clear_alarm(self) -> None:
+        """The banner's button: reset the faults first if any, then re-arm."""
+        alarm = self._alarm
+        if alarm is not None and alarm[0] == "fault":
+            if not self._submit(ResetFaults()).ok:
+                return
+        self._submit(Rearm())
+
+    def set_cursor(self, xy: tuple[float, float] | None, what: str = "") -> None:
+        """Show the plane point under the last click or drag (m)."""
+        if xy is None:
+            return
+        extra = f" · {what}" if what else ""
+        self.cursor.content = f"cursor **x = {xy[0]:+.3f} m, y = {xy[1]:+.3f} m**{extra}"
 
     def _take(self, take) -> None:
         why = take(self.client, self.token.value if self.token is not None else "")
@@ -302,8 +403,19 @@ class Panel:
         self.take.disabled = held
         self.release.disabled = not held
 
-    def update(self, snap: Snapshot, lease_text: str, *, plots: bool) -> None:
-        """Refresh status, settings and (when ``plots``) the live plots from ``snap``."""
+    def update(
+        self, snap: Snapshot, lease_text: str, *, plots: bool, estop_reason: str = ""
+    ) -> None:
+        """Refresh banner, status, settings and (when ``plots``) the live plots from ``snap``.
+
+        ``estop_reason`` says what the console knows about the latched e-stop (who, when).
+        Safe to call from several threads at once.
+        """
+        with self._lock:
+            self._update(snap, lease_text, plots, estop_reason)
+
+    def _update(self, snap: Snapshot, lease_text: str, plots: bool, estop_reason: str) -> None:
+        self._set_alarm(snap, estop_reason)
         mode = "**E-STOP LATCHED**" if snap.estop else f"mode **{snap.mode}**"
         faults = ", ".join(f"{f.name} ({f.source})" for f in snap.faults) or "none"
         err = float(np.hypot(snap.end_error[0], snap.end_error[1]))
@@ -315,21 +427,34 @@ class Panel:
             f"clearance {clear_txt}  \nfaults: {faults}"
         )
         self._sync_settings(snap.settings)
-        self._t.append(snap.t)
-        c = self._cols
-        c["e_xy"].append(1000.0 * err)
-        c["e_th"].append(1000.0 * abs(float(snap.end_error[2])))
-        c["clear"].append(100.0 * clear if math.isfinite(clear) else float("nan"))
-        rates = {lt.name: lt.rate_hz for lt in snap.timing}
-        for k in ("servo", "fast", "slow"):
-            c[k].append(float(rates.get(k, float("nan"))))
-        if plots and len(self._t) > 1:
-            t = np.asarray(self._t)
-            self.plot_error.data = (t, np.asarray(c["e_xy"]), np.asarray(c["e_th"]))
-            self.plot_clear.data = (t, np.asarray(c["clear"]))
-            self.plot_rates.data = (
-                t, np.asarray(c["servo"]), np.asarray(c["fast"]), np.asarray(c["slow"])
-            )  # fmt: skip
+        self.plots.update(snap, draw=plots)
+
+    def _set_alarm(self, snap: Snapshot, estop_reason: str) -> None:
+        """Show, change or hide the banner and its one clearing button."""
+        if snap.faults:
+            lines = [
+                f"{f.name} ({f.source}) at t = {f.t:.2f} s: {f.message}"
+                + (f" [bays {', '.join(map(str, f.bays))}]" if f.bays else "")
+                for f in snap.faults
+            ]
+            if snap.estop:
+                lines.append("The e-stop is latched too. " + estop_reason)
+            alarm = ("fault", "\n".join(lines) + "\nThe arm holds its legs.")
+        elif snap.estop:
+            alarm = ("estop", (estop_reason or "The e-stop is latched.") + "\nThe arm holds.")
+        else:
+            alarm = None
+        if alarm == self._alarm:
+            return
+        self._alarm = alarm
+        if alarm is None:
+            self.banner.visible = False
+            self.clear.visible = False
+            return
+        self.banner.content = banner_html(*alarm)
+        self.banner.visible = True
+        self.clear.label = "Reset faults and re-arm" if alarm[0] == "fault" else "Re-arm"
+        self.clear.visible = True
 
     def _sync_settings(self, settings: dict) -> None:
         for handle, field in (

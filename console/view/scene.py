@@ -11,11 +11,20 @@ topology), one line-segment object for their distal arcs and one or two for the 
 Obstacles, via points and the poses are small nodes moved by their ``position`` / ``wxyz``
 only; an obstacle whose points did not change is not looked at beyond its label.
 
+Sensor coverage is drawn from the snapshot's sensors, which are the controller's layout
+(``ControllerConfig.sensors``, whatever it holds): every sonar's full cone faintly and every
+IR sensor's axis out to its range, brighter while it reads. An obstacle that no cone
+reaches (:func:`geometry.covered`) is drawn in the "unseen" colour and its label says so.
+The obstacle map of the avoidance work (``snap.obstacle_map``, rows (x, y, weight); absent
+means "not available") is drawn as points shaded by weight when present.
+
 Scene tree::
 
     /arm/truss /arm/reference /arm/modified /arm/bays_fault /arm/bays_escalated
+    /sensors/us_coverage /sensors/ir_axes /sensors/obstacle_map
     /sensors/us_cones /sensors/us_arcs /sensors/us_fields /sensors/ir_arcs /sensors/ir_push
-    /obstacles/<id> (+ /halo, /label)   /via/<i>   /via/path   /pose/actual /pose/target
+    /obstacles/<id> (+ /halo, /label)   /via/<i> (+ /turn)   /via/path
+    /pose/actual /pose/target   /scale/x<i> /scale/y<i>   /alarm
 """
 
 from __future__ import annotations
@@ -38,10 +47,12 @@ LAYERS: dict[str, bool] = {
     "truss": True,
     "reference": True,
     "modified": True,
+    "coverage": True,
     "us_cones": True,
     "us_fields": False,
     "ir_arcs": True,
     "obstacles": True,
+    "obstacle_map": True,
     "labels": True,
     "via": True,
     "poses": True,
@@ -67,6 +78,13 @@ class SceneStyle:
     ir_min_half_angle : float
         IR detection arcs open at least this much either side of the axis (rad): the
         real IR cone (a few degrees) would be a 2 cm tick at its 10 cm range.
+    coverage_spacing : float
+        Boundary sampling (m) of the "no sensor sees this obstacle" test.
+    turn_radius, turn_offset : float
+        The orientation handle of a via point: a disk of ``turn_radius`` (m) at
+        ``turn_offset`` via radii ahead of the pin along its heading.
+    alarm_estop, alarm_fault : RGB
+        Scene background while the e-stop / a fault is latched.
     dash, gap : float
         Dash pattern of the reference backbone (m).
     z : dict
@@ -80,12 +98,20 @@ class SceneStyle:
     us_cone_opacity: float = 0.35
     us_arc: RGB = (20, 80, 200)
     us_field: RGB = (170, 190, 215)
+    us_coverage_opacity: float = 0.1
+    ir_axis_idle: RGB = (240, 205, 150)
+    ir_axis_thickness: float = 0.012
     ir: RGB = (245, 150, 20)
     ir_push: RGB = (225, 30, 120)
     obstacle: RGB = (120, 120, 120)
     obstacle_near: RGB = (235, 130, 130)
     halo: RGB = (185, 185, 185)
     halo_near: RGB = (230, 90, 90)
+    unseen: RGB = (170, 60, 210)
+    map_point_size: float = 0.03
+    coverage_spacing: float = 0.01
+    alarm_estop: RGB = (255, 215, 215)
+    alarm_fault: RGB = (255, 228, 190)
     via: RGB = (140, 60, 200)
     via_done: RGB = (190, 170, 210)
     via_pending: RGB = (200, 150, 240)
@@ -103,6 +129,8 @@ class SceneStyle:
     ir_thickness: float = 0.04
     thin: float = 0.01
     via_radius: float = 0.07
+    turn_radius: float = 0.035
+    turn_offset: float = 3.2
     pose_size: float = 0.18
     quantum: float = 1e-3
     usage_quantum: float = 0.02
@@ -138,6 +166,9 @@ class _Obstacle:
     halo: Any
     label: Any
     near: bool | None = None
+    unseen: bool | None = None
+    seen_key: bytes | None = None  # the cones and place `seen_value` was found for
+    seen_value: bool = False
     raw: tuple | None = None  # the snapshot input it was last placed from
 
 
@@ -170,6 +201,7 @@ def _arc_segments(arcs: np.ndarray, *, dashed: bool = False) -> np.ndarray:
 @dataclass
 class _Via:
     mesh: Any
+    turn: Any = None
     state: str = ""
 
 
@@ -177,6 +209,7 @@ class _Via:
 ObstacleDrag = Callable[[Any, str, tuple[float, float], str], None]
 ViaDrag = Callable[[Any, int, tuple[float, float], str], None]
 ViaClick = Callable[[Any, int, Any], None]
+ViaTurn = Callable[[Any, int, float, str], None]
 
 
 class SceneView:
@@ -187,9 +220,11 @@ class SceneView:
     scene : viser.SceneApi
         ``server.scene`` (drawn for every client).
     style : SceneStyle
-    on_obstacle_drag, on_via_drag, on_via_click : callable, optional
+    on_obstacle_drag, on_via_drag, on_via_click, on_via_turn : callable, optional
         Called from viser's callback threads when the user drags an obstacle, drags a via
-        point or clicks one; None leaves those nodes inert (benchmarks, read-only views).
+        point, clicks one or drags its orientation handle (``on_via_turn(client, index,
+        theta, phase)``, θ in rad clockwise from +y); None leaves those nodes inert
+        (benchmarks, read-only views).
     atomic : callable, optional
         ``server.atomic``: one update is then applied by the browsers as a whole and wakes
         the server's event loop once instead of once per changed property.
@@ -203,6 +238,7 @@ class SceneView:
         on_obstacle_drag: ObstacleDrag | None = None,
         on_via_drag: ViaDrag | None = None,
         on_via_click: ViaClick | None = None,
+        on_via_turn: ViaTurn | None = None,
         atomic: Callable[[], Any] | None = None,
     ) -> None:
         self.scene = scene
@@ -211,12 +247,16 @@ class SceneView:
         self.on_obstacle_drag = on_obstacle_drag
         self.on_via_drag = on_via_drag
         self.on_via_click = on_via_click
+        self.on_via_turn = on_via_turn
         self._h: dict[str, Any] = {}
         self._nonempty: dict[str, bool] = {}
         self._layer_of: dict[str, str] = {}
         self._obstacles: dict[str, _Obstacle] = {}
         self._via: list[_Via] = []
         self._via_xy = np.zeros((0, 2))
+        self._via_pose = np.zeros((0, 3))
+        self._cones: tuple[np.ndarray, ...] | None = None  # apex, axis, half, range, key
+        self._alarm: str | None = None
         self._pending: list[tuple[int, float, float, float]] = []
         self._n_us = -1
         self._n_bays = -1
@@ -248,11 +288,36 @@ class SceneView:
         self.updates += 1
 
     def _update(self, snap: Snapshot, s: SceneStyle) -> None:
+        self._draw_alarm(snap, s)
         self._draw_arm(snap, s)
         self._draw_sensors(snap, s)
+        self._draw_map(snap, s)
         self._draw_obstacles(snap, s)
         self._draw_via(snap, s)
         self._draw_poses(snap, s)
+
+    def unseen_obstacles(self) -> list[str]:
+        """Ids of the drawn obstacles that no sensor cone reaches (as last drawn)."""
+        return [oid for oid, ob in self._obstacles.items() if ob.unseen]
+
+    def add_scale(self, x_range, y_range, step: float = 1.0) -> None:
+        """Label the grid in metres: x values along y = ``y_range[0]``, y values along
+        x = ``x_range[0]`` (m), every ``step`` m; drawn once, on the plane."""
+        if not step > 0.0:
+            raise ValueError(f"Expected `step` > 0, got {step!r}")
+        (x0, x1), (y0, y1) = (tuple(map(float, r)) for r in (x_range, y_range))
+        xs = np.arange(math.ceil(x0 / step), math.floor(x1 / step) + 1) * step
+        ys = np.arange(math.ceil(y0 / step), math.floor(y1 / step) + 1) * step
+        for i, x in enumerate(xs):
+            self.scene.add_label(
+                f"/scale/x{i}", f"x {x:g} m", position=(float(x), y0, 0.0),
+                anchor="top-center", font_screen_scale=0.8,
+            )  # fmt: skip
+        for i, y in enumerate(ys):
+            self.scene.add_label(
+                f"/scale/y{i}", f"y {y:g} m", position=(x0, float(y), 0.0),
+                anchor="center-left", font_screen_scale=0.8,
+            )  # fmt: skip
 
     def set_layer(self, layer: str, visible: bool) -> None:
         """Show or hide a layer (a key of :data:`LAYERS`)."""
@@ -276,8 +341,17 @@ class SceneView:
         self.dirty = True
 
     def hit(self, xy: tuple[float, float]) -> tuple[str, Any] | None:
-        """What is drawn at plane point ``xy``: ("via", index), ("obstacle", id) or None."""
+        """What is drawn at plane point ``xy``: ("via", index), ("via_turn", index) for a
+        via point's orientation handle, ("obstacle", id) or None."""
         p = np.asarray(xy, dtype=float)
+        if self._via_pose.shape[0]:
+            ahead = self.style.turn_offset * self.style.via_radius
+            th = self._via_pose[:, 2]
+            handles = self._via_pose[:, :2] + ahead * np.stack([np.sin(th), np.cos(th)], 1)
+            d = np.hypot(*(handles - p).T)
+            i = int(np.argmin(d))
+            if d[i] <= 1.5 * self.style.turn_radius:
+                return ("via_turn", i)
         if self._via_xy.shape[0]:
             d = np.hypot(*(self._via_xy - p).T)
             i = int(np.argmin(d))
@@ -399,6 +473,32 @@ class SceneView:
         return h
 
     # -- layers -------------------------------------------------------------------------
+    def _draw_alarm(self, snap: Snapshot, s: SceneStyle) -> None:
+        """Tint the scene and show a banner while the e-stop or a fault is latched."""
+        state = "estop" if snap.estop else "fault" if snap.faults else ""
+        if state == self._alarm:
+            return
+        self._alarm = state
+        self._begin()
+        if state:
+            tint = s.alarm_estop if state == "estop" else s.alarm_fault
+            self.scene.set_background_image(np.full((4, 4, 3), tint, dtype=np.uint8), "png")
+        else:
+            self.scene.set_background_image(None)
+        text = {
+            "estop": "E-STOP LATCHED: the arm holds. Re-arm in the panel to continue.",
+            "fault": "FAULT LATCHED: the arm holds. Reset faults and re-arm in the panel.",
+        }.get(state, "")
+        h = self._h.get("/alarm")
+        if h is None and state:
+            h = self._h["/alarm"] = self.scene.add_label(
+                "/alarm", text, position=(0.0, 5.45, 0.01), anchor="center-center",
+                font_screen_scale=1.6,
+            )  # fmt: skip
+        elif h is not None:
+            h.text = text if state else h.text
+            h.visible = bool(state)
+
     def _draw_arm(self, snap: Snapshot, s: SceneStyle) -> None:
         truss = g.quantize(snap.truss, s.quantum)
         n_plates = snap.frames.shape[0]
@@ -488,6 +588,10 @@ class SceneView:
         pts[:, 0, :2] = q[:, 1:3]
         pts[:, 1:, :2] = g.arcs_on_basis(q[:, 1:3], q[:, 3:5], radius, st.basis)
         pts[..., 2] = st.z[:, None]
+        # coverage (the layout, whatever it holds): each cone and axis by its true opening
+        self._cones = (q[:, 1:3].astype(float), q[:, 3:5].astype(float), rows[:, 5].copy(),
+                       st.max_range, q[:, 1:5].tobytes())  # fmt: skip
+        self._draw_coverage(q, st, s)
         if st.us.shape[0]:
             fans = pts[st.us]
             self._mesh(
@@ -508,6 +612,77 @@ class SceneView:
         ):
             segs = _arc_segments(pts[sel, 1:], dashed=True)
             self._lines(name, "ir_arcs", segs, color, s.ir_thickness, None)
+
+    def _draw_coverage(self, q: np.ndarray, st: _SensorLayout, s: SceneStyle) -> None:
+        """Faint full sonar cones and IR axes (bright while detecting), every sensor."""
+        if st.us.shape[0]:
+            cov = np.empty((st.us.shape[0], s.n_arc + 1, 3), dtype=np.float32)
+            cov[:, 0, :2] = q[st.us, 1:3]
+            cov[:, 1:, :2] = g.arcs_on_basis(
+                q[st.us, 1:3], q[st.us, 3:5], st.max_range[st.us], st.basis[st.us]
+            )
+            cov[..., 2] = s.z["us"] - 0.0005
+            self._mesh(
+                "/sensors/us_coverage", "coverage", cov.reshape(-1, 3), st.faces, s.us_cone,
+                None, opacity=s.us_coverage_opacity, side="double",
+            )  # fmt: skip
+        ir = np.flatnonzero(st.is_ir)
+        if ir.shape[0]:
+            c, ax = q[ir, 1:3].astype(float), q[ir, 3:5].astype(float)
+            norm = np.hypot(ax[:, 0], ax[:, 1])
+            tip = c + ax * (st.max_range[ir] / np.where(norm > 0.0, norm, 1.0))[:, None]
+            segs = g.lift(np.stack([c, tip], axis=1), s.z["ir"])
+            lit = q[ir, 8] > 0.5
+            colors = np.where(lit[:, None], np.asarray(s.ir), np.asarray(s.ir_axis_idle))
+            colors = np.repeat(g.srgb_to_linear(colors)[:, None, :], 2, axis=1)
+            h = self._h.get("/sensors/ir_axes")
+            if h is None or h.points.shape != segs.shape:
+                self._begin()
+                if h is not None:
+                    self._remove(h)
+                h = self.scene.add_line_segments(
+                    "/sensors/ir_axes", segs, colors, thickness=s.ir_axis_thickness
+                )
+                self._sent_as(h, "points", segs)
+                self._sent_as(h, "colors", colors)
+                self._h["/sensors/ir_axes"], self._layer_of["/sensors/ir_axes"] = h, "coverage"
+                self._apply_visible("/sensors/ir_axes")
+            else:
+                self._set(h, "points", segs)
+                self._set(h, "colors", colors)
+
+    def _draw_map(self, snap: Snapshot, s: SceneStyle) -> None:
+        """The obstacle map's points (x, y, weight) when the snapshot carries one."""
+        raw = getattr(snap, "obstacle_map", None)
+        m = np.zeros((0, 3)) if raw is None else np.asarray(raw, dtype=float).reshape(-1, 3)
+        m = m[np.all(np.isfinite(m), axis=1)]
+        q = g.quantize(m, s.quantum)
+        name = "/sensors/obstacle_map"
+        if self._unchanged("obstacle_map", q):
+            return
+        h = self._h.get(name)
+        nonempty = q.shape[0] > 0
+        if nonempty:
+            pts = g.lift(q[:, :2], s.z["obstacles"] + 0.0005)
+            colors = g.weight_colors(q[:, 2])
+            if h is None or h.points.shape != pts.shape:
+                self._begin()
+                if h is not None:
+                    self._remove(h)
+                h = self.scene.add_point_cloud(
+                    name, pts, colors, point_size=s.map_point_size, point_shape="circle",
+                    precision="float32", point_shading="flat",
+                )  # fmt: skip
+                self._sent_as(h, "points", pts)
+                self._sent_as(h, "colors", colors)
+                self._h[name], self._layer_of[name] = h, "obstacle_map"
+                self._apply_visible(name)
+            else:
+                self._set(h, "points", pts)
+                self._set(h, "colors", colors)
+        if h is not None and self._nonempty.get(name) != nonempty:
+            self._nonempty[name] = nonempty
+            self._apply_visible(name)
 
     def _draw_us_fields(self, us: np.ndarray, s: SceneStyle) -> None:
         """Outlines of the sonars' full fields (rows of :meth:`_draw_sensors`)."""
@@ -571,18 +746,43 @@ class SceneView:
             c = float(o.clearance)
             finite = math.isfinite(c)
             near = finite and c < d_safe
-            if near != ob.near:
-                ob.near = near
+            unseen = self._unseen(ob, s)
+            if near != ob.near or unseen != ob.unseen:
+                ob.near, ob.unseen = near, unseen
                 self._begin()
-                ob.mesh.color = s.obstacle_near if near else s.obstacle
+                ob.mesh.color = s.unseen if unseen else s.obstacle_near if near else s.obstacle
                 ob.halo.colors = np.asarray(s.halo_near if near else s.halo, dtype=np.uint8)
-            self._set(ob.label, "text", f"{o.id}  {100 * c:.0f} cm" if finite else o.id)
+            text = f"{o.id}  {100 * c:.0f} cm" if finite else o.id
+            self._set(ob.label, "text", f"{text} · unseen" if unseen else text)
         if len(self._obstacles) != len(obstacles):
             seen = {o.id for o in obstacles}
             for oid in [k for k in self._obstacles if k not in seen]:
                 self._begin()
                 ob = self._obstacles.pop(oid)
                 self._remove(ob.mesh, ob.halo, ob.label)
+
+    def _unseen(self, ob: _Obstacle, s: SceneStyle) -> bool:
+        """No sensor cone reaches the obstacle (False without sensors in the snapshot)."""
+        if self._cones is None:
+            return False
+        apex, axis, half, rng, key = self._cones
+        seen_key = key + ob.ref.tobytes()
+        if ob.seen_key == seen_key:
+            return ob.seen_value
+        ob.seen_key = seen_key
+        # only the cones that can reach the obstacle's bounding circle are looked at
+        extent = ob.size if ob.kind == "circle" else float(np.max(np.hypot(*ob.local.T)))
+        near = np.hypot(*(apex - ob.ref).T) <= rng + extent
+        apex, axis, half, rng = apex[near], axis[near], half[near], rng[near]
+        if ob.kind == "circle":
+            n = max(8, math.ceil(2.0 * math.pi * ob.size / s.coverage_spacing))
+            outline = g.circle_outline(ob.ref, ob.size, n)
+            inside = np.hypot(*(apex - ob.ref).T) <= ob.size
+        else:
+            outline = g.boundary_samples(ob.local + ob.ref, s.coverage_spacing)
+            inside = g.points_in_convex(apex - ob.ref, ob.local)
+        ob.seen_value = not g.covered(outline, inside, apex, axis, half, rng)
+        return ob.seen_value
 
     def _place_obstacle(
         self, o: ObstacleState, ob: _Obstacle | None, raw: tuple, d_safe: float, s: SceneStyle
@@ -651,6 +851,7 @@ class SceneView:
         pend = np.array([p[1:] for p in self._pending]).reshape(-1, 3)
         allv = np.concatenate([via, pend], axis=0) if pend.shape[0] else via
         self._via_xy = allv[:, :2].copy()
+        self._via_pose = allv.copy()
         q = g.quantize(allv, s.quantum)
         index = (snap.via_index, via.shape[0])
         if not self._unchanged("via", q, index):
@@ -692,6 +893,8 @@ class SceneView:
             visible=self.visible["via"],
         )  # fmt: skip
         v = _Via(mesh)
+        if self.on_via_turn is not None:
+            v.turn = self._new_turn_handle(i, mesh, s)
         if self.on_via_drag is not None:
 
             @mesh.on_drag
@@ -714,6 +917,37 @@ class SceneView:
                 self.on_via_click(event.client, i, event.modifier)
 
         return v
+
+    def _new_turn_handle(self, i: int, pin, s: SceneStyle):
+        """The orientation handle of via point ``i``: a small ring ahead of the pin (a child,
+        so it turns with it); dragging it turns the pin towards the pointer."""
+        ahead = s.turn_offset * s.via_radius
+        dv, df = g.disk_mesh(s.turn_radius, 20)
+        stem = g.wall_polygon((0.0, 0.9 * s.via_radius), (0.0, ahead), 0.2 * s.turn_radius)
+        sv, sf = g.convex_mesh(stem)
+        verts = np.concatenate([dv + np.array([0.0, ahead]), sv], axis=0)
+        faces = np.concatenate([df, sf + dv.shape[0]], axis=0)
+        turn = self.scene.add_mesh_simple(
+            f"/via/{i}/turn", g.lift(verts, 0.0005), faces, color=s.via, side="double",
+        )  # fmt: skip
+
+        @turn.on_drag
+        def _(event) -> None:
+            if i >= self._via_xy.shape[0]:
+                return
+            theta = g.heading_to(self._via_xy[i], event.end_position[:2])
+            if theta is None:
+                return
+            if event.phase == "start":
+                self._dragging.add(f"via{i}")
+            self._keys.pop("via", None)  # the next snapshot places it again
+            self._set(pin, "wxyz", g.heading_quat(theta))
+            if event.phase == "end":
+                self._dragging.discard(f"via{i}")
+            assert self.on_via_turn is not None
+            self.on_via_turn(event.client, i, theta, event.phase)
+
+        return turn
 
     def _draw_poses(self, snap: Snapshot, s: SceneStyle) -> None:
         # drawn in world coordinates: one vertex update per moved pose, no position + wxyz
