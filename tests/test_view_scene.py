@@ -429,3 +429,174 @@ def test_pushing_sensors_are_split_from_the_other_ir_arcs(snap):
     np.testing.assert_allclose(
         np.hypot(*(push - np.asarray(ir[1].position)).T), ir[1].max_range, atol=2e-3
     )
+
+
+# -- coverage, unseen obstacles, the obstacle map, the alarm, the via turn handle -------------
+
+
+def test_in_sectors_by_hand():
+    # a 90-degree cone (half 45) looking along +x from the origin, range 2
+    inside = g.in_sectors(
+        [[1.0, 0.0], [1.0, 0.99], [1.0, 1.01], [2.1, 0.0], [0.0, 0.0], [-0.5, 0.0]],
+        [[0.0, 0.0]], [[3.0, 0.0]], [math.pi / 4], [2.0],
+    )  # fmt: skip
+    assert inside.tolist() == [[True, True, False, False, True, False]]
+    with pytest.raises(ValueError, match="axes"):
+        g.in_sectors([[0.0, 0.0]], [[0.0, 0.0]], [[1.0, 0.0], [0.0, 1.0]], [0.1], [1.0])
+
+
+def test_boundary_samples_are_close_enough_and_keep_the_vertices():
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    pts = g.boundary_samples(square, 0.1)
+    assert all(any(np.allclose(p, v) for p in pts) for v in square)
+    # every boundary point of the unit square is within 0.05 of a sample
+    t = np.linspace(0.0, 1.0, 101)
+    edge = np.concatenate([np.stack([t, 0 * t], 1), np.stack([1 + 0 * t, t], 1),
+                           np.stack([t, 1 + 0 * t], 1), np.stack([0 * t, t], 1)])  # fmt: skip
+    d = np.min(np.hypot(*(edge[:, None, :] - pts[None, :, :]).transpose(2, 0, 1)), axis=1)
+    assert d.max() <= 0.05 + 1e-12
+    with pytest.raises(ValueError, match="spacing"):
+        g.boundary_samples(square, 0.0)
+
+
+def test_covered_sees_an_obstacle_across_a_cone_without_a_vertex_inside():
+    # a thin wall crossing a narrow cone: no wall vertex is in the cone, its edge is
+    wall = g.wall_polygon([1.0, -1.0], [1.0, 1.0], 0.02)
+    outline = g.boundary_samples(wall, 0.01)
+    cone = ([[0.0, 0.0]], [[1.0, 0.0]], [math.radians(5.0)], [2.0])
+    assert not np.any(g.in_sectors(wall, *cone))
+    assert g.covered(outline, [False], *cone)
+    assert not g.covered(outline, [False], [[0.0, 0.0]], [[-1.0, 0.0]], [0.1], [2.0])
+    assert g.covered(outline, [True], [[0.0, 0.0]], [[-1.0, 0.0]], [0.1], [2.0])
+
+
+def test_heading_to_uses_the_paper_angle():
+    assert g.heading_to((0.0, 0.0), (0.0, 1.0)) == pytest.approx(0.0)
+    assert g.heading_to((1.0, 1.0), (2.0, 1.0)) == pytest.approx(math.pi / 2)  # +x: θ = π/2
+    assert g.heading_to((0.0, 0.0), (-1.0, 0.0)) == pytest.approx(-math.pi / 2)
+    assert g.heading_to((0.0, 0.0), (0.0, 0.0)) is None
+
+
+def test_coverage_draws_every_sensor_of_the_layout(snap):
+    scene = FakeScene()
+    SceneView(scene).update(snap)
+    n_arc = SceneStyle().n_arc
+    n_us = sum(s.kind == "us" for s in snap.sensors)
+    n_ir = sum(s.kind == "ir" for s in snap.sensors)
+    cov = scene.nodes["/sensors/us_coverage"]
+    assert cov.visible and cov.points.shape == (n_us * (n_arc - 1) + 2 * n_us, 2, 3)
+    axes = scene.nodes["/sensors/ir_axes"]
+    assert axes.points.shape == (n_ir, 2, 3)
+    for k, ir in enumerate(s for s in snap.sensors if s.kind == "ir"):
+        np.testing.assert_allclose(axes.points[k, 0, :2], ir.position, atol=1e-3)
+        tip = np.asarray(ir.position) + ir.max_range * np.asarray(ir.axis)
+        np.testing.assert_allclose(axes.points[k, 1, :2], tip, atol=2e-3)
+
+
+def test_coverage_follows_a_larger_layout():
+    """A layout of 60 sensors (not the testbed's 20 IR + 11 US) is drawn sensor by sensor."""
+    from console.runtime.controller_config import ControllerConfig
+    from planner.sensors import SensorArray, SensorSpec
+
+    base = ControllerConfig.testbed()
+    L = base.spec.length
+    specs = [SensorSpec.infrared(i, L * (i + 0.5) / 40, 1 if i % 2 else -1) for i in range(40)]
+    specs += [SensorSpec.ultrasonic(40 + i, L * (i + 0.5) / 20, 1 if i % 2 else -1)
+              for i in range(20)]  # fmt: skip
+    config = dataclasses.replace(base, sensors=SensorArray.from_specs(specs))
+    service = LiveService(config, clock=VirtualClock())
+    snap = service.advance(0.2)
+    assert len(snap.sensors) == 60
+    scene = FakeScene()
+    SceneView(scene).update(snap)
+    n_arc = SceneStyle().n_arc
+    assert scene.nodes["/sensors/ir_axes"].points.shape == (40, 2, 3)
+    assert scene.nodes["/sensors/us_coverage"].points.shape == (20 * (n_arc + 1), 2, 3)
+
+
+def _circle(oid, xy, r, clearance=0.5):
+    return ObstacleState(oid, "circle", np.array([xy], dtype=float), r, False, clearance)
+
+
+def test_an_obstacle_no_cone_reaches_is_marked_unseen(snap):
+    style = SceneStyle()
+    scene = FakeScene()
+    view = SceneView(scene)
+    us = [s for s in snap.sensors if s.kind == "us"]
+    ir = [s for s in snap.sensors if s.kind == "ir"]
+    # straight ahead of a sonar, 1 m out: seen
+    a = us[0]
+    seen_xy = np.asarray(a.position) + 1.0 * np.asarray(a.axis)
+    # far beyond every cone: unseen (independently: outside every sensor's range + radius)
+    far = (6.0, -3.0)
+    d = [np.hypot(*(np.asarray(s.position) - far)) - s.max_range for s in snap.sensors]
+    assert min(d) > 0.05
+    obstacles = (_circle("seen", seen_xy, 0.05), _circle("lost", far, 0.05))
+    view.update(dataclasses.replace(snap, obstacles=obstacles))
+    assert view.unseen_obstacles() == ["lost"]
+    assert scene.nodes["/obstacles/lost"].color == style.unseen
+    assert scene.nodes["/obstacles/seen"].color != style.unseen
+    assert scene.nodes["/obstacles/lost/label"].text.endswith("unseen")
+    # moved into an IR cone it is seen
+    b = ir[0]
+    into = np.asarray(b.position) + (0.5 * b.max_range + 0.02) * np.asarray(b.axis)
+    view.update(dataclasses.replace(snap, obstacles=(obstacles[0], _circle("lost", into, 0.02))))
+    assert view.unseen_obstacles() == []
+    assert not scene.nodes["/obstacles/lost/label"].text.endswith("unseen")
+
+
+class _WithMap:
+    """A snapshot that also carries the obstacle map (the avoidance work adds the key)."""
+
+    def __init__(self, snap, m):
+        self._snap, self.obstacle_map = snap, m
+
+    def __getattr__(self, name):
+        return getattr(self._snap, name)
+
+
+def test_the_obstacle_map_is_drawn_when_present(snap):
+    scene = FakeScene()
+    view = SceneView(scene)
+    view.update(snap)  # no map in the snapshot: nothing drawn
+    assert "/sensors/obstacle_map" not in scene.nodes
+    m = [[1.0, 2.0, 1.0], [1.1, 2.0, 0.0], [1.2, 2.0, 0.5]]
+    view.update(_WithMap(snap, m))
+    pts = scene.nodes["/sensors/obstacle_map"]
+    assert pts.visible
+    np.testing.assert_allclose(pts.points[:, :2], np.asarray(m)[:, :2], atol=1e-3)
+    # darker with more weight: the weight-1 point is the darkest
+    assert pts.colors.sum(axis=1).argmin() == 0
+    view.update(_WithMap(snap, []))
+    assert not scene.nodes["/sensors/obstacle_map"].visible
+
+
+def test_the_scene_is_tinted_while_latched(snap):
+    style = SceneStyle()
+    scene = FakeScene()
+    view = SceneView(scene)
+    view.update(snap)
+    assert scene.background is None
+    view.update(dataclasses.replace(snap, estop=True))
+    assert (scene.background == style.alarm_estop).all()
+    assert scene.nodes["/alarm"].visible and "E-STOP" in scene.nodes["/alarm"].text
+    fault = Fault("solver_nan", "fsm", "NaN", snap.t)
+    view.update(dataclasses.replace(snap, faults=(fault,)))
+    assert (scene.background == style.alarm_fault).all()
+    assert "FAULT" in scene.nodes["/alarm"].text
+    view.update(snap)
+    assert scene.background is None and not scene.nodes["/alarm"].visible
+
+
+def test_the_turn_handle_sits_ahead_of_the_pin_and_is_hit_there(snap):
+    style = SceneStyle()
+    scene = FakeScene()
+    turns = []
+    view = SceneView(scene, on_via_turn=lambda *a: turns.append(a))
+    theta = 0.4
+    view.update(dataclasses.replace(snap, via_points=np.array([[0.5, 4.0, theta]]), via_index=0))
+    assert "/via/0/turn" in scene.nodes
+    ahead = style.turn_offset * style.via_radius
+    handle = (0.5 + ahead * math.sin(theta), 4.0 + ahead * math.cos(theta))
+    assert view.hit(handle) == ("via_turn", 0)
+    assert view.hit((0.5, 4.0)) == ("via", 0)

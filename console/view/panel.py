@@ -49,7 +49,6 @@ LAYER_LABELS = {
     "modified": "PSM backbone",
     "coverage": "Sensor coverage",
     "us_cones": "Ultrasonic echoes",
-    "us_fields": "Ultrasonic fields",
     "ir_arcs": "IR detections",
     "obstacles": "Obstacles",
     "obstacle_map": "Obstacle map",
@@ -92,7 +91,8 @@ def legend_html(style: SceneStyle) -> str:
         "<span>0 mid-stroke</span><span>0.5</span><span>1 at a limit</span></div>"
     )
     rows = (
-        (style.us_cone, "sonar cone: faint = coverage, bright = echo range"),
+        (style.us_field, "sonar cone outline: what it covers"),
+        (style.us_cone, "sonar cone filled to its echo range"),
         (style.ir_axis_idle, "IR axis (coverage); bright when detecting"),
         (style.ir, "IR detection arc"),
         (style.ir_push, "IR detection that PSM acts on"),

@@ -22,7 +22,7 @@ Scene tree::
 
     /arm/truss /arm/reference /arm/modified /arm/bays_fault /arm/bays_escalated
     /sensors/us_coverage /sensors/ir_axes /sensors/obstacle_map
-    /sensors/us_cones /sensors/us_arcs /sensors/us_fields /sensors/ir_arcs /sensors/ir_push
+    /sensors/us_cones /sensors/us_arcs /sensors/ir_arcs /sensors/ir_push
     /obstacles/<id> (+ /halo, /label)   /via/<i> (+ /turn)   /via/path
     /pose/actual /pose/target   /scale/x<i> /scale/y<i>   /alarm
 """
@@ -49,7 +49,6 @@ LAYERS: dict[str, bool] = {
     "modified": True,
     "coverage": True,
     "us_cones": True,
-    "us_fields": False,
     "ir_arcs": True,
     "obstacles": True,
     "obstacle_map": True,
@@ -97,8 +96,7 @@ class SceneStyle:
     us_cone: RGB = (70, 150, 235)
     us_cone_opacity: float = 0.35
     us_arc: RGB = (20, 80, 200)
-    us_field: RGB = (170, 190, 215)
-    us_coverage_opacity: float = 0.1
+    us_field: RGB = (150, 175, 210)
     ir_axis_idle: RGB = (240, 205, 150)
     ir_axis_thickness: float = 0.012
     ir: RGB = (245, 150, 20)
@@ -578,7 +576,7 @@ class SceneView:
         # drawn from the inputs rounded to the display resolution: equal keys, equal pictures
         q = g.quantize(rows, s.quantum)
         push = snap.psm_active
-        if self._unchanged("sensors", q, push, self.visible["us_fields"]):
+        if self._unchanged("sensors", q, push):
             return
         st = self._sensor_layout(rows, s)
         # the arcs of all sensors in one pass: a sonar's at its reading, an IR sensor's at
@@ -602,8 +600,6 @@ class SceneView:
                 "/sensors/us_arcs", "us_cones", _arc_segments(fans[q[st.us, 7] > 0.0, 1:]),
                 s.us_arc, s.arc_thickness, None,
             )  # fmt: skip
-            if self.visible["us_fields"] or "/sensors/us_fields" in self._h:
-                self._draw_us_fields(rows[st.us], s)
         seen = st.is_ir & (q[:, 8] > 0.5)
         pushing = seen & np.isin(q[:, 0], push) if push else np.zeros_like(seen)
         for name, sel, color in (
@@ -614,18 +610,16 @@ class SceneView:
             self._lines(name, "ir_arcs", segs, color, s.ir_thickness, None)
 
     def _draw_coverage(self, q: np.ndarray, st: _SensorLayout, s: SceneStyle) -> None:
-        """Faint full sonar cones and IR axes (bright while detecting), every sensor."""
+        """Every sonar's full cone as a faint outline (a filled one costs a software
+        renderer far too much) and every IR axis, bright while it detects."""
         if st.us.shape[0]:
-            cov = np.empty((st.us.shape[0], s.n_arc + 1, 3), dtype=np.float32)
-            cov[:, 0, :2] = q[st.us, 1:3]
-            cov[:, 1:, :2] = g.arcs_on_basis(
-                q[st.us, 1:3], q[st.us, 3:5], st.max_range[st.us], st.basis[st.us]
+            c = q[st.us, 1:3]
+            far = g.arcs_on_basis(c, q[st.us, 3:5], st.max_range[st.us], st.basis[st.us])
+            edges = np.concatenate(
+                [np.stack([c, far[:, 0]], 1), np.stack([c, far[:, -1]], 1)], axis=0
             )
-            cov[..., 2] = s.z["us"] - 0.0005
-            self._mesh(
-                "/sensors/us_coverage", "coverage", cov.reshape(-1, 3), st.faces, s.us_cone,
-                None, opacity=s.us_coverage_opacity, side="double",
-            )  # fmt: skip
+            segs = np.concatenate([g.arc_segments(far), edges], axis=0)
+            self._lines("/sensors/us_coverage", "coverage", segs, s.us_field, s.thin, s.z["us"])
         ir = np.flatnonzero(st.is_ir)
         if ir.shape[0]:
             c, ax = q[ir, 1:3].astype(float), q[ir, 3:5].astype(float)
@@ -683,17 +677,6 @@ class SceneView:
         if h is not None and self._nonempty.get(name) != nonempty:
             self._nonempty[name] = nonempty
             self._apply_visible(name)
-
-    def _draw_us_fields(self, us: np.ndarray, s: SceneStyle) -> None:
-        """Outlines of the sonars' full fields (rows of :meth:`_draw_sensors`)."""
-        c = us[:, 1:3]
-        far = g.arc_points(c, us[:, 3:5], us[:, 6], us[:, 5], s.n_arc)
-        edges = np.concatenate([np.stack([c, far[:, 0]], 1), np.stack([c, far[:, -1]], 1)], 0)
-        segs = np.concatenate([g.arc_segments(far), edges], axis=0)
-        self._lines(
-            "/sensors/us_fields", "us_fields", g.quantize(segs, s.quantum), s.us_field,
-            s.thin, s.z["us"],
-        )  # fmt: skip
 
     def _sensor_layout(self, rows: np.ndarray, s: SceneStyle) -> _SensorLayout:
         """What does not change while the sensor set stays: kinds, openings, faces."""
