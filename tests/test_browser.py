@@ -60,6 +60,13 @@ def wait_until(predicate, what: str, timeout: float = WAIT_S):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def settle(page) -> None:
+    """Wait for two painted frames after a page load. The first frames compile shaders,
+    which takes a software renderer tens of seconds on a busy machine; a click meanwhile
+    waits for them (Playwright waits for the frame after a click) and can time out."""
+    page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+
+
 class Console:
     """Service + REST app + viser console + one browser, shared by the module."""
 
@@ -94,6 +101,7 @@ class Console:
         page = self.context.new_page()
         page.goto(self.view.url)
         page.get_by_role("button", name="E-STOP").wait_for(timeout=WAIT_S * 1000)
+        settle(page)
         close = page.locator('[class*="Notification"] button')  # the "software WebGL" notice
         try:
             close.first.click(timeout=3000)
@@ -341,6 +349,7 @@ def test_the_console_behind_the_api_needs_the_token(console):
         page = console.context.new_page()
         page.goto(f"{srv.base_url}/console/")
         page.get_by_role("button", name="E-STOP").wait_for(timeout=WAIT_S * 1000)
+        settle(page)
         page.get_by_role("button", name="E-STOP").click()
         page.get_by_role("button", name="Take control").click()
         time.sleep(1.0)
@@ -356,6 +365,7 @@ def test_the_console_behind_the_api_needs_the_token(console):
         page = console.context.new_page()
         page.goto(f"{srv.base_url}/console/?token={srv.token}")
         page.get_by_role("button", name="E-STOP").wait_for(timeout=WAIT_S * 1000)
+        settle(page)
         assert "token" not in page.url
         names = {c["name"] for c in console.context.cookies(f"{srv.base_url}/console/")}
         assert "snakebed_console" in names

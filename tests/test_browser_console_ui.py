@@ -96,18 +96,8 @@ class UI(Console):
             viewport={"width": 1280, "height": 800},
         )  # fmt: skip
         self.page, self.operator = self.open_page()
-        self.settle(self.page)
         self.page.get_by_role("button", name="Take control").click(timeout=4 * WAIT_S * 1000)
         wait_until(lambda: self.view.holds_lease(self.operator.client_id), "the lease")
-
-    @staticmethod
-    def settle(page) -> None:
-        """Wait for two painted frames: the first frames after a load compile shaders, which
-        takes a software renderer tens of seconds on a busy machine, and a click meanwhile
-        waits for them (Playwright waits for the frame after a click)."""
-        page.evaluate(
-            "() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))"
-        )
 
     def advance(self, seconds: float):
         snap = self.live.advance(seconds)
@@ -186,7 +176,7 @@ def test_help_is_on_screen_and_the_h_key_opens_it(ui):
 
 
 def test_coverage_is_drawn_faintly_and_an_unseen_obstacle_is_marked(ui):
-    from console.runtime.commands import AddObstacle, RemoveObstacle
+    from console.runtime.commands import AddObstacle, MoveObstacle, RemoveObstacle
     from planner.world import Circle
 
     c = ui
@@ -208,16 +198,24 @@ def test_coverage_is_drawn_faintly_and_an_unseen_obstacle_is_marked(ui):
     y_mid = 0.5 * (ir[1].position[1] + ir[2].position[1])
     x_side = max(s.position[0] for s in ir)
     where = (x_side + 0.09 + 0.04, y_mid)
+    before = {o.id for o in snap.obstacles}
     assert c.live.submit(AddObstacle(shape=Circle("hidden", where, 0.04))).ok
-    c.advance(0.05)
-    wait_until(lambda: "hidden" in c.view.scene.unseen_obstacles(), "the unseen mark")
+    (oid,) = {o.id for o in c.advance(0.05).obstacles} - before  # the controller names it
+    wait_until(lambda: oid in c.view.scene.unseen_obstacles(), "the unseen mark")
     img = c.shot("console_unseen.png")
     at = c.to_screen(c.operator, c.page, *where)
     assert near_color(img, at, style.unseen, radius=2, tol=40)
-    assert c.state()["obstacles"][-1]["id"] == "hidden"
-    assert c.live.submit(RemoveObstacle(obstacle_id="hidden")).ok
+    # moved into the sonar cone of the next station it is seen
+    us = next(s for s in snap.sensors if s.name == "us-1R")
+    assert c.live.submit(MoveObstacle(obstacle_id=oid, xy=(us.position[0] + 0.5,
+                                                           us.position[1]))).ok  # fmt: skip
     c.advance(0.05)
-    assert "hidden" not in c.view.scene.unseen_obstacles()
+    wait_until(lambda: oid not in c.view.scene.unseen_obstacles(), "the obstacle seen")
+    img = c.shot("console_seen.png")
+    at = c.to_screen(c.operator, c.page, us.position[0] + 0.5, us.position[1])
+    assert not near_color(img, at, style.unseen, radius=2, tol=40)
+    assert c.live.submit(RemoveObstacle(obstacle_id=oid)).ok
+    c.advance(0.05)
 
 
 def test_the_obstacle_map_is_drawn_when_the_snapshot_has_one(ui):

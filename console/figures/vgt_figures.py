@@ -3,7 +3,9 @@
 The backbone is approximated by 100 segments; one side sensor of bay 5 sees an obstacle
 10 cm from the arm's surface and a triangle LSRF deforms the backbone away from it (3.4.5)-
 (3.4.6); the deformed curve is fitted to the ten bays and the truss drawn from the fitted
-legs by forward kinematics. Tip position and orientation are held.
+legs by forward kinematics. Tip position and orientation are held. Legs are coloured by
+stroke usage with the console's colours (:data:`console.view.geometry.USAGE_STOPS`) and a
+colour bar says what they mean.
 """
 
 from __future__ import annotations
@@ -16,6 +18,10 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import LinearSegmentedColormap, Normalize
+
+from console.view.geometry import USAGE_STOPS
 
 from planner.backbone import Backbone
 from planner.fitting import fit_backbone
@@ -30,15 +36,21 @@ OBSTACLE_RADIUS = 0.12  # m
 GAP = 0.10  # m, obstacle to the arm's surface ("about 10 cm")
 
 
+def usage_cmap() -> LinearSegmentedColormap:
+    """Stroke usage 0 (mid-stroke) → 1 (at a limit): the console's green → amber → red."""
+    stops = [(k / 2, tuple(v / 255 for v in c)) for k, c in enumerate(USAGE_STOPS)]
+    return LinearSegmentedColormap.from_list("stroke_usage", stops)
+
+
 def _draw(ax, fit, reference: Backbone, curve: Backbone, title: str) -> None:
     truss = fit.chain().segments()
     n_plates = fit.frames.shape[0]
     usage = fit.usage.reshape(-1)
-    cmap = plt.get_cmap("RdYlGn_r")
+    cmap = usage_cmap()
     for seg in truss[:n_plates]:
         ax.plot(seg[:, 0], seg[:, 1], color="0.2", lw=3, solid_capstyle="round")
     for seg, u in zip(truss[n_plates:], usage, strict=True):
-        ax.plot(seg[:, 0], seg[:, 1], color=cmap(0.15 + 0.85 * min(u, 1.0)), lw=1.6)
+        ax.plot(seg[:, 0], seg[:, 1], color=cmap(min(max(u, 0.0), 1.0)), lw=1.6)
     ax.plot(reference.points[:, 0], reference.points[:, 1], ":", color="0.5", lw=1,
             label="reference backbone")  # fmt: skip
     ax.plot(curve.points[:, 0], curve.points[:, 1], "-", color="tab:blue", lw=1,
@@ -70,7 +82,7 @@ def write_vgt_figures(out_dir: Path) -> list[Path]:
         ("fig6_vgt_straight.png", straight_fit, reference, "Fig. 6: original configuration"),
         ("fig7_vgt_deformed.png", bent_fit, result.backbone, "Fig. 7: resulting configuration"),
     ):
-        fig, ax = plt.subplots(figsize=(4.8, 8.0))
+        fig, ax = plt.subplots(figsize=(5.4, 8.0))
         _draw(ax, fit, reference, curve, title)
         ax.add_patch(plt.Circle(obstacle, OBSTACLE_RADIUS, color="tab:red", alpha=0.5))
         mount = sensor + np.array([spec.plate_width / 2, 0.0])
@@ -82,6 +94,11 @@ def write_vgt_figures(out_dir: Path) -> list[Path]:
         ax.set_ylim(-0.2, L + 0.5)
         ax.set_ylabel("x2 (m)")
         ax.legend(loc="lower left", fontsize=7)
+        bar = fig.colorbar(
+            ScalarMappable(Normalize(0.0, 1.0), usage_cmap()), ax=ax, fraction=0.05, pad=0.02
+        )
+        bar.set_label("leg stroke usage (0 mid-stroke, 1 at a limit)", fontsize=8)
+        bar.ax.tick_params(labelsize=7)
         path = out_dir / name
         fig.tight_layout()
         fig.savefig(path, dpi=130)
