@@ -337,12 +337,24 @@ def test_grid_labels_cursor_readout_and_the_usage_legend(ui):
     assert abs(float(m.group(1)) - target[0]) < tol and abs(float(m.group(2)) - target[1]) < tol
     c.advance(0.01)
     assert c.state()["via_points"] == []
-    # the grid's metre labels: dark text by the label anchors
-    img = c.shot("console_scale.png")
-    names = [n for n in c.view.server.scene._handle_from_node_name if n.startswith("/scale/")]
+    # the grid's metre labels: text under the "x 1 m" anchor, gone when it is hidden
+    handles = c.view.server.scene._handle_from_node_name
+    names = [n for n in handles if n.startswith("/scale/")]
     assert {"/scale/x0", "/scale/y0"} <= set(names)
-    label_at = c.to_screen(c.operator, page, 1.0, -0.5)  # "x 1 m", top-centre anchored
-    assert near_color(img, (label_at[0], label_at[1] + 8), (90, 90, 90), radius=8, tol=30)
+    label = next(handles[n] for n in names if handles[n].text == "x 1 m")
+    x, y = (round(v) for v in c.to_screen(c.operator, page, 1.0, -0.5))  # top-centre anchor
+
+    def darkest() -> int:
+        img = c.shot("console_scale.png")
+        return int(img[y : y + 16, x - 20 : x + 20].sum(axis=-1).min())
+
+    with_label = darkest()
+    label.visible = False
+    try:
+        without = darkest()
+    finally:
+        label.visible = True
+    assert with_label < without - 100, (with_label, without)
     # the stroke-usage colour legend, from the same stops as the truss
     page.get_by_text("Legend", exact=True).click()
     bar = page.locator(".snakebed-legend div").first

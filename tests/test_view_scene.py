@@ -445,29 +445,63 @@ def test_in_sectors_by_hand():
         g.in_sectors([[0.0, 0.0]], [[0.0, 0.0]], [[1.0, 0.0], [0.0, 1.0]], [0.1], [1.0])
 
 
-def test_boundary_samples_are_close_enough_and_keep_the_vertices():
-    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
-    pts = g.boundary_samples(square, 0.1)
-    assert all(any(np.allclose(p, v) for p in pts) for v in square)
-    # every boundary point of the unit square is within 0.05 of a sample
-    t = np.linspace(0.0, 1.0, 101)
-    edge = np.concatenate([np.stack([t, 0 * t], 1), np.stack([1 + 0 * t, t], 1),
-                           np.stack([t, 1 + 0 * t], 1), np.stack([0 * t, t], 1)])  # fmt: skip
-    d = np.min(np.hypot(*(edge[:, None, :] - pts[None, :, :]).transpose(2, 0, 1)), axis=1)
-    assert d.max() <= 0.05 + 1e-12
-    with pytest.raises(ValueError, match="spacing"):
-        g.boundary_samples(square, 0.0)
+def _brute_force_meets(shape_points, apexes, axes, halves, radii):
+    """Independent route: dense points filling the shape, tested one by one."""
+    return np.any(g.in_sectors(shape_points, apexes, axes, halves, radii), axis=1)
 
 
-def test_covered_sees_an_obstacle_across_a_cone_without_a_vertex_inside():
-    # a thin wall crossing a narrow cone: no wall vertex is in the cone, its edge is
+def _disk_points(c, r, n=160):
+    rho, phi = np.meshgrid(np.linspace(0.0, r, n // 4), np.linspace(0.0, 2 * np.pi, n))
+    return np.stack([c[0] + rho.ravel() * np.cos(phi.ravel()),
+                     c[1] + rho.ravel() * np.sin(phi.ravel())], axis=1)  # fmt: skip
+
+
+def _polygon_points(v, n=120):
+    v = np.asarray(v, dtype=float)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    x, y = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
+    pts = np.stack([x.ravel(), y.ravel()], axis=1)
+    return pts[g.points_in_convex(pts, v)]
+
+
+def test_a_thin_wall_across_a_narrow_cone_is_reached_though_no_vertex_is_inside():
     wall = g.wall_polygon([1.0, -1.0], [1.0, 1.0], 0.02)
-    outline = g.boundary_samples(wall, 0.01)
     cone = ([[0.0, 0.0]], [[1.0, 0.0]], [math.radians(5.0)], [2.0])
     assert not np.any(g.in_sectors(wall, *cone))
-    assert g.covered(outline, [False], *cone)
-    assert not g.covered(outline, [False], [[0.0, 0.0]], [[-1.0, 0.0]], [0.1], [2.0])
-    assert g.covered(outline, [True], [[0.0, 0.0]], [[-1.0, 0.0]], [0.1], [2.0])
+    assert g.sectors_meet_polygon(wall, *cone).tolist() == [True]
+    assert g.sectors_meet_polygon(wall, [[0.0, 0.0]], [[-1.0, 0.0]], [0.1], [2.0]).tolist() == [
+        False
+    ]
+    # the wall beyond the cone's range, and a sensor inside the wall
+    assert g.sectors_meet_polygon(wall, [[0.0, 0.0]], [[1.0, 0.0]], [0.1], [0.98]).tolist() == [
+        False
+    ]
+    assert g.sectors_meet_polygon(wall, [[1.0, 0.0]], [[-1.0, 0.0]], [0.1], [0.5]).tolist() == [
+        True
+    ]
+
+
+def test_sector_reach_matches_a_dense_point_test():
+    rng = np.random.default_rng(3)
+    k = 200
+    apexes = rng.uniform(-1.0, 1.0, (k, 2))
+    phi = rng.uniform(-np.pi, np.pi, k)
+    axes = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    halves = rng.uniform(0.05, 0.6, k)
+    radii = rng.uniform(0.1, 1.5, k)
+    c, r = np.array([0.3, -0.2]), 0.25
+    exact = g.sectors_meet_circle(c, r, apexes, axes, halves, radii)
+    dense = _brute_force_meets(_disk_points(c, r), apexes, axes, halves, radii)
+    assert np.any(exact) and not np.all(exact)
+    # a dense fill can only miss slivers: never a hit where the exact test has none
+    assert not np.any(dense & ~exact)
+    assert np.mean(exact == dense) > 0.97
+    square = np.array([[0.1, 0.1], [0.5, 0.1], [0.5, 0.4], [0.1, 0.4]])
+    exact = g.sectors_meet_polygon(square, apexes, axes, halves, radii)
+    dense = _brute_force_meets(_polygon_points(square), apexes, axes, halves, radii)
+    assert np.any(exact) and not np.all(exact)
+    assert not np.any(dense & ~exact)
+    assert np.mean(exact == dense) > 0.97
 
 
 def test_heading_to_uses_the_paper_angle():

@@ -22,7 +22,6 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.colors import LinearSegmentedColormap, Normalize
 
 from console.view.geometry import USAGE_STOPS
-
 from planner.backbone import Backbone
 from planner.fitting import fit_backbone
 from planner.mechanism import VGTSpec

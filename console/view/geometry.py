@@ -570,58 +570,133 @@ def in_sectors(points, apexes, axes, half_angles, radii) -> np.ndarray:
     return (dist <= r[:, None]) & (inside_angle | (dist == 0.0))
 
 
-def boundary_samples(vertices, spacing: float) -> np.ndarray:
-    """Points along a closed polygon's boundary, at most ``spacing`` apart (m).
+def _sector_frame(apexes, axes, half_angles, radii):
+    """Checked sector arrays: apexes (k, 2), unit axes (k, 2), half angles (k,), radii
+    (k,) and the arc's end points (k, 2, 2) (clockwise side first)."""
+    c = _as_points("apexes", apexes)
+    ax = _as_points("axes", axes)
+    h = np.asarray(half_angles, dtype=float).reshape(-1)
+    r = np.asarray(radii, dtype=float).reshape(-1)
+    k = c.shape[0]
+    if ax.shape[0] != k or h.shape[0] != k or r.shape[0] != k:
+        raise ValueError(
+            f"Expected `axes`, `half_angles`, `radii` to have {k} rows like `apexes`, got "
+            f"{ax.shape[0]}, {h.shape[0]}, {r.shape[0]}"
+        )
+    norm = np.hypot(ax[:, 0], ax[:, 1])
+    u = ax / np.where(norm > 0.0, norm, 1.0)[:, None]
+    ends = c[:, None, :] + r[:, None, None] * rotate(u[:, None, :], np.stack([-h, h], 1))
+    return c, u, h, r, ends
+
+
+def _orient(a, b, c) -> np.ndarray:
+    """Sign of the turn a → b → c (+1 left, −1 right, 0 collinear), over (..., 2)."""
+    cross = (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (
+        c[..., 0] - a[..., 0]
+    )
+    return np.sign(cross)
+
+
+def _on_box(a, b, c) -> np.ndarray:
+    """c lies in the bounding box of a–b (for collinear points: on the segment)."""
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    return np.all((lo <= c) & (c <= hi), axis=-1)
+
+
+def _segments_cross(p0, p1, q0, q1) -> np.ndarray:
+    """Whether segments p0–p1 and q0–q1 meet (touching counts), broadcasting over (..., 2)."""
+    o1, o2 = _orient(p0, p1, q0), _orient(p0, p1, q1)
+    o3, o4 = _orient(q0, q1, p0), _orient(q0, q1, p1)
+    meet = (o1 * o2 < 0) & (o3 * o4 < 0)
+    meet |= (o1 == 0) & _on_box(p0, p1, q0)
+    meet |= (o2 == 0) & _on_box(p0, p1, q1)
+    meet |= (o3 == 0) & _on_box(q0, q1, p0)
+    meet |= (o4 == 0) & _on_box(q0, q1, p1)
+    return meet
+
+
+def _point_segment_distance(p, a, b) -> np.ndarray:
+    """Distance from points p to segments a–b, broadcasting over (..., 2)."""
+    d = b - a
+    len2 = np.sum(d * d, axis=-1)
+    t = np.clip(np.sum((p - a) * d, axis=-1) / np.where(len2 > 0.0, len2, 1.0), 0.0, 1.0)
+    q = a + t[..., None] * d
+    return np.hypot(*np.moveaxis(p - q, -1, 0))
+
+
+def sectors_meet_circle(center, radius: float, apexes, axes, half_angles, radii) -> np.ndarray:
+    """Which circular sectors (sensor cones in the plane) reach a disk, exactly.
+
+    The disk meets sector k iff its centre lies inside the sector or within ``radius`` of
+    the sector's boundary: one of its two straight edges, or its arc (the arc counts only
+    where the centre's direction is inside the opening; elsewhere the nearest arc point is
+    an end point, which the straight edges already have).
 
     Parameters
     ----------
-    vertices : array_like, shape (k, 2)
-        Polygon vertices in order (the closing edge is implied), k ≥ 1.
-    spacing : float
-        Largest gap between consecutive samples (m), > 0.
+    center : array_like, shape (2,)
+        Disk centre (m).
+    radius : float
+        Disk radius (m), ≥ 0.
+    apexes, axes, half_angles, radii
+        The sectors, as in :func:`in_sectors` (k rows).
 
     Returns
     -------
-    ndarray, shape (q, 2)
-        Every vertex and points along each edge.
+    ndarray, shape (k,), bool
     """
-    v = _as_points("vertices", vertices)
-    if not spacing > 0.0:
-        raise ValueError(f"Expected `spacing` > 0, got {spacing!r}")
-    if v.shape[0] == 1:
-        return v.copy()
-    a, b = v, np.roll(v, -1, axis=0)
-    out = [a]
-    length = np.hypot(*(b - a).T)
-    for i in np.flatnonzero(length > spacing):
-        n = int(np.ceil(length[i] / spacing))
-        t = np.arange(1, n)[:, None] / n
-        out.append(a[i] + t * (b[i] - a[i]))
-    return np.concatenate(out, axis=0)
+    c0 = np.asarray(center, dtype=float).reshape(1, 2)
+    a, u, h, r, ends = _sector_frame(apexes, axes, half_angles, radii)
+    inside = in_sectors(c0, a, u, h, r)[:, 0]
+    edge = np.minimum(
+        _point_segment_distance(c0, a, ends[:, 0]), _point_segment_distance(c0, a, ends[:, 1])
+    )
+    d = c0 - a
+    dist = np.hypot(d[:, 0], d[:, 1])
+    in_opening = np.sum(d * u, axis=1) >= dist * np.cos(h) - 1e-12
+    arc = np.where(in_opening, np.abs(dist - r), np.inf)
+    return inside | (np.minimum(edge, arc) <= radius)
 
 
-def covered(boundary, inside_apex, apexes, axes, half_angles, radii) -> bool:
-    """Whether some sensor cone reaches an obstacle: a sensor sits inside it, or a point of
-    its boundary lies in a cone.
+def sectors_meet_polygon(vertices, apexes, axes, half_angles, radii) -> np.ndarray:
+    """Which circular sectors (sensor cones in the plane) reach a convex polygon, exactly.
 
-    For an apex outside the obstacle this is exact up to the boundary sampling: a cone is
-    star-shaped about its apex, so the segment from the apex to any obstacle point inside
-    the cone stays in the cone and crosses the obstacle's boundary there.
+    Two such regions meet iff one holds a point of the other (the apex inside the polygon,
+    or a polygon vertex inside the sector) or their boundaries cross (a polygon edge meets
+    one of the sector's straight edges or its arc).
 
     Parameters
     ----------
-    boundary : array_like, shape (q, 2)
-        Boundary samples of the obstacle (m), e.g. from :func:`boundary_samples`.
-    inside_apex : array_like, shape (k,), bool
-        Whether each sensor lies inside the obstacle.
+    vertices : array_like, shape (m, 2)
+        Convex polygon (m), either orientation, m ≥ 3.
     apexes, axes, half_angles, radii
-        The sensor cones, as in :func:`in_sectors`.
+        The sectors, as in :func:`in_sectors` (k rows).
+
+    Returns
+    -------
+    ndarray, shape (k,), bool
     """
-    if np.any(inside_apex):
-        return True
-    if np.asarray(apexes).shape[0] == 0:
-        return False
-    return bool(np.any(in_sectors(boundary, apexes, axes, half_angles, radii)))
+    v = ccw(_as_points("vertices", vertices))
+    a, u, h, r, ends = _sector_frame(apexes, axes, half_angles, radii)
+    hit = points_in_convex(a, v) | np.any(in_sectors(v, a, u, h, r), axis=1)
+    p0, p1 = v[None, :, :], np.roll(v, -1, axis=0)[None, :, :]  # (1, m, 2): the edges
+    for side in (0, 1):  # the sector's straight edges
+        hit |= np.any(_segments_cross(p0, p1, a[:, None, :], ends[:, None, side]), axis=1)
+    # the arc: where an edge p0 + t (p1 − p0), t in [0, 1], meets |x − apex| = r
+    d = p1 - p0
+    f = p0 - a[:, None, :]
+    qa = np.sum(d * d, axis=-1)
+    qb = 2.0 * np.sum(f * d, axis=-1)
+    qc = np.sum(f * f, axis=-1) - r[:, None] ** 2
+    disc = qb * qb - 4.0 * qa * qc
+    root = np.sqrt(np.maximum(disc, 0.0))
+    for sign in (-1.0, 1.0):
+        t = (-qb + sign * root) / (2.0 * qa)
+        x = f + t[..., None] * d  # on the circle, relative to the apex
+        ok = (disc >= 0.0) & (t >= 0.0) & (t <= 1.0)
+        ok &= np.sum(x * u[:, None, :], axis=-1) >= r[:, None] * np.cos(h)[:, None] - 1e-12
+        hit |= np.any(ok, axis=1)
+    return hit
 
 
 def weight_colors(weights, low=(235, 200, 235), high=(120, 0, 120)) -> np.ndarray:

@@ -142,7 +142,7 @@ class LivePlots:
         self.error = _Plot(gui, "End-effector error", "mm, mrad", self.window, at)
         self.clearance = _Plot(gui, "Clearance per obstacle", "cm", self.window, at)
         self.usage = _Plot(
-            gui, "Stroke usage per bay", "usage (0 mid, 1 limit)", self.window, at,
+            gui, "Stroke usage per bay", "usage (1 = limit)", self.window, at,
             y_range=(0.0, 1.05),
         )  # fmt: skip
         self.lateness = _Plot(gui, "Loop lateness (p99)", "ms", self.window, at)

@@ -12,9 +12,10 @@ Obstacles, via points and the poses are small nodes moved by their ``position`` 
 only; an obstacle whose points did not change is not looked at beyond its label.
 
 Sensor coverage is drawn from the snapshot's sensors, which are the controller's layout
-(``ControllerConfig.sensors``, whatever it holds): every sonar's full cone faintly and every
-IR sensor's axis out to its range, brighter while it reads. An obstacle that no cone
-reaches (:func:`geometry.covered`) is drawn in the "unseen" colour and its label says so.
+(``ControllerConfig.sensors``, whatever it holds): every sonar's full cone outlined faintly
+and every IR sensor's axis out to its range, brighter while it reads. An obstacle that no
+cone reaches (:func:`geometry.sectors_meet_circle`, :func:`geometry.sectors_meet_polygon`,
+exact) is drawn in the "unseen" colour and its label says so.
 The obstacle map of the avoidance work (``snap.obstacle_map``, rows (x, y, weight); absent
 means "not available") is drawn as points shaded by weight when present.
 
@@ -77,8 +78,9 @@ class SceneStyle:
     ir_min_half_angle : float
         IR detection arcs open at least this much either side of the axis (rad): the
         real IR cone (a few degrees) would be a 2 cm tick at its 10 cm range.
-    coverage_spacing : float
-        Boundary sampling (m) of the "no sensor sees this obstacle" test.
+    coverage_quantum : float
+        The "no sensor sees this obstacle" test is redone when a sensor or the obstacle
+        moved by more than this (m; axis components likewise).
     turn_radius, turn_offset : float
         The orientation handle of a via point: a disk of ``turn_radius`` (m) at
         ``turn_offset`` via radii ahead of the pin along its heading.
@@ -107,7 +109,6 @@ class SceneStyle:
     halo_near: RGB = (230, 90, 90)
     unseen: RGB = (170, 60, 210)
     map_point_size: float = 0.03
-    coverage_spacing: float = 0.01
     alarm_estop: RGB = (255, 215, 215)
     alarm_fault: RGB = (255, 228, 190)
     via: RGB = (140, 60, 200)
@@ -127,6 +128,7 @@ class SceneStyle:
     ir_thickness: float = 0.04
     thin: float = 0.01
     via_radius: float = 0.07
+    coverage_quantum: float = 0.01
     turn_radius: float = 0.035
     turn_offset: float = 3.2
     pose_size: float = 0.18
@@ -167,6 +169,7 @@ class _Obstacle:
     unseen: bool | None = None
     seen_key: bytes | None = None  # the cones and place `seen_value` was found for
     seen_value: bool = False
+    probe: np.ndarray | None = None  # (q, 2) outline points relative to ref
     raw: tuple | None = None  # the snapshot input it was last placed from
 
 
@@ -194,6 +197,15 @@ def _arc_segments(arcs: np.ndarray, *, dashed: bool = False) -> np.ndarray:
     out = np.empty((*a.shape[:2], 2, 3), dtype=arcs.dtype)
     out[:, :, 0], out[:, :, 1] = a, b
     return out.reshape(-1, 2, 3)
+
+
+def _outline_probe(local: np.ndarray, spacing: float = 0.1) -> np.ndarray:
+    """Points along a closed outline (k, 2), at most ``spacing`` (m) apart, vertices too."""
+    a, b = local, np.roll(local, -1, axis=0)
+    n = np.maximum(1, np.ceil(np.hypot(*(b - a).T) / spacing).astype(int))
+    return np.concatenate(
+        [a[i] + np.arange(n[i])[:, None] / n[i] * (b[i] - a[i]) for i in range(len(a))]
+    )
 
 
 @dataclass
@@ -587,9 +599,11 @@ class SceneView:
         pts[:, 1:, :2] = g.arcs_on_basis(q[:, 1:3], q[:, 3:5], radius, st.basis)
         pts[..., 2] = st.z[:, None]
         # coverage (the layout, whatever it holds): each cone and axis by its true opening
+        coarse = g.quantize(rows[:, 1:5], s.coverage_quantum).tobytes()
         self._cones = (q[:, 1:3].astype(float), q[:, 3:5].astype(float), rows[:, 5].copy(),
-                       st.max_range, q[:, 1:5].tobytes())  # fmt: skip
-        self._draw_coverage(q, st, s)
+                       st.max_range, coarse)  # fmt: skip
+        if not self._unchanged("coverage", q[:, 1:5], q[:, 8]):  # poses, IR flags
+            self._draw_coverage(q, st, s)
         if st.us.shape[0]:
             fans = pts[st.us]
             self._mesh(
@@ -745,11 +759,15 @@ class SceneView:
                 self._remove(ob.mesh, ob.halo, ob.label)
 
     def _unseen(self, ob: _Obstacle, s: SceneStyle) -> bool:
-        """No sensor cone reaches the obstacle (False without sensors in the snapshot)."""
+        """No sensor cone reaches the obstacle (False without sensors in the snapshot).
+
+        Looked at again only when a cone or the obstacle moved by more than
+        ``coverage_quantum`` (the arm creeping under PSM does not redo it every frame).
+        """
         if self._cones is None:
             return False
         apex, axis, half, rng, key = self._cones
-        seen_key = key + ob.ref.tobytes()
+        seen_key = key + g.quantize(ob.ref, s.coverage_quantum).tobytes()
         if ob.seen_key == seen_key:
             return ob.seen_value
         ob.seen_key = seen_key
@@ -757,14 +775,21 @@ class SceneView:
         extent = ob.size if ob.kind == "circle" else float(np.max(np.hypot(*ob.local.T)))
         near = np.hypot(*(apex - ob.ref).T) <= rng + extent
         apex, axis, half, rng = apex[near], axis[near], half[near], rng[near]
-        if ob.kind == "circle":
-            n = max(8, math.ceil(2.0 * math.pi * ob.size / s.coverage_spacing))
-            outline = g.circle_outline(ob.ref, ob.size, n)
-            inside = np.hypot(*(apex - ob.ref).T) <= ob.size
+        if apex.shape[0] == 0:
+            ob.seen_value = True
+            return True
+        # the common case first: the centre, or a point every 10 cm along the outline,
+        # inside a cone; the exact test only when none is
+        if ob.probe is None:
+            ob.probe = np.zeros((1, 2)) if ob.kind == "circle" else _outline_probe(ob.local)
+        if np.any(g.in_sectors(ob.probe + ob.ref, apex, axis, half, rng)):
+            ob.seen_value = False
+        elif ob.kind == "circle":
+            seen = g.sectors_meet_circle(ob.ref, ob.size, apex, axis, half, rng)
+            ob.seen_value = not bool(np.any(seen))
         else:
-            outline = g.boundary_samples(ob.local + ob.ref, s.coverage_spacing)
-            inside = g.points_in_convex(apex - ob.ref, ob.local)
-        ob.seen_value = not g.covered(outline, inside, apex, axis, half, rng)
+            seen = g.sectors_meet_polygon(ob.local + ob.ref, apex, axis, half, rng)
+            ob.seen_value = not bool(np.any(seen))
         return ob.seen_value
 
     def _place_obstacle(
