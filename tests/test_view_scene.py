@@ -193,6 +193,7 @@ class FakeScene:
     def __init__(self):
         self.nodes: dict[str, FakeHandle] = {}
         self.assignments: list[tuple[str, str]] = []
+        self.background = None
 
     def _add(self, kind, name, **props):
         h = FakeHandle(self, kind, name, **props)
@@ -207,6 +208,14 @@ class FakeScene:
 
     def add_label(self, name, text, **kw):
         return self._add("label", name, text=text, **kw)
+
+    def add_point_cloud(self, name, points, colors, **kw):
+        return self._add("points", name, points=np.asarray(points), colors=np.asarray(colors),
+                         **kw)  # fmt: skip
+
+    def set_background_image(self, image, format="auto", **kw):
+        self.background = None if image is None else np.asarray(image)
+        self.assignments.append(("/background", "image"))
 
 
 @pytest.fixture(scope="module")
@@ -420,3 +429,208 @@ def test_pushing_sensors_are_split_from_the_other_ir_arcs(snap):
     np.testing.assert_allclose(
         np.hypot(*(push - np.asarray(ir[1].position)).T), ir[1].max_range, atol=2e-3
     )
+
+
+# -- coverage, unseen obstacles, the obstacle map, the alarm, the via turn handle -------------
+
+
+def test_in_sectors_by_hand():
+    # a 90-degree cone (half 45) looking along +x from the origin, range 2
+    inside = g.in_sectors(
+        [[1.0, 0.0], [1.0, 0.99], [1.0, 1.01], [2.1, 0.0], [0.0, 0.0], [-0.5, 0.0]],
+        [[0.0, 0.0]], [[3.0, 0.0]], [math.pi / 4], [2.0],
+    )  # fmt: skip
+    assert inside.tolist() == [[True, True, False, False, True, False]]
+    with pytest.raises(ValueError, match="axes"):
+        g.in_sectors([[0.0, 0.0]], [[0.0, 0.0]], [[1.0, 0.0], [0.0, 1.0]], [0.1], [1.0])
+
+
+def _brute_force_meets(shape_points, apexes, axes, halves, radii):
+    """Independent route: dense points filling the shape, tested one by one."""
+    return np.any(g.in_sectors(shape_points, apexes, axes, halves, radii), axis=1)
+
+
+def _disk_points(c, r, n=160):
+    rho, phi = np.meshgrid(np.linspace(0.0, r, n // 4), np.linspace(0.0, 2 * np.pi, n))
+    return np.stack([c[0] + rho.ravel() * np.cos(phi.ravel()),
+                     c[1] + rho.ravel() * np.sin(phi.ravel())], axis=1)  # fmt: skip
+
+
+def _polygon_points(v, n=120):
+    v = np.asarray(v, dtype=float)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    x, y = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
+    pts = np.stack([x.ravel(), y.ravel()], axis=1)
+    return pts[g.points_in_convex(pts, v)]
+
+
+def test_a_thin_wall_across_a_narrow_cone_is_reached_though_no_vertex_is_inside():
+    wall = g.wall_polygon([1.0, -1.0], [1.0, 1.0], 0.02)
+    cone = ([[0.0, 0.0]], [[1.0, 0.0]], [math.radians(5.0)], [2.0])
+    assert not np.any(g.in_sectors(wall, *cone))
+    assert g.sectors_meet_polygon(wall, *cone).tolist() == [True]
+    assert g.sectors_meet_polygon(wall, [[0.0, 0.0]], [[-1.0, 0.0]], [0.1], [2.0]).tolist() == [
+        False
+    ]
+    # the wall beyond the cone's range, and a sensor inside the wall
+    assert g.sectors_meet_polygon(wall, [[0.0, 0.0]], [[1.0, 0.0]], [0.1], [0.98]).tolist() == [
+        False
+    ]
+    assert g.sectors_meet_polygon(wall, [[1.0, 0.0]], [[-1.0, 0.0]], [0.1], [0.5]).tolist() == [
+        True
+    ]
+
+
+def test_sector_reach_matches_a_dense_point_test():
+    rng = np.random.default_rng(3)
+    k = 200
+    apexes = rng.uniform(-1.0, 1.0, (k, 2))
+    phi = rng.uniform(-np.pi, np.pi, k)
+    axes = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    halves = rng.uniform(0.05, 0.6, k)
+    radii = rng.uniform(0.1, 1.5, k)
+    c, r = np.array([0.3, -0.2]), 0.25
+    exact = g.sectors_meet_circle(c, r, apexes, axes, halves, radii)
+    dense = _brute_force_meets(_disk_points(c, r), apexes, axes, halves, radii)
+    assert np.any(exact) and not np.all(exact)
+    # a dense fill can only miss slivers: never a hit where the exact test has none
+    assert not np.any(dense & ~exact)
+    assert np.mean(exact == dense) > 0.97
+    square = np.array([[0.1, 0.1], [0.5, 0.1], [0.5, 0.4], [0.1, 0.4]])
+    exact = g.sectors_meet_polygon(square, apexes, axes, halves, radii)
+    dense = _brute_force_meets(_polygon_points(square), apexes, axes, halves, radii)
+    assert np.any(exact) and not np.all(exact)
+    assert not np.any(dense & ~exact)
+    assert np.mean(exact == dense) > 0.97
+
+
+def test_heading_to_uses_the_paper_angle():
+    assert g.heading_to((0.0, 0.0), (0.0, 1.0)) == pytest.approx(0.0)
+    assert g.heading_to((1.0, 1.0), (2.0, 1.0)) == pytest.approx(math.pi / 2)  # +x: θ = π/2
+    assert g.heading_to((0.0, 0.0), (-1.0, 0.0)) == pytest.approx(-math.pi / 2)
+    assert g.heading_to((0.0, 0.0), (0.0, 0.0)) is None
+
+
+def test_coverage_draws_every_sensor_of_the_layout(snap):
+    scene = FakeScene()
+    SceneView(scene).update(snap)
+    n_arc = SceneStyle().n_arc
+    n_us = sum(s.kind == "us" for s in snap.sensors)
+    n_ir = sum(s.kind == "ir" for s in snap.sensors)
+    cov = scene.nodes["/sensors/us_coverage"]
+    assert cov.visible and cov.points.shape == (n_us * (n_arc - 1) + 2 * n_us, 2, 3)
+    axes = scene.nodes["/sensors/ir_axes"]
+    assert axes.points.shape == (n_ir, 2, 3)
+    for k, ir in enumerate(s for s in snap.sensors if s.kind == "ir"):
+        np.testing.assert_allclose(axes.points[k, 0, :2], ir.position, atol=1e-3)
+        tip = np.asarray(ir.position) + ir.max_range * np.asarray(ir.axis)
+        np.testing.assert_allclose(axes.points[k, 1, :2], tip, atol=2e-3)
+
+
+def test_coverage_follows_a_larger_layout():
+    """A layout of 60 sensors (not the testbed's 20 IR + 11 US) is drawn sensor by sensor."""
+    from console.runtime.controller_config import ControllerConfig
+    from planner.sensors import SensorArray, SensorSpec
+
+    base = ControllerConfig.testbed()
+    L = base.spec.length
+    specs = [SensorSpec.infrared(i, L * (i + 0.5) / 40, 1 if i % 2 else -1) for i in range(40)]
+    specs += [SensorSpec.ultrasonic(40 + i, L * (i + 0.5) / 20, 1 if i % 2 else -1)
+              for i in range(20)]  # fmt: skip
+    config = dataclasses.replace(base, sensors=SensorArray.from_specs(specs))
+    service = LiveService(config, clock=VirtualClock())
+    snap = service.advance(0.2)
+    assert len(snap.sensors) == 60
+    scene = FakeScene()
+    SceneView(scene).update(snap)
+    n_arc = SceneStyle().n_arc
+    assert scene.nodes["/sensors/ir_axes"].points.shape == (40, 2, 3)
+    assert scene.nodes["/sensors/us_coverage"].points.shape == (20 * (n_arc + 1), 2, 3)
+
+
+def _circle(oid, xy, r, clearance=0.5):
+    return ObstacleState(oid, "circle", np.array([xy], dtype=float), r, False, clearance)
+
+
+def test_an_obstacle_no_cone_reaches_is_marked_unseen(snap):
+    style = SceneStyle()
+    scene = FakeScene()
+    view = SceneView(scene)
+    us = [s for s in snap.sensors if s.kind == "us"]
+    ir = [s for s in snap.sensors if s.kind == "ir"]
+    # straight ahead of a sonar, 1 m out: seen
+    a = us[0]
+    seen_xy = np.asarray(a.position) + 1.0 * np.asarray(a.axis)
+    # far beyond every cone: unseen (independently: outside every sensor's range + radius)
+    far = (6.0, -3.0)
+    d = [np.hypot(*(np.asarray(s.position) - far)) - s.max_range for s in snap.sensors]
+    assert min(d) > 0.05
+    obstacles = (_circle("seen", seen_xy, 0.05), _circle("lost", far, 0.05))
+    view.update(dataclasses.replace(snap, obstacles=obstacles))
+    assert view.unseen_obstacles() == ["lost"]
+    assert scene.nodes["/obstacles/lost"].color == style.unseen
+    assert scene.nodes["/obstacles/seen"].color != style.unseen
+    assert scene.nodes["/obstacles/lost/label"].text.endswith("unseen")
+    # moved into an IR cone it is seen
+    b = ir[0]
+    into = np.asarray(b.position) + (0.5 * b.max_range + 0.02) * np.asarray(b.axis)
+    view.update(dataclasses.replace(snap, obstacles=(obstacles[0], _circle("lost", into, 0.02))))
+    assert view.unseen_obstacles() == []
+    assert not scene.nodes["/obstacles/lost/label"].text.endswith("unseen")
+
+
+class _WithMap:
+    """A snapshot that also carries the obstacle map (the avoidance work adds the key)."""
+
+    def __init__(self, snap, m):
+        self._snap, self.obstacle_map = snap, m
+
+    def __getattr__(self, name):
+        return getattr(self._snap, name)
+
+
+def test_the_obstacle_map_is_drawn_when_present(snap):
+    scene = FakeScene()
+    view = SceneView(scene)
+    view.update(snap)  # no map in the snapshot: nothing drawn
+    assert "/sensors/obstacle_map" not in scene.nodes
+    m = [[1.0, 2.0, 1.0], [1.1, 2.0, 0.0], [1.2, 2.0, 0.5]]
+    view.update(_WithMap(snap, m))
+    pts = scene.nodes["/sensors/obstacle_map"]
+    assert pts.visible
+    np.testing.assert_allclose(pts.points[:, :2], np.asarray(m)[:, :2], atol=1e-3)
+    # darker with more weight: the weight-1 point is the darkest
+    assert pts.colors.sum(axis=1).argmin() == 0
+    view.update(_WithMap(snap, []))
+    assert not scene.nodes["/sensors/obstacle_map"].visible
+
+
+def test_the_scene_is_tinted_while_latched(snap):
+    style = SceneStyle()
+    scene = FakeScene()
+    view = SceneView(scene)
+    view.update(snap)
+    assert scene.background is None
+    view.update(dataclasses.replace(snap, estop=True))
+    assert (scene.background == style.alarm_estop).all()
+    assert scene.nodes["/alarm"].visible and "E-STOP" in scene.nodes["/alarm"].text
+    fault = Fault("solver_nan", "fsm", "NaN", snap.t)
+    view.update(dataclasses.replace(snap, faults=(fault,)))
+    assert (scene.background == style.alarm_fault).all()
+    assert "FAULT" in scene.nodes["/alarm"].text
+    view.update(snap)
+    assert scene.background is None and not scene.nodes["/alarm"].visible
+
+
+def test_the_turn_handle_sits_ahead_of_the_pin_and_is_hit_there(snap):
+    style = SceneStyle()
+    scene = FakeScene()
+    turns = []
+    view = SceneView(scene, on_via_turn=lambda *a: turns.append(a))
+    theta = 0.4
+    view.update(dataclasses.replace(snap, via_points=np.array([[0.5, 4.0, theta]]), via_index=0))
+    assert "/via/0/turn" in scene.nodes
+    ahead = style.turn_offset * style.via_radius
+    handle = (0.5 + ahead * math.sin(theta), 4.0 + ahead * math.cos(theta))
+    assert view.hit(handle) == ("via_turn", 0)
+    assert view.hit((0.5, 4.0)) == ("via", 0)

@@ -524,3 +524,215 @@ def point_in_convex(point, vertices) -> bool:
     e = np.roll(v, -1, axis=0) - v
     w = p - v
     return bool(np.all(e[:, 0] * w[:, 1] - e[:, 1] * w[:, 0] >= 0.0))
+
+
+def in_sectors(points, apexes, axes, half_angles, radii) -> np.ndarray:
+    """Which points lie inside which circular sectors (sensor cones in the plane).
+
+    A point q is inside sector k when ``|q − apex_k| ≤ radius_k`` and the angle between
+    ``q − apex_k`` and ``axis_k`` is at most ``half_angle_k`` (the apex itself counts).
+
+    Parameters
+    ----------
+    points : array_like, shape (p, 2)
+        Query points (m).
+    apexes : array_like, shape (k, 2)
+        Sector apexes (sensor positions, m).
+    axes : array_like, shape (k, 2)
+        Boresight directions; normalised here (a zero axis sees only its apex).
+    half_angles : array_like, shape (k,)
+        Half-opening angles (rad), in [0, π].
+    radii : array_like, shape (k,)
+        Ranges (m), ≥ 0.
+
+    Returns
+    -------
+    ndarray, shape (k, p), bool
+    """
+    q = _as_points("points", points)
+    c = _as_points("apexes", apexes)
+    ax = _as_points("axes", axes)
+    h = np.asarray(half_angles, dtype=float).reshape(-1)
+    r = np.asarray(radii, dtype=float).reshape(-1)
+    k = c.shape[0]
+    if ax.shape[0] != k or h.shape[0] != k or r.shape[0] != k:
+        raise ValueError(
+            f"Expected `axes`, `half_angles`, `radii` to have {k} rows like `apexes`, got "
+            f"{ax.shape[0]}, {h.shape[0]}, {r.shape[0]}"
+        )
+    d = q[None, :, :] - c[:, None, :]  # (k, p, 2)
+    dist = np.hypot(d[..., 0], d[..., 1])
+    norm = np.hypot(ax[:, 0], ax[:, 1])
+    unit = ax / np.where(norm > 0.0, norm, 1.0)[:, None]
+    along = d[..., 0] * unit[:, None, 0] + d[..., 1] * unit[:, None, 1]
+    # cos(angle) >= cos(half), written without dividing by the distance
+    inside_angle = along >= dist * np.cos(h)[:, None] - 1e-12
+    return (dist <= r[:, None]) & (inside_angle | (dist == 0.0))
+
+
+def _sector_frame(apexes, axes, half_angles, radii):
+    """Checked sector arrays: apexes (k, 2), unit axes (k, 2), half angles (k,), radii
+    (k,) and the arc's end points (k, 2, 2) (clockwise side first)."""
+    c = _as_points("apexes", apexes)
+    ax = _as_points("axes", axes)
+    h = np.asarray(half_angles, dtype=float).reshape(-1)
+    r = np.asarray(radii, dtype=float).reshape(-1)
+    k = c.shape[0]
+    if ax.shape[0] != k or h.shape[0] != k or r.shape[0] != k:
+        raise ValueError(
+            f"Expected `axes`, `half_angles`, `radii` to have {k} rows like `apexes`, got "
+            f"{ax.shape[0]}, {h.shape[0]}, {r.shape[0]}"
+        )
+    norm = np.hypot(ax[:, 0], ax[:, 1])
+    u = ax / np.where(norm > 0.0, norm, 1.0)[:, None]
+    ends = c[:, None, :] + r[:, None, None] * rotate(u[:, None, :], np.stack([-h, h], 1))
+    return c, u, h, r, ends
+
+
+def _orient(a, b, c) -> np.ndarray:
+    """Sign of the turn a → b → c (+1 left, −1 right, 0 collinear), over (..., 2)."""
+    cross = (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (
+        c[..., 0] - a[..., 0]
+    )
+    return np.sign(cross)
+
+
+def _on_box(a, b, c) -> np.ndarray:
+    """c lies in the bounding box of a–b (for collinear points: on the segment)."""
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    return np.all((lo <= c) & (c <= hi), axis=-1)
+
+
+def _segments_cross(p0, p1, q0, q1) -> np.ndarray:
+    """Whether segments p0–p1 and q0–q1 meet (touching counts), broadcasting over (..., 2)."""
+    o1, o2 = _orient(p0, p1, q0), _orient(p0, p1, q1)
+    o3, o4 = _orient(q0, q1, p0), _orient(q0, q1, p1)
+    meet = (o1 * o2 < 0) & (o3 * o4 < 0)
+    meet |= (o1 == 0) & _on_box(p0, p1, q0)
+    meet |= (o2 == 0) & _on_box(p0, p1, q1)
+    meet |= (o3 == 0) & _on_box(q0, q1, p0)
+    meet |= (o4 == 0) & _on_box(q0, q1, p1)
+    return meet
+
+
+def _point_segment_distance(p, a, b) -> np.ndarray:
+    """Distance from points p to segments a–b, broadcasting over (..., 2)."""
+    d = b - a
+    len2 = np.sum(d * d, axis=-1)
+    t = np.clip(np.sum((p - a) * d, axis=-1) / np.where(len2 > 0.0, len2, 1.0), 0.0, 1.0)
+    q = a + t[..., None] * d
+    return np.hypot(*np.moveaxis(p - q, -1, 0))
+
+
+def sectors_meet_circle(center, radius: float, apexes, axes, half_angles, radii) -> np.ndarray:
+    """Which circular sectors (sensor cones in the plane) reach a disk, exactly.
+
+    The disk meets sector k iff its centre lies inside the sector or within ``radius`` of
+    the sector's boundary: one of its two straight edges, or its arc (the arc counts only
+    where the centre's direction is inside the opening; elsewhere the nearest arc point is
+    an end point, which the straight edges already have).
+
+    Parameters
+    ----------
+    center : array_like, shape (2,)
+        Disk centre (m).
+    radius : float
+        Disk radius (m), ≥ 0.
+    apexes, axes, half_angles, radii
+        The sectors, as in :func:`in_sectors` (k rows).
+
+    Returns
+    -------
+    ndarray, shape (k,), bool
+    """
+    c0 = np.asarray(center, dtype=float).reshape(1, 2)
+    a, u, h, r, ends = _sector_frame(apexes, axes, half_angles, radii)
+    inside = in_sectors(c0, a, u, h, r)[:, 0]
+    edge = np.minimum(
+        _point_segment_distance(c0, a, ends[:, 0]), _point_segment_distance(c0, a, ends[:, 1])
+    )
+    d = c0 - a
+    dist = np.hypot(d[:, 0], d[:, 1])
+    in_opening = np.sum(d * u, axis=1) >= dist * np.cos(h) - 1e-12
+    arc = np.where(in_opening, np.abs(dist - r), np.inf)
+    return inside | (np.minimum(edge, arc) <= radius)
+
+
+def sectors_meet_polygon(vertices, apexes, axes, half_angles, radii) -> np.ndarray:
+    """Which circular sectors (sensor cones in the plane) reach a convex polygon, exactly.
+
+    Two such regions meet iff one holds a point of the other (the apex inside the polygon,
+    or a polygon vertex inside the sector) or their boundaries cross (a polygon edge meets
+    one of the sector's straight edges or its arc).
+
+    Parameters
+    ----------
+    vertices : array_like, shape (m, 2)
+        Convex polygon (m), either orientation, m ≥ 3.
+    apexes, axes, half_angles, radii
+        The sectors, as in :func:`in_sectors` (k rows).
+
+    Returns
+    -------
+    ndarray, shape (k,), bool
+    """
+    v = ccw(_as_points("vertices", vertices))
+    a, u, h, r, ends = _sector_frame(apexes, axes, half_angles, radii)
+    hit = points_in_convex(a, v) | np.any(in_sectors(v, a, u, h, r), axis=1)
+    p0, p1 = v[None, :, :], np.roll(v, -1, axis=0)[None, :, :]  # (1, m, 2): the edges
+    for side in (0, 1):  # the sector's straight edges
+        hit |= np.any(_segments_cross(p0, p1, a[:, None, :], ends[:, None, side]), axis=1)
+    # the arc: where an edge p0 + t (p1 − p0), t in [0, 1], meets |x − apex| = r
+    d = p1 - p0
+    f = p0 - a[:, None, :]
+    qa = np.sum(d * d, axis=-1)
+    qb = 2.0 * np.sum(f * d, axis=-1)
+    qc = np.sum(f * f, axis=-1) - r[:, None] ** 2
+    disc = qb * qb - 4.0 * qa * qc
+    root = np.sqrt(np.maximum(disc, 0.0))
+    for sign in (-1.0, 1.0):
+        t = (-qb + sign * root) / (2.0 * qa)
+        x = f + t[..., None] * d  # on the circle, relative to the apex
+        ok = (disc >= 0.0) & (t >= 0.0) & (t <= 1.0)
+        ok &= np.sum(x * u[:, None, :], axis=-1) >= r[:, None] * np.cos(h)[:, None] - 1e-12
+        hit |= np.any(ok, axis=1)
+    return hit
+
+
+def weight_colors(weights, low=(235, 200, 235), high=(120, 0, 120)) -> np.ndarray:
+    """Confidence weights in [0, 1] (clipped; NaN as 0) to RGB between ``low`` and ``high``.
+
+    Returns
+    -------
+    ndarray, shape (m, 3), uint8
+    """
+    w = np.asarray(weights, dtype=float).reshape(-1)
+    w = np.where(np.isfinite(w), np.clip(w, 0.0, 1.0), 0.0)[:, None]
+    lo, hi = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+    return np.rint(lo + w * (hi - lo)).astype(np.uint8)
+
+
+def heading_to(origin, point) -> float | None:
+    """The paper's heading θ (rad, clockwise from +y) of the direction origin → point, or
+    None when the two coincide: u = (sin θ, cos θ) ∥ point − origin."""
+    o = np.asarray(origin, dtype=float).reshape(2)
+    p = np.asarray(point, dtype=float).reshape(2)
+    d = p - o
+    if not np.all(np.isfinite(d)) or float(np.hypot(*d)) == 0.0:
+        return None
+    return float(np.arctan2(d[0], d[1]))
+
+
+def usage_gradient_css(stops=USAGE_STOPS) -> str:
+    """A CSS ``linear-gradient`` from usage 0 to 1 through the stops (the legend bar)."""
+    parts = ", ".join(f"rgb{tuple(int(v) for v in c)} {100 * k // 2}%" for k, c in enumerate(stops))
+    return f"linear-gradient(to right, {parts})"
+
+
+def points_in_convex(points, vertices) -> np.ndarray:
+    """Which of ``points`` (p, 2) lie inside or on a convex polygon (k, 2): (p,) bool."""
+    v = ccw(_as_points("vertices", vertices))
+    p = _as_points("points", points)
+    e = np.roll(v, -1, axis=0) - v  # (k, 2)
+    w = p[:, None, :] - v[None, :, :]  # (p, k, 2)
+    return np.all(e[None, :, 0] * w[..., 1] - e[None, :, 1] * w[..., 0] >= 0.0, axis=1)
