@@ -1,37 +1,71 @@
-"""Obstacle map update per fast cycle: the vectorised map vs a plain per-sensor loop.
+"""Obstacle map per fast cycle: the map update with a dense skin, and §5's fast cycle with the
+map on vs off.
 
-Run: ``python benchmarks/bench_obstacle_map.py``. Target (issue #14): a map update ≤ 200 µs
-median with 300 sensors reading and 1,000 map points.
+Run: ``python benchmarks/bench_obstacle_map.py [--baseline PATH] [--s5-seconds T]``.
+Targets (issue #14): a map update ≤ 200 µs median with 300 sensors reading and 1,000 map
+points; with the paper's layout, §5's fast cycle with the map on at most 1.2x the cycle
+with it off (the code before the map), medians in the same run.
 
-Scenario: a straight 4.88 m arm along y with a skin of 300 IR sensors (150 per side, evenly
-spaced, on the surface 0.15 m out, 7.5° half-angle, 0.1016 m threshold). The map is filled to
-its bound of 1,000 points by earlier cycles in which every sensor detected from 0.10, 0.14,
-0.18 m, ... farther out (so the points lie 0.15 m or more in front of the sensors, out of
-their reach). Each timed cycle has all 300 sensors reading: 15 detect (their points refresh), 285
-are silent (their free cones are tested against the map). The map is in a steady state, so
-every timed call does the same work.
-
-The baseline is the same model written as a loop over the sensors (numpy over the points
-for each sensor): the free-cone test, the clearing and the merge, as a first implementation
-would do it. Both give the same map (checked before timing).
+1. The update. A straight 4.88 m arm along y with a skin of k IR sensors (k/2 per side,
+   evenly spaced, on the surface 0.15 m out, 7.5° half-angle, 0.1016 m threshold). The map
+   is filled to its bound by earlier cycles in which every sensor detected from 0.10, 0.14,
+   0.18 m, ... farther out (so the points lie 0.15 m or more in front of the sensors, out of
+   their reach). Each timed cycle has all k sensors reading: a few detect (their points
+   refresh), the rest are silent (their free cones are tested against the map). "static":
+   the arm stands still, so every call does the same work; "sliding": it slides 1 mm per
+   cycle along its length, back and forth over 4 cm, so the sensors' remembered clearances
+   and candidates run out and are measured again now and then (the median over runs of
+   many calls includes those). Timed: ``update`` (checked) and ``_update`` (what the fast
+   loop calls), against the same model written as a loop over the sensors (numpy over the
+   points for each sensor) and, with ``--baseline PATH``, the map of another checkout (its
+   ``planner/obstacle_map.py``, e.g. the code before this one). All give the same map
+   (checked before timing).
+2. §5's fast cycle. The §5 scenario (paper layout) runs on the virtual clock in two
+   controllers at once, the map on and off (and, with ``--baseline``, on with the
+   baseline's map), advanced in turns of 0.1 s in a random order; every fast tick from
+   2 s to T (default 16 s: both obstacles come, the first reaches the arm) is timed with
+   the thread CPU clock. Besides the median fast cycle, the map's share: the obstacle memory
+   step (update and station strips) and the snapshot table.
 """
 
 import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(1, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the checkout
 os.environ["OPENBLAS_NUM_THREADS"] = "1"
 
+import argparse
+import importlib.util
 import math
+import random
+import statistics
+import time
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 from _timing import format_ratio, format_time, median_time, print_table
 
-from planner.obstacle_map import ObstacleMap, ObstacleMapConfig
+import planner.obstacle_map as current
+from planner.obstacle_map import ObstacleMap
 from planner.sensors import SensorArray, SensorSpec
 
 L = 4.88
 SURFACE = 0.15
+ROOT = Path(__file__).resolve().parent.parent
+UPDATE_TARGET = 200e-6
+CYCLE_TARGET = 1.2
+
+
+def load_map_module(checkout: str):
+    """The ``planner/obstacle_map.py`` of another checkout, as a module of its own."""
+    path = Path(checkout) / "planner" / "obstacle_map.py"
+    spec = importlib.util.spec_from_file_location("baseline_obstacle_map", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
 
 
 def skin(k: int) -> tuple[SensorArray, np.ndarray, np.ndarray]:
@@ -47,8 +81,8 @@ def skin(k: int) -> tuple[SensorArray, np.ndarray, np.ndarray]:
     return SensorArray(tuple(specs)), np.array(pos), np.array(ax)
 
 
-def filled_map(sensors, pos, ax, n_points: int) -> ObstacleMap:
-    m = ObstacleMap(sensors, ObstacleMapConfig(max_points=n_points, decay_s=60.0))
+def filled_map(module, sensors, pos, ax, n_points: int):
+    m = module.ObstacleMap(sensors, module.ObstacleMapConfig(max_points=n_points, decay_s=60.0))
     rows = np.arange(len(sensors))
     det = np.ones(rows.size, dtype=bool)
     j = 0
@@ -60,13 +94,14 @@ def filled_map(sensors, pos, ax, n_points: int) -> ObstacleMap:
 
 
 class LoopMap:
-    """The map's update written as a loop over the sensors (the baseline)."""
+    """The map's update written as a loop over the sensors (the plain baseline)."""
 
     def __init__(self, m: ObstacleMap):
         self.sensors, self.cfg = m.sensors, m.config
         self.xy, self.seen, self.conf = m._xy.copy(), m._seen.copy(), m._conf.copy()
         self.sigma, self.src, self.id = m._sigma.copy(), m._src.copy(), m._id.copy()
-        self.slot = {(int(k), int(j)): int(i) for (k, j), i in np.ndenumerate(m._slot) if i >= 0}
+        self.slot = {(int(k), int(j)): int(m._id[i])
+                     for (k, j), i in np.ndenumerate(m._slot) if i >= 0}  # fmt: skip
         self.next_id = m._next_id
 
     def update(self, t, rows, pos, ax, det):
@@ -91,7 +126,7 @@ class LoopMap:
             where = np.flatnonzero(self.id == last) if last is not None else []
             if len(where) and math.dist(self.xy[where[0]], q) <= cfg.merge_radius:
                 i = where[0]
-                self.xy[i], self.seen[i], self.conf[i] = q, t, 1.0
+                self.seen[i], self.conf[i] = t, 1.0
             else:
                 self.slot[(int(row), 0)] = self.next_id
                 self.xy = np.vstack([self.xy, q])
@@ -112,43 +147,184 @@ class LoopMap:
         self.sigma, self.src, self.id = self.sigma[mask], self.src[mask], self.id[mask]
 
 
-def case(k: int, n_points: int, n_detect: int) -> tuple[float, float]:
-    """(map update, loop update) medians (s) for k sensors, n_points in the map."""
+class Cycles:
+    """The readings of successive fast cycles at one time: every sensor, a few detecting;
+    the arm still or sliding along y by 1 mm per cycle over 4 cm, back and forth."""
+
+    def __init__(self, pos, ax, n_detect: int, sliding: bool, t0: float):
+        k = pos.shape[0]
+        self.pos, self.ax, self.sliding, self.t = pos, ax, sliding, t0
+        self.rows = np.arange(k)
+        self.det = np.zeros(k, dtype=bool)
+        self.det[np.linspace(0, k - 1, n_detect).astype(int)] = True
+        self.ranges = np.full(k, np.nan)
+        self.n = 0
+
+    def next(self):
+        self.n += 1  # the same time: no point ages, every call does the same kind of work
+        pos = self.pos
+        if self.sliding:
+            phase = self.n % 80  # 40 mm out, 40 mm back
+            pos = pos + np.array([0.0, 1e-3 * (phase if phase <= 40 else 80 - phase)])
+        return self.t, self.rows, pos, self.ax, self.ranges, self.det
+
+
+def update_case(k: int, n_points: int, n_detect: int, sliding: bool, base) -> dict:
+    """Medians (s) of one cycle's update: checked, unchecked, the loop, the baseline's."""
     sensors, pos, ax = skin(k)
-    m = filled_map(sensors, pos, ax, n_points)
-    base = LoopMap(m)
-    rows = np.arange(k)
-    det = np.zeros(k, dtype=bool)
-    det[np.linspace(0, k - 1, n_detect).astype(int)] = True
-    ranges = np.full(k, np.nan)
-    t = m.t + 1.0
-    m.update(t, rows, pos, ax, ranges, det)  # reach the steady state
-    base.update(t, rows, pos, ax, det)
-    assert np.array_equal(np.sort(m.points(), axis=0), np.sort(base.xy, axis=0))
+    m = filled_map(current, sensors, pos, ax, n_points)
+    loop = LoopMap(m)
+    b = filled_map(base, sensors, pos, ax, n_points) if base is not None else None
+    cyc = Cycles(pos, ax, n_detect, sliding, m.t + 1.0)
+    t, rows, p, a, rng, det = cyc.next()  # reach the steady state, check they agree
+    m.update(t, rows, p, a, rng, det)
+    loop.update(t, rows, p, a, det)
+    assert np.array_equal(m.points(), loop.xy) and len(m) == n_points
+    if b is not None:
+        b.update(t, rows, p, a, rng, det)
+        assert np.array_equal(m.points(), b.points()) and np.array_equal(m.weights(), b.weights())
+
+    def loop_update():
+        t, rows, p, a, _, det = cyc.next()
+        loop.update(t, rows, p, a, det)
+
+    out = {
+        "update": median_time(lambda: m.update(*cyc.next())),
+        "_update": median_time(lambda: m._update(*cyc.next())),
+        "loop": median_time(loop_update, repeat=7),
+    }
+    if b is not None:
+        out["baseline"] = median_time(lambda: b.update(*cyc.next()))
     assert len(m) == n_points
-    t_map = median_time(lambda: m.update(t, rows, pos, ax, ranges, det))
-    t_loop = median_time(lambda: base.update(t, rows, pos, ax, det), repeat=7)
-    assert len(m) == n_points and base.id.size == n_points
-    return t_map, t_loop
+    return out
+
+
+def bench_update(base) -> float:
+    rows_out, target = [], math.nan
+    cases = ((300, 1000, 15, False), (300, 1000, 15, True), (300, 200, 15, False),
+             (32, 1000, 2, False))  # fmt: skip
+    for k, n_points, n_detect, sliding in cases:
+        r = update_case(k, n_points, n_detect, sliding, base)
+        row = [k, n_points, n_detect, "sliding" if sliding else "static",
+               format_time(r["update"]), format_time(r["_update"]), format_time(r["loop"]),
+               format_ratio(r["loop"] / r["update"])]  # fmt: skip
+        if base is not None:
+            row += [format_time(r["baseline"]), format_ratio(r["baseline"] / r["update"])]
+        rows_out.append(row)
+        if (k, n_points) == (300, 1000):
+            target = r["_update"] if math.isnan(target) else max(target, r["_update"])
+    headers = ["sensors", "map points", "detecting", "arm", "update (median)",
+               "_update (fast loop)", "per-sensor loop", "loop / update"]  # fmt: skip
+    if base is not None:
+        headers += ["baseline update", "baseline / update"]
+    print_table(
+        headers, rows_out, title="Obstacle map update, one fast cycle (every sensor reading)"
+    )
+    verdict = "meets" if target <= UPDATE_TARGET else "MISSES"
+    print(
+        f"  300 sensors, 1000 points (static and sliding, the fast loop's call): "
+        f"{format_time(target)} -> {verdict} the {format_time(UPDATE_TARGET)} target"
+    )
+    return target
+
+
+# -- §5's fast cycle, the map on vs off ------------------------------------------------------
+
+
+def _section5(map_on: bool, base=None):
+    """A live service running §5 on the virtual clock, its fast ticks and map parts timed."""
+    from console.headless.scenario import parse_scenario
+    from console.headless.scenario_build import controller_config
+    from console.runtime.clock import VirtualClock
+    from console.runtime.live import LiveService
+
+    path = ROOT / "console" / "scenarios" / "section5.toml"
+    config = controller_config(parse_scenario(path.read_text(), str(path)))
+    svc = LiveService(replace(config, obstacle_map=map_on), VirtualClock())
+    ctl = svc.controller
+    mem = ctl.memory
+    if base is not None:  # the baseline's map, called as the memory called it
+        cfg = base.ObstacleMapConfig(decay_s=config.obstacle_map_decay_s)
+        old = base.ObstacleMap(config.sensors, cfg, mem.map.t)
+        mem.map = old
+
+        def old_step(t, polled, positions, axes, detected):
+            rows, ranges, det = polled
+            old._update(t, rows, positions[rows], axes[rows], ranges, det)
+            if len(old) == 0:
+                return detected
+            ir = mem._ir_rows
+            mem.station_hits = old._station_hits(positions[ir], axes[ir], mem._reach, mem._half)
+            return detected | mem.station_hits
+
+        mem.step = old_step
+    rec = {"fast": [], "memory": [], "table": []}
+    timing = {"on": False}
+
+    def timed(obj, attr, key):
+        fn = getattr(obj, attr)
+
+        def run(*a, **k):
+            t0 = time.thread_time()
+            try:
+                return fn(*a, **k)
+            finally:
+                if timing["on"]:
+                    rec[key].append(time.thread_time() - t0)
+
+        setattr(obj, attr, run)
+
+    timed(ctl, "_fast", "fast")  # the scheduler holds fast_tick, which calls _fast
+    timed(mem, "step", "memory")
+    timed(mem, "table", "table")
+    return svc, rec, timing
+
+
+def bench_section5(t_end: float, base) -> float:
+    runs = {"map off": _section5(False), "map on": _section5(True)}
+    if base is not None:
+        runs["map on, baseline map"] = _section5(True, base)
+    order, t = list(runs.items()), 0.0
+    rnd = random.Random(5)
+    while t < t_end - 1e-9:
+        t = min(t + 0.1, t_end)
+        rnd.shuffle(order)
+        for _, (svc, _, timing) in order:
+            timing["on"] = t > 2.0
+            svc.scheduler.run_until(t)
+    med = {name: {k: statistics.median(v) if v else 0.0 for k, v in rec.items()}
+           for name, (_, rec, _) in runs.items()}  # fmt: skip
+    off = med["map off"]["fast"]
+    rows = [
+        [name, len(runs[name][1]["fast"]), format_time(r["fast"]),
+         format_ratio(r["fast"] / off), format_time(r["memory"]), format_time(r["table"])]
+        for name, r in med.items()
+    ]  # fmt: skip
+    print_table(["§5 controller", "fast cycles", "fast cycle (median)", "/ map off",
+                 "obstacle memory step", "snapshot table"], rows,
+                title=f"§5 fast cycle (paper layout), thread CPU, ticks in 2-{t_end:g} s",
+                )  # fmt: skip
+    ratio = med["map on"]["fast"] / off
+    verdict = "meets" if ratio <= CYCLE_TARGET else "MISSES"
+    print(
+        f"  map on / map off: {format_ratio(ratio)} -> {verdict} the "
+        f"{format_ratio(CYCLE_TARGET)} target"
+    )
+    if base is not None:
+        base_ratio = med["map on, baseline map"]["fast"] / off
+        print(f"  baseline map on / map off: {format_ratio(base_ratio)}")
+    return ratio
 
 
 def main() -> None:
-    rows_out = []
-    target = math.nan
-    for k, n_points, n_detect in ((300, 1000, 15), (300, 200, 15), (32, 1000, 2)):
-        t_map, t_loop = case(k, n_points, n_detect)
-        rows_out.append([k, n_points, n_detect, format_time(t_map), format_time(t_loop),
-                         format_ratio(t_loop / t_map)])  # fmt: skip
-        if (k, n_points) == (300, 1000):
-            target = t_map
-    print_table(
-        ["sensors", "map points", "detecting", "map update (median)", "per-sensor loop",
-         "speed-up"],
-        rows_out,
-        title="Obstacle map update, one fast cycle (every sensor reading)",
-    )  # fmt: skip
-    verdict = "meets" if target <= 200e-6 else "MISSES"
-    print(f"  300 sensors, 1000 points: {format_time(target)} -> {verdict} the 200 µs target")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--baseline", help="another checkout whose map to time as well")
+    parser.add_argument("--s5-seconds", type=float, default=16.0,
+                        help="simulated seconds of §5 (default 16)")  # fmt: skip
+    args = parser.parse_args()
+    base = load_map_module(args.baseline) if args.baseline else None
+    bench_update(base)
+    bench_section5(args.s5_seconds, base)
 
 
 if __name__ == "__main__":

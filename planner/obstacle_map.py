@@ -81,12 +81,23 @@ the station's reach ℓ_k along its axis, widened to ±h_k along the arm (half t
 neighbouring stations), so the strip along each side of the arm is covered between the
 stations too.
 
+Cost (the model above, exactly)
+-------------------------------
+The fast loop updates the map every cycle, so the tests above are culled without changing a
+result: each sensor row remembers where it was last tested against every point, the few
+points near it then and how far all the others were (``ObstacleMap._triage``); until it has
+moved about ``_CLEARANCE_PAD`` or a point was added near it, its free sector is tested
+against those few points only, or not at all. :class:`StationWatch` does the same for the
+station rectangles asked about every cycle. Points found near are tested with the very sums
+of the full test, so the points, weights and hits are those of testing every pair.
+
 Shapes and units: positions (k, 2) and points (M, 2) in m, base frame (x, y); axes unit
 vectors; times in s; weights dimensionless.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -116,6 +127,28 @@ _AXIS_TOLERANCE = 1e-6
 _DENSE_PAIRS = 4096
 """Up to this many sensor-point pairs the free-cone and station tests take every pair as
 (k, M) arrays: cheaper than culling (:func:`_near_pairs`) for a small map and few sensors."""
+
+_CLEARANCE_PAD = 0.05
+"""How much farther (m) than the largest radius a sensor was tested with its exact test looks
+for points (when it culls by slabs): the clearance it leaves lets the sensor move about this
+far before it is tested again against every point (see ``ObstacleMap._triage``)."""
+
+_CLEARANCE_SHRINK = 1e-9
+"""Relative margin taken off every computed clearance, so rounding in the distances can never
+skip a test that would have found a point."""
+
+_FEW_IN_PYTHON = 4
+"""Up to this many readings (or stations) that need testing against their candidates only
+are tested one by one on floats; more, as arrays."""
+
+_FEW_REFRESHES = 24
+"""Up to this many new points in an update (an IR detection makes one, an echo
+``arc_points``) are first tried, on floats, as refreshes of their sensors' last points
+(fewer small numpy calls than the vectorised merge)."""
+
+_MAX_CANDIDATES = 32
+"""Most points a sensor row remembers as near it (``ObstacleMap._triage``); with more, it
+is tested against every point while it stays that close to them."""
 
 _CONE_SLACK = 1e-12
 """Slack (m) of the cone test (q − p)·a ≥ ρ cos α, so the arc points a sensor put at ±α
@@ -205,9 +238,21 @@ class ObstacleMap:
         self._arc_half_gap = 0.5 * spacing  # r Δφ / 2 per metre of range, (k,)
         beta = config.ir_depth
         self._ir_sigma = sensors.max_range * np.hypot(max(beta, 1.0 - beta), self._tan_a)
-        # Per sensor and arc index: the id of the point it made last (−1: none).
+        # Per sensor and arc index: the index of the point it made last (−1: none or gone).
         self._slot = np.full((k, n), -1, dtype=np.int64)
+        self._ir_depth_m = beta * sensors.max_range  # β T per sensor (m)
+        self._ir_depth_f = self._ir_depth_m.tolist()
+        cos_l, sin_l = self._arc_cos.tolist(), self._arc_sin.tolist()
+        self._arc_cs = [list(zip(c, s, strict=True)) for c, s in zip(cos_l, sin_l, strict=True)]
         self._next_id = 0
+        self._oldest = np.inf  # a lower bound of every t_i (s), see _update
+        # Per sensor row (see _triage): P_k (m), D_k (m; −inf: not looked yet), C_k (tuples
+        # (id, x, y)), and the largest radius (m) it was tested with.
+        self._ref = np.zeros((k, 2))
+        self._clearance = np.full(k, -np.inf)
+        self._near = _NearPoints(k)  # C_k
+        self._quick = np.full(k, -np.inf)  # E_k ≤ D_k: no point at all is nearer (m)
+        self._query_r = np.zeros(k)
         self._xy = np.zeros((0, 2))
         self._sorted = None  # (axis, order, sorted coordinate) of _xy, see _slabs
         self._seen = np.zeros(0)
@@ -265,6 +310,7 @@ class ObstacleMap:
         """Forget every point."""
         self._keep(np.zeros(self._id.size, dtype=bool))
         self._slot.fill(-1)
+        self._oldest = np.inf
 
     def _weights(self) -> np.ndarray:
         age = self._t - self._seen
@@ -341,28 +387,37 @@ class ObstacleMap:
         """:meth:`update` on checked arrays."""
         cfg, sensors = self.config, self.sensors
         self._t = t
-        # 1. Forget what is too old (and what free readings cleared before).
-        if self._id.size:
+        # 1. Forget what is too old. Between updates every c_i ≥ c_min (steps 2 and 4 drop
+        # the rest), and t − t_i < τ holds for every point while it holds for a lower bound
+        # of the t_i: most cycles need not look at the points at all.
+        if self._id.size and t - self._oldest >= cfg.decay_s:
             alive = (t - self._seen < cfg.decay_s) & (self._conf >= cfg.drop_below)
             if not alive.all():
                 self._keep(alive)
+            self._oldest = float(self._seen.min()) if self._id.size else np.inf
         if rows.size == 0:
             return
         us = sensors.us[rows]
-        min_r, max_r = sensors.min_range[rows], sensors.max_range[rows]
-        eps = sensors.accuracy[rows]
-        echo = us & np.isfinite(rng)
-        blind = echo & (rng <= min_r)
-        ir_hit = ~us & det
-        # 2. Free space: a silent IR or a no-echo frees its cone to its range, an echo at r
-        # frees it closer than r (1 − κ ε); a detection or a blind echo frees nothing.
-        free = np.where(us, np.where(echo, rng * (1.0 - cfg.range_margin * eps), max_r),
-                        np.where(det, 0.0, max_r))  # fmt: skip
-        free = np.where(blind, 0.0, free)
+        if us.any():
+            min_r, max_r = sensors.min_range[rows], sensors.max_range[rows]
+            eps = sensors.accuracy[rows]
+            echo = us & np.isfinite(rng)
+            blind = echo & (rng <= min_r)
+            ir_hit = ~us & det
+            # 2. Free space: a silent IR or a no-echo frees its cone to its range, an echo at
+            # r frees it closer than r (1 − κ ε); a detection or a blind echo frees nothing.
+            free = np.where(us, np.where(echo, rng * (1.0 - cfg.range_margin * eps), max_r),
+                            np.where(det, 0.0, max_r))  # fmt: skip
+            free = np.where(blind, 0.0, free)
+            if not echo.any():
+                echo = None
+        else:  # infrared readings only (the same free ranges as above, fewer operations)
+            free = np.where(det, 0.0, sensors.max_range[rows])
+            ir_hit, echo, min_r, eps = det, None, None, None
         if self._id.size:
-            self._clear_free(pos, ax, sensors.cos_a[rows], free)
+            self._clear_free(rows, pos, ax, free)
         # 3. New evidence: echo arcs and IR detection points.
-        if ir_hit.any() or echo.any():
+        if echo is not None or ir_hit.any():
             self._add(t, rows, pos, ax, rng, ir_hit, echo, min_r, eps)
         # 4. The size bound: the lowest weights (oldest, least confident) go first.
         if self._id.size > cfg.max_points:
@@ -372,36 +427,53 @@ class ObstacleMap:
             keep[order[-cfg.max_points :]] = True
             self._keep(keep)
 
-    def _clear_free(self, pos, ax, cos_a, free) -> None:
-        """c_i ← γ^{m_i} c_i, m_i the free sectors containing point i; drop c_i < c_min."""
-        use = free > 0.0
-        if not use.any():
+    def _clear_free(self, rows, pos, ax, free) -> None:
+        """c_i ← γ^{m_i} c_i, m_i the free sectors containing point i; drop c_i < c_min.
+
+        Only the readings whose sector may hold a point are tested against every point
+        (:meth:`_triage`); those whose rows remember the only points that could be in it
+        first test these (the same sums).
+        """
+        work = self._triage(rows, pos, free)
+        if work is None:
             return
-        p, a, ca, f = pos[use], ax[use], cos_a[use], free[use]
-        x, y = self._xy[:, 0], self._xy[:, 1]
-        k, n_pts = p.shape[0], x.size
-        if k * n_pts <= _DENSE_PAIRS:  # every pair, as (k, M) arrays, flattened
-            dx = (x[None, :] - p[:, 0:1]).ravel()
-            dy = (y[None, :] - p[:, 1:2]).ravel()
-            si, pi = None, None
-            f2 = np.repeat(f * f, n_pts)
-        else:  # the pairs of the slabs; 1-D gathers (a row gather of (M, 2) is slower)
-            si, pi = _near_pairs(self._xy, p, f, self._slabs())
-            dx, dy = x[pi] - p[:, 0][si], y[pi] - p[:, 1][si]
-            f2 = (f * f)[si]
-        rho2 = dx * dx + dy * dy
-        near = np.flatnonzero(rho2 < f2)  # closer than the free range; then the angle
-        if near.size == 0:
+        few, full = work
+        if few.size:  # the sector holds one of the row's candidates: test it all
+            r, near, cos_a = rows[few], self._near, self.sensors.cos_a
+            if few.size <= _FEW_IN_PYTHON:
+                holds = [_cone_holds(near.xy[r_j, : near.n[r_j]].tolist(), pos[j], ax[j],
+                                     cos_a[r_j], free[j])
+                         for j, r_j in zip(few.tolist(), r.tolist(), strict=True)]  # fmt: skip
+            else:
+                cxy = near.xy[r, : near.n[r].max()]  # the places in use
+                holds = _cones_hold(cxy, pos[few], ax[few], cos_a[r], free[few])
+            full = np.concatenate([full, few[holds]])
+        if full.size == 0:
             return
-        if si is None:
+        if full.size < rows.size:
+            full.sort()
+            rows, pos, ax, free = rows[full], pos[full], ax[full], free[full]
+        si, pi, dx, dy, rho2 = self._pairs(self._xy, rows, pos, free, distances=True)
+        f2 = free * free
+        if si is None:  # every pair, as (k, M) arrays
+            n_pts = rho2.shape[1]
+            near = np.flatnonzero(rho2 < f2[:, None])  # closer than the free range
+            if near.size == 0:
+                return
             si, pi = near // n_pts, near % n_pts
+            dx, dy, rho2 = dx.ravel()[near], dy.ravel()[near], rho2.ravel()[near]
         else:
+            near = np.flatnonzero(rho2 < f2[si])
+            if near.size == 0:
+                return
             si, pi = si[near], pi[near]
-        along = dx[near] * a[:, 0][si] + dy[near] * a[:, 1][si]
-        inside = along >= ca[si] * np.sqrt(rho2[near]) - _CONE_SLACK
+            dx, dy, rho2 = dx[near], dy[near], rho2[near]
+        # then the angle: (q − p)·a ≥ ρ cos α
+        along = dx * ax[:, 0][si] + dy * ax[:, 1][si]
+        inside = along >= self.sensors.cos_a[rows][si] * np.sqrt(rho2) - _CONE_SLACK
         if not inside.any():
             return
-        m = np.bincount(pi[inside], minlength=n_pts)
+        m = np.bincount(pi[inside], minlength=self._id.size)
         hit = m > 0
         self._conf[hit] *= self.config.clear_factor ** m[hit]
         keep = self._conf >= self.config.drop_below
@@ -409,7 +481,12 @@ class ObstacleMap:
             self._keep(keep)
 
     def _add(self, t, rows, pos, ax, rng, ir_hit, echo, min_r, eps) -> None:
-        """New points of this update's detections, merged into their sensors' last ones."""
+        """New points of this update's detections, merged into their sensors' last ones.
+
+        ``echo`` is None when no reading is an echo (``min_r`` and ``eps`` unused then).
+        """
+        if self._refresh(t, rows, pos, ax, rng, ir_hit, echo, min_r, eps):
+            return
         cfg = self.config
         n = cfg.arc_points
         new_xy, new_sigma, new_row, new_slot, new_merge = [], [], [], [], []
@@ -421,7 +498,7 @@ class ObstacleMap:
             new_row.append(r)
             new_slot.append(np.zeros(r.size, dtype=np.int64))
             new_merge.append(np.full(r.size, cfg.merge_radius))
-        if echo.any():
+        if echo is not None:
             r = rows[echo]
             dist = np.maximum(rng[echo], min_r[echo])  # a blind echo: the arc at r_min
             a = ax[echo]
@@ -441,18 +518,14 @@ class ObstacleMap:
         slot, merge = np.concatenate(new_slot), np.concatenate(new_merge)
         # Refresh the sensor's last point where the new one is within the merge radius.
         last = self._slot[row, slot]
-        idx = np.searchsorted(self._id, last)  # ids are kept in increasing order
-        idx_c = np.minimum(idx, max(self._id.size - 1, 0))
-        found = (last >= 0) & (idx < self._id.size)
-        if self._id.size:
-            found &= self._id[idx_c] == last
+        found = last >= 0
         if found.any():
-            j = idx_c[found]
+            j = last[found]
             dd = self._xy[j] - xy[found]
             near = np.hypot(dd[:, 0], dd[:, 1]) <= merge[found]
             found[np.flatnonzero(found)[~near]] = False
         if found.any():  # refreshed where it is: a sliding sensor leaves no dragged point
-            j = idx_c[found]
+            j = last[found]
             self._seen[j] = t
             self._conf[j] = 1.0
         fresh = ~found
@@ -460,14 +533,219 @@ class ObstacleMap:
         if m:
             ids = np.arange(self._next_id, self._next_id + m, dtype=np.int64)
             self._next_id += m
-            self._slot[row[fresh], slot[fresh]] = ids
-            self._xy = np.concatenate([self._xy, xy[fresh]])
+            self._slot[row[fresh], slot[fresh]] = self._id.size + np.arange(m)
+            added = xy[fresh]
+            self._xy = np.concatenate([self._xy, added])
             self._seen = np.concatenate([self._seen, np.full(m, t)])
             self._conf = np.concatenate([self._conf, np.ones(m)])
             self._sigma = np.concatenate([self._sigma, sigma[fresh]])
             self._src = np.concatenate([self._src, row[fresh]])
             self._id = np.concatenate([self._id, ids])
             self._sorted = None
+            self._oldest = min(self._oldest, t)
+            self._lower_clearances(self._id.size - m + np.arange(m))
+
+    def _refresh(self, t, rows, pos, ax, rng, ir_hit, echo, min_r, eps) -> bool:
+        """The common case of :meth:`_add`, on floats: when each new point (at most
+        ``_FEW_REFRESHES``) lies within the merge radius of its sensor's last point, refresh
+        those points and return True; else change nothing and return False (the vectorised
+        merge then does it all). The points and radii are the same sums as there."""
+        if self._id.size == 0:
+            return False
+        hit = ir_hit.nonzero()[0]
+        if echo is None and hit.size > _FEW_IN_PYTHON:  # many detections: as arrays
+            i = self._slot[rows[hit], 0]
+            if (i < 0).any():
+                return False
+            q = pos[hit] + self._ir_depth_m[rows[hit]][:, None] * ax[hit]
+            dd = self._xy[i] - q
+            if not (np.hypot(dd[:, 0], dd[:, 1]) <= self.config.merge_radius).all():
+                return False
+            self._seen[i] = t
+            self._conf[i] = 1.0
+            return True
+        hit = hit.tolist()
+        arcs = [] if echo is None else echo.nonzero()[0].tolist()
+        cfg = self.config
+        if len(hit) + cfg.arc_points * len(arcs) > _FEW_REFRESHES:
+            return False
+        slot, xy, rows_f = self._slot, self._xy, rows.tolist()
+        idx = []  # the points to refresh
+        for j in hit:
+            r = rows_f[j]
+            i = slot[r, 0]
+            if i < 0:
+                return False
+            (px, py), (a_x, a_y) = pos[j].tolist(), ax[j].tolist()
+            depth = self._ir_depth_f[r]
+            x_old, y_old = xy[i].tolist()
+            if not _within(x_old - (px + depth * a_x), y_old - (py + depth * a_y),
+                           cfg.merge_radius):  # fmt: skip
+                return False
+            idx.append(i)
+        for j in arcs:
+            r = rows_f[j]
+            (px, py), (a_x, a_y) = pos[j].tolist(), ax[j].tolist()
+            dist = max(float(rng[j]), float(min_r[j]))
+            rho_m = max(cfg.merge_radius, cfg.range_margin * float(eps[j]) * dist)
+            for n, (c, s) in enumerate(self._arc_cs[r]):
+                i = slot[r, n]
+                if i < 0:
+                    return False
+                e_x, e_y = c * a_x + s * -a_y, c * a_y + s * a_x  # e(φ_n)
+                x_old, y_old = xy[i].tolist()
+                if not _within(x_old - (px + dist * e_x), y_old - (py + dist * e_y), rho_m):
+                    return False
+                idx.append(i)
+        self._seen[idx] = t
+        self._conf[idx] = 1.0
+        return True
+
+    # -- what each sensor row may see: the culling ------------------------------------------
+    def _triage(self, rows, pos, free):
+        """Which readings need which free-sector test, from what their rows remember.
+
+        Row k keeps a position P_k, up to ``_MAX_CANDIDATES`` points near it (its candidates
+        C_k), a clearance D_k: every point held but those of C_k is at least D_k from P_k,
+        and E_k ≤ D_k: every point is at least E_k from P_k (set by the row's last exact
+        test, :meth:`_pairs`; lowered by every point added since; still true when points
+        go). By the triangle inequality, with s = |p − P_k| + ρ_free: when s < E_k no point
+        lies within the free range ρ_free of p, the reading's free sector is empty; when
+        s < D_k only those of C_k may: the sector needs testing against C_k only.
+
+        Parameters
+        ----------
+        rows : ndarray of int, shape (k,)
+            The readings' layout rows.
+        pos : ndarray, shape (k, 2)
+            Their positions (m).
+        free : ndarray, shape (k,)
+            Their free ranges (m; 0: no free sector).
+
+        Returns
+        -------
+        None when no reading needs a test; else ``(few, full)``, int arrays of reading
+        indices: ``few`` to test against their candidates only, ``full`` against every
+        point.
+        """
+        d = pos - self._ref[rows]
+        span = np.hypot(d[:, 0], d[:, 1]) + free
+        # E_k: the nearest point at all (a candidate's distance, or D_k if none)
+        need = (span >= self._quick[rows]).nonzero()[0]
+        if need.size == 0:
+            return None
+        if need.size <= _FEW_IN_PYTHON:  # on floats: fewer numpy calls
+            few, full = [], []
+            for j in need.tolist():
+                if free[j] <= 0.0:  # a detection or a blind echo frees nothing
+                    continue
+                (few if span[j] < self._clearance[rows[j]] else full).append(j)
+            return np.array(few, dtype=np.int64), np.array(full, dtype=np.int64)
+        need = need[free[need] > 0.0]
+        moved = span[need] >= self._clearance[rows[need]]
+        return need[~moved], need[moved]
+
+    def _pairs(self, xy, rows, pos, radius, distances: bool):
+        """The (reading, point) pairs to test exactly: a superset of the pairs closer than
+        ``radius``; when ``rows`` (the readings' layout rows) is given, ``xy`` must be every
+        point held and the rows' P_k, C_k and D_k (:meth:`_triage`) are set from the same
+        distances.
+
+        Parameters
+        ----------
+        xy : ndarray, shape (M, 2)
+            The points (m): every point held, or a subset (then ``rows`` is None).
+        rows : ndarray of int, shape (k,), or None
+        pos : ndarray, shape (k, 2)
+            The readings' positions (m).
+        radius : ndarray, shape (k,)
+            Their test radii (m).
+        distances : bool
+            Also return ρ² per pair.
+
+        Returns
+        -------
+        si, pi, dx, dy, rho2
+            ``si`` None: ``dx``, ``dy``, ``rho2`` (m, m, m²) are (k, M) arrays over every
+            pair; else 1-D arrays over the pairs, reading ``si[j]`` with point ``pi[j]``
+            (grouped by reading). ``rho2`` is None unless asked for or needed.
+        """
+        x, y = xy[:, 0], xy[:, 1]
+        k, n_pts = pos.shape[0], x.size
+        if rows is not None:
+            # a row remembers the points within _CLEARANCE_PAD beyond the largest radius it
+            # was asked for: it may move about that far before it needs a full test again
+            grown = np.maximum(self._query_r[rows], radius)
+            self._query_r[rows] = grown
+            reach = grown + _CLEARANCE_PAD
+        else:
+            reach = radius
+        want = distances or rows is not None
+        if k * n_pts <= _DENSE_PAIRS:  # every pair, as (k, M) arrays
+            dx = x[None, :] - pos[:, 0:1]
+            dy = y[None, :] - pos[:, 1:2]
+            rho2 = dx * dx + dy * dy if want else None
+            if rows is not None:
+                near = rho2 < (reach * reach)[:, None]
+                far2 = np.where(near, np.inf, rho2).min(axis=1)  # the nearest of the rest
+                r_i, p_i = np.nonzero(near)
+                self._remember(rows, pos, np.sqrt(far2), r_i, p_i, rho2[near])
+            return None, None, dx, dy, rho2
+        slabs = self._slabs() if xy is self._xy else None
+        si, pi = _near_pairs(xy, pos, reach, slabs)
+        dx, dy = x[pi] - pos[:, 0][si], y[pi] - pos[:, 1][si]  # 1-D gathers (faster)
+        rho2 = dx * dx + dy * dy if want else None
+        if rows is not None:
+            near = rho2 < (reach * reach)[si]
+            # outside the slab |coordinate − own| ≤ reach every point is farther than reach
+            self._remember(rows, pos, reach, si[near], pi[near], rho2[near])
+        return si, pi, dx, dy, rho2
+
+    def _remember(self, rows, pos, beyond, r_i, p_i, rho2) -> None:
+        """Set P_k, C_k and D_k of ``rows`` (k,) after an exact look at every point.
+
+        ``beyond`` (k,) m: every point not among the pairs (r_i, p_i) (reading index,
+        point index; ρ² (m²) of each) is at least this far from its reading. A row with
+        more than ``_MAX_CANDIDATES`` near points keeps none, and its nearest point's
+        distance as D_k.
+        """
+        self._ref[rows] = pos
+        many, nearest2 = self._near.store(self, rows, r_i, p_i, rho2)
+        nearest = np.sqrt(nearest2)
+        clear = np.where(many, nearest, beyond)
+        self._clearance[rows] = clear * (1.0 - _CLEARANCE_SHRINK)
+        self._quick[rows] = np.minimum(nearest, clear) * (1.0 - _CLEARANCE_SHRINK)
+
+    def _lower_clearances(self, added: np.ndarray) -> None:
+        """Take the new points (indices ``added`` (m',)) into every row's E_k, and into C_k
+        where nearer than D_k (or D_k down to their distance, where C_k is full)."""
+        q = self._xy[added]
+        dx = self._ref[:, 0:1] - q[None, :, 0]
+        dy = self._ref[:, 1:2] - q[None, :, 1]
+        low = np.hypot(dx, dy) * (1.0 - _CLEARANCE_SHRINK)  # (K, m')
+        np.minimum(self._quick, low.min(axis=1), out=self._quick)
+        _take_near(self._near, self, self._clearance, low, added)
+
+    def _held(self, point_id: int, index: int) -> bool:
+        """:meth:`_holds` of one point."""
+        ids = self._id
+        if index < ids.size and ids[index] == point_id:
+            return True
+        i = int(ids.searchsorted(point_id))
+        return i < ids.size and ids[i] == point_id
+
+    def _holds(self, ids, idx) -> np.ndarray:
+        """(n,) bool: whether the points of these ids, at indices ``idx`` when last seen
+        there, are still held (ids are kept in increasing order)."""
+        ids_now, size = self._id, self._id.size
+        if size == 0:
+            return np.zeros(ids.shape, dtype=bool)
+        held = ids_now[np.minimum(idx, size - 1)] == ids
+        if not held.all():
+            moved = np.flatnonzero(~held)
+            i = np.minimum(ids_now.searchsorted(ids[moved]), size - 1)
+            held[moved] = ids_now[i] == ids[moved]
+        return held
 
     def _slabs(self):
         """The points sorted for :func:`_near_pairs`, kept while they do not change."""
@@ -476,7 +754,11 @@ class ObstacleMap:
         return self._sorted
 
     def _keep(self, mask: np.ndarray) -> None:
+        # dropping points keeps every clearance valid (the nearest point can only be farther)
         self._sorted = None
+        remap = np.where(mask, np.cumsum(mask) - 1, -1)  # old index -> new index (−1: gone)
+        made = self._slot >= 0
+        self._slot[made] = remap[self._slot[made]]
         self._xy, self._seen = self._xy[mask], self._seen[mask]
         self._conf, self._sigma = self._conf[mask], self._sigma[mask]
         self._src, self._id = self._src[mask], self._id[mask]
@@ -516,30 +798,364 @@ class ObstacleMap:
 
     def _station_hits(self, pos, ax, reach, half, w_min=0.0) -> np.ndarray:
         """:meth:`station_hits` on checked arrays."""
-        hits = np.zeros(pos.shape[0], dtype=bool)
-        if self._id.size == 0 or pos.shape[0] == 0:
-            return hits
+        k = pos.shape[0]
+        if self._id.size == 0 or k == 0:
+            return np.zeros(k, dtype=bool)
         xy = self._xy if w_min <= 0.0 else self._xy[self._weights() >= w_min]
         if xy.shape[0] == 0:
-            return hits
-        x, y = xy[:, 0], xy[:, 1]
-        if pos.shape[0] * x.size <= _DENSE_PAIRS:  # every pair, as (k, M) arrays
-            dx, dy = x[None, :] - pos[:, 0:1], y[None, :] - pos[:, 1:2]
+            return np.zeros(k, dtype=bool)
+        # S_k lies in the disc of radius √(ℓ_k² + h_k²) about p_k
+        si, _, _, _, inside = self._rect_pairs(xy, pos, ax, reach, half, np.hypot(reach, half))
+        return _any_per_reading(si, inside, k)
+
+    def _rect_pairs(self, xy, pos, ax, reach, half, search):
+        """The rectangles S_k (module docstring) against the points within ``search``
+        ((k,) m) of each station, at least: ``(si, pi, along, across, inside)`` with
+        ``along`` = (q − p)·a and ``across`` = (q − p)·a⊥ (m), over the pairs of
+        :meth:`_pairs` (``si`` None: (k, M) arrays)."""
+        si, pi, dx, dy, _ = self._pairs(xy, None, pos, search, False)
+        if si is None:  # (k, M) arrays
             ax_x, ax_y = ax[:, 0:1], ax[:, 1:2]
             ell, h = reach[:, None], half[:, None]
-        else:  # the pairs of the slabs; 1-D gathers as in _clear_free
-            slabs = self._slabs() if xy is self._xy else None
-            si, pi = _near_pairs(xy, pos, np.hypot(reach, half), slabs)
-            dx, dy = x[pi] - pos[:, 0][si], y[pi] - pos[:, 1][si]
+        else:
             ax_x, ax_y = ax[:, 0][si], ax[:, 1][si]
             ell, h = reach[si], half[si]
         along = dx * ax_x + dy * ax_y
         across = dy * ax_x - dx * ax_y
         inside = (along >= 0.0) & (along <= ell) & (np.abs(across) <= h)
-        if inside.ndim == 2:
-            return inside.any(axis=1)
-        hits[si[inside]] = True
-        return hits
+        return si, pi, along, across, inside
+
+
+class StationWatch:
+    """The station query of one fixed set of stations, asked every cycle at their poses.
+
+    :meth:`hits` answers as :meth:`ObstacleMap.station_hits` with every point counting
+    (the same booleans), but tests a station against every point only when it or the points
+    near it moved enough to change the answer.
+
+    Station j remembers the pose it was last tested at against every point (P_j, A_j), up
+    to ``_MAX_CANDIDATES`` points within ``_CLEARANCE_PAD`` of its rectangle S_j(P_j, A_j)
+    there (its candidates C_j), a distance D_j that every other point keeps from that
+    rectangle and E_j ≤ D_j that every point keeps (0: one is inside); a point added since
+    lowers both to its own distance. At a pose (p, a) every point p + λa + μa⊥ of S_j(p, a)
+    lies within
+
+    .. math::
+
+        |p − P_j| + R_j\\,|a − A_j|, \\qquad R_j = \\sqrt{ℓ_j^2 + h_j^2},
+
+    of the point P_j + λA_j + μA_j⊥ of S_j(P_j, A_j) (the offset (λ, μ) turns by the angle
+    between a and A_j). While that bound is less than E_j no point can be in S_j(p, a); while
+    it is less than D_j no point but those of C_j: C_j alone is tested, with the same sums.
+
+    Parameters
+    ----------
+    obstacle_map : ObstacleMap
+        The map whose points are asked about.
+    reach : array_like, shape (k,)
+        ℓ_j (m, ≥ 0).
+    half_length : array_like, shape (k,)
+        h_j (m, ≥ 0).
+    """
+
+    def __init__(self, obstacle_map: ObstacleMap, reach, half_length):
+        if not isinstance(obstacle_map, ObstacleMap):
+            raise ValueError(f"Expected `obstacle_map` to be an ObstacleMap, got "
+                             f"{type(obstacle_map).__name__}")  # fmt: skip
+        reach = finite_array("reach", reach, (None,))
+        k = reach.size
+        half = finite_array("half_length", half_length, (k,))
+        if np.any(reach < 0.0) or np.any(half < 0.0):
+            raise ValueError("Expected `reach` and `half_length` to be >= 0 m")
+        self.map = obstacle_map
+        self._reach, self._half = reach.copy(), half.copy()
+        self._radius = np.hypot(reach, half)
+        # rounding, and axes off unit length by up to _AXIS_TOLERANCE, shift S_j this much
+        self._margin = 1e-12 + 4.0 * _AXIS_TOLERANCE * (self._radius + _CLEARANCE_PAD)
+        self._ref_p = np.zeros((k, 2))
+        self._ref_a = np.zeros((k, 2))
+        self._clearance = np.full(k, -np.inf)  # D_j (m); −inf: never tested
+        self._quick = np.full(k, -np.inf)  # E_j ≤ D_j: no point at all is nearer S_j (m)
+        self._near = _NearPoints(k)
+        self._next_id = obstacle_map._next_id  # points of this id or later are new here
+
+    def __len__(self) -> int:
+        return self._reach.size
+
+    def hits(self, positions, axes) -> np.ndarray:
+        """Which stations have a point of the map in their rectangle S_j at these poses.
+
+        Parameters
+        ----------
+        positions : array_like, shape (k, 2)
+            Station positions p_j (m, base frame).
+        axes : array_like, shape (k, 2)
+            Unit axes a_j.
+
+        Returns
+        -------
+        ndarray of bool, shape (k,)
+        """
+        k = len(self)
+        pos = finite_array("positions", positions, (k, 2))
+        ax = finite_array("axes", axes, (k, 2))
+        if k and np.max(np.abs(np.hypot(ax[:, 0], ax[:, 1]) - 1.0)) > _AXIS_TOLERANCE:
+            raise ValueError("Expected `axes` to be unit vectors")
+        hits = self._hits(pos, ax)
+        return np.zeros(k, dtype=bool) if hits is None else hits
+
+    def _hits(self, pos, ax) -> np.ndarray | None:
+        """:meth:`hits` on checked arrays; None where no station is hit."""
+        m = self.map
+        if m._id.size == 0 or pos.shape[0] == 0:
+            return None
+        if m._next_id != self._next_id:
+            self._lower(m)
+        dp, da = pos - self._ref_p, ax - self._ref_a
+        span = np.hypot(dp[:, 0], dp[:, 1]) + self._radius * np.hypot(da[:, 0], da[:, 1])
+        need = (span >= self._quick).nonzero()[0]
+        if need.size == 0:
+            return None
+        hits = np.zeros(pos.shape[0], dtype=bool)
+        if need.size <= _FEW_IN_PYTHON:  # on floats: fewer numpy calls
+            full, hit = [], False
+            for j in need.tolist():
+                if span[j] >= self._clearance[j]:
+                    full.append(j)
+                elif self._candidate_inside(j, pos[j], ax[j]):  # only C_j can be in S_j
+                    hits[j] = hit = True
+            if not full:
+                return hits if hit else None
+            full = np.array(full, dtype=np.int64)
+        else:
+            moved = span[need] >= self._clearance[need]
+            few, full = need[~moved], need[moved]
+            if few.size:  # only their candidates can be in S_j
+                hits[few] = self._candidates_inside(few, pos[few], ax[few])
+        if full.size:
+            self._test(full, pos, ax, hits)
+        return hits if hits.any() else None
+
+    def _candidate_inside(self, j: int, p, a) -> bool:
+        """:meth:`_candidates_inside` of one station, on floats (the same sums)."""
+        near, m = self._near, self.map
+        n = near.n[j]
+        px, py = p.tolist()
+        ax_x, ax_y = a.tolist()
+        ell, h = float(self._reach[j]), float(self._half[j])
+        for (x, y), point_id, i in zip(near.xy[j, :n].tolist(), near.ids[j, :n].tolist(),
+                                       near.idx[j, :n].tolist(), strict=True):  # fmt: skip
+            dx, dy = x - px, y - py
+            along = dx * ax_x + dy * ax_y
+            across = dy * ax_x - dx * ax_y
+            if along >= 0.0 and along <= ell and abs(across) <= h and m._held(point_id, i):
+                return True
+        return False
+
+    def _candidates_inside(self, j, p, a) -> np.ndarray:
+        """(n,) bool: stations ``j`` with one of their candidates held and in S_j(p, a)."""
+        near, m = self._near, self.map
+        cxy = near.xy[j, : near.n[j].max()]  # (n, C', 2), NaN where unused (never inside)
+        dx = cxy[..., 0] - p[:, 0:1]
+        dy = cxy[..., 1] - p[:, 1:2]
+        ax_x, ax_y = a[:, 0:1], a[:, 1:2]
+        along = dx * ax_x + dy * ax_y
+        across = dy * ax_x - dx * ax_y
+        inside = (along >= 0.0) & (along <= self._reach[j][:, None])
+        inside &= np.abs(across) <= self._half[j][:, None]
+        r_in, c_in = np.nonzero(inside)  # (C' ≤ C: the indices are those of near.ids)
+        if r_in.size == 0:
+            return np.zeros(j.size, dtype=bool)
+        held = m._holds(near.ids[j[r_in], c_in], near.idx[j[r_in], c_in])
+        out = np.zeros(j.size, dtype=bool)
+        out[r_in[held]] = True
+        return out
+
+    def _test(self, j, pos, ax, hits) -> None:
+        """Stations ``j`` (int (n,)) against every point: their hits, and what they
+        remember (P, A, C, D) from the same sums."""
+        m = self.map
+        p, a, ell, h = pos[j], ax[j], self._reach[j], self._half[j]
+        # every point within R + pad of p is a pair (the rest are farther than pad from S)
+        si, pi, along, across, inside = m._rect_pairs(m._xy, p, a, ell, h,
+                                                      self._radius[j] + _CLEARANCE_PAD)  # fmt: skip
+        hits[j] = _any_per_reading(si, inside, j.size)
+        if si is not None:
+            ell, h = ell[si], h[si]
+        else:
+            ell, h = ell[:, None], h[:, None]
+        out_along = np.maximum(np.maximum(-along, along - ell), 0.0)
+        out_across = np.maximum(np.abs(across) - h, 0.0)
+        dist = np.hypot(out_along, out_across)  # from the point to S (m)
+        near = dist <= _CLEARANCE_PAD
+        if si is None:
+            beyond = np.sqrt(np.where(near, np.inf, dist * dist).min(axis=1))
+            r_i, p_i = np.nonzero(near)
+        else:
+            beyond = np.full(j.size, _CLEARANCE_PAD)
+            r_i, p_i = si[near], pi[near]
+        self._ref_p[j], self._ref_a[j] = p, a
+        many, nearest = self._near.store(m, j, r_i, p_i, dist[near])  # those inside first
+        clear = np.where(many, nearest, beyond)
+        margin = self._margin[j]
+        self._clearance[j] = clear * (1.0 - _CLEARANCE_SHRINK) - margin
+        self._quick[j] = np.minimum(nearest, clear) * (1.0 - _CLEARANCE_SHRINK) - margin
+
+    def _lower(self, m: ObstacleMap) -> None:
+        """Take the points added since into every station's E_j, and into C_j where nearer
+        S_j(P_j, A_j) than D_j (or D_j down to their distance, where C_j is full)."""
+        start = int(m._id.searchsorted(self._next_id))  # ids grow: the new points are last
+        self._next_id = m._next_id
+        new = m._xy[start:]
+        if new.shape[0] == 0:
+            return
+        dx = new[None, :, 0] - self._ref_p[:, 0:1]
+        dy = new[None, :, 1] - self._ref_p[:, 1:2]
+        ax_x, ax_y = self._ref_a[:, 0:1], self._ref_a[:, 1:2]
+        along = dx * ax_x + dy * ax_y
+        across = dy * ax_x - dx * ax_y
+        out_along = np.maximum(np.maximum(-along, along - self._reach[:, None]), 0.0)
+        out_across = np.maximum(np.abs(across) - self._half[:, None], 0.0)
+        dist = np.hypot(out_along, out_across)  # (k, m'), from S_j(P_j, A_j)
+        low = dist * (1.0 - _CLEARANCE_SHRINK) - self._margin[:, None]
+        np.minimum(self._quick, low.min(axis=1), out=self._quick)
+        _take_near(self._near, m, self._clearance, low, start + np.arange(new.shape[0]))
+
+
+def _take_near(near: _NearPoints, m: ObstacleMap, clearance, low, added) -> None:
+    """New points (indices ``added`` (m',) in ``m``) at lower-bound distances ``low``
+    (K, m') from K rows: where one is nearer than the row's D (``clearance`` (K,), updated in
+    place), it becomes a candidate; where the row's candidates are full, D comes down to
+    it instead."""
+    r, c = np.nonzero(low < clearance[:, None])
+    if r.size == 0:
+        return
+    untaken = near.add(m, r, added[c])
+    if untaken.any():
+        np.minimum.at(clearance, r[untaken], low[r[untaken], c[untaken]])
+
+
+class _NearPoints:
+    """The candidates of K rows (sensors or stations): up to ``_MAX_CANDIDATES`` = C points
+    each, nearest first.
+
+    Attributes
+    ----------
+    xy : ndarray, shape (K, C, 2)
+        Their positions (m); NaN in the unused places (a NaN fails every test).
+    ids, idx : ndarray of int, shape (K, C)
+        Their ids, and their indices in the map when stored.
+    n : ndarray of int, shape (K,)
+        How many each row has.
+    """
+
+    def __init__(self, k: int):
+        c = _MAX_CANDIDATES
+        self.xy = np.full((k, c, 2), np.nan)
+        self.ids = np.full((k, c), -1, dtype=np.int64)
+        self.idx = np.zeros((k, c), dtype=np.int64)
+        self.n = np.zeros(k, dtype=np.int64)
+
+    def store(self, m: ObstacleMap, rows, r_i, p_i, key):
+        """Replace the candidates of ``rows`` (int (k,), distinct) by the points ``p_i``
+        (indices in ``m``) paired with them (``r_i``: indices into ``rows``), smallest
+        ``key`` first. A row with more than C keeps none.
+
+        Returns
+        -------
+        many : ndarray of bool, shape (k,)
+            The rows with more than C.
+        smallest : ndarray, shape (k,)
+            The smallest ``key`` of each row's pairs (inf: none).
+        """
+        counts = np.bincount(r_i, minlength=rows.size)
+        many = counts > _MAX_CANDIDATES
+        smallest = np.full(rows.size, np.inf)
+        self.xy[rows] = np.nan
+        self.n[rows] = np.where(many, 0, counts)
+        if r_i.size:
+            order = np.lexsort((key, r_i))  # by row, then nearest first
+            r_i, p_i = r_i[order], p_i[order]
+            start = np.cumsum(counts) - counts
+            some = counts > 0
+            smallest[some] = key[order][start[some]]
+            rank = np.arange(r_i.size) - start[r_i]
+            keep = ~many[r_i]
+            row, rank, p_i = rows[r_i[keep]], rank[keep], p_i[keep]
+            self.xy[row, rank] = m._xy[p_i]
+            self.ids[row, rank] = m._id[p_i]
+            self.idx[row, rank] = p_i
+        return many, smallest
+
+    def add(self, m: ObstacleMap, r, p_i) -> np.ndarray:
+        """Append the points ``p_i`` (indices in ``m``) to the candidates of rows ``r``
+        (pairs; a row may repeat); a row that would have more than C takes none of its
+        pairs. Returns which pairs were not taken, (n,) bool."""
+        order = np.argsort(r, kind="stable")
+        r_s, p_s = r[order], p_i[order]
+        cnt = np.bincount(r_s, minlength=self.n.size)
+        fits = self.n + cnt <= _MAX_CANDIDATES
+        take = fits[r_s]
+        rank = self.n[r_s] + np.arange(r_s.size) - (np.cumsum(cnt) - cnt)[r_s]
+        row, rank, p_s = r_s[take], rank[take], p_s[take]
+        self.xy[row, rank] = m._xy[p_s]
+        self.ids[row, rank] = m._id[p_s]
+        self.idx[row, rank] = p_s
+        self.n[fits] += cnt[fits]
+        untaken = np.zeros(r.size, dtype=bool)
+        untaken[order[~take]] = True
+        return untaken
+
+
+def _cones_hold(cxy, p, a, cos_a, free) -> np.ndarray:
+    """(n,) bool: readings with a candidate in their free sector C(p, a, α, free).
+
+    ``cxy`` (n, C, 2) m (NaN: none); ``p`` (n, 2) m; ``a`` (n, 2) unit axes; ``cos_a`` and
+    ``free`` (n,): the sums of the full test (a point no longer held counts too: the caller
+    then tests every point).
+    """
+    dx = cxy[..., 0] - p[:, 0:1]
+    dy = cxy[..., 1] - p[:, 1:2]
+    rho2 = dx * dx + dy * dy
+    near = rho2 < (free * free)[:, None]
+    if not near.any():
+        return np.zeros(p.shape[0], dtype=bool)
+    along = dx * a[:, 0:1] + dy * a[:, 1:2]
+    return (near & (along >= cos_a[:, None] * np.sqrt(rho2) - _CONE_SLACK)).any(axis=1)
+
+
+def _cone_holds(cands, p, a, cos_a, free) -> bool:
+    """:func:`_cones_hold` of one reading, on floats: ``cands`` a list of (x, y)."""
+    px, py = p.tolist()
+    ax_x, ax_y = a.tolist()
+    ca, f = float(cos_a), float(free)
+    f2 = f * f
+    for x, y in cands:
+        dx, dy = x - px, y - py
+        rho2 = dx * dx + dy * dy
+        if rho2 < f2 and dx * ax_x + dy * ax_y >= ca * math.sqrt(rho2) - _CONE_SLACK:
+            return True
+    return False
+
+
+def _any_per_reading(si, inside, k: int) -> np.ndarray:
+    """(k,) bool: readings with a pair ``inside`` (``si`` None: ``inside`` is (k, M))."""
+    if si is None:
+        return inside.any(axis=1)
+    found = np.zeros(k, dtype=bool)
+    found[si[inside]] = True
+    return found
+
+
+def _within(dx: float, dy: float, radius: float) -> bool:
+    """``np.hypot(dx, dy) <= radius``, the vectorised merge test, mostly without numpy: the
+    squares decide where they are clear of the boundary by far more than rounding."""
+    d2, r2 = dx * dx + dy * dy, radius * radius
+    if d2 < r2 * (1.0 - 1e-9):
+        return True
+    if d2 > r2 * (1.0 + 1e-9):
+        return False
+    return bool(np.hypot(dx, dy) <= radius)
 
 
 def _sort_points(xy: np.ndarray):
@@ -571,6 +1187,7 @@ def _near_pairs(xy: np.ndarray, centers: np.ndarray, radii: np.ndarray, slabs=No
     Returns
     -------
     center_index, point_index : ndarray of int, shape (P,) each
+        The pairs, grouped by center in increasing order.
     """
     axis, order, sorted_c = _sort_points(xy) if slabs is None else slabs
     c = centers[:, axis]

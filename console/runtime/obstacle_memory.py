@@ -7,14 +7,16 @@ free segments), at the poses the emulated beams were read from on the realised a
 ones sensing uses). Then:
 
 * **PSM**: a mapped point in an IR station's strip counts as a detection for that station
-  (:meth:`ObstacleMap.station_hits`): the rectangle from the station's surface out to its
-  threshold (its reach) and along the arm half-way to the neighbouring stations on the
-  same side. An IR sensor sees only its narrow cone; the strip between two stations is
-  watched by none of them, and an obstacle that slid there (or that the arm slid past) is
-  remembered by the map for its decay time. The test is conservative in the sense that
-  matters: a station pushes only while a point the map still holds lies in its strip, so
-  once later readings see the place free (or the point ages out) the push is released as
-  after any detection (held ``ir_hold_s``, then relaxed).
+  (:meth:`ObstacleMap.station_hits`, asked through a :class:`StationWatch`, which skips
+  the stations no point can have entered since it last looked): the rectangle from the
+  station's surface out to its threshold (its reach) and along the arm half-way to the
+  neighbouring stations on the same side. An IR sensor sees only its narrow cone; the
+  strip between two stations is watched by none of them, and an obstacle that slid there
+  (or that the arm slid past) is remembered by the map for its decay time. The test is
+  conservative in the sense that matters: a station pushes only while a point the map
+  still holds lies in its strip, so once later readings see the place free (or the point
+  ages out) the push is released as after any detection (held ``ir_hold_s``, then
+  relaxed).
 * **FSM**: :meth:`ObstacleMemory.points` are the job's ``obstacle_points``.
 
 ``enabled = False`` (the ``obstacle_map`` setting off) feeds nothing and changes nothing:
@@ -26,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.obstacle_map import ObstacleMap, ObstacleMapConfig
+from planner.obstacle_map import ObstacleMap, ObstacleMapConfig, StationWatch
 from planner.sensors import SensorArray
 
 
@@ -75,12 +77,21 @@ class ObstacleMemory:
 
     def __init__(self, sensors: SensorArray, enabled: bool, decay_s: float, t0: float = 0.0):
         self.sensors = sensors
-        self._ir_rows = np.flatnonzero(~sensors.us)
+        self._ir_rows = ir = np.flatnonzero(~sensors.us)
+        # the IR rows of the pose arrays: a slice (a view, no copy) when they are one block
+        block = ir.size and np.array_equal(ir, np.arange(ir[0], ir[0] + ir.size))
+        self._ir_take = slice(int(ir[0]), int(ir[0]) + ir.size) if block else ir
         self._reach = sensors.max_range[self._ir_rows]
         self._half = station_half_lengths(sensors, self._ir_rows)
+        self._no_hits = np.zeros(ir.size, dtype=bool)  # station_hits when none is hit
+        self._no_hits.setflags(write=False)
         self.enabled = bool(enabled)
-        self.map = ObstacleMap(sensors, ObstacleMapConfig(decay_s=decay_s), t0)
-        self.station_hits = np.zeros(self._ir_rows.size, dtype=bool)
+        self._new_map(ObstacleMap(sensors, ObstacleMapConfig(decay_s=decay_s), t0))
+
+    def _new_map(self, obstacle_map: ObstacleMap) -> None:
+        self.map = obstacle_map
+        self._watch = StationWatch(obstacle_map, self._reach, self._half)
+        self.station_hits = self._no_hits
 
     @property
     def decay_s(self) -> float:
@@ -100,8 +111,7 @@ class ObstacleMemory:
         else:
             if config is self.map.config:
                 return
-        self.map = ObstacleMap(self.sensors, config, self.map.t)
-        self.station_hits = np.zeros(self._ir_rows.size, dtype=bool)
+        self._new_map(ObstacleMap(self.sensors, config, self.map.t))
 
     def step(self, t: float, polled, positions: np.ndarray, axes: np.ndarray,
              detected: np.ndarray) -> np.ndarray:  # fmt: skip
@@ -131,13 +141,13 @@ class ObstacleMemory:
         # the unchecked update: rows come from the layout, poses from the emulated beams
         # (finite, unit axes), ranges from the bus (>= 0 m or none), t from the loop clock
         self.map._update(t, rows, positions[rows], axes[rows], ranges, det)
-        if len(self.map) == 0:
-            self.station_hits = np.zeros(self._ir_rows.size, dtype=bool)
+        ir = self._ir_take
+        hits = self._watch._hits(positions[ir], axes[ir])
+        if hits is None:  # no point in any strip (or no point at all)
+            self.station_hits = self._no_hits
             return detected
-        ir = self._ir_rows
-        self.station_hits = self.map._station_hits(positions[ir], axes[ir], self._reach,
-                                                   self._half)  # fmt: skip
-        return detected | self.station_hits
+        self.station_hits = hits
+        return detected | hits
 
     def points(self) -> np.ndarray | None:
         """The job's ``obstacle_points`` (M, 2) m, base frame; None when disabled."""
