@@ -592,6 +592,7 @@ class _WithMap:
 def test_the_obstacle_map_is_drawn_when_present(snap):
     scene = FakeScene()
     view = SceneView(scene)
+    snap = dataclasses.replace(snap, obstacle_map=None)  # §5 runs with the map on
     view.update(snap)  # no map in the snapshot: nothing drawn
     assert "/sensors/obstacle_map" not in scene.nodes
     m = [[1.0, 2.0, 1.0], [1.1, 2.0, 0.0], [1.2, 2.0, 0.5]]

@@ -30,6 +30,7 @@ Scene tree::
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 from collections.abc import Callable
@@ -170,6 +171,7 @@ class _Obstacle:
     seen_key: bytes | None = None  # the cones and place `seen_value` was found for
     seen_value: bool = False
     probe: np.ndarray | None = None  # (q, 2) outline points relative to ref
+    extent: float = 0.0  # radius of the bounding circle about ref (m)
     raw: tuple | None = None  # the snapshot input it was last placed from
 
 
@@ -183,6 +185,9 @@ class _SensorLayout:
     us: np.ndarray  # indices of the sonars
     max_range: np.ndarray  # (k,) m
     basis: np.ndarray  # (k, n_arc, 2) arc directions, geometry.arc_basis
+    basis_all: np.ndarray  # (k + n_us, n_arc, 2): basis, then the sonars' rows again
+    ir_lit: np.ndarray  # (3,) uint8, linear-light colour of a detecting IR axis
+    ir_idle: np.ndarray  # (3,) uint8, of an idle one
     z: np.ndarray  # (k,) layer height per sensor, float32
     faces: np.ndarray  # the sonar fans' faces
 
@@ -197,6 +202,19 @@ def _arc_segments(arcs: np.ndarray, *, dashed: bool = False) -> np.ndarray:
     out = np.empty((*a.shape[:2], 2, 3), dtype=arcs.dtype)
     out[:, :, 0], out[:, :, 1] = a, b
     return out.reshape(-1, 2, 3)
+
+
+#: The unseen-obstacle point test looks at every this many outline points first.
+_PROBE_STRIDE = 4
+
+
+def _probe_part(probe: np.ndarray, part) -> np.ndarray:
+    """The probe points of one stage: a slice, or "rest" (those the stride skipped)."""
+    if part == "rest":
+        keep = np.ones(probe.shape[0], dtype=bool)
+        keep[::_PROBE_STRIDE] = False
+        return probe[keep]
+    return probe[part]
 
 
 def _outline_probe(local: np.ndarray, spacing: float = 0.1) -> np.ndarray:
@@ -569,8 +587,8 @@ class SceneView:
             return
         # one row per sensor: id, x, y, axis x, axis y, half angle, max range, reading,
         # detected, is ultrasonic
-        rows = np.array(
-            [
+        rows = np.fromiter(
+            itertools.chain.from_iterable(
                 (
                     x.id,
                     *x.position,
@@ -582,9 +600,10 @@ class SceneView:
                     x.kind == "us",
                 )
                 for x in sensors
-            ],
+            ),
             dtype=float,
-        )
+            count=10 * len(sensors),
+        ).reshape(-1, 10)
         # drawn from the inputs rounded to the display resolution: equal keys, equal pictures
         q = g.quantize(rows, s.quantum)
         push = snap.psm_active
@@ -594,16 +613,26 @@ class SceneView:
         # the arcs of all sensors in one pass: a sonar's at its reading, an IR sensor's at
         # its range, opened at least ir_min_half_angle; lifted to each layer's height
         radius = np.where(st.is_us, q[:, 7], st.max_range)
-        pts = np.empty((rows.shape[0], s.n_arc + 1, 3), dtype=np.float32)
+        k = rows.shape[0]
+        # coverage (the layout, whatever it holds): each cone and axis by its true opening;
+        # redrawn when a pose or an IR flag changed, its sonars' far arcs then built in
+        # the same pass as the arcs at the readings
+        coverage = not self._unchanged("coverage", q[:, 1:5], q[:, 8])
+        if coverage and st.us.shape[0]:
+            sel = np.concatenate([np.arange(k), st.us])
+            radius = np.concatenate([radius, st.max_range[st.us]])
+            arcs = g.arcs_on_basis(q[sel, 1:3], q[sel, 3:5], radius, st.basis_all)
+        else:
+            arcs = g.arcs_on_basis(q[:, 1:3], q[:, 3:5], radius, st.basis)
+        pts = np.empty((k, s.n_arc + 1, 3), dtype=np.float32)
         pts[:, 0, :2] = q[:, 1:3]
-        pts[:, 1:, :2] = g.arcs_on_basis(q[:, 1:3], q[:, 3:5], radius, st.basis)
+        pts[:, 1:, :2] = arcs[:k]
         pts[..., 2] = st.z[:, None]
-        # coverage (the layout, whatever it holds): each cone and axis by its true opening
         coarse = g.quantize(rows[:, 1:5], s.coverage_quantum).tobytes()
         self._cones = (q[:, 1:3].astype(float), q[:, 3:5].astype(float), rows[:, 5].copy(),
                        st.max_range, coarse)  # fmt: skip
-        if not self._unchanged("coverage", q[:, 1:5], q[:, 8]):  # poses, IR flags
-            self._draw_coverage(q, st, s)
+        if coverage:
+            self._draw_coverage(q, st, s, arcs[k:])
         if st.us.shape[0]:
             fans = pts[st.us]
             self._mesh(
@@ -623,17 +652,28 @@ class SceneView:
             segs = _arc_segments(pts[sel, 1:], dashed=True)
             self._lines(name, "ir_arcs", segs, color, s.ir_thickness, None)
 
-    def _draw_coverage(self, q: np.ndarray, st: _SensorLayout, s: SceneStyle) -> None:
+    def _draw_coverage(
+        self, q: np.ndarray, st: _SensorLayout, s: SceneStyle, far: np.ndarray
+    ) -> None:
         """Every sonar's full cone as a faint outline (a filled one costs a software
-        renderer far too much) and every IR axis, bright while it detects."""
-        if st.us.shape[0]:
+        renderer far too much) and every IR axis, bright while it detects.
+
+        ``far`` (n_us, n_arc, 2) holds the sonars' arcs at their maximum range (m).
+        """
+        n_us = st.us.shape[0]
+        if n_us:
+            # the arcs' segments, then each cone's two straight edges (clockwise side
+            # first), lifted to the layer's height in one go
+            n_seg = far.shape[1] - 1
+            segs = np.empty((n_us * n_seg + 2 * n_us, 2, 3), dtype=np.float32)
+            arc = segs[: n_us * n_seg].reshape(n_us, n_seg, 2, 3)
+            arc[:, :, 0, :2], arc[:, :, 1, :2] = far[:, :-1], far[:, 1:]
             c = q[st.us, 1:3]
-            far = g.arcs_on_basis(c, q[st.us, 3:5], st.max_range[st.us], st.basis[st.us])
-            edges = np.concatenate(
-                [np.stack([c, far[:, 0]], 1), np.stack([c, far[:, -1]], 1)], axis=0
-            )
-            segs = np.concatenate([g.arc_segments(far), edges], axis=0)
-            self._lines("/sensors/us_coverage", "coverage", segs, s.us_field, s.thin, s.z["us"])
+            edges = segs[n_us * n_seg :].reshape(2, n_us, 2, 3)
+            edges[:, :, 0, :2] = c
+            edges[0, :, 1, :2], edges[1, :, 1, :2] = far[:, 0], far[:, -1]
+            segs[..., 2] = s.z["us"]
+            self._lines("/sensors/us_coverage", "coverage", segs, s.us_field, s.thin, None)
         ir = np.flatnonzero(st.is_ir)
         if ir.shape[0]:
             c, ax = q[ir, 1:3].astype(float), q[ir, 3:5].astype(float)
@@ -641,8 +681,8 @@ class SceneView:
             tip = c + ax * (st.max_range[ir] / np.where(norm > 0.0, norm, 1.0))[:, None]
             segs = g.lift(np.stack([c, tip], axis=1), s.z["ir"])
             lit = q[ir, 8] > 0.5
-            colors = np.where(lit[:, None], np.asarray(s.ir), np.asarray(s.ir_axis_idle))
-            colors = np.repeat(g.srgb_to_linear(colors)[:, None, :], 2, axis=1)
+            colors = np.where(lit[:, None], st.ir_lit, st.ir_idle)
+            colors = np.repeat(colors[:, None, :], 2, axis=1)
             h = self._h.get("/sensors/ir_axes")
             if h is None or h.points.shape != segs.shape:
                 self._begin()
@@ -673,10 +713,10 @@ class SceneView:
         if nonempty:
             pts = g.lift(q[:, :2], s.z["obstacles"] + 0.0005)
             colors = g.weight_colors(q[:, 2])
-            if h is None or h.points.shape != pts.shape:
+            # a new point count is sent as new arrays (viser's client reallocates the
+            # buffers); creating the node again costs far more on the server
+            if h is None:
                 self._begin()
-                if h is not None:
-                    self._remove(h)
                 h = self.scene.add_point_cloud(
                     name, pts, colors, point_size=s.map_point_size, point_shape="circle",
                     precision="float32", point_shading="flat",
@@ -701,13 +741,17 @@ class SceneView:
             half = rows[:, 5]
             opening = np.where(is_us, half, np.maximum(half, s.ir_min_half_angle))
             us = np.flatnonzero(is_us)
+            basis = g.arc_basis(opening, s.n_arc)
             st = self._sensor_static = _SensorLayout(
                 key=key,
                 is_us=is_us,
                 is_ir=~is_us,
                 us=us,
                 max_range=rows[:, 6].copy(),
-                basis=g.arc_basis(opening, s.n_arc),
+                basis=basis,
+                basis_all=np.concatenate([basis, basis[us]]),
+                ir_lit=g.srgb_to_linear(s.ir),
+                ir_idle=g.srgb_to_linear(s.ir_axis_idle),
                 z=np.where(is_us, s.z["us"], s.z["ir"]).astype(np.float32),
                 faces=g.fan_faces(us.shape[0], s.n_arc),
             )
@@ -735,15 +779,17 @@ class SceneView:
     def _draw_obstacles(self, snap: Snapshot, s: SceneStyle) -> None:
         d_safe = float(snap.settings.get("safety_distance", 0.3)) or 0.3
         obstacles = snap.obstacles
+        placed = []
         for o in obstacles:
             ob = self._obstacles.get(o.id)
             raw = (o.kind, o.size, d_safe, np.asarray(o.points).tobytes())
             if ob is None or ob.raw != raw:
                 ob = self._place_obstacle(o, ob, raw, d_safe, s)
+            placed.append(ob)
+        for o, ob, unseen in zip(obstacles, placed, self._unseen(placed, s), strict=True):
             c = float(o.clearance)
             finite = math.isfinite(c)
             near = finite and c < d_safe
-            unseen = self._unseen(ob, s)
             if near != ob.near or unseen != ob.unseen:
                 ob.near, ob.unseen = near, unseen
                 self._begin()
@@ -758,39 +804,67 @@ class SceneView:
                 ob = self._obstacles.pop(oid)
                 self._remove(ob.mesh, ob.halo, ob.label)
 
-    def _unseen(self, ob: _Obstacle, s: SceneStyle) -> bool:
-        """No sensor cone reaches the obstacle (False without sensors in the snapshot).
+    def _unseen(self, obs: list[_Obstacle], s: SceneStyle) -> list[bool]:
+        """Whether no sensor cone reaches each of ``obs`` (all False without sensors).
 
-        Looked at again only when a cone or the obstacle moved by more than
-        ``coverage_quantum`` (the arm creeping under PSM does not redo it every frame).
+        An obstacle is looked at again only when a cone or the obstacle moved by more than
+        ``coverage_quantum`` (the arm creeping under PSM does not redo it every frame); the
+        ones to look at are tested together, see :meth:`_find_unseen`.
         """
-        if self._cones is None:
-            return False
+        if self._cones is None or not obs:
+            return [False] * len(obs)
         apex, axis, half, rng, key = self._cones
-        seen_key = key + g.quantize(ob.ref, s.coverage_quantum).tobytes()
-        if ob.seen_key == seen_key:
-            return ob.seen_value
-        ob.seen_key = seen_key
-        # only the cones that can reach the obstacle's bounding circle are looked at
-        extent = ob.size if ob.kind == "circle" else float(np.max(np.hypot(*ob.local.T)))
-        near = np.hypot(*(apex - ob.ref).T) <= rng + extent
-        apex, axis, half, rng = apex[near], axis[near], half[near], rng[near]
-        if apex.shape[0] == 0:
-            ob.seen_value = True
-            return True
-        # the common case first: the centre, or a point every 10 cm along the outline,
-        # inside a cone; the exact test only when none is
-        if ob.probe is None:
-            ob.probe = np.zeros((1, 2)) if ob.kind == "circle" else _outline_probe(ob.local)
-        if np.any(g.in_sectors(ob.probe + ob.ref, apex, axis, half, rng)):
-            ob.seen_value = False
-        elif ob.kind == "circle":
-            seen = g.sectors_meet_circle(ob.ref, ob.size, apex, axis, half, rng)
-            ob.seen_value = not bool(np.any(seen))
-        else:
-            seen = g.sectors_meet_polygon(ob.local + ob.ref, apex, axis, half, rng)
-            ob.seen_value = not bool(np.any(seen))
-        return ob.seen_value
+        places = g.quantize(np.array([ob.ref for ob in obs]), s.coverage_quantum)
+        todo = []
+        for ob, place in zip(obs, places, strict=True):
+            seen_key = key + place.tobytes()
+            if ob.seen_key != seen_key:
+                ob.seen_key = seen_key
+                todo.append(ob)
+        if todo:
+            self._find_unseen(todo, apex, axis, half, rng)
+        return [ob.seen_value for ob in obs]
+
+    @staticmethod
+    def _find_unseen(obs: list[_Obstacle], apex, axis, half, rng) -> None:
+        """Set ``seen_value`` (True: no cone reaches it) of each of ``obs``, in one pass.
+
+        ``apex``, ``axis`` (k, 2) m, ``half`` (k,) rad and ``rng`` (k,) m are the cones.
+        Only the cones that can reach an obstacle's bounding circle are looked at. The
+        common case is settled by a point test: the centre, or a point every 10 cm along
+        the outline, inside one of those cones; it runs for all obstacles at once, first
+        on every ``_PROBE_STRIDE``-th point and then on the others for the obstacles not
+        settled yet (the same answer as testing all points). The exact tests
+        (:func:`geometry.sectors_meet_circle`, :func:`geometry.sectors_meet_polygon`) run
+        only for the obstacles none of whose points is inside.
+        """
+        refs = np.array([ob.ref for ob in obs])  # (n, 2)
+        extent = np.array([ob.extent for ob in obs])  # (n,)
+        d = apex[None, :, :] - refs[:, None, :]  # (n, k, 2)
+        near = np.hypot(d[..., 0], d[..., 1]) <= rng + extent[:, None]  # (n, k)
+        open_ = near.any(axis=1)  # some cone may reach it, not settled yet
+        for i, ob in enumerate(obs):
+            ob.seen_value = not open_[i]
+        for part in (slice(None, None, _PROBE_STRIDE), "rest"):
+            look = np.flatnonzero(open_)
+            if look.shape[0] == 0:
+                return
+            probes = [_probe_part(obs[i].probe, part) + obs[i].ref for i in look]
+            sizes = np.array([p.shape[0] for p in probes])
+            if not sizes.any():
+                continue
+            owner = np.repeat(np.arange(look.shape[0]), sizes)
+            inside = g.in_sectors(np.concatenate(probes), apex, axis, half, rng)  # (k, P)
+            hit = np.zeros(look.shape[0], dtype=bool)
+            np.logical_or.at(hit, owner, np.any(inside & near[look][owner].T, axis=0))
+            open_[look[hit]] = False
+        for i in np.flatnonzero(open_):
+            ob, m = obs[i], near[i]
+            if ob.kind == "circle":
+                meet = g.sectors_meet_circle(ob.ref, ob.size, apex[m], axis[m], half[m], rng[m])
+            else:
+                meet = g.sectors_meet_polygon(ob.local + ob.ref, apex[m], axis[m], half[m], rng[m])
+            ob.seen_value = not bool(np.any(meet))
 
     def _place_obstacle(
         self, o: ObstacleState, ob: _Obstacle | None, raw: tuple, d_safe: float, s: SceneStyle
@@ -831,6 +905,10 @@ class SceneView:
             visible=self.visible["labels"] and self.visible["obstacles"],
         )  # fmt: skip
         ob = _Obstacle(o.kind, key, ref, local, float(o.size), mesh, halo_h, label)
+        if o.kind == "circle":
+            ob.extent, ob.probe = ob.size, np.zeros((1, 2))
+        else:
+            ob.extent, ob.probe = float(np.max(np.hypot(*local.T))), _outline_probe(local)
         if self.on_obstacle_drag is not None:
             self._bind_obstacle_drag(o.id, ob)
         return ob
