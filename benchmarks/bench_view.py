@@ -16,7 +16,12 @@ with 1 and 5 browser tabs connected, fed a new snapshot on every redraw at the 3
 stream rate; the achieved server-side update rate and the median server time per scene
 update meanwhile (the browsers render on the same two cores).
 
-Run: ``python benchmarks/bench_view.py``
+With ``--against DIR`` (a checkout of another revision, e.g. a detached worktree of
+main), part 1 also draws the same snapshots with that checkout's ``console/view/scene.py``
+(its own module, on this checkout's geometry and snapshot types), alternating the two
+views run by run, and prints the CPU ratio. ``--no-browsers`` skips part 2.
+
+Run: ``python benchmarks/bench_view.py [--against DIR] [--no-browsers]``
 """
 
 import os
@@ -25,6 +30,8 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 os.environ["OPENBLAS_NUM_THREADS"] = "1"
 
+import argparse
+import importlib.util
 import io
 import shutil
 import statistics
@@ -100,6 +107,63 @@ def median_cpu(fn, *, repeat: int = 31, number: int = 1) -> float:
     return statistics.median(runs)
 
 
+def _scene_module(checkout: str):
+    """``console/view/scene.py`` of another checkout, loaded as a module of its own."""
+    path = Path(checkout) / "console" / "view" / "scene.py"
+    if not path.is_file():
+        raise SystemExit(f"--against: expected a checkout with {path}, not found")
+    spec = importlib.util.spec_from_file_location("_baseline_scene", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def _changing(view, snaps):
+    """A callable drawing the next snapshot of ``snaps`` into ``view`` on every call."""
+    k = [0]
+
+    def changing():
+        k[0] += 1
+        view.update(snaps[k[0] % len(snaps)])
+
+    view.update(snaps[0])
+    return changing
+
+
+def against(snaps, checkout: str, repeat: int = 21) -> None:
+    """CPU per whole-scene update, this checkout's view and ``checkout``'s, alternating."""
+    import viser
+
+    from console.view.scene import SceneView
+
+    base = _scene_module(checkout).SceneView
+    servers = [viser.ViserServer(host="127.0.0.1", port=0, verbose=False) for _ in "ab"]
+    fns = [
+        _changing(cls(srv.scene, atomic=srv.atomic), snaps)
+        for cls, srv in zip((SceneView, base), servers, strict=True)
+    ]
+    runs = ([], [])
+    for _ in range(repeat):
+        for fn, out in zip(fns, runs, strict=True):
+            c0 = time.thread_time()
+            for _ in snaps:
+                fn()
+            out.append((time.thread_time() - c0) / len(snaps))
+    for srv in servers:
+        srv.stop()
+    this, that = (statistics.median(r) for r in runs)
+    print_table(
+        ["view", "CPU / update (median)", "vs the other checkout"],
+        [
+            ["this checkout", format_time(this), format_ratio(this / that)],
+            [f"{checkout}", format_time(that), format_ratio(1.0)],
+        ],
+        title=f"Every layer changes, the two views alternating ({repeat} runs of "
+        f"{len(snaps)} updates each)",
+    )
+
+
 def part1(snaps) -> None:
     import viser
 
@@ -107,12 +171,7 @@ def part1(snaps) -> None:
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     view = SceneView(server.scene, atomic=server.atomic)
-    view.update(snaps[0])
-    k = [0]
-
-    def changing():
-        k[0] += 1
-        view.update(snaps[k[0] % len(snaps)])
+    changing = _changing(view, snaps)
 
     last = snaps[-1]
 
@@ -205,9 +264,16 @@ def part2(snaps) -> None:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--against", metavar="DIR", help="checkout to compare part 1 with")
+    parser.add_argument("--no-browsers", action="store_true", help="skip part 2")
+    args = parser.parse_args()
     snaps = scenario_snapshots()
     part1(snaps)
-    part2(snaps)
+    if args.against:
+        against(snaps, args.against)
+    if not args.no_browsers:
+        part2(snaps)
 
 
 if __name__ == "__main__":

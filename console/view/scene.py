@@ -172,6 +172,7 @@ class _Obstacle:
     seen_value: bool = False
     probe: np.ndarray | None = None  # (q, 2) outline points relative to ref
     extent: float = 0.0  # radius of the bounding circle about ref (m)
+    probe_parts: tuple = ()  # probe in the two stages of the test, _probe_parts
     raw: tuple | None = None  # the snapshot input it was last placed from
 
 
@@ -205,16 +206,14 @@ def _arc_segments(arcs: np.ndarray, *, dashed: bool = False) -> np.ndarray:
 
 
 #: The unseen-obstacle point test looks at every this many outline points first.
-_PROBE_STRIDE = 4
+_PROBE_STRIDE = 8
 
 
-def _probe_part(probe: np.ndarray, part) -> np.ndarray:
-    """The probe points of one stage: a slice, or "rest" (those the stride skipped)."""
-    if part == "rest":
-        keep = np.ones(probe.shape[0], dtype=bool)
-        keep[::_PROBE_STRIDE] = False
-        return probe[keep]
-    return probe[part]
+def _probe_parts(probe: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The probe points (q, 2) in two stages: every ``_PROBE_STRIDE``-th, then the others."""
+    rest = np.ones(probe.shape[0], dtype=bool)
+    rest[::_PROBE_STRIDE] = False
+    return probe[::_PROBE_STRIDE], probe[rest]
 
 
 def _outline_probe(local: np.ndarray, spacing: float = 0.1) -> np.ndarray:
@@ -845,11 +844,11 @@ class SceneView:
         open_ = near.any(axis=1)  # some cone may reach it, not settled yet
         for i, ob in enumerate(obs):
             ob.seen_value = not open_[i]
-        for part in (slice(None, None, _PROBE_STRIDE), "rest"):
+        for stage in (0, 1):
             look = np.flatnonzero(open_)
             if look.shape[0] == 0:
                 return
-            probes = [_probe_part(obs[i].probe, part) + obs[i].ref for i in look]
+            probes = [obs[i].probe_parts[stage] + obs[i].ref for i in look]
             sizes = np.array([p.shape[0] for p in probes])
             if not sizes.any():
                 continue
@@ -909,6 +908,7 @@ class SceneView:
             ob.extent, ob.probe = ob.size, np.zeros((1, 2))
         else:
             ob.extent, ob.probe = float(np.max(np.hypot(*local.T))), _outline_probe(local)
+        ob.probe_parts = _probe_parts(ob.probe)
         if self.on_obstacle_drag is not None:
             self._bind_obstacle_drag(o.id, ob)
         return ob
