@@ -560,11 +560,13 @@ def in_sectors(points, apexes, axes, half_angles, radii) -> np.ndarray:
             f"Expected `axes`, `half_angles`, `radii` to have {k} rows like `apexes`, got "
             f"{ax.shape[0]}, {h.shape[0]}, {r.shape[0]}"
         )
-    d = q[None, :, :] - c[:, None, :]  # (k, p, 2)
-    dist = np.hypot(d[..., 0], d[..., 1])
+    # per coordinate (k, p): long inner loops, not (k, p, 2) ones of length 2
+    dx = q[None, :, 0] - c[:, 0, None]
+    dy = q[None, :, 1] - c[:, 1, None]
+    dist = np.hypot(dx, dy)
     norm = np.hypot(ax[:, 0], ax[:, 1])
     unit = ax / np.where(norm > 0.0, norm, 1.0)[:, None]
-    along = d[..., 0] * unit[:, None, 0] + d[..., 1] * unit[:, None, 1]
+    along = dx * unit[:, 0, None] + dy * unit[:, 1, None]
     # cos(angle) >= cos(half), written without dividing by the distance
     inside_angle = along >= dist * np.cos(h)[:, None] - 1e-12
     return (dist <= r[:, None]) & (inside_angle | (dist == 0.0))

@@ -839,8 +839,9 @@ class SceneView:
         """
         refs = np.array([ob.ref for ob in obs])  # (n, 2)
         extent = np.array([ob.extent for ob in obs])  # (n,)
-        d = apex[None, :, :] - refs[:, None, :]  # (n, k, 2)
-        near = np.hypot(d[..., 0], d[..., 1]) <= rng + extent[:, None]  # (n, k)
+        dx = apex[None, :, 0] - refs[:, 0, None]  # (n, k)
+        dy = apex[None, :, 1] - refs[:, 1, None]
+        near = np.hypot(dx, dy) <= rng + extent[:, None]  # (n, k)
         open_ = near.any(axis=1)  # some cone may reach it, not settled yet
         for i, ob in enumerate(obs):
             ob.seen_value = not open_[i]
