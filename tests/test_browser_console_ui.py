@@ -269,12 +269,17 @@ def test_space_estops_the_banner_says_why_and_re_arm_clears_it(ui):
 def test_a_fault_shows_its_reason_and_one_button_resets_and_re_arms(ui):
     c = ui
     ctl = c.live.controller
-    poll = ctl.testbed.driver.poll
-    ctl.testbed.driver.poll = lambda now: [r for r in poll(now) if r.sensor_id != 25]
+    poll = ctl.testbed.driver.poll_block
+
+    def without_25(now):  # sonar 25 falls silent
+        items, blocks = poll(now)
+        return [r for r in items if r.sensor_id != 25], blocks
+
+    ctl.testbed.driver.poll_block = without_25
     try:
         wait_until(lambda: c.advance(0.1).faults, "the silent-sensor fault")
     finally:
-        ctl.testbed.driver.poll = poll
+        ctl.testbed.driver.poll_block = poll
     c.advance(0.4)  # the sonar answers again; the fault stays latched until reset
     banner = c.page.locator(".snakebed-banner")
     wait_until(lambda: "FAULT LATCHED" in (banner.inner_text() if banner.count() else ""),
