@@ -57,7 +57,7 @@ import numpy as np
 
 from planner._checks import count
 from planner.backbone import cumulative_trapezoid
-from planner.kinematics import KinematicState, ModalKinematics
+from planner.kinematics import ModalKinematics
 
 CLEARANCE_TOL = 2e-5
 """Slack (m) of the exact clearance check of the guard (first-order steps err at second
@@ -97,6 +97,46 @@ class ArmSamples:
         self.metric_inverse = 0.5 * (g + g.T)  # W⁻¹, (N, N)
         self.metric.setflags(write=False)
         self.metric_inverse.setflags(write=False)
+        # the fast path on the grid nodes: one cumulative trapezoid of the integrands (2.7)
+        self._h = float(kin.s[1] - kin.s[0])
+        self._nt, self._nl = kin.modes.n_theta, kin.modes.n_stretch
+        self._phi_ext = -1j * self.kin._phi  # (n+1, Nθ): −iθ on the grid is _phi_ext @ a_θ
+        self._phi_aug = self.kin._phi_aug  # (n+1, 1+Nθ)
+        self._psi = self.kin._psi  # (n+1, Nl)
+        self._flip = np.array([-1.0, 1.0])
+
+    def kinematics(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Sample positions (J, 2) m and point Jacobians ∂p_j/∂a (J, 2, N) at a (N,).
+
+        The integrals (2.3)-(2.4), (2.7) of :mod:`planner.kinematics` with the same
+        cumulative trapezoid rule, evaluated for every node at once (one cumulative sum
+        instead of a quadrature-weight matrix product per sample); equal to
+        ``self.kin.evaluate(a)`` to rounding. Samples off the grid nodes use that.
+        """
+        if not self._on_nodes:
+            ks = self.kin._evaluate(a)
+            return ks.points, ks.point_jacobians
+        nt, nl = self._nt, self._nl
+        e = np.exp(self._phi_ext @ a[:nt])  # e^{−iθ} on the grid (2.5)
+        if nl:
+            g = np.empty((e.size, 1 + nt + nl), dtype=complex)
+            stretch = 1.0 + self._psi @ a[nt:]
+            np.multiply((e * stretch)[:, None], self._phi_aug, out=g[:, : 1 + nt])
+            np.multiply(e[:, None], self._psi, out=g[:, 1 + nt :])
+        else:
+            g = e[:, None] * self._phi_aug
+        mid = g[1:] + g[:-1]
+        mid *= 0.5 * self._h
+        r = np.cumsum(mid, axis=0).view(np.float64).reshape(e.size - 1, 1 + nt + nl, 2)
+        xy = r[:, 0, ::-1] * self._flip  # (x, y) = (−Im ∫c, Re ∫c)  (2.3)-(2.4)
+        if nl:
+            jac = np.empty((e.size - 1, 2, nt + nl))
+            jac[:, :, :nt] = r[:, 1 : 1 + nt, :].transpose(0, 2, 1)  # ∂/∂a_i = (Re, Im)
+            jac[:, 0, nt:] = -r[:, 1 + nt :, 1]  # ∂/∂b_j = (−Im, Re)  (2.7)
+            jac[:, 1, nt:] = r[:, 1 + nt :, 0]
+        else:
+            jac = r[:, 1:, :].transpose(0, 2, 1)
+        return xy, jac
 
     def positions(self, a: np.ndarray) -> np.ndarray:
         """Sample positions (J, 2) m at shape a (N,) without Jacobians (the grid's
@@ -148,11 +188,11 @@ def check_obstacle_points(points) -> np.ndarray:
 def nearest_points(xy: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distance (J,) m and index (J,) of the nearest of ``points`` (M, 2), M ≥ 1, to each
     of ``xy`` (J, 2)."""
-    d2 = (xy * xy).sum(axis=1)[:, None] + (points * points).sum(axis=1)[None, :]
-    d2 -= 2.0 * (xy @ points.T)  # ‖p − o‖², (J, M), to rank the candidates
-    idx = np.argmin(d2, axis=1)
+    rank = xy @ (-2.0 * points.T)
+    rank += (points * points).sum(axis=1)  # ‖p − o‖² − ‖p‖², (J, M), to rank the candidates
+    idx = np.argmin(rank, axis=1)
     diff = xy - points[idx]  # exact distance of the nearest (no cancellation)
-    return np.sqrt(np.einsum("jk,jk->j", diff, diff)), idx
+    return np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1]), idx
 
 
 class ArmRows(NamedTuple):
@@ -170,8 +210,10 @@ class ArmRows(NamedTuple):
         d_j of every sample to its nearest mapped point (m).
     directions : ndarray, shape (J, 2)
         u_j, the unit direction from that point to the sample.
-    state : KinematicState
-        The samples' kinematics at the cycle's input shape.
+    points : ndarray, shape (J, 2)
+        The sample positions p_j (m) at the cycle's input shape.
+    jacobians : ndarray, shape (J, 2, N)
+        Their point Jacobians J_j = ∂p_j/∂a (m per unit participation).
     """
 
     rows: np.ndarray
@@ -179,7 +221,8 @@ class ArmRows(NamedTuple):
     samples: np.ndarray
     distances: np.ndarray
     directions: np.ndarray
-    state: KinematicState
+    points: np.ndarray
+    jacobians: np.ndarray
 
 
 def arm_rows(arm: ArmSamples, a: np.ndarray, points: np.ndarray, cfg) -> ArmRows:
@@ -187,21 +230,22 @@ def arm_rows(arm: ArmSamples, a: np.ndarray, points: np.ndarray, cfg) -> ArmRows
 
     ``points`` (M, 2) m, M ≥ 1; ``cfg`` an :class:`~planner.fsm.FSMConfig`.
     """
-    ks = arm.kin._evaluate(a)
-    d, idx = nearest_points(ks.points, points)
-    diff = ks.points - points[idx]
+    xy, jac = arm.kinematics(a)
+    d, idx = nearest_points(xy, points)
+    diff = xy - points[idx]
     with np.errstate(invalid="ignore", divide="ignore"):
         u = diff / d[:, None]
-    u[~np.isfinite(u)] = 0.0  # a sample exactly on a point: no direction to push along
+    if not d.all():
+        u[d == 0.0] = 0.0  # a sample exactly on a point: no direction to push along
     near = np.flatnonzero(d < cfg.safe_distance + cfg.arm_margin)
-    if near.size > cfg.max_arm_rows:
+    if near.size:
         near = near[np.argsort(d[near], kind="stable")[: cfg.max_arm_rows]]
-    else:
-        near = near[np.argsort(d[near], kind="stable")]
-    rows = np.einsum("jk,jkn->jn", u[near], ks.point_jacobians[near])  # u_jᵀ J_j, (o, N)
+    ju = jac[near]
+    rows = ju[:, 0, :] * u[near, 0:1]
+    rows += ju[:, 1, :] * u[near, 1:2]  # u_jᵀ J_j, (o, N)
     g, ds = cfg.push_gain, cfg.safe_distance
     o_dot = [g * (ds - x) if x < ds else 0.0 for x in d[near].tolist()]
-    return ArmRows(rows, o_dot, near, d, u, ks)
+    return ArmRows(rows, o_dot, near, d, u, xy, jac)
 
 
 def guard_scale(
@@ -214,31 +258,45 @@ def guard_scale(
     safe_distance: float,
 ) -> float:
     """The largest α in [0, 1] (halved on exact check) with a + fixed + α free keeping every
-    sample's clearance bound b_j = min(d_j, d_s) (module doc). ``fixed``, ``free`` (N,)."""
-    jac = found.state.point_jacobians  # (J, 2, N)
+    sample's clearance bound b_j = min(d_j, d_s) (module doc). ``fixed``, ``free`` (N,).
+
+    The exact check measures only the samples that can break their bound: a sample that
+    moved by δ_j keeps d_j − δ_j ≤ its new distance (triangle inequality), so one with
+    d_j − δ_j ≥ b_j − ``CLEARANCE_TOL`` passes without a nearest-point search.
+    """
+    jac = found.jacobians  # (J, 2, N)
+    nj = jac.shape[0]
     u = found.directions
     d = found.distances
     bound = np.minimum(d, safe_distance)
-    c = d + np.einsum("jk,jk->j", u, jac @ fixed) - bound + LINEAR_TOL  # slack after it
-    w = np.einsum("jk,jk->j", u, jac @ free)
+    mf, mv = (jac.reshape(2 * nj, -1) @ np.stack((fixed, free), axis=1)).reshape(nj, 2, 2).T
+    # mf, mv (2, J): the first-order motion of every sample under fixed and free
+    c = d + (u[:, 0] * mf[0] + u[:, 1] * mf[1]) - bound + LINEAR_TOL  # slack after fixed
+    w = u[:, 0] * mv[0] + u[:, 1] * mv[1]
     alpha = 1.0
     shrink = w < 0.0
     if shrink.any():
-        lim = np.where(c[shrink] > 0.0, c[shrink], 0.0) / -w[shrink]
+        cs = c[shrink]
+        lim = np.where(cs > 0.0, cs, 0.0) / -w[shrink]
         alpha = float(min(1.0, lim.min()))
     if alpha <= 0.0:
         return 0.0
-    move = jac @ (fixed + alpha * free)  # (J, 2) first-order motion of every sample
-    reach = float(np.sqrt(np.einsum("jk,jk->j", move, move).max()))
-    if alpha == 1.0 and np.all(c + w - LINEAR_TOL >= reach):
+    mx, my = mf[0] + alpha * mv[0], mf[1] + alpha * mv[1]
+    reach = math.sqrt(float((mx * mx + my * my).max()))
+    if alpha == 1.0 and (c + w - LINEAR_TOL >= reach).all():
         # every sample keeps a first-order slack of the largest sample motion: the
         # second-order error (≤ reach² / d_j, d_j > reach here) cannot use it up
         return 1.0
+    floor = bound - CLEARANCE_TOL
+    xy0 = found.points
     for _ in range(GUARD_HALVINGS + 1):
         xy = arm.positions(a + fixed + alpha * free)
-        d_new, _ = nearest_points(xy, points)  # exact clearances of the candidate step
-        if np.all(d_new >= bound - CLEARANCE_TOL):
-            return alpha
+        step = xy - xy0
+        moved = np.sqrt(step[:, 0] * step[:, 0] + step[:, 1] * step[:, 1])
+        # a margin of 1e-12 m covers the rounding of d_j and of the motion
+        cand = np.flatnonzero(d - moved < floor + 1e-12)
+        if not cand.size or (nearest_points(xy[cand], points)[0] >= floor[cand]).all():
+            return alpha  # exact clearances of the candidate step
         alpha *= 0.5
     return 0.0
 

@@ -12,8 +12,17 @@ import _fsm_scenes as fs
 import numpy as np
 import pytest
 
+import planner.fsm as fsm
 from console.runtime.controller_config import ControllerConfig
-from planner.clearance import CLEARANCE_TOL, ArmSamples, arm_rows, min_clearance
+from planner.clearance import (
+    CLEARANCE_TOL,
+    GUARD_HALVINGS,
+    LINEAR_TOL,
+    ArmRows,
+    ArmSamples,
+    arm_rows,
+    min_clearance,
+)
 from planner.fsm import SETTLE_THRESHOLD, FSMConfig, FSMState, fsm_step
 from planner.modes import ModeSet
 from planner.pose import Pose
@@ -291,3 +300,113 @@ def test_bad_arm_state_and_config_are_refused():
         ArmSamples(KIN9, 0)
     assert min_clearance(ARM9, a, None) == math.inf
     assert ModeSet.fourier(9, 1).size == KIN9.size
+
+
+# --- reference: the whole-arm rows and guard as first written (dense, every sample) ------
+
+
+def _ref_nearest(xy, points):
+    d = np.linalg.norm(xy[:, None, :] - points[None, :, :], axis=-1)  # (J, M)
+    idx = np.argmin(d, axis=1)
+    return d[np.arange(xy.shape[0]), idx], idx
+
+
+def _ref_arm_rows(arm, a, points, cfg):
+    ks = arm.kin.evaluate(a)  # quadrature-weight kinematics of every sample
+    d, idx = _ref_nearest(ks.points, points)
+    diff = ks.points - points[idx]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = diff / d[:, None]
+    u[~np.isfinite(u)] = 0.0
+    near = np.flatnonzero(d < cfg.safe_distance + cfg.arm_margin)
+    near = near[np.argsort(d[near], kind="stable")[: cfg.max_arm_rows]]
+    rows = np.einsum("jk,jkn->jn", u[near], ks.point_jacobians[near])
+    g, ds = cfg.push_gain, cfg.safe_distance
+    o_dot = [g * (ds - x) if x < ds else 0.0 for x in d[near].tolist()]
+    return ArmRows(rows, o_dot, near, d, u, ks.points, ks.point_jacobians)
+
+
+def _ref_guard(arm, found, points, a, fixed, free, safe_distance):
+    jac, u, d = found.jacobians, found.directions, found.distances
+    bound = np.minimum(d, safe_distance)
+    c = d + np.einsum("jk,jk->j", u, jac @ fixed) - bound + LINEAR_TOL
+    w = np.einsum("jk,jk->j", u, jac @ free)
+    alpha = 1.0
+    shrink = w < 0.0
+    if shrink.any():
+        alpha = float(min(1.0, (np.maximum(c[shrink], 0.0) / -w[shrink]).min()))
+    if alpha <= 0.0:
+        return 0.0
+    move = jac @ (fixed + alpha * free)
+    reach = float(np.sqrt(np.einsum("jk,jk->j", move, move).max()))
+    if alpha == 1.0 and np.all(c + w - LINEAR_TOL >= reach):
+        return 1.0
+    for _ in range(GUARD_HALVINGS + 1):
+        xy = sample_xy(KIN_OF[id(arm)], arm, a + fixed + alpha * free)
+        if np.all(_ref_nearest(xy, points)[0] >= bound - CLEARANCE_TOL):
+            return alpha
+        alpha *= 0.5
+    return 0.0
+
+
+KIN_OF = {}
+
+
+@pytest.mark.parametrize("n_modes", [5, 9])
+def test_fast_rows_and_guard_match_the_dense_reference(n_modes, monkeypatch):
+    # seeded random scenes, 30 cycles each, every cycle from the same input state: the
+    # same rows, active samples and guard decisions as the dense reference, and the same
+    # step to rounding
+    kin = fs.kinematics(n_modes)
+    arm = ArmSamples.of(kin)
+    KIN_OF[id(arm)] = kin
+    fast = (fsm.arm_rows, fsm.guard_scale)
+    guarded = rows_seen = 0
+    for seed in range(6):
+        sc = fs.scene(seed, kin)
+        points = fs.surface_points(sc)
+        world = fs.world_at(sc, fs.APPROACH)
+        target = Pose(*kin.end_pose(sc.a0))
+        state = FSMState.at_rest(sc.a0)
+        for _ in range(30):
+            d = fs.readings(kin, state.a, world)
+            steps = []
+            for rows_fn, guard_fn in (fast, (_ref_arm_rows, _ref_guard)):
+                monkeypatch.setattr(fsm, "arm_rows", rows_fn)
+                monkeypatch.setattr(fsm, "guard_scale", guard_fn)
+                steps.append(
+                    fsm_step(kin, state, target, d, fs.SIDES, DEFAULT, obstacle_points=points)
+                )
+            new, ref = steps
+            assert new.arm_rows == ref.arm_rows
+            found_new = fast[0](arm, state.a, points, DEFAULT)
+            found_ref = _ref_arm_rows(arm, state.a, points, DEFAULT)
+            np.testing.assert_array_equal(found_new.samples, found_ref.samples)  # active set
+            assert (new.guard == 1.0) == (ref.guard == 1.0)  # guard decisions
+            assert (new.guard == 0.0) == (ref.guard == 0.0)
+            assert new.guard == pytest.approx(ref.guard, rel=1e-9, abs=0.0)
+            # 1e-9 of the step: the cumulative-sum kinematics round differently from the
+            # quadrature weights (~1e-15 m), amplified by the damped solve and the guard's
+            # slack c / −w up to ~1e-10 here (short of 1e-12: open); above the rounding of a (1e-15)
+            tol = 1e-9 * np.abs(ref.delta_a).max() + 1e-15
+            np.testing.assert_allclose(new.delta_a, ref.delta_a, rtol=0, atol=tol)
+            e_ref = ref.stacked_jacobian
+            np.testing.assert_allclose(
+                new.stacked_jacobian, e_ref, rtol=0, atol=1e-12 * np.abs(e_ref).max()
+            )
+            guarded += ref.guard < 1.0
+            rows_seen += ref.arm_rows > 0
+            state = ref.state
+    assert guarded > 0 and rows_seen > 0  # both paths were exercised
+
+
+def test_fast_sample_kinematics_match_the_quadrature_weights():
+    rng = np.random.default_rng(7)
+    for n_modes in (5, 9):
+        kin = fs.kinematics(n_modes)
+        arm = ArmSamples.of(kin)
+        a = rng.normal(0.0, 0.2, kin.size)
+        xy, jac = arm.kinematics(a)
+        ks = arm.kin.evaluate(a)
+        np.testing.assert_allclose(xy, sample_xy(kin, arm, a), rtol=0, atol=1e-13)
+        np.testing.assert_allclose(jac, ks.point_jacobians, rtol=0, atol=1e-13)
