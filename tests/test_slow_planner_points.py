@@ -57,3 +57,18 @@ def test_points_are_used_and_bad_points_latch_a_named_fault():
     assert "obstacle_points" in bad.fault[2] and "(M, 2)" in bad.fault[2]
     nan = planner.plan(replace(job, obstacle_points=np.array([[np.nan, 0.0]])))
     assert nan.fault is not None and "finite" in nan.fault[2]
+
+
+def test_with_the_fsm_off_mapped_points_move_nothing():
+    # `fsm = false` means no avoidance by the slow planner at all: the mapped points still
+    # ride in the job (and still push the PSM in the fast loop), but the plan is the one
+    # without them, bit for bit, and an arm at rest with points near it stays a light job.
+    planner, job = _job(obstacle_map=False)
+    off = replace(job, fsm_enabled=False, distances=np.full_like(job.distances, np.inf))
+    ref = planner.plan(off)
+    arm = planner.kin.backbone(job.state.a).at(np.linspace(2.5, 3.5, 6)).points
+    points = arm + np.array([0.2, 0.0])  # inside d_s: the FSM on would push (test above)
+    with_points = planner.plan(replace(off, obstacle_points=points))
+    np.testing.assert_array_equal(with_points.state.a, ref.state.a)
+    assert with_points.fault is None
+    assert planner.is_light(replace(off, obstacle_points=points)) == planner.is_light(off)

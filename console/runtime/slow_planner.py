@@ -36,7 +36,8 @@ class SlowJob:
     shape for the via point the target stands on (None elsewhere); ``obstacle_points``
     (M, 2) m, base frame, the mapped obstacle points every backbone point is kept clear of
     (whole-arm rows and clearance guard of ``planner.clearance``; None or empty: none, and
-    the planning is exactly the sensor-point FSM).
+    the planning is exactly the sensor-point FSM; with ``fsm_enabled`` False they are
+    carried but not used).
     """
 
     generation: int
@@ -106,9 +107,12 @@ class SlowPlanner:
         fell due between two stages."""
         positioned = self.position_rest_shape(job.state, job.target, job.via_solution)
         between()
+        # FSM off: no avoidance at all, neither from the sensors (their distances are inf)
+        # nor from the mapped points (the map still feeds the PSM)
+        points = job.obstacle_points if job.fsm_enabled else None
         try:
             step = fsm_step(self.kin, positioned, job.target, job.distances, self.sides,
-                            job.fsm_config, obstacle_points=job.obstacle_points)  # fmt: skip
+                            job.fsm_config, obstacle_points=points)  # fmt: skip
         except ValueError as exc:
             fault = ("solver_error", "fsm", f"FSM step refused its input: {exc}")
             return SlowResult(job.generation, positioned, fault=fault)
@@ -133,7 +137,8 @@ class SlowPlanner:
         return (
             _at(job.state.rest_pose, job.target)
             and not np.isfinite(job.distances).any()
-            and (job.obstacle_points is None or np.size(job.obstacle_points) == 0)
+            and (not job.fsm_enabled or job.obstacle_points is None
+                 or np.size(job.obstacle_points) == 0)
             and not job.psm_deforming
             and float(job.fit.demand.max()) <= self.tuning.stroke_start
         )
