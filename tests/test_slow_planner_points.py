@@ -35,7 +35,7 @@ def test_none_or_empty_points_plan_exactly_as_without_them():
 
 
 def test_the_map_fills_the_jobs_points():
-    planner, job = _job()
+    _planner, job = _job()
     pts = job.obstacle_points
     assert pts is not None and pts.ndim == 2 and pts.shape[1] == 2 and len(pts) > 0
     # mapped from the obstacle: every point within a few cm of the circle's surface

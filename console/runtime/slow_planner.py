@@ -137,8 +137,11 @@ class SlowPlanner:
         return (
             _at(job.state.rest_pose, job.target)
             and not np.isfinite(job.distances).any()
-            and (not job.fsm_enabled or job.obstacle_points is None
-                 or np.size(job.obstacle_points) == 0)
+            and (
+                not job.fsm_enabled
+                or job.obstacle_points is None
+                or np.size(job.obstacle_points) == 0
+            )
             and not job.psm_deforming
             and float(job.fit.demand.max()) <= self.tuning.stroke_start
         )
