@@ -7,11 +7,20 @@ legs beyond their strokes.
 * PSM alone (FSM off): PSM does what it can — its push is scaled down until the fitted
   legs fit inside the strokes, so the deformation still holds the end pose — and it flags
   the sensors and bays involved for the FSM.
-* With the FSM on, the FSM redistributes: it descends the stroke cost of the commanded
-  shape (its reference plus the PSM's share) in the null space of the end pose and its
-  obstacle points (planner.redistribution), so the bend spreads over the whole backbone
-  and the PSM can push half as far again (9.0 vs 5.7 cm) with every leg further inside
-  its stroke (usage 0.74 vs 0.79), with no flag needed.
+* With the FSM on and the obstacle map off, the FSM redistributes: it descends the stroke
+  cost of the commanded shape (its reference plus the PSM's share) in the null space of
+  the end pose and its obstacle points (planner.redistribution), so the bend spreads over
+  the whole backbone and the PSM can push half as far again (9.0 vs 5.7 cm) with every
+  leg further inside its stroke (usage 0.74 vs 0.79), with no flag needed. The map is off
+  there because that is the case where the PSM really must push: no sonar sees the
+  obstacle, so only the IR detections (the PSM) move the arm.
+* With the FSM and the map on (the defaults), the IR detections become mapped points and
+  the whole-arm FSM rows push the arm away before the PSM has to: the FSM does the
+  avoidance, and its null-space motion is scaled so that no fitted leg goes beyond the
+  usage limit (``SlowPlanner.within_strokes``). Unscaled, the rows asked for legs 3-6x
+  beyond their strokes within 0.3 s; the clamped legs bent the realised arm off the
+  end-holding curve, the end drifted 0.46 m and the arm ran into the obstacle (a
+  ``contact`` fault).
 """
 
 from __future__ import annotations
@@ -54,6 +63,11 @@ def summary():
 
 @pytest.fixture(scope="module")
 def redistributed():
+    return run_scenario(SHORT_STROKES.replace("fsm = false", "fsm = true\nobstacle_map = false"))
+
+
+@pytest.fixture(scope="module")
+def whole_arm():
     return run_scenario(SHORT_STROKES.replace("fsm = false", "fsm = true"))
 
 
@@ -88,6 +102,16 @@ def test_redistributed_arm_clears_the_obstacle_and_holds_the_end(redistributed):
     # rest the tip is back within 0.1 mm
     assert redistributed.max_end_displacement < 5e-3
     x, y, _ = redistributed.final_end_pose
+    assert abs(x) < 1e-4 and abs(y - 4.88) < 1e-4
+
+
+def test_the_whole_arm_fsm_avoids_within_the_strokes_and_holds_the_end(whole_arm):
+    # 0.7875 = the fits' usage limit: escalation_usage 0.9 of the 0.875 left by the margin
+    assert whole_arm.max_stroke_usage <= 0.9 * (1.0 - 0.005 / 0.04) + 1e-9
+    assert whole_arm.faults == [] and whole_arm.contacts == 0
+    assert whole_arm.min_clearance["obstacle"] > 0.04
+    assert whole_arm.max_end_displacement < 5e-3
+    x, y, _ = whole_arm.final_end_pose
     assert abs(x) < 1e-4 and abs(y - 4.88) < 1e-4
 
 

@@ -38,7 +38,7 @@ from console.runtime.reachability import Reachability
 from console.runtime.safety import EStopLane, SafetyLatch
 from console.runtime.sensing import SensorIntake
 from console.runtime.servo_process import ServoStopped
-from console.runtime.shape_commander import ShapeCommander
+from console.runtime.shape_commander import ShapeCommander, fit_usage_limit
 from console.runtime.slow_planner import SlowJob, SlowPlanner, SlowResult, SlowTuning
 from console.runtime.task_planner import TaskPlanner, TaskTuning
 from console.testbed.emulated import Testbed
@@ -76,7 +76,8 @@ class Controller:
         self.reach = Reachability(check_kin, spec)
         self.planner = SlowPlanner(self.kin, check_kin, spec, sides, SlowTuning(
             config.stroke_start, config.stroke_gain, config.stroke_max_step,
-            config.ik_iterations, config.reference_tolerance))  # fmt: skip
+            config.ik_iterations, config.reference_tolerance,
+            fit_usage_limit(config)))  # fmt: skip
         self.fsm_state = FSMState.at_rest(self.modes.zeros())
         self._reference_a = self.fsm_state.a  # the factors the reference was built from
         self.book = CommandBook(config.world, config.fsm, config.fsm_enabled, config.psm_enabled)

@@ -40,6 +40,15 @@ def psm_half_width(ir_s: np.ndarray, ir_sides: np.ndarray, bay_height: float) ->
     return HALF_WIDTH_FACTOR * bay_height
 
 
+def fit_usage_limit(config) -> float:
+    """Stroke usage a commanded shape's fitted legs may reach (``ControllerConfig``):
+    ``escalation_usage`` of the range left by the stroke margin. Beyond it the legs would
+    be clamped, which bends the realised arm off the planned (end-holding) curve."""
+    spec = config.spec
+    margin = spec.stroke_margin / float(np.min(spec.half_stroke))
+    return config.escalation_usage * (1.0 - margin)
+
+
 class ShapeCommander:
     """What the fast loop commands for one arm.
 
@@ -71,8 +80,7 @@ class ShapeCommander:
         self.ir_last_detect = np.full(ir_idx.size, -np.inf)
         # Usage the fitted legs may reach before clamping (the stroke margin) would bend the
         # realised arm off the planned curve, scaled by the escalation threshold.
-        margin = spec.stroke_margin / float(np.min(spec.half_stroke))
-        self.usage_limit = config.escalation_usage * (1.0 - margin)
+        self.usage_limit = fit_usage_limit(config)
         self.escalator = Escalator(self.ir_s, sensors.ids[ir_idx], self.half_width,
                                    spec.bay_height, spec.n_bays, self.usage_limit,
                                    config.escalation_hold_s)  # fmt: skip

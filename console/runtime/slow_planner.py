@@ -12,6 +12,7 @@ what never changes after construction, so it may run on another thread
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,13 +73,20 @@ def _nothing() -> None:
 
 @dataclass(frozen=True)
 class SlowTuning:
-    """The slow planner's fixed parameters (see ``ControllerConfig`` for each)."""
+    """The slow planner's fixed parameters (see ``ControllerConfig`` for each).
+
+    ``stroke_limit``: stroke usage (the fit's demand) the FSM's null-space motion may not
+    drive the reference above (the shape commander's ``usage_limit``; inf: no limit), see
+    :meth:`SlowPlanner.within_strokes`; ``stroke_halvings`` the bisection's halvings.
+    """
 
     stroke_start: float
     stroke_gain: float
     stroke_max_step: float
     ik_iterations: int
     reference_tolerance: float
+    stroke_limit: float = math.inf
+    stroke_halvings: int = 6
 
 
 class SlowPlanner:
@@ -127,7 +135,52 @@ class SlowPlanner:
         if moved > self.tuning.reference_tolerance:
             reference = self.kin.backbone(state.a)
             between()
+            if job.fsm_enabled and math.isfinite(self.tuning.stroke_limit):
+                kept = self.within_strokes(step, state, reference, between)
+                if kept is not state:
+                    state, reference = kept, None
+                    if float(np.max(np.abs(state.a - job.reference_a))) > (
+                        self.tuning.reference_tolerance
+                    ):
+                        reference = self.kin.backbone(state.a)
         return SlowResult(job.generation, positioned, state, step.active, reference)
+
+    def within_strokes(self, step, state: FSMState, reference: Backbone,
+                       between=_nothing) -> FSMState:  # fmt: skip
+        """The FSM's new shape with its null-space motion scaled to what the strokes allow.
+
+        The FSM knows the modes, not the legs: its avoidance (whole-arm rows in particular)
+        can ask for a shape whose fitted legs lie beyond their strokes, and the clamped
+        legs then bend the realised arm off the end-holding curve (the end drifts, the arm
+        may swing into what it avoids). As the PSM's push (``ShapeCommander``), the
+        cycle's motion beyond the positioning is scaled: with base = a(t) + rest step +
+        J_e^+ δx (positioning, never scaled) and v = a_new − base, the largest α in [0, 1]
+        (bisection, ``stroke_halvings`` halvings) whose fit needs no leg beyond
+        max(``stroke_limit``, the base's own demand) is kept; a shape already beyond the
+        limit may move back inside but not further out. ``reference`` is the backbone of
+        ``state.a``. Returns ``state`` itself when it fits.
+        """
+        limit = self.tuning.stroke_limit
+        if float(fit_backbone(reference, self.spec).demand.max()) <= limit:
+            return state
+        base = step.previous_a + step.rest_step + step.positioning
+        free = state.a - base
+        bound = max(limit, self._demand(base))
+        between()
+        lo, hi = 0.0, 1.0
+        for _ in range(self.tuning.stroke_halvings):
+            mid = 0.5 * (lo + hi)
+            if self._demand(base + mid * free) <= bound:
+                lo = mid
+            else:
+                hi = mid
+            between()
+        a = base + lo * free
+        return state._replace(offset=a - state.a_rest, a=a)
+
+    def _demand(self, a: np.ndarray) -> float:
+        """Largest stroke usage the fit of shape a (N,) needs (> 1: beyond a limit)."""
+        return float(fit_backbone(self.check_kin.backbone(a), self.spec).demand.max())
 
     def is_light(self, job: SlowJob) -> bool:
         """The job is an arm at rest: its rest shape already on the target, no obstacle
