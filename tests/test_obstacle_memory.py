@@ -140,3 +140,39 @@ def test_planner_settings_switch_the_map_and_set_its_decay_within_its_bounds():
 def test_a_bad_decay_in_the_controller_config_is_refused_naming_it(value):
     with pytest.raises(ValueError, match="`obstacle_map_decay_s`"):
         ControllerConfig.testbed(obstacle_map_decay_s=value)
+
+
+def test_a_silent_station_ignores_the_mapped_points_in_its_own_cone():
+    # The station's own silent reading is fresher than the map inside its cone: its
+    # detection of a cycle ago (kept by the map over a few free readings) must not go on
+    # pushing its PSM; the same point once the station has slid past it (outside its cone,
+    # inside its strip) must.
+    from console.runtime.obstacle_memory import ObstacleMemory
+    from console.runtime.sensing import Polled
+
+    sensors = SensorArray.testbed()
+    memory = ObstacleMemory(sensors, enabled=True, decay_s=DECAY)
+    n = len(sensors)
+    ir = np.flatnonzero(~sensors.us)
+    row = ir[IR10]
+    # every sensor 1 m apart along y, looking along +x (no cone or strip overlaps another's)
+    positions = np.stack([np.zeros(n), np.arange(n, dtype=float)], axis=1)
+    axes = np.tile([1.0, 0.0], (n, 1))
+    rows = np.array([row])
+    seen = np.zeros(ir.size, dtype=bool)
+    seen[IR10] = True
+
+    def step(t, detected, pos):
+        polled = Polled(rows, np.array([np.inf]), np.array([detected]))
+        return memory.step(t, polled, pos, axes, seen if detected else np.zeros_like(seen))
+
+    assert step(0.0, True, positions)[IR10]
+    assert len(memory.map) == 1  # the detection's point, on the axis inside the cone
+    out = step(0.002, False, positions)  # silent: its cone is free now
+    assert len(memory.map) == 1  # the map still holds the point (confidence halved) ...
+    assert not out[IR10] and not memory.station_hits[IR10]  # ... but it does not push
+    slid = positions.copy()
+    slid[row, 1] += 0.05  # the station slid 5 cm along the arm: the point is beside its cone
+    memory = ObstacleMemory(sensors, enabled=True, decay_s=DECAY)
+    step(0.0, True, positions)
+    assert step(0.002, False, slid)[IR10] and memory.station_hits[IR10]

@@ -14,7 +14,12 @@ ones sensing uses). Then:
   remembered by the map for its decay time. The test is conservative in the sense that
   matters: a station pushes only while a point the map still holds lies in its strip, so
   once later readings see the place free (or the point ages out) the push is released as
-  after any detection (held ``ir_hold_s``, then relaxed).
+  after any detection (held ``ir_hold_s``, then relaxed). A silent station's own cone is
+  the one part of its strip it watches itself, and its reading now is fresher than the
+  map there: a point in that cone (the station's own detection of a cycle ago, which the
+  map forgets over a few free readings) does not count for it. Otherwise each detection
+  at the edge of the IR range would go on growing the push for those cycles after the
+  sensor reads free (on the §5 experiment the end effector then moved 1.2 mm).
 * **FSM**: :meth:`ObstacleMemory.points` are the job's ``obstacle_points``.
 
 ``enabled = False`` (the ``obstacle_map`` setting off) feeds nothing and changes nothing:
@@ -78,6 +83,7 @@ class ObstacleMemory:
         self._ir_rows = np.flatnonzero(~sensors.us)
         self._reach = sensors.max_range[self._ir_rows]
         self._half = station_half_lengths(sensors, self._ir_rows)
+        self._tan = sensors.sin_a[self._ir_rows] / sensors.cos_a[self._ir_rows]  # tan α
         self.enabled = bool(enabled)
         self.map = ObstacleMap(sensors, ObstacleMapConfig(decay_s=decay_s), t0)
         self.station_hits = np.zeros(self._ir_rows.size, dtype=bool)
@@ -135,9 +141,26 @@ class ObstacleMemory:
             self.station_hits = np.zeros(self._ir_rows.size, dtype=bool)
             return detected
         ir = self._ir_rows
-        self.station_hits = self.map._station_hits(positions[ir], axes[ir], self._reach,
-                                                   self._half)  # fmt: skip
-        return detected | self.station_hits
+        hits = self.map._station_hits(positions[ir], axes[ir], self._reach, self._half)
+        silent = np.flatnonzero(hits & ~detected)
+        if silent.size:
+            hits[silent] = self._outside_own_cone(silent, positions, axes)
+        self.station_hits = hits
+        return detected | hits
+
+    def _outside_own_cone(self, stations: np.ndarray, positions: np.ndarray,
+                          axes: np.ndarray) -> np.ndarray:  # fmt: skip
+        """(k,) bool: a mapped point lies in each station's strip but not in its own cone
+        (|across| ≤ along tan α), where its silent reading says free (module doc)."""
+        rows = self._ir_rows[stations]
+        d = self.map.points()[None, :, :] - positions[rows][:, None, :]  # (k, M, 2)
+        a = axes[rows][:, None, :]
+        along = d[..., 0] * a[..., 0] + d[..., 1] * a[..., 1]
+        across = np.abs(d[..., 1] * a[..., 0] - d[..., 0] * a[..., 1])
+        strip = (along >= 0.0) & (along <= self._reach[stations][:, None])
+        strip &= across <= self._half[stations][:, None]
+        own = across <= along * self._tan[stations][:, None]
+        return (strip & ~own).any(axis=1)
 
     def points(self) -> np.ndarray | None:
         """The job's ``obstacle_points`` (M, 2) m, base frame; None when disabled."""
