@@ -43,10 +43,12 @@ id = "c"
 center = [0.6, 2.0]
 radius = 0.1
 
+# beside the arm, clear of it (the truss must not start inside an obstacle: a contact
+# fault would refuse the via points)
 [[obstacles]]
 kind = "wall"
 id = "w"
-a = [-1.0, 3.5]
+a = [1.0, 0.5]
 b = [1.0, 3.5]
 thickness = 0.05
 
