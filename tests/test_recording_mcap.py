@@ -43,6 +43,8 @@ id = "c"
 center = [0.6, 2.0]
 radius = 0.1
 
+# beside the arm, clear of it (the truss must not start inside an obstacle: a contact
+# fault would refuse the via points)
 [[obstacles]]
 kind = "wall"
 id = "w"
