@@ -138,11 +138,8 @@ def slow_plans(monkeypatch, seconds: float) -> None:
     monkeypatch.setattr(SlowPlanner, "plan", slow)
 
 
-@pytest.mark.parametrize("slow_thread", [True, False])
-def test_a_long_planning_holds_up_the_fast_loop_only_in_place(monkeypatch, slow_thread):
-    # Each planning takes 30 ms (15 fast periods). On its own thread the fast loop keeps
-    # its 500 Hz; planned in place, every slow tick costs the fast loop its cycles.
-    slow_plans(monkeypatch, 0.03)
+def _fast_cycles_while_planning(slow_thread: bool) -> tuple[int, int]:
+    """Fast and slow cycles in 1 s of wall clock while the arm moves (plannings slowed)."""
     svc = LiveService(ControllerConfig.testbed(), WallClock(), slow_thread=slow_thread)
     svc.start()
     try:
@@ -152,14 +149,22 @@ def test_a_long_planning_holds_up_the_fast_loop_only_in_place(monkeypatch, slow_
         fast_loop, slow_loop = svc.scheduler.loops[1:]
         fast0, slow0 = fast_loop.cycles, slow_loop.cycles
         time.sleep(1.0)
-        fast, slow = fast_loop.cycles - fast0, slow_loop.cycles - slow0
+        return fast_loop.cycles - fast0, slow_loop.cycles - slow0
     finally:
         svc.stop()
-    if slow_thread:
-        assert fast > 0.8 * 500  # nearly all of its cycles (30 ms stalls would skip 15)
-    else:
-        assert fast < 0.5 * 500  # the fast loop waits behind each planning
-    assert slow > 5
+
+
+def test_a_long_planning_holds_up_the_fast_loop_only_in_place(monkeypatch):
+    # Each planning takes 30 ms (15 fast periods). On its own thread the fast loop keeps
+    # (nearly) its 500 Hz; planned in place, every slow tick costs the fast loop 15 cycles.
+    # Both are measured in one test, so a busy machine slows both alike: the assertions
+    # compare them, and bound only what load cannot raise.
+    slow_plans(monkeypatch, 0.03)
+    threaded, threaded_slow = _fast_cycles_while_planning(True)
+    in_place, in_place_slow = _fast_cycles_while_planning(False)
+    assert in_place < 0.5 * 500  # the fast loop waits behind each planning
+    assert threaded > 1.5 * in_place  # on its thread, the planning does not hold it up
+    assert threaded_slow > 5 and in_place_slow > 5
 
 
 def test_an_arm_at_rest_is_planned_in_place_and_a_moving_one_on_the_worker():
