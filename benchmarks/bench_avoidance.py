@@ -5,7 +5,8 @@ radius 8-15 cm in from random sides, aimed at random points along a straight or 
 arm (half the scenes each), to stop 5-15 cm from its surface. Every scene is run on the
 virtual clock with each sensor layout (the same seeds, hence the same scenes) and measured:
 
-* never touched: every obstacle's least clearance to the realised truss stayed > 0;
+* never touched: every obstacle's least clearance to the realised truss stayed > 0 (sampled
+  every 10 fast cycles) and no `contact` fault latched (tested every cycle);
 * the distribution of each run's minimum clearance (mm);
 * for each obstacle a sensor saw (ground truth: it lay in a cone or on an IR axis of a
   sensor that reported something, checked every 10 fast cycles with the planner's own
@@ -96,7 +97,10 @@ def run_one(job: tuple[str, float, int, float]) -> dict:
     clear = s.min_clearance
     return {
         "layout": layout, "bend": bend, "seed": seed, "error": None,
-        "never_touched": all(c > 0.0 for c in clear.values()),
+        # touched: a sampled clearance <= 0 (every 10 fast cycles) or a contact fault (the
+        # contact monitor tests every cycle)
+        "never_touched": all(c > 0.0 for c in clear.values()) and not s.contacts,
+        "contact_runs": bool(s.contacts),
         "min_clearance": min(clear.values()),
         "closer": [gaps[o] - clear[o] for o in clear if o in seen],
         "unseen_obstacles": sum(o not in seen for o in clear),
@@ -144,6 +148,7 @@ def report(layout: str, rows: list[dict]) -> list[list[str]]:
         ["end max error mm: median / max", _spread(err, (0.5, 1.0), "{:.2f}"),
          f"≤ 1 / ≤ 5 {mark(ok_err)}"],
         ["max stroke usage: median / max", _spread(usage, (0.5, 1.0), "{:.2f}"), ""],
+        ["runs with a contact fault", str(sum(r["contact_runs"] for r in ok)), ""],
         ["faults", f"{len(faults)} {sorted(set(faults))[:3] if faults else ''}", ""],
     ]  # fmt: skip
     return [[layout, *line] for line in lines]
