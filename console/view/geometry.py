@@ -25,6 +25,22 @@ def _as_points(name: str, value, *, ndim: int = 2) -> np.ndarray:
     return arr
 
 
+def _sector_rows(name: str, apexes, axes, radii, half_angles):
+    """Sector inputs checked to one row each: apexes (k, 2) (called ``name``), unit axes
+    (k, 2), radii (k,) m, half-angles (k,) rad."""
+    c = _as_points(name, apexes)
+    ax = _as_points("axes", axes)
+    r = np.asarray(radii, dtype=float).reshape(-1)
+    h = np.asarray(half_angles, dtype=float).reshape(-1)
+    k = c.shape[0]
+    if ax.shape[0] != k or r.shape[0] != k or h.shape[0] != k:
+        raise ValueError(
+            f"Expected `axes`, `radii`, `half_angles` to have {k} rows like `{name}`, got "
+            f"{ax.shape[0]}, {r.shape[0]}, {h.shape[0]}"
+        )
+    return c, ax, r, h
+
+
 def usage_colors(usage, stops=USAGE_STOPS) -> np.ndarray:
     """Stroke usage to RGB: piecewise-linear green → amber → red.
 
@@ -201,16 +217,7 @@ def arc_points(centers, axes, radii, half_angles, n_arc: int) -> np.ndarray:
     ndarray, shape (k, n_arc, 2)
         Ordered from −half_angle (clockwise side) to +half_angle.
     """
-    c = _as_points("centers", centers)
-    ax = _as_points("axes", axes)
-    r = np.asarray(radii, dtype=float).reshape(-1)
-    h = np.asarray(half_angles, dtype=float).reshape(-1)
-    k = c.shape[0]
-    if ax.shape[0] != k or r.shape[0] != k or h.shape[0] != k:
-        raise ValueError(
-            f"Expected `axes`, `radii`, `half_angles` to have {k} rows like `centers`, got "
-            f"{ax.shape[0]}, {r.shape[0]}, {h.shape[0]}"
-        )
+    c, ax, r, h = _sector_rows("centers", centers, axes, radii, half_angles)
     return arcs_on_basis(c, ax, r, arc_basis(h, n_arc))
 
 
@@ -550,16 +557,7 @@ def in_sectors(points, apexes, axes, half_angles, radii) -> np.ndarray:
     ndarray, shape (k, p), bool
     """
     q = _as_points("points", points)
-    c = _as_points("apexes", apexes)
-    ax = _as_points("axes", axes)
-    h = np.asarray(half_angles, dtype=float).reshape(-1)
-    r = np.asarray(radii, dtype=float).reshape(-1)
-    k = c.shape[0]
-    if ax.shape[0] != k or h.shape[0] != k or r.shape[0] != k:
-        raise ValueError(
-            f"Expected `axes`, `half_angles`, `radii` to have {k} rows like `apexes`, got "
-            f"{ax.shape[0]}, {h.shape[0]}, {r.shape[0]}"
-        )
+    c, ax, r, h = _sector_rows("apexes", apexes, axes, radii, half_angles)
     # per coordinate (k, p): long inner loops, not (k, p, 2) ones of length 2
     dx = q[None, :, 0] - c[:, 0, None]
     dy = q[None, :, 1] - c[:, 1, None]
