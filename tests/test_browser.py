@@ -176,18 +176,23 @@ def near_color(img: np.ndarray, xy, color, *, radius: int = 3, tol: int = 45) ->
     return bool(np.any(np.all(np.abs(patch - np.asarray(color)) <= tol, axis=-1)))
 
 
-@pytest.fixture(scope="module")
-def console():
+def browser_session(make, prefix: str):
+    """Yield ``make(playwright, tmp_dir)`` for a module's tests, closed and cleaned after."""
     if sync_playwright is None:
         pytest.fail("playwright is not installed (pip install playwright)")
-    tmp = tempfile.mkdtemp(prefix="console-browser-")
+    tmp = tempfile.mkdtemp(prefix=prefix)
     with sync_playwright() as pw:
-        c = Console(pw, tmp)
+        c = make(pw, tmp)
         try:
             yield c
         finally:
             c.close()
     shutil.rmtree(tmp, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def console():
+    yield from browser_session(Console, "console-browser-")
 
 
 def _frames_drawn(c: Console, n: int = 3) -> None:

@@ -15,7 +15,6 @@ import math
 import os
 import re
 import shutil
-import tempfile
 
 import numpy as np
 import pytest
@@ -28,8 +27,8 @@ from test_browser import (
     TOKEN,
     WAIT_S,
     Console,
+    browser_session,
     near_color,
-    sync_playwright,
     wait_until,
 )
 
@@ -134,16 +133,7 @@ class UI(Console):
 
 @pytest.fixture(scope="module")
 def ui():
-    if sync_playwright is None:
-        pytest.fail("playwright is not installed (pip install playwright)")
-    tmp = tempfile.mkdtemp(prefix="console-ui-")
-    with sync_playwright() as pw:
-        c = UI(pw, tmp)
-        try:
-            yield c
-        finally:
-            c.close()
-    shutil.rmtree(tmp, ignore_errors=True)
+    yield from browser_session(UI, "console-ui-")
 
 
 def bluish(img: np.ndarray, xy, *, radius: int) -> bool:

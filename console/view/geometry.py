@@ -573,16 +573,7 @@ def in_sectors(points, apexes, axes, half_angles, radii) -> np.ndarray:
 def _sector_frame(apexes, axes, half_angles, radii):
     """Checked sector arrays: apexes (k, 2), unit axes (k, 2), half angles (k,), radii
     (k,) and the arc's end points (k, 2, 2) (clockwise side first)."""
-    c = _as_points("apexes", apexes)
-    ax = _as_points("axes", axes)
-    h = np.asarray(half_angles, dtype=float).reshape(-1)
-    r = np.asarray(radii, dtype=float).reshape(-1)
-    k = c.shape[0]
-    if ax.shape[0] != k or h.shape[0] != k or r.shape[0] != k:
-        raise ValueError(
-            f"Expected `axes`, `half_angles`, `radii` to have {k} rows like `apexes`, got "
-            f"{ax.shape[0]}, {h.shape[0]}, {r.shape[0]}"
-        )
+    c, ax, r, h = _sector_rows("apexes", apexes, axes, radii, half_angles)
     norm = np.hypot(ax[:, 0], ax[:, 1])
     u = ax / np.where(norm > 0.0, norm, 1.0)[:, None]
     ends = c[:, None, :] + r[:, None, None] * rotate(u[:, None, :], np.stack([-h, h], 1))
