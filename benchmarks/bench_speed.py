@@ -15,7 +15,9 @@ per checkout, every run's figure, and the ratio baseline / this (speed-up). The 
 checkouts' run summaries (wall time left out) must be equal: the check that the faster
 code computes the same run; a difference is printed and the script exits with status 1.
 
-Target (issue #18 item 5): this checkout >= 1.5x faster than the baseline.
+Target (issue #18 item 5): this checkout >= 1.5x faster than the baseline, the main of
+the issue's filing: ``--rev 88f1a2a --changed-behaviour`` (that code had no obstacle map,
+so its §5 run differs from today's by design; each checkout must still repeat its own).
 """
 
 from __future__ import annotations
@@ -37,8 +39,12 @@ TARGET = 1.5
 
 CHILD = r"""
 import json, sys, time
-from console.headless.runner import run_scenario
-from console.headless.scenario import SCENARIO_DIR
+try:
+    from console.headless.runner import run_scenario
+    from console.headless.scenario import SCENARIO_DIR
+except ImportError:  # a checkout from before console.headless (e.g. the issue's baseline)
+    from console.runtime.runner import run_scenario
+    from console.runtime.scenario import SCENARIO_DIR
 path = SCENARIO_DIR / "section5.toml"
 text = path.read_text()
 c0 = time.process_time()
@@ -76,6 +82,12 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=3, help="alternating pairs of runs")
     ap.add_argument("--baseline", type=Path, default=None, help="a baseline checkout")
     ap.add_argument("--rev", default="main", help="git revision of the baseline (no --baseline)")
+    ap.add_argument(
+        "--changed-behaviour", action="store_true",
+        help="the baseline is known to run §5 differently (e.g. the issue's baseline, "
+        "88f1a2a, from before the obstacle map): require only that each checkout repeats "
+        "its own run summary",
+    )  # fmt: skip
     args = ap.parse_args()
     if not args.seconds > 0.0:
         ap.error(f"--seconds must be > 0, got {args.seconds!r}")
@@ -128,6 +140,13 @@ def main() -> int:
          for what, b, n in (("CPU time", bc, nc), ("wall time", bw, nw))],
         title="This checkout against the baseline",
     )  # fmt: skip
+    if args.changed_behaviour:
+        for label, rr in runs.items():
+            if len({json.dumps(r["summary"], sort_keys=True) for r in rr}) != 1:
+                print(f"DIFFERENT RESULTS: the runs of {label} differ among themselves")
+                return 1
+        print("each checkout repeats its own run summary (the two differ by design)")
+        return 0
     summaries = [json.dumps(r["summary"], sort_keys=True) for rr in runs.values() for r in rr]
     if len(set(summaries)) != 1:
         print("DIFFERENT RESULTS: the runs' summaries differ between or within checkouts")
