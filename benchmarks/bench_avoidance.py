@@ -13,7 +13,12 @@ virtual clock with each sensor layout (the same seeds, hence the same scenes) an
   sensor model), how much closer than its stopping gap the arm came: gap − least
   clearance (mm; the gap is measured independently, from the obstacle's final position
   to the rest shape's surface);
-* the end effector's max error to its target, the max stroke usage, the faults.
+* the end effector's max error to its target while it holds the rest shape (from the
+  moment the target has reached it, the bent arm's settle time, to the end; every 2nd fast
+  cycle, from the true legs): the target applies to this; and the max error over the whole
+  run (the runner's, every 10 cycles), which adds the lag behind the moving target on the
+  way to a bent rest shape;
+* the max stroke usage, the faults.
 
 Targets (issue 14, at the default settings): with the paper's layout >= 99 % of runs
 never touch and no sensed obstacle is approached more than 10 mm beyond its gap; with the
@@ -43,6 +48,7 @@ from _timing import print_table
 from console.headless import scenario as sc
 from console.headless.runner import run_scenario
 from console.headless.sweep_scenes import SceneSpec, dump_toml, generate_scene, rest_shape
+from planner.mechanism import chain_forward
 
 BENDS = (0.0, 0.25)  # the straight arm, and the arm bent 0.25 m to the right
 
@@ -83,8 +89,15 @@ def run_one(job: tuple[str, float, int, float]) -> dict:
         gaps = stopping_gaps(data, bend)
         seen: set[str] = set()
         rng = np.random.default_rng(0)
+        mech = sc.Mechanism.model_validate(data.get("mechanism", {}))
+        planner = sc.Planner.model_validate(data.get("planner", {}))
+        settle = rest_shape(mech.n_bays * mech.bay_height, bend, planner)[2]
+        hold = [0.0]  # the end's largest error to its target once the rest shape is reached
 
         def watch(f) -> None:
+            if f.cycle % 2 == 0 and f.t >= settle:
+                end = chain_forward(f.true_legs.reshape(-1, 3), f.chain.spec).frames[-1]
+                hold[0] = max(hold[0], math.hypot(f.target[0] - end[0], f.target[1] - end[1]))
             if f.cycle % 10:
                 return
             sweep = f.sensors.measure(f.placed, f.positions, f.axes, rng)
@@ -104,7 +117,8 @@ def run_one(job: tuple[str, float, int, float]) -> dict:
         "min_clearance": min(clear.values()),
         "closer": [gaps[o] - clear[o] for o in clear if o in seen],
         "unseen_obstacles": sum(o not in seen for o in clear),
-        "max_end_error": s.max_end_error, "max_stroke_usage": s.max_stroke_usage,
+        "max_end_error": s.max_end_error, "hold_end_error": hold[0],
+        "max_stroke_usage": s.max_stroke_usage,
         "faults": list(s.faults), "wall": s.wall_time,
     }  # fmt: skip
 
@@ -124,7 +138,8 @@ def report(layout: str, rows: list[dict]) -> list[list[str]]:
     never = sum(r["never_touched"] for r in ok)
     mc = [1e3 * r["min_clearance"] for r in ok]
     closer = [1e3 * c for r in ok for c in r["closer"]]
-    err = [1e3 * r["max_end_error"] for r in ok]
+    err = [1e3 * r["hold_end_error"] for r in ok]
+    err_all = [1e3 * r["max_end_error"] for r in ok]
     usage = [r["max_stroke_usage"] for r in ok]
     faults = [f for r in ok for f in r["faults"]]
     rate = never / max(len(ok), 1)
@@ -145,8 +160,10 @@ def report(layout: str, rows: list[dict]) -> list[list[str]]:
         ["sensed obstacles approached > 10 mm beyond gap", f"{beyond} of {len(closer)}",
          "0 ✓" if beyond == 0 else ("0 ✗" if layout == "testbed" else "")],
         ["obstacles no sensor saw", str(sum(r["unseen_obstacles"] for r in ok)), ""],
-        ["end max error mm: median / max", _spread(err, (0.5, 1.0), "{:.2f}"),
+        ["end max error mm while holding: median / max", _spread(err, (0.5, 1.0), "{:.2f}"),
          f"≤ 1 / ≤ 5 {mark(ok_err)}"],
+        ["end max error mm incl. the move to the rest shape: median / max",
+         _spread(err_all, (0.5, 1.0), "{:.2f}"), ""],
         ["max stroke usage: median / max", _spread(usage, (0.5, 1.0), "{:.2f}"), ""],
         ["runs with a contact fault", str(sum(r["contact_runs"] for r in ok)), ""],
         ["faults", f"{len(faults)} {sorted(set(faults))[:3] if faults else ''}", ""],

@@ -38,7 +38,7 @@ from console.runtime.reachability import Reachability
 from console.runtime.safety import EStopLane, SafetyLatch
 from console.runtime.sensing import SensorIntake
 from console.runtime.servo_process import ServoStopped
-from console.runtime.shape_commander import ShapeCommander, fit_usage_limit
+from console.runtime.shape_commander import ShapeCommander, fit_usage_limit, fsm_leg_step
 from console.runtime.slow_planner import SlowJob, SlowPlanner, SlowResult, SlowTuning
 from console.runtime.task_planner import TaskPlanner, TaskTuning
 from console.testbed.emulated import Testbed
@@ -74,10 +74,11 @@ class Controller:
         self.kin = ModalKinematics(self.modes, self.length, config.grid, fsm_s)
         check_kin = ModalKinematics(self.modes, self.length, config.grid)
         self.reach = Reachability(check_kin, spec)
+        leg_step = fsm_leg_step(config, self.testbed.axes.spec.v_max)
         self.planner = SlowPlanner(self.kin, check_kin, spec, sides, SlowTuning(
             config.stroke_start, config.stroke_gain, config.stroke_max_step,
             config.ik_iterations, config.reference_tolerance,
-            fit_usage_limit(config)))  # fmt: skip
+            fit_usage_limit(config), leg_step=leg_step))  # fmt: skip
         self.fsm_state = FSMState.at_rest(self.modes.zeros())
         self._reference_a = self.fsm_state.a  # the factors the reference was built from
         self.book = CommandBook(config.world, config.fsm, config.fsm_enabled, config.psm_enabled)

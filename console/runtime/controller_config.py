@@ -75,6 +75,18 @@ class ControllerConfig:
     leg_rate_fraction : float
         Leg commands move at most this fraction of the actuator speed limit per cycle, all
         legs scaled together so the arm moves along the planned shapes.
+    leg_accel_fraction : float
+        Leg commands change their speed by at most this fraction of the actuators'
+        acceleration limit (the step between two cycles' commands, of the leg that moves
+        most), and slow down in time to stop at their goal: the axes can follow such
+        commands alike, so the realised arm stays on the planned (end-holding) shapes
+        instead of lagging more in some legs than in others.
+    fsm_leg_share : float
+        Share of the legs' travel in one slow cycle (``leg_rate_fraction`` x v_max x
+        ``sonar_interval_s``) the FSM's null-space motion may ask of the reference per
+        cycle (inf: no limit). Below 1 the legs keep up with the avoidance, and the rest of
+        their travel is left for the task's own motion, which would otherwise wait for them
+        for as long as the avoidance asks (``SlowPlanner.within_leg_step``).
     ik_iterations : int
         Iteration cap of the modal IK that places the rest shape on the target each cycle.
     reference_tolerance : float
@@ -147,6 +159,8 @@ class ControllerConfig:
     stroke_max_step: float = 0.001
     psm_scale_steps: int = 6
     leg_rate_fraction: float = 0.25
+    leg_accel_fraction: float = 0.5
+    fsm_leg_share: float = 0.5
     ik_iterations: int = 20
     reference_tolerance: float = 1e-12
     task_speed: float = 0.05
@@ -168,6 +182,11 @@ class ControllerConfig:
         if not isinstance(self.obstacle_map, bool):
             raise ValueError(f"Expected `obstacle_map` to be a bool, got {self.obstacle_map!r}")
         OBSTACLE_MAP_BOUNDS["decay_s"].check("obstacle_map_decay_s", self.obstacle_map_decay_s)
+        share = self.fsm_leg_share
+        if isinstance(share, bool) or not isinstance(share, int | float) or not share > 0.0:
+            raise ValueError(
+                f"Expected `fsm_leg_share` to be a number > 0 (inf: no limit), got {share!r}"
+            )
 
     @classmethod
     def testbed(

@@ -53,6 +53,13 @@ def fit_usage_limit(config) -> float:
     return config.escalation_usage * (1.0 - margin)
 
 
+def fsm_leg_step(config, v_max: float) -> float:
+    """The largest leg change (m) the FSM may ask of the reference in one slow cycle:
+    ``ControllerConfig.fsm_leg_share`` of what the legs travel in it at ``v_max`` (m/s, the
+    actuators' speed limit) x ``leg_rate_fraction``."""
+    return config.fsm_leg_share * config.leg_rate_fraction * v_max * config.sonar_interval_s
+
+
 class ShapeCommander:
     """What the fast loop commands for one arm.
 
@@ -95,6 +102,8 @@ class ShapeCommander:
         self._curve_cmd: Backbone | None = reference
         self.legs_cmd = np.tile(spec.nominal_legs, spec.n_bays)
         self.rate_limited = False
+        self._pace = 0.0  # the last cycle's step (largest leg change, m)
+        self._cycles_per_slow = max(1.0, round(config.sonar_interval_s / config.ir_period_s))
         self._saturated = False
         self._deformed = None  # the last PSM result: (planner, pushes' bytes, result)
         self.reuse_deformations = True  # False recomputes a held push every cycle (tests)
@@ -245,6 +254,7 @@ class ShapeCommander:
         consecutive commands. Returns '' or why the arm must be held.
         """
         if goal is self._curve_cmd and goal is self.reference and not self.rate_limited:
+            self._pace = 0.0
             return ""  # already there: the axes hold their last target
         goal_legs = fit.legs.reshape(-1)
         # a finite sum: every leg finite (the elementwise test only when it is not)
@@ -253,10 +263,20 @@ class ShapeCommander:
         axes = self.testbed.axes
         limit = self.config.leg_rate_fraction * axes.spec.v_max * dt
         largest = float(np.abs(goal_legs - self.legs_cmd).max())
-        self.rate_limited = largest > limit
-        if largest <= limit or self._curve_cmd is None:
+        # the task target waits (TaskPlanner) while the legs cannot reach the goal within
+        # one slow cycle at their speed limit
+        self.rate_limited = largest > limit * self._cycles_per_slow
+        # the cycle's step (largest leg change, m): at most ``limit``; with an acceleration
+        # bound a, it grows by at most a dt² a cycle and stays where the legs can still stop
+        # within ``largest`` (v ≤ sqrt(2 a d)), so the commands start and stop smoothly
+        accel = self.config.leg_accel_fraction * axes.spec.a_max
+        pace = min(limit, self._pace + accel * dt * dt, math.sqrt(2.0 * accel * largest) * dt)
+        if largest <= pace or self._curve_cmd is None:
             self._curve_cmd, legs = goal, goal_legs
+            self._pace = largest
         else:
+            limit = pace
+            self._pace = pace
             alpha = limit / largest
             prev = self._curve_cmd
             pts = prev.points + alpha * (goal.points - prev.points)

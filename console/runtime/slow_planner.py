@@ -78,6 +78,8 @@ class SlowTuning:
     ``stroke_limit``: stroke usage (the fit's demand) the FSM's null-space motion may not
     drive the reference above (the shape commander's ``usage_limit``; inf: no limit), see
     :meth:`SlowPlanner.within_strokes`; ``stroke_halvings`` the bisection's halvings.
+    ``leg_step``: the largest change of any leg (m) the FSM's null-space motion may ask of
+    the reference in one slow cycle (inf: no limit), see :meth:`SlowPlanner.within_leg_step`.
     """
 
     stroke_start: float
@@ -87,6 +89,7 @@ class SlowTuning:
     reference_tolerance: float
     stroke_limit: float = math.inf
     stroke_halvings: int = 6
+    leg_step: float = math.inf
 
 
 class SlowPlanner:
@@ -130,6 +133,9 @@ class SlowPlanner:
         between()
         state = self._redistribute(step, job, between) if job.fsm_enabled else step.state
         between()
+        if job.fsm_enabled and math.isfinite(self.tuning.leg_step):
+            state = self.within_leg_step(step, state, between)
+            between()
         reference = None
         moved = float(np.max(np.abs(state.a - job.reference_a)))
         if moved > self.tuning.reference_tolerance:
@@ -177,6 +183,38 @@ class SlowPlanner:
             between()
         a = base + lo * free
         return state._replace(offset=a - state.a_rest, a=a)
+
+    def within_leg_step(self, step, state: FSMState, between=_nothing) -> FSMState:
+        """The FSM's new shape with its null-space motion scaled to what the legs can follow.
+
+        The FSM moves in mode space at its own rate (3.3.4); the legs follow the reference
+        at most ``leg_rate_fraction`` of the actuator speed (``ShapeCommander``). A cycle that
+        asks for more than the legs can do in one slow cycle leaves the commanded shape
+        lagging its goal: the legs then move on leg-space blends, which do not hold the end
+        pose, and the task target waits for them (it is paced by the legs) for as long as
+        the avoidance keeps asking. So, as :meth:`within_strokes` does for the strokes, the
+        cycle's motion beyond the positioning is scaled: with base = a(t) + rest step +
+        J_e^+ δx (never scaled) and v = a_new − base, a_new becomes base + α v with
+        α = min(1, ``leg_step`` / max_j |l_j(a_new) − l_j(base)|), l the fitted legs (m).
+        The legs are close to linear in a over one cycle's motion, so α is first order
+        (one fit of each shape); the FSM's own pushing (its next cycle reads the new
+        distances) makes up for any rounding of it. Returns ``state`` itself when it fits.
+        """
+        base = step.previous_a + step.rest_step + step.positioning
+        free = state.a - base
+        if not free.any():
+            return state
+        legs = self._legs(state.a)
+        between()
+        largest = float(np.max(np.abs(legs - self._legs(base))))
+        if largest <= self.tuning.leg_step:
+            return state
+        a = base + (self.tuning.leg_step / largest) * free
+        return state._replace(offset=a - state.a_rest, a=a)
+
+    def _legs(self, a: np.ndarray) -> np.ndarray:
+        """The fitted legs (30,) m of shape a (N,)."""
+        return fit_backbone(self.check_kin.backbone(a), self.spec).legs.reshape(-1)
 
     def _demand(self, a: np.ndarray) -> float:
         """Largest stroke usage the fit of shape a (N,) needs (> 1: beyond a limit)."""
