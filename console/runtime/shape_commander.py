@@ -289,6 +289,8 @@ class ShapeCommander:
             over = float(np.abs(step).max())
             if over > limit:
                 legs = self.legs_cmd + step * (limit / over)
+            else:
+                self._pace = over  # the blend moved the legs less than the pace
         self.legs_cmd = legs
         axes.command(legs)
         return ""
