@@ -95,8 +95,13 @@ class ArmSamples:
         self.metric = 0.5 * (w + w.T)
         g = np.linalg.inv(self.metric)
         self.metric_inverse = 0.5 * (g + g.T)  # W⁻¹, (N, N)
+        # R⁻¹ with W = Rᵀ R (R = Lᵀ of the Cholesky factor W = L Lᵀ): E R⁻¹ maps rows to
+        # the coordinates b = R a in which the W-weighted pseudo-inverses are plain ones
+        root = np.linalg.cholesky(self.metric)
+        self.metric_root_inverse = np.ascontiguousarray(np.linalg.inv(root).T)  # (N, N)
         self.metric.setflags(write=False)
         self.metric_inverse.setflags(write=False)
+        self.metric_root_inverse.setflags(write=False)
         # the fast path on the grid nodes: one cumulative trapezoid of the integrands (2.7)
         self._h = float(kin.s[1] - kin.s[0])
         self._nt, self._nl = kin.modes.n_theta, kin.modes.n_stretch
@@ -160,6 +165,174 @@ class ArmSamples:
             arm = cls(kin)
             kin._arm_samples = arm
         return arm
+
+
+def _interpolation_matrix(s_grid: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """Q (k, n+1) with Q @ f = the linear interpolation of node values f at ``queries``."""
+    n = s_grid.size - 1
+    j = np.clip(np.searchsorted(s_grid, queries, side="right") - 1, 0, n - 1)
+    w = (queries - s_grid[j]) / (s_grid[1] - s_grid[0])
+    q = np.zeros((queries.size, n + 1))
+    rows = np.arange(queries.size)
+    q[rows, j] = 1.0 - w
+    q[rows, j + 1] += w
+    return q
+
+
+class ArmKinematics:
+    """The end, the query (sensor) points of ``kin`` and the samples of ``arm`` in one pass.
+
+    One whole-arm FSM cycle needs the end pose and J_e, the sensor points' Jacobians and
+    normals, and every sample's position and Jacobian: all of them are the cumulative
+    trapezoid (2.3)-(2.4), (2.7) of one integrand matrix on the grid, read at the end node,
+    interpolated linearly at the query points (as :class:`~planner.kinematics.
+    ModalKinematics`'s quadrature weights) and read at (or interpolated to) the samples.
+    Every column is scaled so that its integral is ∂x + i ∂y (complex): the position
+    column i l e^{−iθ}, the θ-mode columns l e^{−iθ} Φ_i, the stretch columns i e^{−iθ} Ψ_j.
+    Equal to ``kin._evaluate`` and ``arm.kinematics`` to rounding (~1e-16 relative).
+
+    Parameters
+    ----------
+    kin : ModalKinematics
+        The FSM's kinematics (end and K query points).
+    arm : ArmSamples
+        The J backbone samples (same mode set and length); evaluated on ``kin``'s grid.
+    """
+
+    def __init__(self, kin: ModalKinematics, arm: ArmSamples):
+        self.kin, self.arm = kin, arm
+        nt, nl = kin.modes.n_theta, kin.modes.n_stretch
+        self.nt, self.nl, self.n1, self.k = nt, nl, kin.n + 1, kin.query_s.size
+        h2 = 0.5 * float(kin.s[1] - kin.s[0])
+        # −iθ on the grid and at the query points: one mat-vec (2.5)
+        self._phi_ext = np.ascontiguousarray(-1j * np.vstack([kin._phi, kin._phi_q]))
+        self._phi_grid = self._phi_ext[: self.n1]
+        basis = np.empty((self.n1, 1 + nt + nl), dtype=complex)
+        basis[:, 0] = 1j * h2
+        basis[:, 1 : 1 + nt] = h2 * kin._phi
+        basis[:, 1 + nt :] = 1j * h2 * kin._psi
+        self._basis = basis  # (n+1, 1+N), the half-step h/2 folded in
+        self._ih2 = 1j * h2
+        self._psi = kin._psi
+        self._query = _interpolation_matrix(kin.s, kin.query_s)  # (K, n+1)
+        self.end_theta_row = kin._end_theta_row  # ∂θ(L)/∂a, (N,)
+        self.on_nodes = arm._on_nodes and arm.kin.n == kin.n  # the samples are nodes 1 … n
+        self._samples = None if self.on_nodes else _interpolation_matrix(kin.s, arm.s)
+
+    @classmethod
+    def of(cls, kin: ModalKinematics, arm: ArmSamples) -> ArmKinematics:
+        """The one-pass kinematics of ``kin`` and ``arm``, built once and kept on ``arm``."""
+        fk = getattr(arm, "_arm_kinematics", None)
+        if fk is None or fk.kin is not kin:
+            fk = cls(kin, arm)
+            arm._arm_kinematics = fk
+        return fk
+
+    def evaluate(self, a: np.ndarray):
+        """The cumulative integrals at a (N,).
+
+        Returns ``(c, e, th)``: c (n+1, 1+N) complex, c[i, 0] = x + i y of node i (m) and
+        c[i, 1 + m] = ∂(x + i y)/∂a_m there; e (K,) = e^{−iθ} at the query points (its
+        (Re, Im) is the normal (cos θ, −sin θ)); th = θ(L) (rad).
+        """
+        nt, n1 = self.nt, self.n1
+        ex = self._phi_ext @ a[:nt]
+        e = np.exp(ex)
+        g = e[:n1, None] * self._basis
+        if self.nl:
+            g[:, : 1 + nt] *= (1.0 + self._psi @ a[nt:])[:, None]
+        c = np.empty_like(g)
+        c[0] = 0.0
+        np.add(g[1:], g[:-1], out=c[1:])
+        np.cumsum(c[1:], axis=0, out=c[1:])
+        return c, e[n1:], -ex[n1 - 1].imag
+
+    def queries(self, c: np.ndarray) -> np.ndarray:
+        """c interpolated at the K query points, (K, 1+N) complex."""
+        return (self._query @ c.view(np.float64)).view(complex)
+
+    def samples(self, c: np.ndarray) -> np.ndarray:
+        """c at the J samples, (J, 1+N) complex."""
+        if self.on_nodes:
+            return c[1:]
+        return (self._samples @ c.view(np.float64)).view(complex)
+
+    def sample_positions(self, a: np.ndarray) -> np.ndarray:
+        """Sample positions x + i y (J,) complex (m) at a (N,), without Jacobians."""
+        nt = self.nt
+        f = np.exp(self._phi_grid @ a[:nt])
+        if self.nl:
+            f *= 1.0 + self._psi @ a[nt:]
+        f *= self._ih2
+        p = f[1:] + f[:-1]
+        np.cumsum(p, out=p)
+        if self.on_nodes:
+            return p
+        xy = self._samples[:, 1:] @ p.view(np.float64).reshape(-1, 2)
+        return xy.view(complex)[:, 0]
+
+
+def guard_scale_fused(
+    fk: ArmKinematics,
+    jac: np.ndarray,
+    uc: np.ndarray,
+    d: np.ndarray,
+    p0: np.ndarray,
+    points: tuple,
+    a: np.ndarray,
+    fixed: np.ndarray,
+    free: np.ndarray,
+    safe_distance: float,
+) -> float:
+    """:func:`guard_scale` on the one-pass kinematics (:class:`ArmKinematics`): the same α.
+
+    ``jac`` (J, N) complex: ∂(x + i y)/∂a of the samples; ``uc`` (J,) complex: the
+    conjugate outward directions (Re(uc w) = u · w); ``d`` (J,) m; ``p0`` (J,) complex
+    sample positions at a; ``points`` the mapped points (M, 2) m with −2 pointsᵀ (2, M)
+    and ‖o_m‖² (M,) m²; ``fixed``, ``free`` (N,).
+    """
+    bound = np.minimum(d, safe_distance)
+    f2 = np.empty((fixed.size, 2))
+    f2[:, 0] = fixed
+    f2[:, 1] = free
+    m = jac @ f2  # (J, 2) complex: first-order sample motion under fixed and free
+    proj = (uc[:, None] * m).real  # u_j · motion, (J, 2)
+    c = proj[:, 0] + (d - bound + LINEAR_TOL)  # slack after fixed
+    w = proj[:, 1]
+    alpha = 1.0
+    neg = np.flatnonzero(w < 0.0)
+    if neg.size:
+        lim = np.maximum(c[neg], 0.0) / -w[neg]
+        alpha = min(1.0, float(lim.min()))
+    if alpha <= 0.0:
+        return 0.0
+    if alpha == 1.0:
+        reach = float(np.abs(m[:, 0] + m[:, 1]).max())
+        if (c + w - LINEAR_TOL >= reach).all():
+            return 1.0  # as guard_scale: the second-order error cannot use the slack up
+    floor = bound - CLEARANCE_TOL
+    limit = floor + 1e-12  # a margin of 1e-12 m covers the rounding of d_j and the motion
+    base = a + fixed
+    for _ in range(GUARD_HALVINGS + 1):
+        p = fk.sample_positions(base + alpha * free)
+        cand = np.flatnonzero(d - np.abs(p - p0) < limit)
+        if not cand.size:
+            return alpha
+        if (_nearest_distance(p[cand], *points) >= floor[cand]).all():
+            return alpha  # exact clearances of the candidate step
+        alpha *= 0.5
+    return 0.0
+
+
+def _nearest_distance(p: np.ndarray, points: np.ndarray, pt2: np.ndarray, o2: np.ndarray):
+    """Distance (c,) m from each of p (c,) complex to the nearest of points (M, 2); pt2 =
+    −2 pointsᵀ, o2 = ‖o‖² (as :func:`nearest_points`)."""
+    xy = p.view(np.float64).reshape(-1, 2)
+    rank = xy @ pt2
+    rank += o2
+    idx = np.argmin(rank, axis=1)
+    o = points[idx]
+    return np.hypot(xy[:, 0] - o[:, 0], xy[:, 1] - o[:, 1])
 
 
 def check_obstacle_points(points) -> np.ndarray:

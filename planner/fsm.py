@@ -130,10 +130,16 @@ from types import MappingProxyType
 from typing import NamedTuple
 
 import numpy as np
+from scipy.linalg.lapack import dgesv as _dgesv
 
 from planner._checks import finite_array, non_negative, positive
 from planner.bounds import Bounds
-from planner.clearance import ArmSamples, arm_rows, check_obstacle_points, guard_scale
+from planner.clearance import (
+    ArmKinematics,
+    ArmSamples,
+    check_obstacle_points,
+    guard_scale_fused,
+)
 from planner.kinematics import ModalKinematics
 from planner.pose import Pose
 
@@ -349,10 +355,10 @@ class FSMStep(NamedTuple):
         x_d − x(a(t)) (m, m, rad, angle wrapped) measured at the *input* shape this cycle.
     rest_step : ndarray, shape (N,)
         The positioning step added to the rest shape (3.3.7); zeros once it is positioned.
-    coefficients : tuple of two lists of float
-        Coefficients c_u, c_z (each of length 3 + o) with J_e^+ δx = Eᵀ c_u and
-        K z = Eᵀ c_z (uncapped), E = ``stacked_jacobian``; see :attr:`positioning`,
-        :attr:`avoidance`.
+    coefficients : tuple of two sequences of float
+        Coefficients c_u, c_z (each of length 3 + o; arrays with whole-arm rows) with
+        J_e^+ δx = Eᵀ c_u and K z = Eᵀ c_z (uncapped), E = ``stacked_jacobian``; see
+        :attr:`positioning`, :attr:`avoidance`.
     stacked_jacobian : ndarray, shape (3 + o, N)
         E = [J_e; rows of the active obstacle points] at the input shape.
     distances : ndarray, shape (K,)
@@ -363,10 +369,11 @@ class FSMStep(NamedTuple):
         J_o at the input shape.
     normals : ndarray, shape (K, 2)
         Measurement-axis normals n_k at the input shape.
-    gram_rows : list of list of float
+    gram_rows : list of list of float, or ndarray of shape (o, o)
         A A^T (o x o) of the null-space term A = J_o (I − J_e^+ J_e) over the rows of the
         active points only (o = number of active points, or twice that without
-        ``axis_only``); empty when nothing was active. See :attr:`gram`.
+        ``axis_only``, plus the whole-arm rows: then an array); empty when nothing was
+        active. See :attr:`gram`.
     singular : bool
         True when J_e J_e^T was singular and the damped inverse stood in for M⁻¹.
     config : FSMConfig
@@ -439,7 +446,10 @@ class FSMStep(NamedTuple):
     @property
     def gram(self) -> np.ndarray:
         """A A^T over the active rows, shape (o, o); (0, 0) when nothing was active."""
-        return np.array(self.gram_rows, dtype=float).reshape(len(self.gram_rows), -1)
+        o = len(self.gram_rows)
+        if o == 0:
+            return np.zeros((0, 0))
+        return np.array(self.gram_rows, dtype=float).reshape(o, o)
 
     @property
     def delta_mk(self) -> np.ndarray:
@@ -471,7 +481,7 @@ class FSMStep(NamedTuple):
 
         A = J_o (I − J_e^+ J_e) has rank ≤ N − 3, so at most N − 3 of them are nonzero.
         """
-        if not self.gram_rows:
+        if len(self.gram_rows) == 0:
             return np.zeros(0)
         ev = np.linalg.eigvalsh(self.gram)
         return np.sqrt(np.clip(ev, 0.0, None))[::-1]
@@ -636,30 +646,14 @@ def _fsm_step(
     so the whole offset update of (3.3.8) is Eᵀ times one coefficient vector (one more
     matrix product); J_e^+ δx and K z are kept as coefficients for the diagnostics.
     """
+    if points is not None and points.shape[0]:
+        return _fsm_arm_step(kin, state, x_des, distances, sides, cfg, points, arm)
     a_rest, offset, a, rest_pose = state[:4]
     n = a.shape[0]
     xd = x_des.tolist()
-    ks = None
-    rest_step = None
-    new_rest_pose = rest_pose
-    if rest_pose is not None:  # is the cached rest pose still on the target?
-        rp = rest_pose.tolist()
-        e0, e1 = xd[0] - rp[0], xd[1] - rp[1]
-        e2 = (xd[2] - rp[2] + math.pi) % _TWO_PI - math.pi
-        stale = e0 * e0 + e1 * e1 + e2 * e2 > cfg.rest_tol * cfg.rest_tol
-    if rest_pose is None or stale:
-        ks_r = kin._evaluate(a_rest)
-        rp = ks_r.end_pose.tolist()  # x(a_rest)
-        err_r = _pose_err(xd, rp)
-        if math.sqrt(err_r[0] ** 2 + err_r[1] ** 2 + err_r[2] ** 2) <= cfg.rest_tol:
-            new_rest_pose = ks_r.end_pose
-        else:
-            new_rest_pose = None
-            rest_step = _positioning_step(ks_r.end_jacobian, _feedback(err_r, cfg), cfg)  # (3.3.7)
-        if not offset.any():
-            ks = ks_r  # a == a_rest exactly
-    if ks is None:
-        ks = kin._evaluate(a)
+    rp, new_rest_pose, rest_step, ks = _rest_update(kin, a_rest, rest_pose, xd, cfg)
+    if ks is None or offset.any():
+        ks = kin._evaluate(a)  # (the rest shape's kinematics serve when a == a_rest exactly)
     je = ks.end_jacobian  # (3, N), J_e of (3.3.3)
     px, py, pt = ks.end_pose.tolist()
     end_error = np.array(
@@ -669,54 +663,9 @@ def _fsm_step(
         (rp[0] - px, rp[1] - py, (rp[2] - pt + math.pi) % _TWO_PI - math.pi), cfg
     )
 
-    d_safe = cfg.safe_distance
-    dl = distances.tolist()
-    new_held = state.held
-    if cfg.hold_release < 1.0:  # held intrusions: max(d_s − d_k, (1 − h) held_k, 0)
-        keep = 1.0 - cfg.hold_release
-        prev = state.held.tolist() if state.held is not None else [0.0] * len(dl)
-        intr = [max(d_safe - di, keep * hi, 0.0) for di, hi in zip(dl, prev, strict=True)]
-        act = [i for i, e in enumerate(intr) if e > 0.0]
-        new_held = np.array(intr)
-    else:
-        act = [i for i, di in enumerate(dl) if di < d_safe]
-        intr = None
     jo = ks.point_jacobians  # (K, 2, N), J_o of (3.3.4)
     normals = ks.normals
-    o = len(act)
-    rows = None
-    o_dot = []
-    if o:
-        if o < len(dl):
-            jo_a, nrm = jo[act], normals[act]
-        else:
-            jo_a, nrm = jo, normals
-        if cfg.axis_only:
-            rows = np.matmul(nrm[:, None, :], jo_a)[:, 0, :]  # n_kᵀ J_o,k, (o, N)
-            g = cfg.push_gain
-            sl = sides.tolist()
-            if intr is None:
-                o_dot = [-sl[i] * g * (d_safe - dl[i]) for i in act]  # (3.3.4) Ȯ along n_k
-            else:
-                o_dot = [-sl[i] * g * intr[i] for i in act]
-        else:
-            rows = jo_a.reshape(2 * o, -1)  # (2o, N)
-            depth = d_safe - distances[act] if intr is None else new_held[act]
-            sp = cfg.push_gain * depth * -sides[act]
-            o_dot = (sp[:, None] * nrm).ravel().tolist()  # (3.3.4) Ȯ_k = −σ_k n_k g(d_s − d_k)
-            o = 2 * o
-    found = None
-    if points is not None and points.shape[0]:
-        if arm is None:
-            arm = ArmSamples.of(kin)
-        found = arm_rows(arm, a, points, cfg)  # whole-arm rows (planner.clearance)
-        n_arm = found.rows.shape[0]
-        if n_arm:
-            rows = found.rows if rows is None else np.concatenate((rows, found.rows))
-            o_dot = [*o_dot, *found.o_dot]
-            o += n_arm
-    else:
-        n_arm = 0
+    rows, o_dot, o, new_held = _sensor_terms(jo, normals, distances, sides, state.held, cfg)
     if o:
         e_ext = np.concatenate((je, rows, offset[None, :]))  # [J_e; J_o; dᵀ], (4 + o, N)
     else:
@@ -737,53 +686,20 @@ def _fsm_step(
         h_mat = e_ext
         gram = np.dot(e_ext, e_ext.T)  # Gram of [E; dᵀ]: M, C, R blocks and E d
         mu2 = cfg.damping**2
-    gm = gram[:3].ravel().tolist() if n_arm else gram.ravel().tolist()
+    gm = gram.ravel().tolist()
     m00, m01, m02 = gm[0:3]
     m11, m12 = gm[nr + 1 : nr + 3]
     m22 = gm[2 * nr + 2]
-    c00 = m11 * m22 - m12 * m12
-    c01 = m02 * m12 - m01 * m22
-    c02 = m01 * m12 - m02 * m11
-    det = m00 * c00 + m01 * c01 + m02 * c02
-    singular = det <= cfg.singular_tol * ((m00 + m11 + m22) / 3.0) ** 3
     ksp = cfg.spring
-    q0, q1, q2 = gm[nr - 1], gm[2 * nr - 1], gm[3 * nr - 1]  # J_e d, for the spring P d
-    if singular:  # damped inverse for positioning and projector alike (module doc)
-        lam2 = max(cfg.end_damping, cfg.singular_damping) ** 2
-        m00, m11, m22 = m00 + lam2, m11 + lam2, m22 + lam2
-        c00 = m11 * m22 - m12 * m12
-        c01 = m02 * m12 - m01 * m22
-        c02 = m01 * m12 - m02 * m11
-        det = m00 * c00 + m01 * c01 + m02 * c02
-        damped_positioning = False  # M⁻¹ below is already the damped inverse
-    else:
-        lam2 = cfg.end_damping**2
-        damped_positioning = lam2 > 0.0
-    if damped_positioning:  # damped positioning inverse (J_e J_eᵀ + λ² I)⁻¹ δx
-        w0, w1, w2 = _solve3_sym(m00 + lam2, m01, m02, m11 + lam2, m12, m22 + lam2, dx0, dx1, dx2)
+    q = (gm[nr - 1], gm[2 * nr - 1], gm[3 * nr - 1])  # J_e d, for the spring P d
+    singular, inv, (w0, w1, w2), (p0, p1, p2) = _end_inverse(
+        m00, m01, m02, m11, m12, m22, (dx0, dx1, dx2), q, cfg
+    )
     gram_rows = []
-    inv_det = 1.0 / det  # M⁻¹ by cofactors (symmetric); (M + λ² I)⁻¹ when singular
-    i00, i01, i02 = c00 * inv_det, c01 * inv_det, c02 * inv_det
-    i11 = (m00 * m22 - m02 * m02) * inv_det
-    i12 = (m01 * m02 - m00 * m12) * inv_det
-    i22 = (m00 * m11 - m01 * m01) * inv_det
-    if not damped_positioning:  # M⁻¹ δx
-        w0 = i00 * dx0 + i01 * dx1 + i02 * dx2
-        w1 = i01 * dx0 + i11 * dx1 + i12 * dx2
-        w2 = i02 * dx0 + i12 * dx1 + i22 * dx2
-    p0 = i00 * q0 + i01 * q1 + i02 * q2  # M⁻¹ J_e d: J_e^+ J_e d = (I − P) d
-    p1 = i01 * q0 + i11 * q1 + i12 * q2
-    p2 = i02 * q0 + i12 * q1 + i22 * q2
     if o:
-        inv = (i00, i01, i02, i11, i12, i22)
-        if n_arm:
-            coef_z, gram_rows, zz = _null_space_coefficients_np(
-                gram, o, inv, (dx0, dx1, dx2), o_dot, mu2
-            )
-        else:
-            coef_z, gram_rows, zz = _null_space_coefficients(
-                gm, nr, o, inv, (dx0, dx1, dx2), o_dot, mu2
-            )
+        coef_z, gram_rows, zz = _null_space_coefficients(
+            gm, nr, o, inv, (dx0, dx1, dx2), o_dot, mu2
+        )
         kk = cfg.avoid_gain
         scale_z = (
             kk
@@ -809,15 +725,159 @@ def _fsm_step(
     # the Gram's extra row is d itself: one product gives (1 − k_s) d + Eᵀ total
     # (with the backbone metric, (1 − k_s) d + W⁻¹ Eᵀ total)
     new_offset = np.dot([*total, 1.0 - ksp], h_mat)
-    guard = 1.0
-    if found is not None:  # clearance guard: scale the null-space motion (planner.clearance)
-        fixed = np.dot(coef_u, h_mat[:-1])  # J_e^+ δx, never scaled
-        if rest_step is not None:
-            fixed = fixed + rest_step
-        free = new_offset - offset - np.dot(coef_u, h_mat[:-1])
-        guard = guard_scale(arm, found, points, a, fixed, free, d_safe)
-        if guard < 1.0:
-            new_offset = new_offset - (1.0 - guard) * free
+    new_rest = a_rest if rest_step is None else a_rest + rest_step  # (3.3.7)
+    return FSMStep(
+        FSMState(new_rest, new_offset, new_rest + new_offset, new_rest_pose, new_held),
+        a,
+        end_error,
+        _zeros(n) if rest_step is None else rest_step,
+        (coef_u, coef_kz),
+        e_mat,
+        distances,
+        sides,
+        jo,
+        normals,
+        gram_rows,
+        singular,
+        cfg,
+        0,
+        g_inv,
+    )
+
+
+def _fsm_arm_step(kin, state, x_des, distances, sides, cfg, points, arm) -> FSMStep:
+    """:func:`_fsm_step` with whole-arm rows: one pass, the null-space solve in mode space.
+
+    The kinematics of the end, the sensor points and the samples come from one cumulative
+    sum (:class:`planner.clearance.ArmKinematics`). In b = R a (W = Rᵀ R with the backbone
+    metric, R = I with the modal one) the W-weighted pseudo-inverses are plain ones: with
+    Ẽ = E R⁻¹ = [J̃_e; B̃] (B̃ the o rows of the sensor and sample points), M = J̃_e J̃_eᵀ and
+    P̃ = I − J̃_eᵀ M⁻¹ J̃_e (M + λ² I in the singular case, as :func:`_fsm_step`),
+
+        A W⁻¹ Aᵀ = B̃ P̃ B̃ᵀ,   r = Ȯ − B̃ J̃_eᵀ M⁻¹ δx,
+        R z = P̃ B̃ᵀ (B̃ P̃ B̃ᵀ + ν² I)⁻¹ r = (P̃ B̃ᵀ B̃ + ν² I)⁻¹ P̃ B̃ᵀ r   (push-through),
+
+    an N x N system (one LAPACK call) instead of the o x o one; ‖z‖_W = ‖R z‖. The
+    coefficients of the diagnostics follow from y = (S + ν² I)⁻¹ r = (r − B̃ R z) / ν².
+    """
+    a_rest, offset, a, rest_pose = state[:4]
+    n = a.shape[0]
+    xd = x_des.tolist()
+    if arm is None:
+        arm = ArmSamples.of(kin)
+    fk = ArmKinematics.of(kin, arm)
+    rp, new_rest_pose, rest_step, _ = _rest_update(kin, a_rest, rest_pose, xd, cfg)
+    c, e_q, pt = fk.evaluate(a)
+    end = c[-1]  # the end node: x + i y and its Jacobian
+    pe = end[0]
+    px, py = pe.real, pe.imag
+    je = np.empty((3, n))  # (3, N), J_e of (3.3.3)
+    je[0] = end[1:].real
+    je[1] = end[1:].imag
+    je[2] = fk.end_theta_row
+    end_error = np.array(
+        (xd[0] - px, xd[1] - py, (xd[2] - pt + math.pi) % _TWO_PI - math.pi)
+    )  # x_d − x(a), angle wrapped
+    dx = _feedback(  # δx: curve against its rest shape
+        (rp[0] - px, rp[1] - py, (rp[2] - pt + math.pi) % _TWO_PI - math.pi), cfg
+    )
+    k = fk.k
+    jo = fk.queries(c).view(np.float64).reshape(k, 1 + n, 2)[:, 1:, :].transpose(0, 2, 1)
+    normals = e_q.view(np.float64).reshape(k, 2)  # n = (cos θ, −sin θ)
+    rows_s, o_dot_s, o_s, new_held = _sensor_terms(jo, normals, distances, sides, state.held, cfg)
+
+    # whole-arm rows (planner.clearance): every sample near a mapped point
+    cs = fk.samples(c)  # (J, 1+N)
+    ps = cs[:, 0]  # sample positions x + i y
+    xy = c.view(np.float64)[1:, :2] if fk.on_nodes else cs.view(np.float64)[:, :2]
+    pts = np.ascontiguousarray(points)
+    pt2 = -2.0 * pts.T
+    o2 = (pts * pts).sum(axis=1)
+    rank = xy @ pt2
+    rank += o2  # ‖p − o‖² − ‖p‖², (J, M), to rank the candidates
+    diff = ps - pts.view(complex)[np.argmin(rank, axis=1), 0]  # exact, no cancellation
+    dist = np.abs(diff)  # d_j (J,)
+    uc = diff.conj() / np.maximum(dist, 1e-300)  # conj(u_j); 0 on a point (no direction)
+    near = np.flatnonzero(dist < cfg.safe_distance + cfg.arm_margin)
+    if near.size:
+        near = near[np.argsort(dist[near], kind="stable")[: cfg.max_arm_rows]]
+    n_arm = near.size
+    o = o_s + n_arm
+    e_mat = np.empty((3 + o, n))  # E = [J_e; sensor rows; sample rows]
+    e_mat[:3] = je
+    if o_s:
+        e_mat[3 : 3 + o_s] = rows_s
+    jac = cs[:, 1:]  # (J, N) complex sample Jacobians
+    if n_arm:
+        e_mat[3 + o_s :] = (uc[near, None] * jac[near]).real  # u_jᵀ J_j
+    ksp = cfg.spring
+    if cfg.metric == "backbone":
+        g_inv = arm.metric_inverse
+        rinv = arm.metric_root_inverse
+        et = e_mat @ rinv  # Ẽ = E R⁻¹
+        nu2 = cfg.motion_damping**2
+    else:
+        g_inv = rinv = None
+        et = e_mat
+        nu2 = cfg.damping**2
+    jt = et[:3]
+    g3 = et @ jt.T  # (3 + o, 3): M on top, C = B̃ J̃_eᵀ below
+    m = g3[:3].ravel().tolist()
+    q = (je @ offset).tolist()  # J_e d
+    singular, inv, w, pw = _end_inverse(m[0], m[1], m[2], m[4], m[5], m[8], dx, q, cfg)
+    i00, i01, i02, i11, i12, i22 = inv
+    minv = np.array(((i00, i01, i02), (i01, i11, i12), (i02, i12, i22)))
+    dx0, dx1, dx2 = dx
+    mdx = (  # M⁻¹ δx (the projector's inverse, also when positioning is damped)
+        i00 * dx0 + i01 * dx1 + i02 * dx2,
+        i01 * dx0 + i11 * dx1 + i12 * dx2,
+        i02 * dx0 + i12 * dx1 + i22 * dx2,
+    )
+    # J̃_eᵀ [w, k_s p, M⁻¹ δx]: positioning, the spring's (I − P) d and W δx, in b-space
+    vb = jt.T @ np.array(((w[0], ksp * pw[0], mdx[0]), (w[1], ksp * pw[1], mdx[1]),
+                          (w[2], ksp * pw[2], mdx[2])))  # fmt: skip
+    coef_u = np.zeros(3 + o)
+    coef_u[:3] = w
+    if o:
+        bt = et[3:]  # B̃ (o, N)
+        o_dot = np.empty(o)
+        o_dot[:o_s] = o_dot_s
+        if n_arm:
+            o_dot[o_s:] = cfg.push_gain * np.maximum(cfg.safe_distance - dist[near], 0.0)
+        r = o_dot - bt @ vb[:, 2]  # (3.3.6) Ȯ − J_o J_e^+ δx
+        proj = np.eye(n) - (jt.T @ minv) @ jt  # P̃
+        lhs = proj @ (bt.T @ bt)
+        lhs.flat[:: n + 1] += nu2
+        zb = _solve(lhs, proj @ (bt.T @ r))
+        zz = float(zb @ zb)  # ‖z‖²_W
+        kk = cfg.avoid_gain
+        sz = (
+            kk
+            if kk * math.sqrt(max(zz, 0.0)) <= cfg.max_offset_step
+            else (cfg.max_offset_step / math.sqrt(zz))
+        )
+        y = (r - bt @ zb) / nu2  # (S + ν² I)⁻¹ r
+        coef_kz = np.empty(3 + o)
+        coef_kz[:3] = minv @ (g3[3:].T @ y)
+        coef_kz[:3] *= -kk
+        coef_kz[3:] = kk * y  # K z = W⁻¹ Eᵀ coef_kz, uncapped
+        gram_rows = (bt @ proj) @ bt.T  # S = A W⁻¹ Aᵀ (o, o)
+        spring_z = vb[:, 1] + sz * zb
+    else:
+        coef_kz = np.zeros(3)
+        gram_rows = []
+        spring_z = vb[:, 1]
+    if rinv is None:
+        pos, free = vb[:, 0].copy(), spring_z
+    else:
+        pos, free = rinv @ vb[:, 0], rinv @ spring_z  # J_e^+ δx; k_s (I − P) d + K z
+    free -= ksp * offset  # the null-space motion: −k_s P d + K z  (3.3.8)
+    fixed = pos if rest_step is None else pos + rest_step  # never scaled
+    guard = guard_scale_fused(
+        fk, jac, uc, dist, ps, (pts, pt2, o2), a, fixed, free, cfg.safe_distance
+    )
+    new_offset = offset + pos
+    new_offset += free if guard == 1.0 else guard * free
     new_rest = a_rest if rest_step is None else a_rest + rest_step  # (3.3.7)
     return FSMStep(
         FSMState(new_rest, new_offset, new_rest + new_offset, new_rest_pose, new_held),
@@ -837,6 +897,128 @@ def _fsm_step(
         g_inv,
         guard,
     )
+
+
+def _solve(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """x (N,) with lhs x = rhs, lhs (N, N): LU with partial pivoting (LAPACK dgesv, without
+    the finite checks of numpy's and scipy's wrappers; overwrites both arguments).
+
+    The whole-arm system P̃ B̃ᵀ B̃ + ν² I has every eigenvalue ≥ ν² > 0 (P̃ B̃ᵀ B̃ shares its
+    non-zero ones with B̃ P̃ B̃ᵀ ⪰ 0), so it is never singular.
+    """
+    return _dgesv(lhs, rhs, overwrite_a=1, overwrite_b=1)[2]
+
+
+def _end_inverse(m00, m01, m02, m11, m12, m22, dx, q, cfg):
+    """M⁻¹ of the end task (3.3.2) by cofactors, damped when singular (module doc).
+
+    M = J_e J_eᵀ (or J_e W⁻¹ J_eᵀ) by its upper triangle; dx = δx, q = J_e d (3 each).
+    Returns ``(singular, inv, w, p)``: inv = (i00, i01, i02, i11, i12, i22) of M⁻¹ (or
+    (M + λ² I)⁻¹ when singular), w the positioning coefficients (M + λ_e² I)⁻¹ δx, p = M⁻¹ q.
+    """
+    c00 = m11 * m22 - m12 * m12
+    c01 = m02 * m12 - m01 * m22
+    c02 = m01 * m12 - m02 * m11
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    singular = det <= cfg.singular_tol * ((m00 + m11 + m22) / 3.0) ** 3
+    dx0, dx1, dx2 = dx
+    q0, q1, q2 = q
+    if singular:  # damped inverse for positioning and projector alike (module doc)
+        lam2 = max(cfg.end_damping, cfg.singular_damping) ** 2
+        m00, m11, m22 = m00 + lam2, m11 + lam2, m22 + lam2
+        c00 = m11 * m22 - m12 * m12
+        c01 = m02 * m12 - m01 * m22
+        c02 = m01 * m12 - m02 * m11
+        det = m00 * c00 + m01 * c01 + m02 * c02
+        damped_positioning = False  # M⁻¹ below is already the damped inverse
+    else:
+        lam2 = cfg.end_damping**2
+        damped_positioning = lam2 > 0.0
+    if damped_positioning:  # damped positioning inverse (J_e J_eᵀ + λ² I)⁻¹ δx
+        w0, w1, w2 = _solve3_sym(m00 + lam2, m01, m02, m11 + lam2, m12, m22 + lam2, dx0, dx1, dx2)
+    inv_det = 1.0 / det  # M⁻¹ by cofactors (symmetric); (M + λ² I)⁻¹ when singular
+    i00, i01, i02 = c00 * inv_det, c01 * inv_det, c02 * inv_det
+    i11 = (m00 * m22 - m02 * m02) * inv_det
+    i12 = (m01 * m02 - m00 * m12) * inv_det
+    i22 = (m00 * m11 - m01 * m01) * inv_det
+    if not damped_positioning:  # M⁻¹ δx
+        w0 = i00 * dx0 + i01 * dx1 + i02 * dx2
+        w1 = i01 * dx0 + i11 * dx1 + i12 * dx2
+        w2 = i02 * dx0 + i12 * dx1 + i22 * dx2
+    p0 = i00 * q0 + i01 * q1 + i02 * q2  # M⁻¹ J_e d: J_e^+ J_e d = (I − P) d
+    p1 = i01 * q0 + i11 * q1 + i12 * q2
+    p2 = i02 * q0 + i12 * q1 + i22 * q2
+    return singular, (i00, i01, i02, i11, i12, i22), (w0, w1, w2), (p0, p1, p2)
+
+
+def _sensor_terms(jo, normals, distances, sides, held, cfg):
+    """Rows and pushes (3.3.4) of the active sensor points: ``(rows, o_dot, o, new_held)``.
+
+    ``jo`` (K, 2, N), ``normals`` (K, 2), ``distances``, ``sides`` (K,), ``held`` (K,) or
+    None. ``rows`` (o, N) or None, ``o_dot`` a list of o floats (m per cycle).
+    """
+    d_safe = cfg.safe_distance
+    dl = distances.tolist()
+    new_held = held
+    if cfg.hold_release < 1.0:  # held intrusions: max(d_s − d_k, (1 − h) held_k, 0)
+        keep = 1.0 - cfg.hold_release
+        prev = held.tolist() if held is not None else [0.0] * len(dl)
+        intr = [max(d_safe - di, keep * hi, 0.0) for di, hi in zip(dl, prev, strict=True)]
+        act = [i for i, e in enumerate(intr) if e > 0.0]
+        new_held = np.array(intr)
+    else:
+        act = [i for i, di in enumerate(dl) if di < d_safe]
+        intr = None
+    o = len(act)
+    rows = None
+    o_dot = []
+    if o:
+        if o < len(dl):
+            jo_a, nrm = jo[act], normals[act]
+        else:
+            jo_a, nrm = jo, normals
+        if cfg.axis_only:
+            rows = np.matmul(nrm[:, None, :], jo_a)[:, 0, :]  # n_kᵀ J_o,k, (o, N)
+            g = cfg.push_gain
+            sl = sides.tolist()
+            if intr is None:
+                o_dot = [-sl[i] * g * (d_safe - dl[i]) for i in act]  # (3.3.4) Ȯ along n_k
+            else:
+                o_dot = [-sl[i] * g * intr[i] for i in act]
+        else:
+            rows = jo_a.reshape(2 * o, -1)  # (2o, N)
+            depth = d_safe - distances[act] if intr is None else new_held[act]
+            sp = cfg.push_gain * depth * -sides[act]
+            o_dot = (sp[:, None] * nrm).ravel().tolist()  # (3.3.4) Ȯ_k = −σ_k n_k g(d_s − d_k)
+            o = 2 * o
+    return rows, o_dot, o, new_held
+
+
+def _rest_update(kin, a_rest, rest_pose, xd, cfg):
+    """The rest shape's pose and step (3.3.7): ``(rp, new_rest_pose, rest_step, ks_r)``.
+
+    ``rp`` x(a_rest) as a list (the cached pose while it is on the target ``xd``);
+    ``rest_step`` (N,) or None once positioned; ``ks_r`` the kinematics at a_rest when
+    they were evaluated this cycle, else None.
+    """
+    ks_r = None
+    rest_step = None
+    new_rest_pose = rest_pose
+    if rest_pose is not None:  # is the cached rest pose still on the target?
+        rp = rest_pose.tolist()
+        e0, e1 = xd[0] - rp[0], xd[1] - rp[1]
+        e2 = (xd[2] - rp[2] + math.pi) % _TWO_PI - math.pi
+        stale = e0 * e0 + e1 * e1 + e2 * e2 > cfg.rest_tol * cfg.rest_tol
+    if rest_pose is None or stale:
+        ks_r = kin._evaluate(a_rest)
+        rp = ks_r.end_pose.tolist()  # x(a_rest)
+        err_r = _pose_err(xd, rp)
+        if math.sqrt(err_r[0] ** 2 + err_r[1] ** 2 + err_r[2] ** 2) <= cfg.rest_tol:
+            new_rest_pose = ks_r.end_pose
+        else:
+            new_rest_pose = None
+            rest_step = _positioning_step(ks_r.end_jacobian, _feedback(err_r, cfg), cfg)  # (3.3.7)
+    return rp, new_rest_pose, rest_step, ks_r
 
 
 def _null_space_coefficients(gm, nr, o, inv, dx, o_dot, mu2):
@@ -913,20 +1095,6 @@ def _null_space_coefficients(gm, nr, o, inv, dx, o_dot, mu2):
     coef = [-sum(y[i] * wr[i][c] for i in range(o)) for c in range(3)] + list(y)
     zz = sum(y[i] * s_mat[i][j] * y[j] for i in range(o) for j in range(o))
     return coef, s_mat, zz
-
-
-def _null_space_coefficients_np(g, o, inv, dx, o_dot, mu2):
-    """:func:`_null_space_coefficients` in numpy on the Gram array g (4 + o, 4 + o), for
-    the many rows of the whole arm."""
-    i00, i01, i02, i11, i12, i22 = inv
-    m_inv = np.array(((i00, i01, i02), (i01, i11, i12), (i02, i12, i22)))
-    c = g[3 : 3 + o, :3]  # C = J_o J_eᵀ (o, 3)
-    w = c @ m_inv  # W = C M⁻¹ (o, 3)
-    s_mat = g[3 : 3 + o, 3 : 3 + o] - w @ c.T  # S = R − W Cᵀ
-    r = np.asarray(o_dot) - w @ np.asarray(dx)  # (3.3.6) Ȯ − J_o J_e^+ δx
-    y = np.linalg.solve(s_mat + mu2 * np.eye(o), r)
-    coef = [*(-(w.T @ y)).tolist(), *y.tolist()]
-    return coef, s_mat.tolist(), float(y @ s_mat @ y)
 
 
 def _zeros(n: int) -> np.ndarray:

@@ -193,6 +193,8 @@ def test_nothing_in_range_leaves_the_shape_untouched():
             np.testing.assert_array_equal(step.state.a, none.state.a)
             np.testing.assert_array_equal(step.avoidance, np.zeros(5))
             assert not step.active.any()
+            assert step.gram.shape == (0, 0)  # the documented empty Gram, no reshape error
+            assert step.singular_values().shape == (0,)
     # at rest on a positioned shape: exactly nothing moves
     rested = _fsm_step(KIN, FSMState.at_rest(A_IK), TARGET.as_array(), NO_READING, SIDES, cfg)
     step = _fsm_step(KIN, rested.state, TARGET.as_array(), NO_READING, SIDES, cfg)

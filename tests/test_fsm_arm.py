@@ -8,11 +8,11 @@ controller's default FSM settings; seeded random scenes of tests/_fsm_scenes.py.
 import dataclasses
 import math
 
+import _fsm_reference as fsm_reference
 import _fsm_scenes as fs
 import numpy as np
 import pytest
 
-import planner.fsm as fsm
 from console.runtime.controller_config import ControllerConfig
 from planner.clearance import (
     CLEARANCE_TOL,
@@ -27,6 +27,8 @@ from planner.fsm import SETTLE_THRESHOLD, FSMConfig, FSMState, fsm_step
 from planner.modes import ModeSet
 from planner.pose import Pose
 from planner.world import Circle, PlacedWorld
+
+ref_step = fsm_reference.reference_fsm_step
 
 DEFAULT = next(f.default for f in dataclasses.fields(ControllerConfig) if f.name == "fsm")
 MODAL = dataclasses.replace(DEFAULT, metric="modal", hold_release=1.0)  # the paper's form
@@ -352,15 +354,24 @@ def _ref_guard(arm, found, points, a, fixed, free, safe_distance):
 KIN_OF = {}
 
 
+def _reference(kin, state, target, d, points, cfg=DEFAULT):
+    """The whole-arm cycle as it was before the fused step (tests/_fsm_reference.py)."""
+    st = FSMState(state.a_rest, state.offset, state.a_rest + state.offset, state.rest_pose,
+                  state.held)  # fmt: skip
+    return ref_step(kin, st, target.as_array(), d, fs.SIDES, cfg, points, ArmSamples.of(kin))
+
+
 @pytest.mark.parametrize("n_modes", [5, 9])
 def test_fast_rows_and_guard_match_the_dense_reference(n_modes, monkeypatch):
     # seeded random scenes, 30 cycles each, every cycle from the same input state: the
-    # same rows, active samples and guard decisions as the dense reference, and the same
+    # reference cycle with planner.clearance's rows and guard against the same cycle with
+    # the dense ones below: the same rows, active samples and guard decisions, the same
     # step to rounding
     kin = fs.kinematics(n_modes)
     arm = ArmSamples.of(kin)
     KIN_OF[id(arm)] = kin
-    fast = (fsm.arm_rows, fsm.guard_scale)
+    fast = dict(fsm_reference.ROWS_AND_GUARD)
+    dense = {"arm_rows": _ref_arm_rows, "guard_scale": _ref_guard}
     guarded = rows_seen = 0
     for seed in range(6):
         sc = fs.scene(seed, kin)
@@ -371,15 +382,12 @@ def test_fast_rows_and_guard_match_the_dense_reference(n_modes, monkeypatch):
         for _ in range(30):
             d = fs.readings(kin, state.a, world)
             steps = []
-            for rows_fn, guard_fn in (fast, (_ref_arm_rows, _ref_guard)):
-                monkeypatch.setattr(fsm, "arm_rows", rows_fn)
-                monkeypatch.setattr(fsm, "guard_scale", guard_fn)
-                steps.append(
-                    fsm_step(kin, state, target, d, fs.SIDES, DEFAULT, obstacle_points=points)
-                )
+            for fns in (fast, dense):
+                monkeypatch.setattr(fsm_reference, "ROWS_AND_GUARD", fns)
+                steps.append(_reference(kin, state, target, d, points))
             new, ref = steps
             assert new.arm_rows == ref.arm_rows
-            found_new = fast[0](arm, state.a, points, DEFAULT)
+            found_new = fast["arm_rows"](arm, state.a, points, DEFAULT)
             found_ref = _ref_arm_rows(arm, state.a, points, DEFAULT)
             np.testing.assert_array_equal(found_new.samples, found_ref.samples)  # active set
             assert (new.guard == 1.0) == (ref.guard == 1.0)  # guard decisions
@@ -398,6 +406,72 @@ def test_fast_rows_and_guard_match_the_dense_reference(n_modes, monkeypatch):
             rows_seen += ref.arm_rows > 0
             state = ref.state
     assert guarded > 0 and rows_seen > 0  # both paths were exercised
+
+
+#: Cycles of each scene compared below: the approach (rows appear as the circles come
+#: within d_s + margin) and the stop (the guard holds the arm off them).
+FUSED_CYCLES = (0, 10, 20, 25, 30, 31, 32, 35, 40, 50)
+
+
+@pytest.mark.parametrize("n_modes", [5, 9])
+def test_fused_step_matches_the_reference_step(n_modes):
+    # 50 seeded random scenes per mode count, each cycle from the same input state: the
+    # fused cycle (one cumulative sum, N x N solve in b = R a) against the reference copy
+    # of the row-space cycle: the same rows in the same order, the same guard decisions,
+    # δa within 1e-9 relative (measured: up to 2e-10 at α = 1, where the two solves of a
+    # system of condition ~500 differ), the same diagnostics to rounding
+    kin = fs.kinematics(n_modes)
+    guarded = halved = rows_seen = 0
+    worst = 0.0
+    for seed in range(50):
+        sc = fs.scene(seed, kin)
+        points = fs.surface_points(sc)
+        target = Pose(*kin.end_pose(sc.a0))
+        state = FSMState.at_rest(sc.a0)
+        for cycle in range(max(FUSED_CYCLES) + 1):
+            d = fs.readings(kin, state.a, fs.world_at(sc, cycle))
+            pts = points if cycle >= fs.APPROACH // 2 else points + 0.15  # mapped early
+            ref = _reference(kin, state, target, d, pts)
+            if cycle in FUSED_CYCLES:
+                new = fsm_step(kin, state, target, d, fs.SIDES, DEFAULT, obstacle_points=pts)
+                where = (n_modes, seed, cycle)
+                assert new.arm_rows == ref.arm_rows, where
+                e_ref = ref.stacked_jacobian
+                np.testing.assert_allclose(  # the same rows, in the same order
+                    new.stacked_jacobian, e_ref, rtol=0, atol=1e-12 * np.abs(e_ref).max()
+                )
+                assert (new.guard == 1.0) == (ref.guard == 1.0), where  # guard decisions
+                assert (new.guard == 0.0) == (ref.guard == 0.0), where
+                # α = c_j / −w_j of the binding sample: both terms are projections that
+                # cancel (measured: up to 1.1e-9 relative apart)
+                assert new.guard == pytest.approx(ref.guard, rel=1e-8, abs=0.0), where
+                # δa = fixed + α free (fixed: rest step and positioning, never scaled). α of
+                # a guarded step is c_j / −w_j of the binding sample, a ratio of projections
+                # that both forms round differently (agreeing to 1e-8 above): compare δa at
+                # the same α, and with α = 1 directly
+                fixed = ref.rest_step + ref.positioning
+                want = ref.delta_a
+                if 0.0 < ref.guard < 1.0:
+                    want = fixed + (new.guard / ref.guard) * (ref.delta_a - fixed)
+                scale = np.abs(want).max()
+                err = np.abs(new.delta_a - want).max()
+                worst = max(worst, err / scale if scale else 0.0)
+                # 1e-14: the end pose's rounding (~1e-16 L) fed back through J_e^+
+                assert err <= 1e-9 * scale + 1e-14, (where, err, scale)
+                for name in ("positioning", "avoidance"):
+                    got, want = getattr(new, name), getattr(ref, name)
+                    tol = 1e-9 * max(np.abs(want).max(), scale) + 1e-14
+                    np.testing.assert_allclose(got, want, rtol=0, atol=tol, err_msg=name)
+                gram_tol = 1e-11 * (np.abs(ref.gram).max(initial=0.0) + 1.0)
+                np.testing.assert_allclose(new.gram, ref.gram, rtol=0, atol=gram_tol)
+                assert new.singular == ref.singular
+                np.testing.assert_array_equal(new.state.held, ref.state.held)
+                guarded += ref.guard < 1.0
+                halved += 0.0 < ref.guard < 1.0
+                rows_seen += ref.arm_rows > 0
+            state = ref.state
+    assert guarded > 0 and halved > 0 and rows_seen > 100  # rows and guard exercised
+    assert worst > 0.0  # the forms do round differently (this is no self-comparison)
 
 
 def test_fast_sample_kinematics_match_the_quadrature_weights():
