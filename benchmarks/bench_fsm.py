@@ -17,9 +17,11 @@ Whole-arm row (issue 14): the controller's FSM (``ModeSet.fourier(9, 1)``, L = 4
 ten side sonars as sensor points, backbone metric) on a straight arm with 50 mapped
 obstacle points 0.2 m beside it, so that 50 backbone samples get a row (the cap); one
 cycle adds the samples' kinematics, the nearest-point search, the 50 rows and the
-clearance guard (its exact check). Baseline in the same run: today's sensor-point step
-(the same kinematics and settings, three sonars reading, no mapped points). Target:
-≤ 100 µs median.
+clearance guard (its exact check). Baselines in the same run: the previous whole-arm
+step (``tests/_fsm_reference.py``: quadrature-weight kinematics, the rows and guard of
+``planner.clearance``, an o x o ``numpy.linalg.solve``) on the same input, and the
+sensor-point step (the same kinematics and settings, three sonars reading, no mapped
+points). Target: ≤ 100 µs median.
 
 Run: ``python benchmarks/bench_fsm.py`` (single-threaded BLAS: OPENBLAS_NUM_THREADS=1).
 """
@@ -30,6 +32,7 @@ import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(1, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
 os.environ["OPENBLAS_NUM_THREADS"] = "1"
 
 import numpy as np
@@ -101,7 +104,7 @@ def main():
     assert np.all(np.isfinite(q_next))
     t_chain = median_time(lambda: chain_mk_step(q, xd, d, sides, idx, link, cfg), repeat=REPEAT)
 
-    t_arm, t_sensor, n_rows = whole_arm_times()
+    t_arm, t_ref, t_sensor, n_rows = whole_arm_times()
     arm_label = f"whole-arm FSM step ({n_rows} obstacle constraints)"
 
     rows = [
@@ -120,15 +123,18 @@ def main():
         f"algebra's cost: {format_time(t_fsm - t_kin)} on top of the kinematics)"
     )
     print_table(
-        ["step (fourier(9, 1), L = 4.88 m, 10 sonars)", "median", "vs sensor-point step"],
+        ["step (fourier(9, 1), L = 4.88 m, 10 sonars)", "median", "vs sensor-point step",
+         "speed-up vs previous"],
         [
-            ["sensor-point FSM step (3 active sonars)", format_time(t_sensor), "1x"],
-            [arm_label, format_time(t_arm), format_ratio(t_arm / t_sensor)],
+            ["sensor-point FSM step (3 active sonars)", format_time(t_sensor), "1x", ""],
+            [f"previous {arm_label}", format_time(t_ref), format_ratio(t_ref / t_sensor), "1x"],
+            [arm_label, format_time(t_arm), format_ratio(t_arm / t_sensor),
+             format_ratio(t_ref / t_arm)],
         ],
         title="Whole-arm FSM step (issue 14)",
-    )
+    )  # fmt: skip
     print(f"target whole-arm step ≤ 100 µs: {'met' if t_arm <= 100e-6 else 'NOT met'} "
-          f"({format_time(t_arm)})")  # fmt: skip
+          f"({format_time(t_arm)}; {t_ref / t_arm:.2f}x the previous step)")  # fmt: skip
     ok_abs = t_fsm <= 30e-6
     ok_rel = t_chain / t_fsm >= 3.0
     print(f"target ≤ 30 µs: {'met' if ok_abs else 'NOT met'} ({format_time(t_fsm)})")
@@ -136,7 +142,10 @@ def main():
 
 
 def whole_arm_times():
-    """(whole-arm step, sensor-point step, rows): medians (s) of the unchecked step."""
+    """(whole-arm step, previous whole-arm step, sensor-point step, rows): medians (s) of
+    the unchecked steps."""
+    from _fsm_reference import reference_fsm_step
+
     from console.runtime.controller_config import ControllerConfig
     from planner.sensors import SensorArray
 
@@ -155,10 +164,15 @@ def whole_arm_times():
     for _ in range(5):  # steady: rest pose cached, offset non-zero
         state = _fsm_step(kin, state, xd, d, sides, cfg, pts, arm).state
     step = _fsm_step(kin, state, xd, d, sides, cfg, pts, arm)
-    assert step.arm_rows == 50, step.arm_rows
+    ref = reference_fsm_step(kin, state, xd, d, sides, cfg, pts, arm)
+    assert step.arm_rows == ref.arm_rows == 50, step.arm_rows
+    assert np.allclose(step.delta_a, ref.delta_a, rtol=0, atol=1e-9 * np.abs(ref.delta_a).max())
     t_arm = median_time(lambda: _fsm_step(kin, state, xd, d, sides, cfg, pts, arm), repeat=REPEAT)
+    t_ref = median_time(
+        lambda: reference_fsm_step(kin, state, xd, d, sides, cfg, pts, arm), repeat=REPEAT
+    )
     t_sensor = median_time(lambda: _fsm_step(kin, state, xd, d, sides, cfg), repeat=REPEAT)
-    return t_arm, t_sensor, step.arm_rows
+    return t_arm, t_ref, t_sensor, step.arm_rows
 
 
 if __name__ == "__main__":

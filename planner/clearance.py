@@ -43,6 +43,11 @@ is at most ρ² / d_j < ρ). The end-pose feedback δa_pos is never scaled: it c
 previous cycle's second-order end error and may move a sample by as much (sub-millimetre
 with the default gains).
 
+Implementations. :func:`arm_rows` and :func:`guard_scale` are the rows and the guard
+written plainly on :class:`ArmSamples`; the FSM's whole-arm cycle computes the same from
+:class:`ArmKinematics` (the end, the sensor points and the samples from one cumulative
+sum) and :func:`guard_scale_fused` (the same decisions, to rounding).
+
 Backbone-motion metric (used by ``FSMConfig.metric = "backbone"``, see
 :mod:`planner.fsm`): W = (1/J) Σ_j J_j(0)ᵀ J_j(0) (N x N, m² per unit participation²) on
 the straight arm a = 0, so ‖δa‖_W is the RMS displacement (m) of the backbone samples.
@@ -238,9 +243,12 @@ class ArmKinematics:
         nt, n1 = self.nt, self.n1
         ex = self._phi_ext @ a[:nt]
         e = np.exp(ex)
-        g = e[:n1, None] * self._basis
-        if self.nl:
-            g[:, : 1 + nt] *= (1.0 + self._psi @ a[nt:])[:, None]
+        if self.nl:  # l e^{−iθ} for the position and θ columns, e^{−iθ} for the stretch
+            el = e[:n1] * (1.0 + self._psi @ a[nt:])
+            g = el[:, None] * self._basis
+            np.multiply(e[:n1, None], self._basis[:, 1 + nt :], out=g[:, 1 + nt :])
+        else:
+            g = e[:n1, None] * self._basis
         c = np.empty_like(g)
         c[0] = 0.0
         np.add(g[1:], g[:-1], out=c[1:])

@@ -113,7 +113,12 @@ stopping, the end within 1e-7 L of its target, where the modal form leaves 39 of
 Whole-arm rows (``obstacle_points``): backbone samples near mapped obstacle points add
 rows of the form (3.3.4) under the sensor rows, and a clearance guard scales the cycle's
 null-space motion so that no sample comes closer to a mapped point than the safety
-distance (:mod:`planner.clearance`).
+distance (:mod:`planner.clearance`). That cycle runs in one pass (``_fsm_arm_step``): the
+end, the sensor points and the samples come from one cumulative sum
+(:class:`planner.clearance.ArmKinematics`), and with o ≫ N rows the damped solve is the
+N x N system of the push-through identity in b = R a (one LAPACK call) instead of the
+o x o one; it agrees with the row-space form to ~1e-10 relative (the tests compare it
+with a copy of that form on seeded scenes).
 
 Precision: the small algebra uses the Gram matrix of E = [J_e; J_o] and a Schur complement
 (see :func:`_fsm_step`); z agrees with a dense pseudo-inverse evaluation to ~1e-9 relative,
@@ -782,9 +787,16 @@ def _fsm_arm_step(kin, state, x_des, distances, sides, cfg, points, arm) -> FSMS
         (rp[0] - px, rp[1] - py, (rp[2] - pt + math.pi) % _TWO_PI - math.pi), cfg
     )
     k = fk.k
-    jo = fk.queries(c).view(np.float64).reshape(k, 1 + n, 2)[:, 1:, :].transpose(0, 2, 1)
+    cq = fk.queries(c)  # (K, 1+N)
+    jo = cq.view(np.float64).reshape(k, 1 + n, 2)[:, 1:, :].transpose(0, 2, 1)
     normals = e_q.view(np.float64).reshape(k, 2)  # n = (cos θ, −sin θ)
-    rows_s, o_dot_s, o_s, new_held = _sensor_terms(jo, normals, distances, sides, state.held, cfg)
+
+    def axis_rows(act):  # n_kᵀ J_o,k = Re(conj(e^{−iθ_k}) ∂(x + i y)/∂a)
+        return (e_q[act].conj()[:, None] * cq[act, 1:]).real
+
+    rows_s, o_dot_s, o_s, new_held = _sensor_terms(
+        jo, normals, distances, sides, state.held, cfg, axis_rows
+    )
 
     # whole-arm rows (planner.clearance): every sample near a mapped point
     cs = fk.samples(c)  # (J, 1+N)
@@ -792,7 +804,7 @@ def _fsm_arm_step(kin, state, x_des, distances, sides, cfg, points, arm) -> FSMS
     xy = c.view(np.float64)[1:, :2] if fk.on_nodes else cs.view(np.float64)[:, :2]
     pts = np.ascontiguousarray(points)
     pt2 = -2.0 * pts.T
-    o2 = (pts * pts).sum(axis=1)
+    o2 = np.einsum("ij,ij->i", pts, pts)
     rank = xy @ pt2
     rank += o2  # ‖p − o‖² − ‖p‖², (J, M), to rank the candidates
     diff = ps - pts.view(complex)[np.argmin(rank, axis=1), 0]  # exact, no cancellation
@@ -951,11 +963,13 @@ def _end_inverse(m00, m01, m02, m11, m12, m22, dx, q, cfg):
     return singular, (i00, i01, i02, i11, i12, i22), (w0, w1, w2), (p0, p1, p2)
 
 
-def _sensor_terms(jo, normals, distances, sides, held, cfg):
+def _sensor_terms(jo, normals, distances, sides, held, cfg, axis_rows=None):
     """Rows and pushes (3.3.4) of the active sensor points: ``(rows, o_dot, o, new_held)``.
 
     ``jo`` (K, 2, N), ``normals`` (K, 2), ``distances``, ``sides`` (K,), ``held`` (K,) or
     None. ``rows`` (o, N) or None, ``o_dot`` a list of o floats (m per cycle).
+    ``axis_rows``: optional function of the active indices giving their axis-only rows
+    n_kᵀ J_o,k (o, N) (default: from ``jo`` and ``normals``).
     """
     d_safe = cfg.safe_distance
     dl = distances.tolist()
@@ -973,12 +987,15 @@ def _sensor_terms(jo, normals, distances, sides, held, cfg):
     rows = None
     o_dot = []
     if o:
-        if o < len(dl):
+        if cfg.axis_only and axis_rows is not None:
+            rows = axis_rows(act)
+        elif o < len(dl):
             jo_a, nrm = jo[act], normals[act]
         else:
             jo_a, nrm = jo, normals
         if cfg.axis_only:
-            rows = np.matmul(nrm[:, None, :], jo_a)[:, 0, :]  # n_kᵀ J_o,k, (o, N)
+            if axis_rows is None:
+                rows = np.matmul(nrm[:, None, :], jo_a)[:, 0, :]  # n_kᵀ J_o,k, (o, N)
             g = cfg.push_gain
             sl = sides.tolist()
             if intr is None:
