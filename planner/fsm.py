@@ -861,14 +861,17 @@ def _fsm_arm_step(kin, state, x_des, distances, sides, cfg, points, arm) -> FSMS
         lhs = proj @ (bt.T @ bt)
         lhs.flat[:: n + 1] += nu2
         zb = _solve(lhs, proj @ (bt.T @ r))
-        zz = float(zb @ zb)  # ‖z‖²_W
+        bz = bt @ zb  # B̃ R z = S y
+        y = (r - bz) / nu2  # (S + ν² I)⁻¹ r
+        # the step cap measures yᵀ S y as the row-space form: ‖z‖²_W = ‖R z‖², also
+        # (M + λ² I in P̃) when singular, where S = B̃ P̃ B̃ᵀ and R z = P̃ B̃ᵀ y
+        zz = float(y @ bz)
         kk = cfg.avoid_gain
         sz = (
             kk
             if kk * math.sqrt(max(zz, 0.0)) <= cfg.max_offset_step
             else (cfg.max_offset_step / math.sqrt(zz))
         )
-        y = (r - bt @ zb) / nu2  # (S + ν² I)⁻¹ r
         coef_kz = np.empty(3 + o)
         coef_kz[:3] = minv @ (g3[3:].T @ y)
         coef_kz[:3] *= -kk

@@ -24,6 +24,7 @@ from planner.clearance import (
     min_clearance,
 )
 from planner.fsm import SETTLE_THRESHOLD, FSMConfig, FSMState, fsm_step
+from planner.kinematics import ModalKinematics
 from planner.modes import ModeSet
 from planner.pose import Pose
 from planner.world import Circle, PlacedWorld
@@ -484,3 +485,28 @@ def test_fast_sample_kinematics_match_the_quadrature_weights():
         ks = arm.kin.evaluate(a)
         np.testing.assert_allclose(xy, sample_xy(kin, arm, a), rtol=0, atol=1e-13)
         np.testing.assert_allclose(jac, ks.point_jacobians, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("cfg", [DEFAULT, MODAL], ids=["backbone", "modal"])
+def test_fused_step_matches_the_reference_when_the_end_jacobian_is_singular(cfg):
+    # the straight inextensible arm at full reach: J_e J_eᵀ singular, M + λ² I in the
+    # projector, which is then no projector; the step cap must measure yᵀ S y as the
+    # row-space form does (‖R z‖² differs from it there)
+    kin = ModalKinematics(ModeSet.paper_five(), fs.L, 100, fs.S)
+    a = np.zeros(kin.size)
+    target = Pose(*kin.end_pose(a))
+    pts = np.stack([np.full(20, 0.25), np.linspace(1.0, 4.5, 20)], axis=-1)
+    d = np.full(10, np.inf)
+    d[3] = 0.2
+    state = FSMState.at_rest(a)
+    singular = 0
+    for _ in range(3):
+        new = fsm_step(kin, state, target, d, fs.SIDES, cfg, obstacle_points=pts)
+        ref = _reference(kin, state, target, d, pts, cfg)
+        assert new.singular == ref.singular
+        singular += ref.singular
+        scale = np.abs(ref.delta_a).max()
+        # measured ≤ 3e-8: near the singular arm cond(M) amplifies the rounding of both forms
+        assert np.abs(new.delta_a - ref.delta_a).max() <= 1e-7 * scale
+        state = ref.state
+    assert singular > 0
