@@ -117,8 +117,11 @@ distance (:mod:`planner.clearance`). That cycle runs in one pass (``_fsm_arm_ste
 end, the sensor points and the samples come from one cumulative sum
 (:class:`planner.clearance.ArmKinematics`), and with o ≫ N rows the damped solve is the
 N x N system of the push-through identity in b = R a (one LAPACK call) instead of the
-o x o one; it agrees with the row-space form to ~1e-10 relative (the tests compare it
-with a copy of that form on seeded scenes).
+o x o one. It rounds differently from the row-space form: on the tests' seeded scenes
+(which compare it with a copy of that form) δa agrees to 2e-10 relative with the whole
+step kept and the guard's α to 1.1e-9 (a ratio of two cancelling projections), and to
+~3e-8 next to a singular J_e; the closed loop amplifies such differences (a one-ulp
+change of the offset per cycle moves §5's end displacement by ~0.01 mm).
 
 Precision: the small algebra uses the Gram matrix of E = [J_e; J_o] and a Schur complement
 (see :func:`_fsm_step`); z agrees with a dense pseudo-inverse evaluation to ~1e-9 relative,
