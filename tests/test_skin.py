@@ -136,9 +136,12 @@ def bus_state(buses: SensorBuses):
     return out
 
 
+@pytest.mark.parametrize("layout", ["skin", "testbed"])  # testbed: the paper's one bus
 @pytest.mark.parametrize("ir_period_s", [2e-3, 4e-4])  # 4e-4: reads < 2 transactions apart
-def test_block_reads_equal_the_reads_one_transaction_at_a_time(ir_period_s):
-    configs = bus_layout(SensorArray.skin(L, 10))
+def test_block_reads_equal_the_reads_one_transaction_at_a_time(ir_period_s, layout):
+    configs = bus_layout(SensorArray(named_layout(layout, L)))
+    if layout == "testbed" and ir_period_s < 1e-3:  # 20 IR 3 µs apart (< 2 transactions)
+        ir_period_s = 6e-5
     schedule = PollSchedule(ir_period_s=ir_period_s)
     block = SensorBuses.build(configs, TimedPhysics(many=True), schedule)
     single = SensorBuses.build(configs, TimedPhysics(many=False), schedule)
@@ -153,6 +156,50 @@ def test_block_reads_equal_the_reads_one_transaction_at_a_time(ir_period_s):
         assert bus_state(block) == bus_state(single)
     assert dict(block.latest) == dict(single.latest)
     assert any(r.kind is SensorKind.US for r in block.latest.values())
+
+
+def _runs_one_at_a_time(ir_k, t0, ir_dt, busy, first_start, t_us, now):
+    """The reads of a block run scheduled as the one-at-a-time loop does (Python floats):
+    due t0 + k·ir_dt, start max(due, bus free), until one is due at or after ``t_us`` or
+    starts after ``now``."""
+    ks, starts, k, start = [], [], ir_k, first_start
+    while True:
+        ks.append(k)
+        starts.append(start)
+        free, k = start + busy, k + 1
+        due = t0 + k * ir_dt
+        start = due if due > free else free
+        if due >= t_us or start > now:
+            return ks, starts
+
+
+@pytest.mark.parametrize(
+    ("t0", "ir_dt", "busy"),
+    [(0.0, 1e-4, 2e-6), (1e3, 2e-5, 2e-6), (-3.7, 1e-4 / 3, 2e-6),
+     (1e4, 2e-6 * (1 + 1e-13), 2e-6)],  # last: spacing within rounding of a transaction
+)  # fmt: skip
+def test_a_block_run_schedules_the_reads_one_transaction_at_a_time_would(t0, ir_dt, busy):
+    from console.testbed.driver import _block_run
+
+    rng = np.random.default_rng(11)
+    checked = 0
+    for _ in range(300):
+        ir_k = int(rng.integers(0, 50_000))
+        due0 = t0 + ir_k * ir_dt
+        first = due0 + float(rng.choice([0.0, 0.0, busy, 0.3 * busy, 1.7 * ir_dt]))
+        now = first + float(rng.uniform(0.0, 40 * ir_dt)) * float(rng.choice([0.0, 1.0]))
+        t_us = due0 + float(rng.choice([math.inf, rng.uniform(0.5, 30) * ir_dt, ir_dt]))
+        if not due0 < t_us:
+            continue
+        got = _block_run(ir_k, t0, ir_dt, busy, -math.inf, first, t_us, now)
+        if got is None:  # a delay carried over: the caller goes one read at a time
+            assert first + busy > t0 + (ir_k + 1) * ir_dt or ir_dt - busy < 1e-9
+            continue
+        ks, starts = _runs_one_at_a_time(ir_k, t0, ir_dt, busy, first, t_us, now)
+        assert got[0].tolist() == ks
+        assert got[1].tolist() == starts  # bit for bit
+        checked += 1
+    assert checked > 100
 
 
 def test_the_block_path_gives_way_to_a_faulty_bus_and_faults_name_their_bus():

@@ -513,22 +513,26 @@ class BusDriver:
         last = int(r[-1])
         self.bus.settle_ir_read(self._binary_ids[last][2], 1 if detected[-1] else 0)
         t_end = st + busy  # each transaction's end
-        k = t_end.shape[0]
-        if t_end[-1] > now:  # the last transactions end after now: pending, as readings
-            k = int(np.searchsorted(t_end, now, side="right"))
+        m = k = t_end.shape[0]
+        if float(st[-1]) + busy > now:  # t_end[-1] (the same sum): the last reads end later
+            k = int(t_end.searchsorted(now, side="right"))  # they stay pending, as readings
             ids, kind, ok = self._binary_id_list, self._binary_kinds, ReadingStatus.OK
-            for j in range(k, t_end.shape[0]):
+            for j in range(k, m):
                 rj = int(r[j])
                 r_j = _new_reading(ids[rj], kind[rj], float(t_end[j]), float(st[j]), ok, None,
                                    bool(detected[j]))  # fmt: skip
                 self._pending.append(r_j)
-        block = BinaryBlock(r[:k], t_end[:k], st[:k], detected[:k])
+            block = BinaryBlock(r[:k], t_end[:k], st[:k], detected[:k])
+        else:
+            block = BinaryBlock(r, t_end, st, detected)
         if k:  # the newest read of each row: the last len(binary) are distinct rows
-            tail = slice(max(0, k - len(self._binary)), k)
-            rr = block.rows[tail]
-            self._bin_t[rr] = block.t[tail]
-            self._bin_start[rr] = block.t_start[tail]
-            self._bin_detected[rr] = block.detected[tail]
+            rr, tt, ts, dd = block
+            if k > len(self._binary):
+                tail = slice(k - len(self._binary), k)
+                rr, tt, ts, dd = rr[tail], tt[tail], ts[tail], dd[tail]
+            self._bin_t[rr] = tt
+            self._bin_start[rr] = ts
+            self._bin_detected[rr] = dd
         return block
 
     # -- transactions --------------------------------------------------------------------
@@ -739,9 +743,11 @@ class BinaryBlock(NamedTuple):
     detected: np.ndarray
 
 
-BLOCK_MIN_SENSORS = 64
-"""Fewest binary sensors on a bus for the block path (:meth:`BusDriver.poll_block`): below,
-a read at a time costs no more than the arrays (the paper's 20 IR keep that path)."""
+BLOCK_MIN_SENSORS = 1
+"""Fewest binary sensors on a bus for the block path (:meth:`BusDriver.poll_block`). The
+block path schedules a run of reads with a few array operations whatever its length, so it
+costs less than a read at a time from the paper's 20 IR up; 1: every bus whose IR are all
+read directly takes it."""
 
 
 def _block_parts(bus: SensorBus, binary: tuple[Channel, ...]) -> tuple[tuple, object]:
@@ -770,6 +776,12 @@ def _block_parts(bus: SensorBus, binary: tuple[Channel, ...]) -> tuple[tuple, ob
     return tuple(devices), physics
 
 
+SPACING_ULPS = 8.0
+"""Margin, in units in the last place of the largest time of a run, by which the spacing of
+the reads must exceed one transaction for :func:`_block_run` to take every read after the
+second as starting on time without comparing them (see there)."""
+
+
 def _block_run(ir_k, t0, ir_dt, busy, bus_free, first_start, t_us, now):
     """The binary reads k = ir_k, ir_k + 1, … that run before the next sonar trigger
     (due time < ``t_us``) and start by ``now``: (ks (m,), starts (m,)), m >= 1, or None
@@ -777,28 +789,52 @@ def _block_run(ir_k, t0, ir_dt, busy, bus_free, first_start, t_us, now):
 
     The same floating-point operations as one read at a time: due t0 + k·ir_dt, start
     max(due, bus free) with bus free = previous start + busy (the first read's start,
-    ``first_start``, is given). A read starts late only when a sonar trigger held the
-    bus; when the second or a later read would still be late (reads spaced less than two
-    transactions apart), None: the caller goes one read at a time.
+    ``first_start``, is given; ``bus_free`` is unused, kept for the callers). A read
+    starts late only when a sonar trigger held the bus; the second read is checked on
+    Python floats, and when it would be late too, None: the caller goes one read at a
+    time. The third and later reads start on time when due_k >= due_{k-1} + busy for each;
+    every due time is within one ulp of the largest time B of the run (two roundings), so
+    this holds when ir_dt − busy > 3 ulp(B) and is then not compared (margin
+    :data:`SPACING_ULPS`); otherwise it is compared as arrays. The run's length comes from
+    the same due times on Python floats (due times grow with k, so the run is the reads
+    before the first one due at or after ``t_us`` or starting after ``now``).
     """
-    top = min(now, t_us)
-    m = int((top - t0) / ir_dt) - ir_k + 2  # at least every read due by `top` (+1 spare)
-    ks = np.arange(ir_k, ir_k + max(m, 1), dtype=np.int64)
-    due = t0 + ks * ir_dt
-    starts = due.copy()
-    starts[0] = first_start
-    if ks.shape[0] > 1:
-        free = np.empty(ks.shape[0] - 1)
-        free[0] = first_start + busy
-        free[1:] = due[1:-1] + busy
-        starts[1:] = np.where(due[1:] > free, due[1:], free)
-        if not np.array_equal(starts[1:-1], due[1:-1]):
+    top = now if now < t_us else t_us
+    m = int((top - t0) / ir_dt) - ir_k + 1  # about the reads due by `top`: adjusted below
+    if m < 1:
+        m = 1
+    # n: the run's length. Read 0 is in it (checked by the caller); read j >= 2 starts on
+    # its due time (checked below), read 1 at max(due, first_start + busy).
+    f1 = first_start + busy
+    d1 = t0 + (ir_k + 1) * ir_dt
+    s1 = d1 if d1 > f1 else f1
+    if not (d1 < t_us and s1 <= now):
+        n = 1
+    else:
+        if s1 != d1:  # the second read late too: a delay that carries over
             return None
-    # The run ends at the first read due at or after the sonar, or starting after now.
-    stop = np.flatnonzero((due >= t_us) | (starts > now))
-    n = int(stop[0]) if stop.size else ks.shape[0]
-    assert n >= 1  # the first read was checked by the caller
-    return ks[:n], starts[:n]
+        n = m if m > 2 else 2
+        while n > 2:  # the last read due before `top` (start = due for j >= 2)
+            d = t0 + (ir_k + n - 1) * ir_dt
+            if d < t_us and d <= now:
+                break
+            n -= 1
+        while True:
+            d = t0 + (ir_k + n) * ir_dt
+            if not (d < t_us and d <= now):
+                break
+            n += 1
+    ks = np.arange(ir_k, ir_k + n, dtype=np.int64)
+    starts = ks * ir_dt
+    starts += t0  # t0 + k·ir_dt (addition commutes: the same bits)
+    if n > 2:
+        big = max(abs(t0), abs(float(starts[-1]))) + ir_dt
+        if not ir_dt - busy > SPACING_ULPS * math.ulp(big):
+            due = starts[1:]
+            if not (due[1:] >= due[:-1] + busy).all():
+                return None
+    starts[0] = first_start
+    return ks, starts
 
 
 class _ReadingShell:
