@@ -346,3 +346,16 @@ def test_fast_step_equals_the_plain_servo_bit_for_bit(spec, near_stops):
     assert rests > 100  # the resting-reference path was taken
     assert skips > 1000 if not near_stops else skips < 2000  # clipping skipped, or not
     assert fast.faults  # and faults happened
+
+
+def test_the_one_call_clamp_is_the_min_then_max_of_the_servo_bounds():
+    from console.testbed.actuators import _clamp
+
+    rng = np.random.default_rng(2)
+    hi = np.full(64, 0.025)  # v_max; and a_max h below
+    for bound in (hi, np.full(64, 0.25 * 1e-3), np.full(64, 5e-324)):
+        x = rng.normal(0.0, 2 * bound[0], 64)
+        x[:8] = [bound[0], -bound[0], 0.0, -0.0, np.inf, -np.inf, np.nan, np.nextafter(bound[0], 1)]
+        got = _clamp(x, -bound, bound, out=np.empty(64))
+        want = np.maximum(np.minimum(x, bound), -bound)
+        assert bits(got).tolist() == bits(want).tolist()

@@ -56,6 +56,12 @@ N_AXES = 30
 
 # ufuncs bound once: the servo step calls them ~60 times on 30-element arrays
 _add, _sub, _mul, _min, _max = np.add, np.subtract, np.multiply, np.minimum, np.maximum
+_clamp = getattr(np, "_core", None) or np.core  # numpy 2: _core; 1.26: core
+_clamp = _clamp.umath.clip  # the clip ufunc: min(max(x, lo), hi) in one call
+# For lo < hi, both non-zero, _clamp(x, lo, hi) is _max(_min(x, hi), lo), bit for bit: above
+# hi both give hi, below lo both lo, in between x, NaN stays NaN; only a zero bound could
+# differ (the sign of a zero). The servo's velocity and slew bounds ±v_max, ±a_max h are
+# non-zero (v_max, a_max > 0; a step with a_max h = 0 keeps the two calls).
 _abs, _sqrt, _copysign, _rint = np.abs, np.sqrt, np.copysign, np.rint
 _le, _ge, _ne, _and = np.less_equal, np.greater_equal, np.not_equal, np.logical_and
 _count, _copyto, _putmask = np.count_nonzero, np.copyto, np.putmask
@@ -223,9 +229,9 @@ class _StepBuffers:
     """
 
     __slots__ = (
-        "abs_e", "abs_ef", "bounds", "dv", "e", "ef", "full_scale", "h", "hv", "kp", "lag",
-        "m1", "m2", "ndv", "noise", "noise_lsb", "nvmax", "per_h", "r_spare", "room_backoff",
-        "tmp", "two_a", "vmax", "within", "x_spare", "xm", "zero",
+        "abs_e", "abs_ef", "bounds", "dv", "dv_nonzero", "e", "ef", "full_scale", "h", "hv",
+        "kp", "lag", "m1", "m2", "ndv", "noise", "noise_lsb", "nvmax", "per_h", "r_spare",
+        "room_backoff", "tmp", "two_a", "vmax", "within", "x_spare", "xm", "zero",
     )  # fmt: skip
 
     def __init__(self, spec: ActuatorSpec):
@@ -269,6 +275,7 @@ class _StepBuffers:
             self.per_h[h] = consts
         self.h = h
         self.hv, self.dv, self.ndv, self.lag = consts
+        self.dv_nonzero = spec.a_max * h != 0.0  # see _clamp
 
 
 class LeadScrewAxes:
@@ -433,12 +440,14 @@ class LeadScrewAxes:
         _mul(ef, w.kp, out=tmp)
         if not ref_rests:  # vr = +0 otherwise, and +0 + y is y for every y here (y != -0)
             _add(vr, tmp, out=tmp)
-        _min(tmp, vmax, out=tmp)
-        _max(tmp, nvmax, out=tmp)
+        _clamp(tmp, nvmax, vmax, out=tmp)
         vc = self._vc
         _sub(tmp, vc, out=tmp)
-        _min(tmp, dv, out=tmp)
-        _max(tmp, ndv, out=tmp)
+        if w.dv_nonzero:
+            _clamp(tmp, ndv, dv, out=tmp)
+        else:
+            _min(tmp, dv, out=tmp)
+            _max(tmp, ndv, out=tmp)
         _add(vc, tmp, out=vc)
         # 4. motor first-order lag (exact discretisation)
         v = self._v
@@ -509,12 +518,14 @@ class LeadScrewAxes:
         _copysign(tmp, e, out=tmp)
         if t_end - self._t_cmd <= s.feedforward_s:
             _add(tmp, self._vff, out=tmp)
-            _min(tmp, vmax, out=tmp)
-            _max(tmp, nvmax, out=tmp)
+            _clamp(tmp, nvmax, vmax, out=tmp)
         # acceleration limit, then r += vr h (unclipped into r: the old r is not needed)
         _sub(tmp, vr, out=tmp)
-        _min(tmp, dv, out=tmp)
-        _max(tmp, ndv, out=tmp)
+        if w.dv_nonzero:
+            _clamp(tmp, ndv, dv, out=tmp)
+        else:
+            _min(tmp, dv, out=tmp)
+            _max(tmp, ndv, out=tmp)
         _add(vr, tmp, out=vr)
         _mul(vr, w.hv, out=tmp)
         _add(r, tmp, out=r)
