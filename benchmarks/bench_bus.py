@@ -8,10 +8,11 @@ the bus emulation's own cost):
 - IR sweep: ``BusDriver.poll`` over one IR period (every binary sensor read once through
   the wires: address strobe, read, inverted read, checks, a ``Reading``), for 20 IR (the
   testbed's, on five modules) and 64 / 128 / 256 IR on one bus, and 300 IR on two buses
-  (one bus addresses at most 256 sensors). Baselines: (i) physics only: the same
-  ``ir_detect`` calls and ``Reading`` construction without the bus, isolating the bus
-  overhead; (ii) naive decoding: the same driver on a bus whose address strobe asks every
-  module's comparator in turn instead of the decode table.
+  (one bus addresses at most 256 sensors); and the block path (``poll_block`` with a
+  physics answering a run of reads at once, as the controller polls). Baselines: (i)
+  physics only: the same ``ir_detect`` calls and ``Reading`` construction without the
+  bus, isolating the bus overhead; (ii) naive decoding: the same driver on a bus whose
+  address strobe asks every module's comparator in turn instead of the decode table.
 - Sonar ranging cycle: one trigger transaction, counter start, echo edge, latch, distance
   (``poll`` over one 16 ms slot of a sonar-only bus), against physics only.
 - Actuator servo update for all 30 axes (``LeadScrewAxes.update`` by 1 ms: one sub-step),
@@ -51,6 +52,13 @@ class FakePhysics:
         return sensor_id % 3 == 0
 
 
+class FakeBlockPhysics(FakePhysics):
+    """The same answers, also for a run of reads at once (the driver's block path)."""
+
+    def ir_detect_many(self, sensor_ids, times):
+        return sensor_ids % 3 == 0
+
+
 class BroadcastBus(SensorBus):
     """Naive decoding: every module's comparator is asked on each address strobe."""
 
@@ -80,22 +88,23 @@ def testbed_ir_config():
     return BusConfig(tuple(mods))
 
 
-def make_driver(config, bus_cls=SensorBus, schedule=None):
-    physics, sonar = FakePhysics(), SonarSpec()
+def make_driver(config, bus_cls=SensorBus, schedule=None, physics=None):
+    physics, sonar = physics or FakePhysics(), SonarSpec()
     bus = bus_cls()
     for m in config.modules:
         bus.attach(InterfaceModule(m, physics, sonar), drives_irq=bool(m.ultrasonic))
     return BusDriver(bus, config, schedule or PollSchedule(ir_period_s=IR_PERIOD), sonar)
 
 
-def stepper(drivers, dt):
-    """A callable that advances ``drivers`` by ``dt`` per call and polls them."""
+def stepper(drivers, dt, block=False):
+    """A callable that advances ``drivers`` by ``dt`` per call and polls them (``block``:
+    ``poll_block``, the IR reads of the block path as arrays, as the controller polls)."""
     state = {"t": 0.0}
 
     def step():
         state["t"] += dt
         for d in drivers:
-            d.poll(state["t"])
+            d.poll_block(state["t"]) if block else d.poll(state["t"])
 
     return step
 
@@ -129,6 +138,9 @@ def bench_ir():
         fast = median_time(stepper([make_driver(c) for c in configs], IR_PERIOD))
         naive = median_time(stepper([make_driver(c, BroadcastBus) for c in configs], IR_PERIOD))
         bare = median_time(physics_only(range(n), IR_PERIOD, SensorKind.IR))
+        blocks = [make_driver(c, physics=FakeBlockPhysics()) for c in configs]
+        assert all(d.reads_blocks for d in blocks)
+        block = median_time(stepper(blocks, IR_PERIOD, block=True))
         rows.append(
             [
                 label,
@@ -138,6 +150,8 @@ def bench_ir():
                 format_ratio(fast / bare),
                 format_time(naive),
                 format_ratio(naive / fast),
+                format_time(block),
+                format_ratio(fast / block),
             ]
         )
     print_table(
@@ -149,6 +163,8 @@ def bench_ir():
             "bus / physics",
             "naive decode",
             "naive / table",
+            "block path",
+            "one at a time / block",
         ],
         rows,
         title="IR sweep: every binary sensor read once (BusDriver.poll over 1 ms)",

@@ -42,6 +42,11 @@ which applies where the wires are healthy and untraced and the addressed module 
 and reads the slot directly) and builds the :class:`Reading` itself; everything else
 (faults, traces, modules that change the protocol) goes through
 :meth:`SensorBus.exchange <console.testbed.bus.SensorBus.exchange>`, with the same outcome.
+Where every binary sensor of a bus is such an IR slot and the physics answers many reads
+at once (``ir_detect_many``; the emulated testbed's, the paper's bus included),
+:meth:`BusDriver.poll_block` schedules the reads between two sonar triggers as arrays and
+asks the physics once for them: the same transactions at the same times, the same bus
+state and readings.
 """
 
 from __future__ import annotations
