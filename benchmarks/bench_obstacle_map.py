@@ -14,12 +14,13 @@ with it off (the code before the map), medians in the same run.
    refresh), the rest are silent (their free cones are tested against the map). "static":
    the arm stands still, so every call does the same work; "sliding": it slides 1 mm per
    cycle along its length, back and forth over 4 cm, so the sensors' remembered clearances
-   and candidates run out and are measured again now and then (the median over runs of
-   many calls includes those). Timed: ``update`` (checked) and ``_update`` (what the fast
-   loop calls), against the same model written as a loop over the sensors (numpy over the
-   points for each sensor) and, with ``--baseline PATH``, the map of another checkout (its
-   ``planner/obstacle_map.py``, e.g. the code before this one). All give the same map
-   (checked before timing).
+   and candidates run out and are measured again now and then (a timed run is one
+   back-and-forth, 80 calls, so its mean includes those). Timed: ``update`` (checked) and
+   ``_update`` (what the fast loop calls), against the same model written as a loop over
+   the sensors (numpy over the points for each sensor) and, with ``--baseline PATH``, the
+   map of another checkout (its ``planner/obstacle_map.py``, e.g. the code before this
+   one). Each on its own map fed the same cycles; all give the same map (checked after
+   timing).
 2. §5's fast cycle. The §5 scenario (paper layout) runs on the virtual clock in two
    controllers at once, the map on and off (and, with ``--baseline``, on with the
    baseline's map), advanced in turns of 0.1 s in a random order; every fast tick from
@@ -169,33 +170,53 @@ class Cycles:
         return self.t, self.rows, pos, self.ax, self.ranges, self.det
 
 
+PERIOD = 80
+"""Calls per timed run: one back-and-forth of the sliding arm (40 mm out, 40 mm back)."""
+
+
 def update_case(k: int, n_points: int, n_detect: int, sliding: bool, base) -> dict:
-    """Medians (s) of one cycle's update: checked, unchecked, the loop, the baseline's."""
+    """Medians (s) of one cycle's update: checked, unchecked, the loop, the baseline's.
+
+    Each is timed on a map of its own, filled alike and fed the same cycles, ``PERIOD``
+    calls per run: with the arm sliding, the map goes on changing (the points the detecting
+    sensors leave pile up where no cone clears them, and nothing ages), so every variant is
+    timed over the same sequence of maps, whatever its speed. They agree at the end.
+    """
     sensors, pos, ax = skin(k)
-    m = filled_map(current, sensors, pos, ax, n_points)
-    loop = LoopMap(m)
-    b = filled_map(base, sensors, pos, ax, n_points) if base is not None else None
-    cyc = Cycles(pos, ax, n_detect, sliding, m.t + 1.0)
-    t, rows, p, a, rng, det = cyc.next()  # reach the steady state, check they agree
-    m.update(t, rows, p, a, rng, det)
-    loop.update(t, rows, p, a, det)
-    assert np.array_equal(m.points(), loop.xy) and len(m) == n_points
-    if b is not None:
-        b.update(t, rows, p, a, rng, det)
-        assert np.array_equal(m.points(), b.points()) and np.array_equal(m.weights(), b.weights())
+
+    def fresh(module):
+        m = filled_map(module, sensors, pos, ax, n_points)
+        return m, Cycles(pos, ax, n_detect, sliding, m.t + 1.0)
+
+    maps = {"update": fresh(current), "_update": fresh(current)}
+    loop_map, loop_cyc = fresh(current)
+    loop = LoopMap(loop_map)
+    if base is not None:
+        maps["baseline"] = fresh(base)
+    calls = {
+        "update": lambda m, c: m.update(*c.next()),
+        "_update": lambda m, c: m._update(*c.next()),
+        "baseline": lambda m, c: m.update(*c.next()),
+    }
+    out = {}
+    for name, (m, cyc) in maps.items():
+        out[name] = median_time(lambda m=m, cyc=cyc, f=calls[name]: f(m, cyc), number=PERIOD)
 
     def loop_update():
-        t, rows, p, a, _, det = cyc.next()
+        t, rows, p, a, _, det = loop_cyc.next()
         loop.update(t, rows, p, a, det)
 
-    out = {
-        "update": median_time(lambda: m.update(*cyc.next())),
-        "_update": median_time(lambda: m._update(*cyc.next())),
-        "loop": median_time(loop_update, repeat=7),
-    }
-    if b is not None:
-        out["baseline"] = median_time(lambda: b.update(*cyc.next()))
+    out["loop"] = median_time(loop_update, repeat=3, number=PERIOD)
+    m = maps["update"][0]
+    for other, _ in maps.values():  # the same cycles: the same map
+        assert np.array_equal(m.points(), other.points())
+        assert np.array_equal(m.weights(), other.weights())
     assert len(m) == n_points
+    n_loop = loop_cyc.n  # the loop ran fewer cycles: compare it at its own count
+    check, check_cyc = fresh(current)
+    for _ in range(n_loop):
+        check._update(*check_cyc.next())
+    assert np.array_equal(check.points(), loop.xy)
     return out
 
 

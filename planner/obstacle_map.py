@@ -87,9 +87,13 @@ The fast loop updates the map every cycle, so the tests above are culled without
 result: each sensor row remembers where it was last tested against every point, the few
 points near it then and how far all the others were (``ObstacleMap._triage``); until it has
 moved about ``_CLEARANCE_PAD`` or a point was added near it, its free sector is tested
-against those few points only, or not at all. :class:`StationWatch` does the same for the
-station rectangles asked about every cycle. Points found near are tested with the very sums
-of the full test, so the points, weights and hits are those of testing every pair.
+against those few points only, or not at all; and those few are tested again only once the
+cone has moved (by the triangle inequality, its translation plus its range times the turn
+of its axis) as far as they were from it at their last test. The points a sector holds
+are taken from that test itself, so a reading whose cone reaches a point it remembers is
+not tested against every point. :class:`StationWatch` does the same for the station
+rectangles asked about every cycle. Points found near are tested with the very sums of the
+full test, so the points, weights and hits are those of testing every pair.
 
 Shapes and units: positions (k, 2) and points (M, 2) in m, base frame (x, y); axes unit
 vectors; times in s; weights dimensionless.
@@ -146,9 +150,16 @@ _FEW_REFRESHES = 24
 ``arc_points``) are first tried, on floats, as refreshes of their sensors' last points
 (fewer small numpy calls than the vectorised merge)."""
 
-_MAX_CANDIDATES = 32
+_MAX_CANDIDATES = 64
 """Most points a sensor row remembers as near it (``ObstacleMap._triage``); with more, it
-is tested against every point while it stays that close to them."""
+keeps the nearest and is tested against every point once it has moved as far as the next
+(the points it remembers that the map no longer holds are forgotten first)."""
+
+_CONE_ANGLE_PAD = 3.0 * math.sqrt(2.0 * _AXIS_TOLERANCE)
+"""How far (rad) a cone tested with an axis off unit length by up to ``_AXIS_TOLERANCE``
+(and the slack below) may reach beyond its half-angle, with room to spare: the candidates'
+gap G_k (``ObstacleMap._triage``) is taken this much times (ρ_max + ``_CLEARANCE_PAD``)
+short."""
 
 _CONE_SLACK = 1e-12
 """Slack (m) of the cone test (q − p)·a ≥ ρ cos α, so the arc points a sensor put at ±α
@@ -253,6 +264,15 @@ class ObstacleMap:
         self._near = _NearPoints(k)  # C_k
         self._quick = np.full(k, -np.inf)  # E_k ≤ D_k: no point at all is nearer (m)
         self._query_r = np.zeros(k)
+        # Per sensor row: the pose Q_k, B_k its candidates were last tested at and G_k, a
+        # distance every candidate kept from the sector C(Q_k, B_k, α, ρ_max) (m; −inf: test
+        # them), less the margin (m) that covers rounding and axes off unit length.
+        self._cand_p = np.zeros((k, 2))
+        self._cand_a = np.zeros((k, 2))
+        self._cand_g = np.full(k, -np.inf)
+        r_max = sensors.max_range
+        self._cand_margin = 1e-12 + (r_max + _CLEARANCE_PAD) * _CONE_ANGLE_PAD
+        self._r_max_f = r_max.tolist()
         self._xy = np.zeros((0, 2))
         self._sorted = None  # (axis, order, sorted coordinate) of _xy, see _slabs
         self._seen = np.zeros(0)
@@ -430,28 +450,70 @@ class ObstacleMap:
     def _clear_free(self, rows, pos, ax, free) -> None:
         """c_i ← γ^{m_i} c_i, m_i the free sectors containing point i; drop c_i < c_min.
 
-        Only the readings whose sector may hold a point are tested against every point
-        (:meth:`_triage`); those whose rows remember the only points that could be in it
-        first test these (the same sums).
+        Only the readings whose sector may hold a point are tested (:meth:`_triage`): those
+        whose rows remember the only points that could be in it against these (the same
+        sums), the rest against every point.
         """
-        work = self._triage(rows, pos, free)
+        work = self._triage(rows, pos, ax, free)
         if work is None:
             return
         few, full = work
-        if few.size:  # the sector holds one of the row's candidates: test it all
-            r, near, cos_a = rows[few], self._near, self.sensors.cos_a
-            if few.size <= _FEW_IN_PYTHON:
-                holds = [_cone_holds(near.xy[r_j, : near.n[r_j]].tolist(), pos[j], ax[j],
-                                     cos_a[r_j], free[j])
-                         for j, r_j in zip(few.tolist(), r.tolist(), strict=True)]  # fmt: skip
-            else:
-                cxy = near.xy[r, : near.n[r].max()]  # the places in use
-                holds = _cones_hold(cxy, pos[few], ax[few], cos_a[r], free[few])
-            full = np.concatenate([full, few[holds]])
-        if full.size == 0:
+        found = self._candidates_inside(rows, pos, ax, free, few) if few.size else None
+        if full.size:
+            inside = self._full_inside(rows, pos, ax, free, full)
+            if inside is not None:
+                found = inside if found is None else np.concatenate([found, inside])
+        if found is None or found.size == 0:
             return
+        m = np.bincount(found, minlength=self._id.size)
+        hit = m > 0
+        self._conf[hit] *= self.config.clear_factor ** m[hit]
+        keep = self._conf >= self.config.drop_below
+        if not keep.all():
+            self._keep(keep)
+
+    def _candidates_inside(self, rows, pos, ax, free, few) -> np.ndarray | None:
+        """The readings ``few`` (int (n,)) against their rows' candidates: the index of the
+        point of each (reading, candidate) pair in the reading's free sector (None: none),
+        by the sums of the full test; the rows' Q_k, B_k and G_k are set from the same
+        differences (:meth:`_triage`)."""
+        r, near, cos_a = rows[few], self._near, self.sensors.cos_a
+        if few.size <= _FEW_IN_PYTHON:  # on floats: fewer numpy calls
+            ids, idx, sin_a = [], [], self.sensors.sin_a
+            for j, r_j in zip(few.tolist(), r.tolist(), strict=True):
+                n = near.n[r_j]
+                inside, gap = _cone_inside(near.xy[r_j, :n].tolist(), pos[j], ax[j],
+                                           cos_a[r_j], sin_a[r_j], free[j],
+                                           self._r_max_f[r_j])  # fmt: skip
+                for c in inside:
+                    ids.append(near.ids[r_j, c])
+                    idx.append(near.idx[r_j, c])
+                self._cand_g[r_j] = gap * (1.0 - _CLEARANCE_SHRINK) - self._cand_margin[r_j]
+            found = self._current(np.array(ids), np.array(idx)) if ids else None
+        else:
+            c_used = int(near.n[r].max())
+            if c_used == 0:  # none left (gone since): nothing to test
+                self._cand_p[r], self._cand_a[r] = pos[few], ax[few]
+                self._cand_g[r] = np.inf
+                return None
+            cxy = near.xy[r, :c_used]  # the places in use
+            r_in, c_in, gap = _cones_inside(cxy, pos[few], ax[few], cos_a[r],
+                                            self.sensors.sin_a[r], free[few],
+                                            self.sensors.max_range[r])  # fmt: skip
+            self._cand_g[r] = gap * (1.0 - _CLEARANCE_SHRINK) - self._cand_margin[r]
+            found = None
+            if r_in.size:
+                found = self._current(near.ids[r[r_in], c_in], near.idx[r[r_in], c_in])
+        self._cand_p[r], self._cand_a[r] = pos[few], ax[few]
+        if found is not None:
+            found = found[found >= 0]  # a candidate gone since is in no sector
+        return found
+
+    def _full_inside(self, rows, pos, ax, free, full) -> np.ndarray | None:
+        """The readings ``full`` (int (n,)) against every point: the index of the point of
+        each (reading, point) pair in the reading's free sector (None: none); the rows'
+        P_k, C_k and D_k are set from the same distances (:meth:`_pairs`)."""
         if full.size < rows.size:
-            full.sort()
             rows, pos, ax, free = rows[full], pos[full], ax[full], free[full]
         si, pi, dx, dy, rho2 = self._pairs(self._xy, rows, pos, free, distances=True)
         f2 = free * free
@@ -459,26 +521,19 @@ class ObstacleMap:
             n_pts = rho2.shape[1]
             near = np.flatnonzero(rho2 < f2[:, None])  # closer than the free range
             if near.size == 0:
-                return
+                return None
             si, pi = near // n_pts, near % n_pts
             dx, dy, rho2 = dx.ravel()[near], dy.ravel()[near], rho2.ravel()[near]
         else:
             near = np.flatnonzero(rho2 < f2[si])
             if near.size == 0:
-                return
+                return None
             si, pi = si[near], pi[near]
             dx, dy, rho2 = dx[near], dy[near], rho2[near]
         # then the angle: (q − p)·a ≥ ρ cos α
         along = dx * ax[:, 0][si] + dy * ax[:, 1][si]
         inside = along >= self.sensors.cos_a[rows][si] * np.sqrt(rho2) - _CONE_SLACK
-        if not inside.any():
-            return
-        m = np.bincount(pi[inside], minlength=self._id.size)
-        hit = m > 0
-        self._conf[hit] *= self.config.clear_factor ** m[hit]
-        keep = self._conf >= self.config.drop_below
-        if not keep.all():
-            self._keep(keep)
+        return pi[inside] if inside.any() else None
 
     def _add(self, t, rows, pos, ax, rng, ir_hit, echo, min_r, eps) -> None:
         """New points of this update's detections, merged into their sensors' last ones.
@@ -602,7 +657,7 @@ class ObstacleMap:
         return True
 
     # -- what each sensor row may see: the culling ------------------------------------------
-    def _triage(self, rows, pos, free):
+    def _triage(self, rows, pos, ax, free):
         """Which readings need which free-sector test, from what their rows remember.
 
         Row k keeps a position P_k, up to ``_MAX_CANDIDATES`` points near it (its candidates
@@ -613,12 +668,22 @@ class ObstacleMap:
         lies within the free range ρ_free of p, the reading's free sector is empty; when
         s < D_k only those of C_k may: the sector needs testing against C_k only.
 
+        The candidates themselves are tested only when the cone may have reached one: at
+        its last test against them (at the pose Q_k, B_k) every candidate was at least G_k
+        from the sector C(Q_k, B_k, α, ρ_max), and every point of the sector now,
+        C(p, a, α, ρ_free) with ρ_free ≤ ρ_max, lies within |p − Q_k| + ρ_max |a − B_k| of
+        a point of that one (p + ρ e_a(φ) against Q_k + ρ e_B(φ): the same offset turned).
+        While that is less than G_k no candidate is in the sector (a point added as a
+        candidate since sets G_k to −inf).
+
         Parameters
         ----------
         rows : ndarray of int, shape (k,)
             The readings' layout rows.
         pos : ndarray, shape (k, 2)
             Their positions (m).
+        ax : ndarray, shape (k, 2)
+            Their unit axes.
         free : ndarray, shape (k,)
             Their free ranges (m; 0: no free sector).
 
@@ -637,13 +702,35 @@ class ObstacleMap:
         if need.size <= _FEW_IN_PYTHON:  # on floats: fewer numpy calls
             few, full = [], []
             for j in need.tolist():
-                if free[j] <= 0.0:  # a detection or a blind echo frees nothing
+                f = float(free[j])
+                if f <= 0.0:  # a detection or a blind echo frees nothing
                     continue
-                (few if span[j] < self._clearance[rows[j]] else full).append(j)
+                r = int(rows[j])
+                if span[j] >= self._clearance[r]:
+                    full.append(j)
+                    continue
+                r_max = self._r_max_f[r]
+                (qx, qy), (bx, by) = self._cand_p[r].tolist(), self._cand_a[r].tolist()
+                (px, py), (a_x, a_y) = pos[j].tolist(), ax[j].tolist()
+                reach = math.hypot(px - qx, py - qy) + r_max * math.hypot(a_x - bx, a_y - by)
+                if f > r_max or reach >= self._cand_g[r]:
+                    few.append(j)
+            if not few and not full:
+                return None
             return np.array(few, dtype=np.int64), np.array(full, dtype=np.int64)
         need = need[free[need] > 0.0]
-        moved = span[need] >= self._clearance[rows[need]]
-        return need[~moved], need[moved]
+        r = rows[need]
+        moved = span[need] >= self._clearance[r]
+        few, full = need[~moved], need[moved]
+        if few.size:  # and of those, the ones whose cone may have reached a candidate
+            r = r[~moved]
+            dq, da = pos[few] - self._cand_p[r], ax[few] - self._cand_a[r]
+            r_max = self.sensors.max_range[r]
+            reach = np.hypot(dq[:, 0], dq[:, 1]) + r_max * np.hypot(da[:, 0], da[:, 1])
+            few = few[(reach >= self._cand_g[r]) | (free[few] > r_max)]
+        if few.size == 0 and full.size == 0:
+            return None
+        return few, full
 
     def _pairs(self, xy, rows, pos, radius, distances: bool):
         """The (reading, point) pairs to test exactly: a superset of the pairs closer than
@@ -706,13 +793,14 @@ class ObstacleMap:
 
         ``beyond`` (k,) m: every point not among the pairs (r_i, p_i) (reading index,
         point index; ρ² (m²) of each) is at least this far from its reading. A row with
-        more than ``_MAX_CANDIDATES`` near points keeps none, and its nearest point's
-        distance as D_k.
+        more than ``_MAX_CANDIDATES`` = C near points keeps the C nearest, and the distance
+        of the next as D_k.
         """
         self._ref[rows] = pos
-        many, nearest2 = self._near.store(self, rows, r_i, p_i, rho2)
+        self._cand_g[rows] = -np.inf  # new candidates: test them next time
+        many, nearest2, cut2 = self._near.store(self, rows, r_i, p_i, rho2)
         nearest = np.sqrt(nearest2)
-        clear = np.where(many, nearest, beyond)
+        clear = np.where(many, np.sqrt(cut2), beyond)
         self._clearance[rows] = clear * (1.0 - _CLEARANCE_SHRINK)
         self._quick[rows] = np.minimum(nearest, clear) * (1.0 - _CLEARANCE_SHRINK)
 
@@ -724,7 +812,9 @@ class ObstacleMap:
         dy = self._ref[:, 1:2] - q[None, :, 1]
         low = np.hypot(dx, dy) * (1.0 - _CLEARANCE_SHRINK)  # (K, m')
         np.minimum(self._quick, low.min(axis=1), out=self._quick)
-        _take_near(self._near, self, self._clearance, low, added)
+        taken = _take_near(self._near, self, self._clearance, low, added)
+        if taken is not None:
+            self._cand_g[taken] = -np.inf  # new candidates: test them next time
 
     def _held(self, point_id: int, index: int) -> bool:
         """:meth:`_holds` of one point."""
@@ -746,6 +836,20 @@ class ObstacleMap:
             i = np.minimum(ids_now.searchsorted(ids[moved]), size - 1)
             held[moved] = ids_now[i] == ids[moved]
         return held
+
+    def _current(self, ids, idx) -> np.ndarray:
+        """(n,) int: the index now of each point of these ids (at indices ``idx`` when last
+        seen there), −1 where it is no longer held (ids are kept in increasing order)."""
+        ids_now, size = self._id, self._id.size
+        if size == 0:
+            return np.full(ids.shape, -1, dtype=np.int64)
+        idx = np.minimum(idx, size - 1)
+        moved = ids_now[idx] != ids
+        if moved.any():
+            idx = idx.copy()
+            where = np.minimum(ids_now.searchsorted(ids[moved]), size - 1)
+            idx[moved] = np.where(ids_now[where] == ids[moved], where, -1)
+        return idx
 
     def _slabs(self):
         """The points sorted for :func:`_near_pairs`, kept while they do not change."""
@@ -995,8 +1099,8 @@ class StationWatch:
             beyond = np.full(j.size, _CLEARANCE_PAD)
             r_i, p_i = si[near], pi[near]
         self._ref_p[j], self._ref_a[j] = p, a
-        many, nearest = self._near.store(m, j, r_i, p_i, dist[near])  # those inside first
-        clear = np.where(many, nearest, beyond)
+        many, nearest, cut = self._near.store(m, j, r_i, p_i, dist[near])  # inside first
+        clear = np.where(many, cut, beyond)
         margin = self._margin[j]
         self._clearance[j] = clear * (1.0 - _CLEARANCE_SHRINK) - margin
         self._quick[j] = np.minimum(nearest, clear) * (1.0 - _CLEARANCE_SHRINK) - margin
@@ -1026,13 +1130,15 @@ def _take_near(near: _NearPoints, m: ObstacleMap, clearance, low, added) -> None
     """New points (indices ``added`` (m',) in ``m``) at lower-bound distances ``low``
     (K, m') from K rows: where one is nearer than the row's D (``clearance`` (K,), updated in
     place), it becomes a candidate; where the row's candidates are full, D comes down to
-    it instead."""
+    it instead. Returns the rows that took a candidate (int, may repeat; None: none)."""
     r, c = np.nonzero(low < clearance[:, None])
     if r.size == 0:
-        return
+        return None
     untaken = near.add(m, r, added[c])
     if untaken.any():
         np.minimum.at(clearance, r[untaken], low[r[untaken], c[untaken]])
+        r = r[~untaken]
+    return r
 
 
 class _NearPoints:
@@ -1059,7 +1165,7 @@ class _NearPoints:
     def store(self, m: ObstacleMap, rows, r_i, p_i, key):
         """Replace the candidates of ``rows`` (int (k,), distinct) by the points ``p_i``
         (indices in ``m``) paired with them (``r_i``: indices into ``rows``), smallest
-        ``key`` first. A row with more than C keeps none.
+        ``key`` first. A row with more than C keeps the C smallest.
 
         Returns
         -------
@@ -1067,25 +1173,31 @@ class _NearPoints:
             The rows with more than C.
         smallest : ndarray, shape (k,)
             The smallest ``key`` of each row's pairs (inf: none).
+        cut : ndarray, shape (k,)
+            Where ``many``: the smallest ``key`` of the pairs not kept (every one not kept
+            is at least this); elsewhere inf.
         """
+        c = _MAX_CANDIDATES
         counts = np.bincount(r_i, minlength=rows.size)
-        many = counts > _MAX_CANDIDATES
+        many = counts > c
         smallest = np.full(rows.size, np.inf)
+        cut = np.full(rows.size, np.inf)
         self.xy[rows] = np.nan
-        self.n[rows] = np.where(many, 0, counts)
+        self.n[rows] = np.minimum(counts, c)
         if r_i.size:
             order = np.lexsort((key, r_i))  # by row, then nearest first
-            r_i, p_i = r_i[order], p_i[order]
+            r_i, p_i, key = r_i[order], p_i[order], key[order]
             start = np.cumsum(counts) - counts
             some = counts > 0
-            smallest[some] = key[order][start[some]]
+            smallest[some] = key[start[some]]
+            cut[many] = key[start[many] + c]
             rank = np.arange(r_i.size) - start[r_i]
-            keep = ~many[r_i]
+            keep = rank < c
             row, rank, p_i = rows[r_i[keep]], rank[keep], p_i[keep]
             self.xy[row, rank] = m._xy[p_i]
             self.ids[row, rank] = m._id[p_i]
             self.idx[row, rank] = p_i
-        return many, smallest
+        return many, smallest, cut
 
     def add(self, m: ObstacleMap, r, p_i) -> np.ndarray:
         """Append the points ``p_i`` (indices in ``m``) to the candidates of rows ``r``
@@ -1095,6 +1207,9 @@ class _NearPoints:
         r_s, p_s = r[order], p_i[order]
         cnt = np.bincount(r_s, minlength=self.n.size)
         fits = self.n + cnt <= _MAX_CANDIDATES
+        if not fits.all():  # first forget the candidates the map no longer holds
+            self._compact(m, np.flatnonzero(~fits))
+            fits = self.n + cnt <= _MAX_CANDIDATES
         take = fits[r_s]
         rank = self.n[r_s] + np.arange(r_s.size) - (np.cumsum(cnt) - cnt)[r_s]
         row, rank, p_s = r_s[take], rank[take], p_s[take]
@@ -1106,36 +1221,77 @@ class _NearPoints:
         untaken[order[~take]] = True
         return untaken
 
+    def _compact(self, m: ObstacleMap, rows) -> None:
+        """Drop from the candidates of ``rows`` (int (R,)) the points ``m`` no longer
+        holds, keeping the others in order (with their indices now)."""
+        c = _MAX_CANDIDATES
+        n = self.n[rows]
+        used = np.arange(c)[None, :] < n[:, None]  # (R, C)
+        now = np.full((rows.size, c), -1, dtype=np.int64)
+        now[used] = m._current(self.ids[rows][used], self.idx[rows][used])
+        held = now >= 0
+        order = np.argsort(~held, axis=1, kind="stable")  # the held first, in order
+        kept = held.sum(axis=1)
+        place = np.arange(c)[None, :] < kept[:, None]
+        xy = np.take_along_axis(self.xy[rows], order[..., None], axis=1)
+        xy[~place] = np.nan
+        self.xy[rows] = xy
+        self.ids[rows] = np.take_along_axis(self.ids[rows], order, axis=1)
+        self.idx[rows] = np.take_along_axis(now, order, axis=1)
+        self.n[rows] = kept
 
-def _cones_hold(cxy, p, a, cos_a, free) -> np.ndarray:
-    """(n,) bool: readings with a candidate in their free sector C(p, a, α, free).
 
-    ``cxy`` (n, C, 2) m (NaN: none); ``p`` (n, 2) m; ``a`` (n, 2) unit axes; ``cos_a`` and
-    ``free`` (n,): the sums of the full test (a point no longer held counts too: the caller
-    then tests every point).
+def _cones_inside(cxy, p, a, cos_a, sin_a, free, r_max):
+    """The (reading, candidate) pairs with the candidate in the reading's free sector
+    C(p, a, α, free), and how far every candidate is from the sector C(p, a, α, r_max).
+
+    ``cxy`` (n, C, 2) m (NaN: none); ``p`` (n, 2) m; ``a`` (n, 2) unit axes; ``cos_a``,
+    ``sin_a``, ``free`` and ``r_max`` (n,): the sums of the full test, and ρ_max (m).
+
+    Returns
+    -------
+    r_in, c_in : ndarray of int, shape (P,)
+        The pairs, indices into ``cxy``'s first two axes.
+    gap : ndarray, shape (n,)
+        Per reading, a lower bound of the distance (m) of its candidates from
+        C(p, a, α, r_max) (:func:`_cone_inside`; NaN: none).
     """
     dx = cxy[..., 0] - p[:, 0:1]
     dy = cxy[..., 1] - p[:, 1:2]
     rho2 = dx * dx + dy * dy
-    near = rho2 < (free * free)[:, None]
-    if not near.any():
-        return np.zeros(p.shape[0], dtype=bool)
-    along = dx * a[:, 0:1] + dy * a[:, 1:2]
-    return (near & (along >= cos_a[:, None] * np.sqrt(rho2) - _CONE_SLACK)).any(axis=1)
+    ax_x, ax_y = a[:, 0:1], a[:, 1:2]
+    along = dx * ax_x + dy * ax_y
+    rho = np.sqrt(rho2)
+    inside = (rho2 < (free * free)[:, None]) & (along >= cos_a[:, None] * rho - _CONE_SLACK)
+    r_in, c_in = np.nonzero(inside)
+    # a lower bound of each one's distance from C(p, a, α, ρ_max) (:func:`_cone_inside`)
+    beside = np.abs(dy * ax_x - dx * ax_y) * cos_a[:, None] - along * sin_a[:, None]
+    gap = np.fmax(beside, rho - r_max[:, None])
+    return r_in, c_in, np.fmin.reduce(gap, axis=1)  # NaN (an unused place) ignored
 
 
-def _cone_holds(cands, p, a, cos_a, free) -> bool:
-    """:func:`_cones_hold` of one reading, on floats: ``cands`` a list of (x, y)."""
+def _cone_inside(cands, p, a, cos_a, sin_a, free, r_max) -> tuple[list[int], float]:
+    """:func:`_cones_inside` of one reading, on floats: ``cands`` a list of (x, y); the
+    places in it of those in the sector, and the gap.
+
+    The gap: a point q at ``along`` = (q − p)·a, ``across`` = |(q − p)·a⊥|, ρ = |q − p| is
+    at least max(across cos α − along sin α, ρ − ρ_max) from the sector C(p, a, α, ρ_max):
+    the first is its distance beyond the line of the sector's nearer edge (the sector lies
+    on the other side), the second beyond the disc of radius ρ_max."""
     px, py = p.tolist()
     ax_x, ax_y = a.tolist()
-    ca, f = float(cos_a), float(free)
+    ca, sa, f, r_m = float(cos_a), float(sin_a), float(free), float(r_max)
     f2 = f * f
-    for x, y in cands:
+    out, gap = [], math.inf
+    for c, (x, y) in enumerate(cands):
         dx, dy = x - px, y - py
         rho2 = dx * dx + dy * dy
-        if rho2 < f2 and dx * ax_x + dy * ax_y >= ca * math.sqrt(rho2) - _CONE_SLACK:
-            return True
-    return False
+        along = dx * ax_x + dy * ax_y
+        rho = math.sqrt(rho2)
+        if rho2 < f2 and along >= ca * rho - _CONE_SLACK:
+            out.append(c)
+        gap = min(gap, max(abs(dy * ax_x - dx * ax_y) * ca - along * sa, rho - r_m))
+    return out, gap
 
 
 def _any_per_reading(si, inside, k: int) -> np.ndarray:

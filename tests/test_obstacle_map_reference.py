@@ -238,3 +238,56 @@ def test_a_station_watch_refuses_bad_input():
         watch.hits([[0.0, 0.0], [1.0, 0.0]], [[1.0, 0.0]])
     with pytest.raises(ValueError, match="unit vectors"):
         watch.hits([[0.0, 0.0]], [[2.0, 0.0]])
+
+
+def sliding_arm(rng: np.random.Generator, sensors: SensorArray, cycles: int):
+    """Readings of an arm along y sliding back and forth by 0.5-2 mm per cycle over a few
+    cm and slowly bending (every axis turning a little), with a random few IR sensors
+    detecting for stretches of cycles (their points are left behind where the arm slid on,
+    and the neighbours' cones sweep over them) and the sonars echoing off a wall."""
+    k = len(sensors)
+    side = np.where(np.arange(k) % 2 == 0, 1.0, -1.0)
+    s = np.asarray(sensors.s)
+    base = np.stack([0.15 * side, s], axis=1)
+    detect = rng.random(k) < 0.1
+    t, offset, step, bend = 0.0, 0.0, 1e-3, 0.0
+    for _ in range(cycles):
+        t += 0.002
+        offset += step
+        if abs(offset) > 0.03 or rng.random() < 0.02:  # turn back
+            step = -np.sign(offset) * rng.uniform(0.5e-3, 2e-3)
+        bend += rng.normal(0.0, 2e-4)
+        angle = np.where(side > 0, 0.0, math.pi) + bend * s
+        axes = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+        pos = base + np.array([0.0, offset]) + 0.001 * bend * s[:, None]
+        flip = rng.random(k) < 0.02
+        detect = np.where(flip, ~detect, detect)
+        rows = np.flatnonzero(rng.random(k) < 0.9)
+        ranges = np.where(sensors.us, 0.6 + 0.01 * rng.standard_normal(k), np.nan)
+        yield t, rows, pos[rows], axes[rows], ranges[rows], detect[rows], pos, axes
+
+
+@pytest.mark.parametrize(("seed", "n_ir", "n_us", "max_points"), [(5, 300, 0, 1000),
+                                                                   (6, 120, 11, 300)])
+def test_the_map_agrees_exactly_with_the_plain_model_on_a_sliding_arm(
+    seed, n_ir, n_us, max_points
+):
+    length = 4.88
+    sensors = arm_layout(n_ir, n_us, length)
+    cfg = ObstacleMapConfig(max_points=max_points, decay_s=0.5)
+    m, ref = ObstacleMap(sensors, cfg), PlainMap(sensors, cfg)
+    ir = np.flatnonzero(~sensors.us)
+    reach = sensors.max_range[ir]
+    half = np.full(ir.size, 0.5 * length / (n_ir // 2 + 1))
+    watch = StationWatch(m, reach, half)
+    rng = np.random.default_rng(seed)
+    cleared = 0
+    for t, rows, pos, ax, ranges, det, all_pos, all_ax in sliding_arm(rng, sensors, 250):
+        m.update(t, rows, pos, ax, ranges, det)
+        before = sum(p["conf"] < 1.0 for p in ref.points)
+        ref.update(t, rows, pos, ax, ranges, det)
+        cleared += sum(p["conf"] < 1.0 for p in ref.points) > before
+        assert_same(m, ref, t)
+        expected = ref.hits(all_pos[ir], all_ax[ir], reach, half)
+        np.testing.assert_array_equal(watch.hits(all_pos[ir], all_ax[ir]), expected)
+    assert len(m) > 0.2 * max_points and cleared > 10  # points were left and swept over
