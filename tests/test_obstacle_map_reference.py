@@ -267,11 +267,10 @@ def sliding_arm(rng: np.random.Generator, sensors: SensorArray, cycles: int):
         yield t, rows, pos[rows], axes[rows], ranges[rows], detect[rows], pos, axes
 
 
-@pytest.mark.parametrize(("seed", "n_ir", "n_us", "max_points"), [(5, 300, 0, 1000),
-                                                                   (6, 120, 11, 300)])
-def test_the_map_agrees_exactly_with_the_plain_model_on_a_sliding_arm(
-    seed, n_ir, n_us, max_points
-):
+@pytest.mark.parametrize(
+    ("seed", "n_ir", "n_us", "max_points"), [(5, 300, 0, 1000), (6, 120, 11, 300)]
+)
+def test_the_map_agrees_exactly_with_the_plain_model_on_a_sliding_arm(seed, n_ir, n_us, max_points):
     length = 4.88
     sensors = arm_layout(n_ir, n_us, length)
     cfg = ObstacleMapConfig(max_points=max_points, decay_s=0.5)
