@@ -146,6 +146,8 @@ class ContactMonitor:
                 return None
         self._cert = None
         self.tests += 1
+        if not placed.home:  # no obstacles: nothing to screen (the arm's nodes not needed)
+            return None
         nodes = chain.nodes
         gap = screen_gaps(nodes, placed, self.margin)
         if gap is None:  # no obstacles

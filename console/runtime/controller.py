@@ -33,6 +33,7 @@ from console.runtime.controller_config import ControllerConfig, poll_schedule
 from console.runtime.handlers import CommandHandlers
 from console.runtime.inbox import Inbox, PendingCommand
 from console.runtime.obstacle_memory import ObstacleMemory
+from console.runtime.plan_memo import PlanMemo
 from console.runtime.publisher import Frame, FrameComposer, Publisher, clearances, truss_samples
 from console.runtime.reachability import Reachability
 from console.runtime.safety import EStopLane, SafetyLatch
@@ -78,6 +79,8 @@ class Controller:
             config.stroke_start, config.stroke_gain, config.stroke_max_step,
             config.ik_iterations, config.reference_tolerance,
             fit_usage_limit(config)))  # fmt: skip
+        # an arm at rest plans the same jobs again (``planner.plan`` looked up at each miss)
+        self.plans = PlanMemo(lambda job, between: self.planner.plan(job, between))
         self.fsm_state = FSMState.at_rest(self.modes.zeros())
         self._reference_a = self.fsm_state.a  # the factors the reference was built from
         self.book = CommandBook(config.world, config.fsm, config.fsm_enabled, config.psm_enabled)
@@ -285,7 +288,7 @@ class Controller:
             self.fsm_state = homed
         job = self._slow_job(t)
         if worker is None or self.planner.is_light(job):  # an arm at rest: in place
-            self._apply_slow(self.planner.plan(job, self._servo_due))
+            self._apply_slow(self.plans.plan(job, self._servo_due))
         else:
             worker.submit(job)
 

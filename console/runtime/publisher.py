@@ -256,6 +256,19 @@ class FrameComposer:
             escalations=tuple(shape.escalator.escalations),
             via=tuple(v.pose for v in book.via), via_index=book.via_index, world=book.world,
             placed=placed, timing=ctl.timing, settings=self._settings[1],
-            obstacle_map=memory.table(),
+            obstacle_map=_map_table(memory),
         )  # fmt: skip
         return frame
+
+
+#: The table of an empty obstacle map, (0, 3), shared read-only by the frames.
+_EMPTY_TABLE = np.empty((0, 3))
+_EMPTY_TABLE.setflags(write=False)
+
+
+def _map_table(memory) -> np.ndarray | None:
+    """``memory.table()``: (M, 3) x, y (m), weight; None when the map is off. An empty
+    map's table is the shared empty one (an idle console maps nothing)."""
+    if not memory.enabled:
+        return None
+    return _EMPTY_TABLE if len(memory.map) == 0 else memory.table()

@@ -44,8 +44,10 @@ class Polled(NamedTuple):
     def newest(cls, parts: list[Polled]) -> Polled:
         """The parts (each in time order, the later parts newer) with the newest reading
         of each sensor kept."""
-        if len(parts) == 1 and np.unique(parts[0].rows).size == parts[0].rows.size:
-            return parts[0]
+        if len(parts) == 1:
+            rows = parts[0].rows
+            if len(set(rows.tolist())) == rows.shape[0]:  # distinct (a set: cheaper on few)
+                return parts[0]
         rows = np.concatenate([p.rows for p in parts])
         ranges = np.concatenate([p.ranges for p in parts])
         det = np.concatenate([p.detected for p in parts])
