@@ -8,10 +8,10 @@ sensor that gives nothing for ``sensor_silence_periods`` of its period is a faul
 The binary (IR) sensors of a bus read on the block path are kept as arrays over the
 layout's IR rows, written from the buses' block reads
 (:meth:`console.testbed.driver.BusDriver.poll_block`) without a Python step per sensor,
-so a skin of hundreds of sensors costs about what the paper's 20 do. On a bus too small
-for the block path (the paper's layout) every reading comes one at a time and is only
-filed by sensor id; the detections and the silence times are gathered from that table
-once per cycle (the detections) or per silence check (the times), not per reading.
+so a skin of hundreds of sensors costs about what the paper's 20 do (the paper's bus
+reads its 20 IR on the block path too). Readings that come one at a time (the sonars) are
+only filed by sensor id; the detections and the silence times are gathered from that
+table once per cycle (the detections) or per silence check (the times), not per reading.
 """
 
 from __future__ import annotations
@@ -44,6 +44,8 @@ class Polled(NamedTuple):
     def newest(cls, parts: list[Polled]) -> Polled:
         """The parts (each in time order, the later parts newer) with the newest reading
         of each sensor kept."""
+        if len(parts) > 1:  # a bus with nothing polled this cycle adds an empty part
+            parts = [p for p in parts if p.rows.size] or parts[:1]
         if len(parts) == 1:
             rows = parts[0].rows
             if len(set(rows.tolist())) == rows.shape[0]:  # distinct (a set: cheaper on few)
