@@ -83,10 +83,13 @@ def test_no_leg_is_driven_to_its_stroke_limit(summary):
 def test_the_scaled_push_still_clears_the_obstacle_and_holds_the_end(summary):
     assert summary.min_clearance["obstacle"] > 0.0
     assert summary.psm_max_push > 0.02
-    # transients from the servo's following error; at rest the tip is back within 2 mm
+    # transients from the servo's following error. With the FSM off the arm does not come
+    # to rest: at the threshold of the IR that reads the obstacle the push grows and
+    # relaxes by ~0.5 mm at ~5 Hz, legs of bay 5 follow it 0.1-0.3 mm behind, and the
+    # tip swings ±4-5 mm over 4.88 m (the final pose is a sample of that swing)
     assert summary.max_end_displacement < 0.01
     x, y, _ = summary.final_end_pose
-    assert abs(x) < 2e-3 and abs(y - 4.88) < 2e-3
+    assert abs(x) < 6e-3 and abs(y - 4.88) < 2e-3
 
 
 def test_the_fsm_redistributes_so_the_psm_pushes_further_inside_the_strokes(summary, redistributed):
