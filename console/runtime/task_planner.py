@@ -122,8 +122,9 @@ class TaskPlanner:
         if self.mode == "executing" and book.via_index < len(book.via):
             goal = book.via[book.via_index].pose
             d = self.target.error_to(goal)
-            # The target waits while the legs are still catching up with the last shape, so
-            # the path is paced by what the actuators can do.
+            # The target waits while the legs cannot reach the last shape within a slow
+            # cycle (ShapeCommander.rate_limited), so the path is paced by what the
+            # actuators can do.
             step = np.zeros(3) if rate_limited else _limit(d, tu.task_speed * dt, tu.task_rate * dt)
             self.target = Pose.from_array(self.target.as_array() + step)
             if np.allclose(step, d) and math.hypot(goal.x - end[0], goal.y - end[1]) < (
