@@ -243,7 +243,9 @@ class ShapeCommander:
     def _command_shape(self, goal: Backbone, fit, dt: float) -> str:
         """Move the commanded shape toward ``goal`` and send its fitted legs.
 
-        The legs may move at most ``leg_rate_fraction`` of the actuator speed per cycle.
+        The legs may move at most ``leg_rate_fraction`` of the actuator speed per cycle,
+        and the step changes by at most ``leg_accel_fraction`` of the actuator acceleration
+        (dt² per cycle), braking in time to stop at the goal.
         When the goal is farther than that, the commanded *curve* moves part of the way:
         points and angles are blended between the last commanded curve and the goal. Both
         hold the end pose, and so does every blend, so the arm stays on end-holding shapes
