@@ -116,6 +116,7 @@ def run_one(job: tuple[str, float, int, float]) -> dict:
         "contact_runs": bool(s.contacts),
         "min_clearance": min(clear.values()),
         "closer": [gaps[o] - clear[o] for o in clear if o in seen],
+        "closer_ids": [o for o in clear if o in seen],
         "unseen_obstacles": sum(o not in seen for o in clear),
         "max_end_error": s.max_end_error, "hold_end_error": hold[0],
         "max_stroke_usage": s.max_stroke_usage,
@@ -194,6 +195,11 @@ def main() -> None:
     for r in rows:
         if r["error"]:
             print(f"failed: {r['layout']} bend {r['bend']} seed {r['seed']}: {r['error']}")
+    for r in rows:
+        for oid, c in zip(r.get("closer_ids", []), r.get("closer", []), strict=True):
+            if c > 0.010:
+                print(f"beyond gap: {r['layout']} bend {r['bend']:g} seed {r['seed']} {oid}: "
+                      f"{1e3 * c:.1f} mm closer than its gap")  # fmt: skip
     for r in rows:
         if r["error"] is None and not r["never_touched"]:
             print(f"touched: {r['layout']} bend {r['bend']:g} seed {r['seed']}: "
