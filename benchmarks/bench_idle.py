@@ -11,7 +11,7 @@ permitted, garbage collection between cycles, snapshots published at 30 Hz), und
     rest;
 (b) the default: ``RealtimeSettings()``, whose servo-only waits do not spin
     (``servo_spin_s = 0``) and whose other waits' spin adapts to the measured wake-up
-    lateness of the loop thread's sleeps (``AdaptiveSpin``: p90 + 20 µs, at most 0.3 ms).
+    lateness of the loop thread's sleeps (``AdaptiveSpin``: p99 + 20 µs, at most 0.3 ms).
 
 Runs alternate a, b, a, b, … (--rounds pairs of --seconds each, after a 2-s warm-up per
 run), so both configurations see the same load on this shared machine. For each

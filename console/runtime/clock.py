@@ -75,7 +75,10 @@ class AdaptiveSpin:
     Attributes
     ----------
     quantile : float
-        Fraction in (0, 1] of the kept wake-ups the spin covers (with the margin).
+        Fraction in (0, 1] of the kept wake-ups the spin covers (with the margin). The
+        default 0.99: on a quiet machine the p90 (≈ 63 µs) left the fast loop's p99
+        lateness at 2.0x a fixed 0.3 ms spin's (197 vs 97 µs); the p99 (≈ 110 µs) keeps
+        it at 1.02x for ~4 % of a core more (``benchmarks/bench_idle.py``).
     margin_s : float
         Added to that quantile (s), >= 0.
     min_s, max_s : float
@@ -86,7 +89,7 @@ class AdaptiveSpin:
         Samples between two updates of the spin, >= 1.
     """
 
-    quantile: float = 0.9
+    quantile: float = 0.99
     margin_s: float = 2e-5
     min_s: float = 0.0
     max_s: float = 3e-4
