@@ -146,7 +146,7 @@ def test_the_default_realtime_settings_and_clock_adapt_and_the_fixed_spin_stays_
     assert WallClock().adaptive and WallClock().spin is DEFAULT_SPIN
     fixed = WallClock(RealtimeSettings(spin_s=FIXED_SPIN_S).spin_s)
     assert not fixed.adaptive and fixed.spin == fixed.spin_s == FIXED_SPIN_S == 3e-4
-    assert "p90" in DEFAULT_SPIN.describe() and "300 µs" in DEFAULT_SPIN.describe()
+    assert "p99" in DEFAULT_SPIN.describe() and "300 µs" in DEFAULT_SPIN.describe()
 
 
 @pytest.mark.parametrize(
