@@ -120,3 +120,11 @@ def test_leg_commands_speed_up_and_slow_down_within_the_acceleration_bound():
     # the first cycles start from rest
     moving = np.flatnonzero(s > 0)
     assert s[moving[0]] <= accel * (1 + 1e-6)
+
+
+@pytest.mark.parametrize("name", ["fsm_leg_share", "leg_accel_fraction"])
+@pytest.mark.parametrize("value", [0.0, -0.5, float("nan"), True, "0.5"])
+def test_a_pacing_share_that_would_stop_the_arm_or_is_not_a_number_is_refused(name, value):
+    # 0 would hold the legs still for ever (an acceleration bound of 0 never starts them)
+    with pytest.raises(ValueError, match=f"`{name}`.*> 0"):
+        ControllerConfig.testbed(**{name: value})

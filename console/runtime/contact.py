@@ -149,9 +149,7 @@ class ContactMonitor:
         if not placed.home:  # no obstacles: nothing to screen (the arm's nodes not needed)
             return None
         nodes = chain.nodes
-        gap = screen_gaps(nodes, placed, self.margin)
-        if gap is None:  # no obstacles
-            return None
+        gap = screen_gaps(nodes, placed, self.margin)  # not None: there are obstacles
         near = gap < 0.0
         if not near.any():
             if self.skip:

@@ -182,11 +182,10 @@ class ControllerConfig:
         if not isinstance(self.obstacle_map, bool):
             raise ValueError(f"Expected `obstacle_map` to be a bool, got {self.obstacle_map!r}")
         OBSTACLE_MAP_BOUNDS["decay_s"].check("obstacle_map_decay_s", self.obstacle_map_decay_s)
-        share = self.fsm_leg_share
-        if isinstance(share, bool) or not isinstance(share, int | float) or not share > 0.0:
-            raise ValueError(
-                f"Expected `fsm_leg_share` to be a number > 0 (inf: no limit), got {share!r}"
-            )
+        for name in ("fsm_leg_share", "leg_accel_fraction"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0.0:
+                raise ValueError(f"Expected `{name}` to be a number > 0 (inf: no limit), got {v!r}")
 
     @classmethod
     def testbed(

@@ -169,7 +169,7 @@ class SlowPlanner:
         limit = self.tuning.stroke_limit
         if float(fit_backbone(reference, self.spec).demand.max()) <= limit:
             return state
-        base = step.previous_a + step.rest_step + step.positioning
+        base = _positioned(step)
         free = state.a - base
         bound = max(limit, self._demand(base))
         between()
@@ -200,7 +200,7 @@ class SlowPlanner:
         (one fit of each shape); the FSM's own pushing (its next cycle reads the new
         distances) makes up for any rounding of it. Returns ``state`` itself when it fits.
         """
-        base = step.previous_a + step.rest_step + step.positioning
+        base = _positioned(step)
         free = state.a - base
         if not free.any():
             return state
@@ -212,13 +212,17 @@ class SlowPlanner:
         a = base + (self.tuning.leg_step / largest) * free
         return state._replace(offset=a - state.a_rest, a=a)
 
+    def _fit(self, a: np.ndarray):
+        """The fit (FitResult) of shape a (N,) to the mechanism's legs."""
+        return fit_backbone(self.check_kin.backbone(a), self.spec)
+
     def _legs(self, a: np.ndarray) -> np.ndarray:
         """The fitted legs (30,) m of shape a (N,)."""
-        return fit_backbone(self.check_kin.backbone(a), self.spec).legs.reshape(-1)
+        return self._fit(a).legs.reshape(-1)
 
     def _demand(self, a: np.ndarray) -> float:
         """Largest stroke usage the fit of shape a (N,) needs (> 1: beyond a limit)."""
-        return float(fit_backbone(self.check_kin.backbone(a), self.spec).demand.max())
+        return float(self._fit(a).demand.max())
 
     def is_light(self, job: SlowJob) -> bool:
         """The job is an arm at rest: its rest shape already on the target, no obstacle
@@ -278,6 +282,12 @@ class SlowPlanner:
                               max_iterations=iterations)  # fmt: skip
         rest_pose = result.end_pose if result.converged else None
         return state._replace(a_rest=result.a, a=result.a + state.offset, rest_pose=rest_pose)
+
+
+def _positioned(step) -> np.ndarray:
+    """a(t) + rest step + J_e^+ δx (N,): the cycle's shape before its null-space motion,
+    the part of an FSM step (``FSMStep``) the stroke and leg-rate scalings never scale."""
+    return step.previous_a + step.rest_step + step.positioning
 
 
 def _at(rest, target: Pose) -> bool:
