@@ -280,13 +280,48 @@ class ArmKinematics:
         return xy.view(complex)[:, 0]
 
 
+class NearestPoints:
+    """The mapped points (M, 2) m, M ≥ 1, prepared for nearest-point searches.
+
+    Candidates are ranked by ‖p − o‖² − ‖p‖² = −2 p · o + ‖o‖² (one matrix product for
+    every query point and mapped point); the distance to the nearest is then measured
+    exactly as ‖p − o‖ (no cancellation).
+    """
+
+    __slots__ = ("_o2", "_pc", "_pt2", "points")
+
+    def __init__(self, points: np.ndarray):
+        pts = np.ascontiguousarray(points)
+        self.points = pts
+        self._pc = pts.view(complex)[:, 0]  # o_m as x + i y, (M,)
+        self._pt2 = -2.0 * pts.T  # (2, M)
+        self._o2 = np.einsum("ij,ij->i", pts, pts)  # ‖o_m‖², (M,)
+
+    def directions(self, xy: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance d_j (J,) m to the nearest point and conj(u_j) (J,) complex, the conjugate
+        unit direction from it to the point (0 on a point: no direction), for the points
+        ``xy`` (J, 2) m, the same as ``p`` (J,) complex x + i y."""
+        rank = xy @ self._pt2
+        rank += self._o2  # ‖p − o‖² − ‖p‖², (J, M)
+        diff = p - self._pc[np.argmin(rank, axis=1)]
+        dist = np.abs(diff)
+        return dist, diff.conj() / np.maximum(dist, 1e-300)
+
+    def distance(self, p: np.ndarray) -> np.ndarray:
+        """Distance (c,) m from each of p (c,) complex x + i y to the nearest point."""
+        xy = p.view(np.float64).reshape(-1, 2)
+        rank = xy @ self._pt2
+        rank += self._o2
+        return np.abs(p - self._pc[np.argmin(rank, axis=1)])
+
+
 def guard_scale_fused(
     fk: ArmKinematics,
     jac: np.ndarray,
-    uc: np.ndarray,
+    u_rows: np.ndarray,
     d: np.ndarray,
     p0: np.ndarray,
-    points: tuple,
+    points: NearestPoints,
     a: np.ndarray,
     fixed: np.ndarray,
     free: np.ndarray,
@@ -294,17 +329,12 @@ def guard_scale_fused(
 ) -> float:
     """:func:`guard_scale` on the one-pass kinematics (:class:`ArmKinematics`): the same α.
 
-    ``jac`` (J, N) complex: ∂(x + i y)/∂a of the samples; ``uc`` (J,) complex: the
-    conjugate outward directions (Re(uc w) = u · w); ``d`` (J,) m; ``p0`` (J,) complex
-    sample positions at a; ``points`` the mapped points (M, 2) m with −2 pointsᵀ (2, M)
-    and ‖o_m‖² (M,) m²; ``fixed``, ``free`` (N,).
+    ``jac`` (J, N) complex: ∂(x + i y)/∂a of the samples; ``u_rows`` (J, N): u_jᵀ J_j of
+    every sample; ``d`` (J,) m; ``p0`` (J,) complex sample positions at a; ``points`` the
+    mapped points; ``fixed``, ``free`` (N,).
     """
     bound = np.minimum(d, safe_distance)
-    f2 = np.empty((fixed.size, 2))
-    f2[:, 0] = fixed
-    f2[:, 1] = free
-    m = jac @ f2  # (J, 2) complex: first-order sample motion under fixed and free
-    proj = (uc[:, None] * m).real  # u_j · motion, (J, 2)
+    proj = u_rows @ np.array((fixed, free)).T  # u_j · motion under fixed and free, (J, 2)
     c = proj[:, 0] + (d - bound + LINEAR_TOL)  # slack after fixed
     w = proj[:, 1]
     alpha = 1.0
@@ -315,7 +345,7 @@ def guard_scale_fused(
     if alpha <= 0.0:
         return 0.0
     if alpha == 1.0:
-        reach = float(np.abs(m[:, 0] + m[:, 1]).max())
+        reach = float(np.abs(jac @ (fixed + free)).max())
         if (c + w - LINEAR_TOL >= reach).all():
             return 1.0  # as guard_scale: the second-order error cannot use the slack up
     floor = bound - CLEARANCE_TOL
@@ -323,24 +353,14 @@ def guard_scale_fused(
     base = a + fixed
     for _ in range(GUARD_HALVINGS + 1):
         p = fk.sample_positions(base + alpha * free)
-        cand = np.flatnonzero(d - np.abs(p - p0) < limit)
-        if not cand.size:
-            return alpha
-        if (_nearest_distance(p[cand], *points) >= floor[cand]).all():
+        # a sample that moved by δ_j keeps d_j − δ_j ≤ its new distance: if every sample
+        # keeps that above its floor, no nearest-point search is needed; else every sample
+        # is measured (those that pass the triangle bound pass the exact test: the margin
+        # of 1e-12 m is far above the rounding of either)
+        if (d - np.abs(p - p0) >= limit).all() or (points.distance(p) >= floor).all():
             return alpha  # exact clearances of the candidate step
         alpha *= 0.5
     return 0.0
-
-
-def _nearest_distance(p: np.ndarray, points: np.ndarray, pt2: np.ndarray, o2: np.ndarray):
-    """Distance (c,) m from each of p (c,) complex to the nearest of points (M, 2); pt2 =
-    −2 pointsᵀ, o2 = ‖o‖² (as :func:`nearest_points`)."""
-    xy = p.view(np.float64).reshape(-1, 2)
-    rank = xy @ pt2
-    rank += o2
-    idx = np.argmin(rank, axis=1)
-    o = points[idx]
-    return np.hypot(xy[:, 0] - o[:, 0], xy[:, 1] - o[:, 1])
 
 
 def check_obstacle_points(points) -> np.ndarray:

@@ -145,6 +145,7 @@ from planner.bounds import Bounds
 from planner.clearance import (
     ArmKinematics,
     ArmSamples,
+    NearestPoints,
     check_obstacle_points,
     guard_scale_fused,
 )
@@ -364,9 +365,9 @@ class FSMStep(NamedTuple):
     rest_step : ndarray, shape (N,)
         The positioning step added to the rest shape (3.3.7); zeros once it is positioned.
     coefficients : tuple of two sequences of float
-        Coefficients c_u, c_z (each of length 3 + o; arrays with whole-arm rows) with
-        J_e^+ δx = Eᵀ c_u and K z = Eᵀ c_z (uncapped), E = ``stacked_jacobian``; see
-        :attr:`positioning`, :attr:`avoidance`.
+        Coefficients c_u, c_z (each of length 3 + o; arrays with whole-arm rows, c_z then
+        computed on first use: ``np.asarray`` it) with J_e^+ δx = Eᵀ c_u and K z = Eᵀ c_z
+        (uncapped), E = ``stacked_jacobian``; see :attr:`positioning`, :attr:`avoidance`.
     stacked_jacobian : ndarray, shape (3 + o, N)
         E = [J_e; rows of the active obstacle points] at the input shape.
     distances : ndarray, shape (K,)
@@ -380,8 +381,8 @@ class FSMStep(NamedTuple):
     gram_rows : list of list of float, or ndarray of shape (o, o)
         A A^T (o x o) of the null-space term A = J_o (I − J_e^+ J_e) over the rows of the
         active points only (o = number of active points, or twice that without
-        ``axis_only``, plus the whole-arm rows: then an array); empty when nothing was
-        active. See :attr:`gram`.
+        ``axis_only``, plus the whole-arm rows: then an array computed on first use,
+        ``np.asarray`` it); empty when nothing was active. See :attr:`gram`.
     singular : bool
         True when J_e J_e^T was singular and the damped inverse stood in for M⁻¹.
     config : FSMConfig
@@ -448,7 +449,7 @@ class FSMStep(NamedTuple):
         return self._rows_to_factors(self.coefficients[1])
 
     def _rows_to_factors(self, coef) -> np.ndarray:
-        v = np.dot(coef, self.stacked_jacobian)  # Eᵀ c
+        v = np.dot(np.asarray(coef), self.stacked_jacobian)  # Eᵀ c
         return v if self.metric_inverse is None else self.metric_inverse @ v
 
     @property
@@ -776,13 +777,8 @@ def _fsm_arm_step(kin, state, x_des, distances, sides, cfg, points, arm) -> FSMS
     fk = ArmKinematics.of(kin, arm)
     rp, new_rest_pose, rest_step, _ = _rest_update(kin, a_rest, rest_pose, xd, cfg)
     c, e_q, pt = fk.evaluate(a)
-    end = c[-1]  # the end node: x + i y and its Jacobian
-    pe = end[0]
+    pe = complex(c[-1, 0])  # the end node's x + i y
     px, py = pe.real, pe.imag
-    je = np.empty((3, n))  # (3, N), J_e of (3.3.3)
-    je[0] = end[1:].real
-    je[1] = end[1:].imag
-    je[2] = fk.end_theta_row
     end_error = np.array(
         (xd[0] - px, xd[1] - py, (xd[2] - pt + math.pi) % _TWO_PI - math.pi)
     )  # x_d − x(a), angle wrapped
@@ -795,7 +791,7 @@ def _fsm_arm_step(kin, state, x_des, distances, sides, cfg, points, arm) -> FSMS
     normals = e_q.view(np.float64).reshape(k, 2)  # n = (cos θ, −sin θ)
 
     def axis_rows(act):  # n_kᵀ J_o,k = Re(conj(e^{−iθ_k}) ∂(x + i y)/∂a)
-        return (e_q[act].conj()[:, None] * cq[act, 1:]).real
+        return (e_q.conj()[:, None] * cq[:, 1:]).real[act]
 
     rows_s, o_dot_s, o_s, new_held = _sensor_terms(
         jo, normals, distances, sides, state.held, cfg, axis_rows
@@ -805,26 +801,26 @@ def _fsm_arm_step(kin, state, x_des, distances, sides, cfg, points, arm) -> FSMS
     cs = fk.samples(c)  # (J, 1+N)
     ps = cs[:, 0]  # sample positions x + i y
     xy = c.view(np.float64)[1:, :2] if fk.on_nodes else cs.view(np.float64)[:, :2]
-    pts = np.ascontiguousarray(points)
-    pt2 = -2.0 * pts.T
-    o2 = np.einsum("ij,ij->i", pts, pts)
-    rank = xy @ pt2
-    rank += o2  # ‖p − o‖² − ‖p‖², (J, M), to rank the candidates
-    diff = ps - pts.view(complex)[np.argmin(rank, axis=1), 0]  # exact, no cancellation
-    dist = np.abs(diff)  # d_j (J,)
-    uc = diff.conj() / np.maximum(dist, 1e-300)  # conj(u_j); 0 on a point (no direction)
+    near_pts = NearestPoints(points)
+    dist, uc = near_pts.directions(xy, ps)  # d_j (J,), conj(u_j) (J,)
+    jac = cs[:, 1:]  # (J, N) complex sample Jacobians
+    u_rows = (uc[:, None] * jac).real  # u_jᵀ J_j of every sample, (J, N)
     near = np.flatnonzero(dist < cfg.safe_distance + cfg.arm_margin)
     if near.size:
-        near = near[np.argsort(dist[near], kind="stable")[: cfg.max_arm_rows]]
+        d_near = dist[near]
+        order = np.argsort(d_near, kind="stable")[: cfg.max_arm_rows]
+        near = near[order]
+        d_near = d_near[order]
     n_arm = near.size
     o = o_s + n_arm
     e_mat = np.empty((3 + o, n))  # E = [J_e; sensor rows; sample rows]
-    e_mat[:3] = je
+    e_mat[:2] = c.view(np.float64)[-1, 2:].reshape(n, 2).T  # J_e of (3.3.3): x, y rows
+    e_mat[2] = fk.end_theta_row
+    je = e_mat[:3]
     if o_s:
         e_mat[3 : 3 + o_s] = rows_s
-    jac = cs[:, 1:]  # (J, N) complex sample Jacobians
     if n_arm:
-        e_mat[3 + o_s :] = (uc[near, None] * jac[near]).real  # u_jᵀ J_j
+        np.take(u_rows, near, axis=0, out=e_mat[3 + o_s :])
     ksp = cfg.spring
     if cfg.metric == "backbone":
         g_inv = arm.metric_inverse
@@ -858,11 +854,13 @@ def _fsm_arm_step(kin, state, x_des, distances, sides, cfg, points, arm) -> FSMS
         o_dot = np.empty(o)
         o_dot[:o_s] = o_dot_s
         if n_arm:
-            o_dot[o_s:] = cfg.push_gain * np.maximum(cfg.safe_distance - dist[near], 0.0)
+            np.subtract(cfg.safe_distance, d_near, out=o_dot[o_s:])
+            np.maximum(o_dot[o_s:], 0.0, out=o_dot[o_s:])
+            o_dot[o_s:] *= cfg.push_gain
         r = o_dot - bt @ vb[:, 2]  # (3.3.6) Ȯ − J_o J_e^+ δx
-        proj = np.eye(n) - (jt.T @ minv) @ jt  # P̃
+        proj = _eye(n) - (jt.T @ minv) @ jt  # P̃
         lhs = proj @ (bt.T @ bt)
-        lhs.flat[:: n + 1] += nu2
+        lhs.reshape(-1)[:: n + 1] += nu2
         zb = _solve(lhs, proj @ (bt.T @ r))
         bz = bt @ zb  # B̃ R z = S y
         y = (r - bz) / nu2  # (S + ν² I)⁻¹ r
@@ -875,11 +873,8 @@ def _fsm_arm_step(kin, state, x_des, distances, sides, cfg, points, arm) -> FSMS
             if kk * math.sqrt(max(zz, 0.0)) <= cfg.max_offset_step
             else (cfg.max_offset_step / math.sqrt(zz))
         )
-        coef_kz = np.empty(3 + o)
-        coef_kz[:3] = minv @ (g3[3:].T @ y)
-        coef_kz[:3] *= -kk
-        coef_kz[3:] = kk * y  # K z = W⁻¹ Eᵀ coef_kz, uncapped
-        gram_rows = (bt @ proj) @ bt.T  # S = A W⁻¹ Aᵀ (o, o)
+        coef_kz = _Deferred(_avoidance_coefficients, minv, g3, y, kk)  # K z = W⁻¹ Eᵀ c_z
+        gram_rows = _Deferred(_projected_gram, bt, proj)  # S = A W⁻¹ Aᵀ (o, o)
         spring_z = vb[:, 1] + sz * zb
     else:
         coef_kz = np.zeros(3)
@@ -892,7 +887,7 @@ def _fsm_arm_step(kin, state, x_des, distances, sides, cfg, points, arm) -> FSMS
     free -= ksp * offset  # the null-space motion: −k_s P d + K z  (3.3.8)
     fixed = pos if rest_step is None else pos + rest_step  # never scaled
     guard = guard_scale_fused(
-        fk, jac, uc, dist, ps, (pts, pt2, o2), a, fixed, free, cfg.safe_distance
+        fk, jac, u_rows, dist, ps, near_pts, a, fixed, free, cfg.safe_distance
     )
     new_offset = offset + pos
     new_offset += free if guard == 1.0 else guard * free
@@ -915,6 +910,60 @@ def _fsm_arm_step(kin, state, x_des, distances, sides, cfg, points, arm) -> FSMS
         g_inv,
         guard,
     )
+
+
+def _avoidance_coefficients(minv, g3, y, kk):
+    """c_z (3 + o,) with K z = W⁻¹ Eᵀ c_z (uncapped): −K M⁻¹ Cᵀ y on the end rows, K y."""
+    coef = np.empty(3 + y.size)
+    coef[:3] = minv @ (g3[3:].T @ y)
+    coef[:3] *= -kk
+    coef[3:] = kk * y
+    return coef
+
+
+def _projected_gram(bt, proj):
+    """S = B̃ P̃ B̃ᵀ (o, o), the Gram A W⁻¹ Aᵀ of the null-space rows."""
+    return (bt @ proj) @ bt.T
+
+
+class _Deferred:
+    """An array diagnostic of :class:`FSMStep` computed on first use (``np.asarray`` it;
+    ``len`` is its length), so that a cycle in a loop does not pay for it."""
+
+    __slots__ = ("_args", "_fn", "_value")
+
+    def __init__(self, fn, *args):
+        self._fn, self._args, self._value = fn, args, None
+
+    def value(self) -> np.ndarray:
+        if self._value is None:
+            self._value = self._fn(*self._args)
+            self._value.setflags(write=False)
+            self._fn = self._args = None
+        return self._value
+
+    def __array__(self, dtype=None, copy=None):
+        v = self.value()
+        return v if dtype is None else v.astype(dtype, copy=False)
+
+    def __len__(self) -> int:
+        return len(self.value())
+
+    def __getitem__(self, item):
+        return self.value()[item]
+
+
+def _eye(n: int) -> np.ndarray:
+    """A read-only identity of size n (shared)."""
+    e = _EYES.get(n)
+    if e is None:
+        e = np.eye(n)
+        e.setflags(write=False)
+        _EYES[n] = e
+    return e
+
+
+_EYES: dict[int, np.ndarray] = {}
 
 
 def _solve(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
