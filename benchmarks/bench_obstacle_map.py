@@ -26,7 +26,8 @@ with it off (the code before the map), medians in the same run.
    baseline's map), advanced in turns of 0.1 s in a random order; every fast tick from
    2 s to T (default 16 s: both obstacles come, the first reaches the arm) is timed with
    the thread CPU clock. Besides the median fast cycle, the map's share: the obstacle memory
-   step (update and station strips) and the snapshot table.
+   step (update and station strips) and the frame's snapshot table (its parts; the table is
+   built when a snapshot reads the frame).
 """
 
 import os
@@ -279,6 +280,12 @@ def _section5(map_on: bool, base=None):
             return detected | mem.station_hits
 
         mem.step = old_step
+        if not hasattr(old, "table_parts"):  # a map from before the frames' lazy table
+
+            def table_parts():  # what that map's table was made of, copied
+                return (old._t, old.config.decay_s, old._xy, old._seen.copy(), old._conf.copy())
+
+            old.table_parts = table_parts
     rec = {"fast": [], "memory": [], "table": []}
     timing = {"on": False}
 
@@ -297,7 +304,7 @@ def _section5(map_on: bool, base=None):
 
     timed(ctl, "_fast", "fast")  # the scheduler holds fast_tick, which calls _fast
     timed(mem, "step", "memory")
-    timed(mem, "table", "table")
+    timed(mem.map, "table_parts", "table")  # the frame's map table (built when read)
     return svc, rec, timing
 
 

@@ -277,6 +277,7 @@ class ObstacleMap:
         self._sorted = None  # (axis, order, sorted coordinate) of _xy, see _slabs
         self._seen = np.zeros(0)
         self._conf = np.zeros(0)
+        self._lent = False  # _seen and _conf are held by a table_parts() caller too
         self._sigma = np.zeros(0)
         self._src = np.zeros(0, dtype=np.int64)
         self._id = np.zeros(0, dtype=np.int64)
@@ -321,10 +322,22 @@ class ObstacleMap:
 
     def table(self) -> np.ndarray:
         """(M, 3): x (m), y (m), weight per point (the snapshot's ``obstacle_map``)."""
-        out = np.empty((self._id.size, 3))
-        out[:, :2] = self._xy
-        out[:, 2] = self._weights()
-        return out
+        return table_of(self.table_parts())
+
+    def table_parts(self) -> tuple:
+        """What :meth:`table` is made of now, ``(t, τ, xy, t_i, c_i)``: the time (s), the
+        decay time (s), the points (M, 2) m and their last-seen times (M,) s and
+        confidences (M,), for :func:`table_of` to build the table later (a frame that may
+        never be read). Read-only arrays no update writes to afterwards: the map copies
+        them before its next write in place, so handing them out costs nothing."""
+        self._lent = True
+        return (self._t, self.config.decay_s, self._xy, self._seen, self._conf)
+
+    def _own(self) -> None:
+        """Before a write in place to t_i or c_i: copy them if :meth:`table_parts` lent
+        them out."""
+        if self._lent:
+            self._seen, self._conf, self._lent = self._seen.copy(), self._conf.copy(), False
 
     def clear(self) -> None:
         """Forget every point."""
@@ -333,8 +346,7 @@ class ObstacleMap:
         self._oldest = np.inf
 
     def _weights(self) -> np.ndarray:
-        age = self._t - self._seen
-        return self._conf * np.maximum(0.0, 1.0 - age / self.config.decay_s)
+        return _weights(self._t, self.config.decay_s, self._seen, self._conf)
 
     # -- update -------------------------------------------------------------------------
     def update(self, t: float, rows, positions, axes, ranges, detected) -> None:
@@ -412,13 +424,13 @@ class ObstacleMap:
         # of the t_i: most cycles need not look at the points at all.
         if self._id.size and t - self._oldest >= cfg.decay_s:
             alive = (t - self._seen < cfg.decay_s) & (self._conf >= cfg.drop_below)
-            if not alive.all():
+            if np.count_nonzero(alive) < alive.size:
                 self._keep(alive)
             self._oldest = float(self._seen.min()) if self._id.size else np.inf
         if rows.size == 0:
             return
         us = sensors.us[rows]
-        if us.any():
+        if np.count_nonzero(us):
             min_r, max_r = sensors.min_range[rows], sensors.max_range[rows]
             eps = sensors.accuracy[rows]
             echo = us & np.isfinite(rng)
@@ -429,7 +441,7 @@ class ObstacleMap:
             free = np.where(us, np.where(echo, rng * (1.0 - cfg.range_margin * eps), max_r),
                             np.where(det, 0.0, max_r))  # fmt: skip
             free = np.where(blind, 0.0, free)
-            if not echo.any():
+            if not np.count_nonzero(echo):
                 echo = None
         else:  # infrared readings only (the same free ranges as above, fewer operations)
             free = np.where(det, 0.0, sensors.max_range[rows])
@@ -437,7 +449,7 @@ class ObstacleMap:
         if self._id.size:
             self._clear_free(rows, pos, ax, free)
         # 3. New evidence: echo arcs and IR detection points.
-        if echo is not None or ir_hit.any():
+        if echo is not None or np.count_nonzero(ir_hit):
             self._add(t, rows, pos, ax, rng, ir_hit, echo, min_r, eps)
         # 4. The size bound: the lowest weights (oldest, least confident) go first.
         if self._id.size > cfg.max_points:
@@ -467,9 +479,10 @@ class ObstacleMap:
             return
         m = np.bincount(found, minlength=self._id.size)
         hit = m > 0
+        self._own()
         self._conf[hit] *= self.config.clear_factor ** m[hit]
         keep = self._conf >= self.config.drop_below
-        if not keep.all():
+        if np.count_nonzero(keep) < keep.size:
             self._keep(keep)
 
     def _candidates_inside(self, rows, pos, ax, free, few) -> np.ndarray | None:
@@ -519,13 +532,13 @@ class ObstacleMap:
         f2 = free * free
         if si is None:  # every pair, as (k, M) arrays
             n_pts = rho2.shape[1]
-            near = np.flatnonzero(rho2 < f2[:, None])  # closer than the free range
+            near = (rho2 < f2[:, None]).ravel().nonzero()[0]  # closer than the free range
             if near.size == 0:
                 return None
             si, pi = near // n_pts, near % n_pts
             dx, dy, rho2 = dx.ravel()[near], dy.ravel()[near], rho2.ravel()[near]
         else:
-            near = np.flatnonzero(rho2 < f2[si])
+            near = (rho2 < f2[si]).nonzero()[0]
             if near.size == 0:
                 return None
             si, pi = si[near], pi[near]
@@ -533,7 +546,7 @@ class ObstacleMap:
         # then the angle: (q − p)·a ≥ ρ cos α
         along = dx * ax[:, 0][si] + dy * ax[:, 1][si]
         inside = along >= self.sensors.cos_a[rows][si] * np.sqrt(rho2) - _CONE_SLACK
-        return pi[inside] if inside.any() else None
+        return pi[inside] if np.count_nonzero(inside) else None
 
     def _add(self, t, rows, pos, ax, rng, ir_hit, echo, min_r, eps) -> None:
         """New points of this update's detections, merged into their sensors' last ones.
@@ -545,7 +558,7 @@ class ObstacleMap:
         cfg = self.config
         n = cfg.arc_points
         new_xy, new_sigma, new_row, new_slot, new_merge = [], [], [], [], []
-        if ir_hit.any():
+        if np.count_nonzero(ir_hit):
             r = rows[ir_hit]
             depth = cfg.ir_depth * self.sensors.max_range[r]
             new_xy.append(pos[ir_hit] + depth[:, None] * ax[ir_hit])
@@ -574,13 +587,14 @@ class ObstacleMap:
         # Refresh the sensor's last point where the new one is within the merge radius.
         last = self._slot[row, slot]
         found = last >= 0
-        if found.any():
+        if np.count_nonzero(found):
             j = last[found]
             dd = self._xy[j] - xy[found]
             near = np.hypot(dd[:, 0], dd[:, 1]) <= merge[found]
-            found[np.flatnonzero(found)[~near]] = False
-        if found.any():  # refreshed where it is: a sliding sensor leaves no dragged point
+            found[found.nonzero()[0][~near]] = False
+        if np.count_nonzero(found):  # refreshed where it is: a sliding sensor leaves no trail
             j = last[found]
+            self._own()
             self._seen[j] = t
             self._conf[j] = 1.0
         fresh = ~found
@@ -610,12 +624,13 @@ class ObstacleMap:
         hit = ir_hit.nonzero()[0]
         if echo is None and hit.size > _FEW_IN_PYTHON:  # many detections: as arrays
             i = self._slot[rows[hit], 0]
-            if (i < 0).any():
+            if np.count_nonzero(i < 0):
                 return False
             q = pos[hit] + self._ir_depth_m[rows[hit]][:, None] * ax[hit]
             dd = self._xy[i] - q
-            if not (np.hypot(dd[:, 0], dd[:, 1]) <= self.config.merge_radius).all():
+            if np.count_nonzero(np.hypot(dd[:, 0], dd[:, 1]) <= self.config.merge_radius) < i.size:
                 return False
+            self._own()
             self._seen[i] = t
             self._conf[i] = 1.0
             return True
@@ -652,6 +667,7 @@ class ObstacleMap:
                 if not _within(x_old - (px + dist * e_x), y_old - (py + dist * e_y), rho_m):
                     return False
                 idx.append(i)
+        self._own()
         self._seen[idx] = t
         self._conf[idx] = 1.0
         return True
@@ -831,8 +847,8 @@ class ObstacleMap:
         if size == 0:
             return np.zeros(ids.shape, dtype=bool)
         held = ids_now[np.minimum(idx, size - 1)] == ids
-        if not held.all():
-            moved = np.flatnonzero(~held)
+        if np.count_nonzero(held) < held.size:
+            moved = (~held).nonzero()[0]
             i = np.minimum(ids_now.searchsorted(ids[moved]), size - 1)
             held[moved] = ids_now[i] == ids[moved]
         return held
@@ -845,7 +861,7 @@ class ObstacleMap:
             return np.full(ids.shape, -1, dtype=np.int64)
         idx = np.minimum(idx, size - 1)
         moved = ids_now[idx] != ids
-        if moved.any():
+        if np.count_nonzero(moved):
             idx = idx.copy()
             where = np.minimum(ids_now.searchsorted(ids[moved]), size - 1)
             idx[moved] = np.where(ids_now[where] == ids[moved], where, -1)
@@ -865,6 +881,7 @@ class ObstacleMap:
         self._slot[made] = remap[self._slot[made]]
         self._xy, self._seen = self._xy[mask], self._seen[mask]
         self._conf, self._sigma = self._conf[mask], self._sigma[mask]
+        self._lent = False  # new arrays
         self._src, self._id = self._src[mask], self._id[mask]
 
     # -- the station query ----------------------------------------------------------------
@@ -1038,7 +1055,7 @@ class StationWatch:
                 hits[few] = self._candidates_inside(few, pos[few], ax[few])
         if full.size:
             self._test(full, pos, ax, hits)
-        return hits if hits.any() else None
+        return hits if np.count_nonzero(hits) else None
 
     def _candidate_inside(self, j: int, p, a) -> bool:
         """:meth:`_candidates_inside` of one station, on floats (the same sums)."""
@@ -1135,7 +1152,7 @@ def _take_near(near: _NearPoints, m: ObstacleMap, clearance, low, added) -> None
     if r.size == 0:
         return None
     untaken = near.add(m, r, added[c])
-    if untaken.any():
+    if np.count_nonzero(untaken):
         np.minimum.at(clearance, r[untaken], low[r[untaken], c[untaken]])
         r = r[~untaken]
     return r
@@ -1292,6 +1309,22 @@ def _cone_inside(cands, p, a, cos_a, sin_a, free, r_max) -> tuple[list[int], flo
             out.append(c)
         gap = min(gap, max(abs(dy * ax_x - dx * ax_y) * ca - along * sa, rho - r_m))
     return out, gap
+
+
+def _weights(t: float, decay_s: float, seen: np.ndarray, conf: np.ndarray) -> np.ndarray:
+    """w_i(t) = c_i max(0, 1 − (t − t_i)/τ) (module docstring), shape (M,)."""
+    return conf * np.maximum(0.0, 1.0 - (t - seen) / decay_s)
+
+
+def table_of(parts: tuple) -> np.ndarray:
+    """The table (M, 3) of x (m), y (m), weight per point from the parts
+    :meth:`ObstacleMap.table_parts` handed out (the same values :meth:`ObstacleMap.table`
+    gave then)."""
+    t, decay_s, xy, seen, conf = parts
+    out = np.empty((xy.shape[0], 3))
+    out[:, :2] = xy
+    out[:, 2] = _weights(t, decay_s, seen, conf)
+    return out
 
 
 def _any_per_reading(si, inside, k: int) -> np.ndarray:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -10,7 +12,7 @@ from console.runtime.commands import AddViaPoints, Execute
 from console.runtime.controller import ControllerConfig
 from console.runtime.live import LiveService
 from console.runtime.plan_memo import PlanMemo, exact_key
-from console.runtime.publisher import _map_table
+from console.runtime.publisher import build_snapshot
 from console.runtime.sensing import Polled
 from planner.pose import Pose
 from planner.world import Circle, World
@@ -67,6 +69,32 @@ def test_exact_key_tells_apart_what_compares_equal_but_differs_in_bits():
     assert exact_key((1.0, 2.0, 3.0)) != exact_key(Pose(1.0, 2.0, 3.0))  # types differ
     a, b = object(), object()
     assert exact_key(a) == exact_key(a) != exact_key(b)  # other objects: by identity
+
+
+def test_exact_key_remembers_only_values_nothing_can_change():
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class Holder:
+        x: np.ndarray
+        y: float
+
+    pose = Pose(1.0, 2.0, 3.0)
+    assert exact_key(pose) is exact_key(pose)  # remembered for the object
+    assert exact_key(pose) == exact_key(Pose(1.0, 2.0, 3.0))  # the key computing gives
+    frozen = np.array([1.0, 2.0])
+    frozen.setflags(write=False)
+    held = Holder(frozen, 0.5)
+    assert exact_key(held) is exact_key(held)  # a read-only array that owns its data
+    writable = Holder(np.array([1.0, 2.0]), 0.5)
+    before = exact_key(writable)
+    writable.x[0] = -1.0  # a writable array may change: its key is computed each time
+    assert exact_key(writable) != before
+    assert exact_key(writable) == exact_key(Holder(np.array([-1.0, 2.0]), 0.5))
+    view = np.zeros(4)[:2]
+    view.setflags(write=False)  # read-only, but its base can still be written
+    on_view = Holder(view, 0.5)
+    assert exact_key(on_view) is not exact_key(on_view)  # not remembered
 
 
 def test_plan_memo_answers_a_job_of_the_same_bits_and_plans_any_other():
@@ -127,10 +155,42 @@ def test_one_part_of_distinct_sensors_is_kept_as_is_and_repeated_ones_keep_the_n
 
 def test_an_empty_obstacle_map_gives_the_table_the_map_gives():
     svc = LiveService(ControllerConfig.testbed(), VirtualClock())
-    memory = svc.controller.memory
+    ctl = svc.controller
+    memory = ctl.memory
     assert memory.enabled and len(memory.map) == 0
-    shared, computed = _map_table(memory), memory.table()
+    shared, computed = ctl.frame.obstacle_map, memory.table()
     assert shared.shape == computed.shape == (0, 3) and shared.dtype == computed.dtype
     assert not shared.flags.writeable
     memory.configure(enabled=False)
-    assert _map_table(memory) is None is memory.table()
+    svc.advance(0.01)
+    assert ctl.frame.obstacle_map is None is memory.table()
+
+
+def _map_frames(enabled: bool) -> list:
+    """Every fast cycle's frame of §5-like obstacles in front of the arm, map on or off."""
+    world = World.static(Circle("a", (0.27, 1.7), 0.1), Circle("b", (-0.27, 3.66), 0.1))
+    svc = LiveService(replace(ControllerConfig.testbed(world), obstacle_map=enabled),
+                      VirtualClock())  # fmt: skip
+    frames, tables = [], []
+
+    def on_frame(f) -> None:
+        frames.append(f)
+        tables.append(None if not enabled else ctl.memory.table())  # the map, computed now
+
+    ctl = svc.controller
+    ctl.subscribe(on_frame)
+    svc.advance(0.6)
+    return frames, tables
+
+
+def test_a_frame_builds_the_obstacle_map_table_its_cycle_had():
+    frames, tables = _map_frames(True)
+    assert len(frames) >= 300 and max(t.shape[0] for t in tables) > 0  # the map held points
+    for k, (f, table) in enumerate(zip(frames, tables, strict=True)):  # read afterwards
+        got = f.obstacle_map
+        assert got.tobytes() == table.tobytes() and got.shape == table.shape, f"cycle {k}"
+        assert got is f.obstacle_map and not got.flags.writeable  # built once, read-only
+    snap = build_snapshot(frames[-1])
+    assert snap.obstacle_map.tobytes() == tables[-1].tobytes()
+    frames, _ = _map_frames(False)
+    assert all(f.obstacle_map is None for f in frames)

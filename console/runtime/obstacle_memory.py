@@ -152,7 +152,7 @@ class ObstacleMemory:
         if hits is None:  # no point in any strip (or no point at all)
             self.station_hits = self._no_hits
             return detected
-        silent = np.flatnonzero(hits & ~detected)
+        silent = (hits > detected).nonzero()[0]  # hit and not detected
         if silent.size:  # a silent station's own cone: its reading is fresher (module doc)
             hits = hits.copy()
             hits[silent] = self._outside_own_cone(silent, positions, axes)

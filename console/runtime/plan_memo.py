@@ -30,20 +30,87 @@ def exact_key(value) -> object:
     every bit); bool, int, str, None: type and value; tuple (named or not) and frozen
     dataclass: its type and the keys of its items; anything else: its identity (the
     caller keeps the object alive while the key is in use).
+
+    The key of a frozen dataclass in which nothing can change (floats, ints, bools,
+    strings, None, tuples of those, read-only arrays that own their data and such frozen
+    dataclasses: a ``Pose``, an ``FSMConfig``, a ``FitResult``) is remembered for the
+    object itself (the newest ``_MEMO_SIZE``, kept alive with their keys), so a value
+    passed again costs one look-up.
     """
+    leaf = _LEAVES.get(value.__class__)
+    if leaf is not None:
+        return leaf(value)
+    return _composite_key(value)
+
+
+def _array_key(value: np.ndarray) -> tuple:
+    return ("array", value.dtype.str, value.shape, value.tobytes())
+
+
+def _float_key(value: float) -> tuple:
+    return ("float", value.hex())
+
+
+def _plain_key(value) -> tuple:
+    return (value.__class__, value)
+
+
+_LEAVES: dict[type, Callable] = {
+    np.ndarray: _array_key, float: _float_key, int: _plain_key, bool: _plain_key,
+    str: _plain_key, type(None): _plain_key,
+}  # fmt: skip
+"""The key of a value of exactly these types (subclasses take the general path)."""
+
+_MEMO_SIZE = 64
+"""Most frozen-dataclass keys remembered by identity (see :func:`exact_key`)."""
+
+_memo: dict[int, tuple[object, object]] = {}  # id -> (the value, kept alive; its key)
+_fields: dict[type, tuple[str, ...] | None] = {}  # frozen dataclass -> its field names
+
+
+def _composite_key(value) -> object:
     if isinstance(value, np.ndarray):
-        return ("array", value.dtype.str, value.shape, value.tobytes())
+        return _array_key(value)
     if isinstance(value, float):
-        return ("float", value.hex())
+        return _float_key(value)
     if value is None or isinstance(value, bool | int | str):
         return (type(value), value)
     if isinstance(value, tuple):
         return (type(value), tuple(exact_key(v) for v in value))
-    params = getattr(type(value), "__dataclass_params__", None)
-    if params is not None and params.frozen:  # a value (Pose, FSMConfig): its fields
-        return (type(value), tuple(exact_key(getattr(value, f.name))
-                                   for f in dataclasses.fields(value)))  # fmt: skip
-    return ("id", id(value))
+    cls = type(value)
+    names = _fields.get(cls, ())
+    if names == ():
+        params = getattr(cls, "__dataclass_params__", None)
+        frozen = params is not None and params.frozen
+        names = tuple(f.name for f in dataclasses.fields(value)) if frozen else None
+        _fields[cls] = names
+    if names is None:
+        return ("id", id(value))
+    kept = _memo.get(id(value))
+    if kept is not None and kept[0] is value:
+        return kept[1]
+    items = tuple(getattr(value, name) for name in names)
+    key = (cls, tuple(exact_key(v) for v in items))  # a value: its fields
+    if all(_unchanging(v) for v in items):
+        if len(_memo) >= _MEMO_SIZE:
+            del _memo[next(iter(_memo))]  # the oldest
+        _memo[id(value)] = (value, key)
+    return key
+
+
+def _unchanging(value) -> bool:
+    """Nothing can change in ``value``: a float, int, bool, string or None, a tuple of
+    those, a read-only array that owns its data (never written once made read-only, as
+    the planner's results are), or a frozen dataclass of those (one remembered above)."""
+    cls = value.__class__
+    if cls is np.ndarray:
+        return not value.flags.writeable and value.base is None
+    if cls in _LEAVES:
+        return True
+    if isinstance(value, tuple):
+        return all(_unchanging(v) for v in value)
+    kept = _memo.get(id(value))
+    return kept is not None and kept[0] is value
 
 
 class PlanMemo:

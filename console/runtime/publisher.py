@@ -18,6 +18,7 @@ import numpy as np
 
 from console.runtime.snapshot import ObstacleState, SensorState, Snapshot
 from planner.mechanism import stroke_usage
+from planner.obstacle_map import table_of
 from planner.pose import wrap_angle
 from planner.sensors import SensorArray
 from planner.world import Circle, ConvexPolygon, PlacedWorld, World
@@ -67,7 +68,10 @@ class Frame:
 
     ``safety`` is the latch's state (armed, held, estopped, faulted), ``estops`` the e-stop
     requests applied so far, ``fit`` the commanded shape's FitResult (legs, usage),
-    ``obstacle_map`` the mapped points (M, 3): x, y (m), weight (None: no map).
+    ``obstacle_map`` the mapped points (M, 3): x, y (m), weight (None: no map). A composed
+    frame builds ``obstacle_map`` on first read, from the map's parts as they were in its
+    cycle (:meth:`planner.obstacle_map.ObstacleMap.table_parts`): the same values, and
+    no cost for the frames no snapshot reads.
     """
 
     t: float
@@ -100,6 +104,25 @@ class Frame:
     timing: tuple
     settings: dict
     obstacle_map: np.ndarray | None = None
+
+
+class _MapTable:
+    """``Frame.obstacle_map`` of a composed frame: the table made from the map parts the
+    frame holds (``_map_parts``) on first read, then kept in the frame (a frame made by
+    ``Frame(...)`` holds its table from the start and never gets here)."""
+
+    def __get__(self, frame, owner=None):
+        if frame is None:
+            return None  # the field's default
+        parts = frame.__dict__.get("_map_parts")
+        table = None if parts is None else table_of(parts)
+        if table is not None:
+            table.setflags(write=False)
+        frame.__dict__["obstacle_map"] = table  # an instance value wins from now on
+        return table
+
+
+Frame.obstacle_map = _MapTable()
 
 
 def build_snapshot(f: Frame) -> Snapshot:
@@ -256,8 +279,8 @@ class FrameComposer:
             escalations=tuple(shape.escalator.escalations),
             via=tuple(v.pose for v in book.via), via_index=book.via_index, world=book.world,
             placed=placed, timing=ctl.timing, settings=self._settings[1],
-            obstacle_map=_map_table(memory),
         )  # fmt: skip
+        _set_map_table(frame.__dict__, memory)
         return frame
 
 
@@ -266,9 +289,13 @@ _EMPTY_TABLE = np.empty((0, 3))
 _EMPTY_TABLE.setflags(write=False)
 
 
-def _map_table(memory) -> np.ndarray | None:
-    """``memory.table()``: (M, 3) x, y (m), weight; None when the map is off. An empty
-    map's table is the shared empty one (an idle console maps nothing)."""
+def _set_map_table(fields: dict, memory) -> None:
+    """A frame's ``obstacle_map`` (into its ``fields``): None when the map is off, the
+    shared empty table for an empty map (an idle console maps nothing), else the map's
+    parts, made into ``memory.table()``'s (M, 3) x, y (m), weight on first read."""
     if not memory.enabled:
-        return None
-    return _EMPTY_TABLE if len(memory.map) == 0 else memory.table()
+        fields["obstacle_map"] = None
+    elif len(memory.map) == 0:
+        fields["obstacle_map"] = _EMPTY_TABLE
+    else:
+        fields["_map_parts"] = memory.map.table_parts()
