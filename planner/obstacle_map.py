@@ -494,13 +494,12 @@ class ObstacleMap:
         if few.size <= _FEW_IN_PYTHON:  # on floats: fewer numpy calls
             ids, idx, sin_a = [], [], self.sensors.sin_a
             for j, r_j in zip(few.tolist(), r.tolist(), strict=True):
-                n = near.n[r_j]
-                inside, gap = _cone_inside(near.xy[r_j, :n].tolist(), pos[j], ax[j],
-                                           cos_a[r_j], sin_a[r_j], free[j],
+                cxy, c_ids, c_idx = near.as_lists(r_j)
+                inside, gap = _cone_inside(cxy, pos[j], ax[j], cos_a[r_j], sin_a[r_j], free[j],
                                            self._r_max_f[r_j])  # fmt: skip
                 for c in inside:
-                    ids.append(near.ids[r_j, c])
-                    idx.append(near.idx[r_j, c])
+                    ids.append(c_ids[c])
+                    idx.append(c_idx[c])
                 self._cand_g[r_j] = gap * (1.0 - _CLEARANCE_SHRINK) - self._cand_margin[r_j]
             found = self._current(np.array(ids), np.array(idx)) if ids else None
         else:
@@ -990,6 +989,7 @@ class StationWatch:
             raise ValueError("Expected `reach` and `half_length` to be >= 0 m")
         self.map = obstacle_map
         self._reach, self._half = reach.copy(), half.copy()
+        self._reach_f, self._half_f = reach.tolist(), half.tolist()
         self._radius = np.hypot(reach, half)
         # rounding, and axes off unit length by up to _AXIS_TOLERANCE, shift S_j this much
         self._margin = 1e-12 + 4.0 * _AXIS_TOLERANCE * (self._radius + _CLEARANCE_PAD)
@@ -1059,18 +1059,17 @@ class StationWatch:
 
     def _candidate_inside(self, j: int, p, a) -> bool:
         """:meth:`_candidates_inside` of one station, on floats (the same sums)."""
-        near, m = self._near, self.map
-        n = near.n[j]
+        m = self.map
+        xy, ids, idx = self._near.as_lists(j)
         px, py = p.tolist()
         ax_x, ax_y = a.tolist()
-        ell, h = float(self._reach[j]), float(self._half[j])
-        for (x, y), point_id, i in zip(near.xy[j, :n].tolist(), near.ids[j, :n].tolist(),
-                                       near.idx[j, :n].tolist(), strict=True):  # fmt: skip
+        ell, h = self._reach_f[j], self._half_f[j]
+        for c, (x, y) in enumerate(xy):
             dx, dy = x - px, y - py
             along = dx * ax_x + dy * ax_y
-            across = dy * ax_x - dx * ax_y
-            if along >= 0.0 and along <= ell and abs(across) <= h and m._held(point_id, i):
-                return True
+            if along >= 0.0 and along <= ell:
+                if abs(dy * ax_x - dx * ax_y) <= h and m._held(ids[c], idx[c]):  # across
+                    return True
         return False
 
     def _candidates_inside(self, j, p, a) -> np.ndarray:
@@ -1178,6 +1177,26 @@ class _NearPoints:
         self.ids = np.full((k, c), -1, dtype=np.int64)
         self.idx = np.zeros((k, c), dtype=np.int64)
         self.n = np.zeros(k, dtype=np.int64)
+        self._lists: dict[int, tuple[list, list, list]] = {}  # row -> as_lists(row)
+
+    def as_lists(self, row: int) -> tuple[list, list, list]:
+        """Row ``row``'s candidates as Python lists ``(xy, ids, idx)`` (the used places:
+        (x, y) pairs (m), ids, indices), for the float paths; made once per change of the
+        row (the methods below forget the rows they write)."""
+        lists = self._lists.get(row)
+        if lists is None:
+            n = int(self.n[row])
+            lists = (self.xy[row, :n].tolist(), self.ids[row, :n].tolist(),
+                     self.idx[row, :n].tolist())  # fmt: skip
+            self._lists[row] = lists
+        return lists
+
+    def _forget(self, rows) -> None:
+        """The rows ``rows`` (int array) are about to be written: drop their lists."""
+        if self._lists:
+            pop = self._lists.pop
+            for r in rows.tolist():
+                pop(r, None)
 
     def store(self, m: ObstacleMap, rows, r_i, p_i, key):
         """Replace the candidates of ``rows`` (int (k,), distinct) by the points ``p_i``
@@ -1199,6 +1218,7 @@ class _NearPoints:
         many = counts > c
         smallest = np.full(rows.size, np.inf)
         cut = np.full(rows.size, np.inf)
+        self._forget(rows)
         self.xy[rows] = np.nan
         self.n[rows] = np.minimum(counts, c)
         if r_i.size:
@@ -1228,6 +1248,7 @@ class _NearPoints:
             self._compact(m, np.flatnonzero(~fits))
             fits = self.n + cnt <= _MAX_CANDIDATES
         take = fits[r_s]
+        self._forget(r_s[take])
         rank = self.n[r_s] + np.arange(r_s.size) - (np.cumsum(cnt) - cnt)[r_s]
         row, rank, p_s = r_s[take], rank[take], p_s[take]
         self.xy[row, rank] = m._xy[p_s]
@@ -1242,6 +1263,7 @@ class _NearPoints:
         """Drop from the candidates of ``rows`` (int (R,)) the points ``m`` no longer
         holds, keeping the others in order (with their indices now)."""
         c = _MAX_CANDIDATES
+        self._forget(rows)
         n = self.n[rows]
         used = np.arange(c)[None, :] < n[:, None]  # (R, C)
         now = np.full((rows.size, c), -1, dtype=np.int64)
