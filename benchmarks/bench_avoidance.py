@@ -18,7 +18,14 @@ virtual clock with each sensor layout (the same seeds, hence the same scenes) an
   cycle, from the true legs): the target applies to this; and the max error over the whole
   run (the runner's, every 10 cycles), which adds the lag behind the moving target on the
   way to a bent rest shape;
-* the max stroke usage, the faults.
+* the max stroke usage, the faults;
+* for the triage of a sensed obstacle approached beyond its gap: when a sensor last saw it
+  (and which), when it stopped, until when the controller's obstacle map held a point
+  within ``MAPPED_WITHIN`` of it (every 10 fast cycles), and how fast the arm still
+  approached it at the end (its least clearance over the last ``END_WINDOW_S``, mm/s;
+  only obstacles that had stopped by then). An arm that still approaches a stopped
+  obstacle at the end of the run has not settled: a longer run (``--duration``) would
+  bring it closer still.
 
 Targets (issue 14, at the default settings): with the paper's layout >= 99 % of runs
 never touch and no sensed obstacle is approached more than 10 mm beyond its gap; with the
@@ -51,6 +58,8 @@ from console.headless.sweep_scenes import SceneSpec, dump_toml, generate_scene, 
 from planner.mechanism import chain_forward
 
 BENDS = (0.0, 0.25)  # the straight arm, and the arm bent 0.25 m to the right
+MAPPED_WITHIN = 0.05  # m: a map point this close to an obstacle's surface maps it
+END_WINDOW_S = 2.0  # s: the end of the run over which the approach rate is measured
 
 
 def scene_data(layout: str, bend: float, seed: int, duration: float) -> dict:
@@ -88,6 +97,8 @@ def run_one(job: tuple[str, float, int, float]) -> dict:
         data = scene_data(layout, bend, seed, duration)
         gaps = stopping_gaps(data, bend)
         seen: set[str] = set()
+        last_seen: dict[str, tuple[float, str]] = {}  # id -> (t s, "us 26"), last sighting
+        last_mapped: dict[str, float] = {}  # id -> last t (s) the map held a point near it
         rng = np.random.default_rng(0)
         mech = sc.Mechanism.model_validate(data.get("mechanism", {}))
         planner = sc.Planner.model_validate(data.get("planner", {}))
@@ -101,13 +112,30 @@ def run_one(job: tuple[str, float, int, float]) -> dict:
             if f.cycle % 10:
                 return
             sweep = f.sensors.measure(f.placed, f.positions, f.axes, rng)
-            hit = sweep.obstacle[sweep.detected & (sweep.obstacle >= 0)]
-            seen.update(sweep.world_ids[j] for j in np.unique(hit).tolist())
+            hit = sweep.detected & (sweep.obstacle >= 0)
+            seen.update(sweep.world_ids[j] for j in np.unique(sweep.obstacle[hit]).tolist())
+            for i in np.flatnonzero(hit).tolist():
+                last_seen[sweep.world_ids[sweep.obstacle[i]]] = (
+                    f.t,
+                    f"{sweep.kinds[i]} {int(sweep.ids[i])}",
+                )
+            table = f.obstacle_map  # (M, 3) x, y (m), weight; None without a map
+            if table is not None and table.shape[0]:
+                near = f.placed.obstacle_distances(table[:, :2]) < MAPPED_WITHIN  # (M, n)
+                for j in np.flatnonzero(near.any(axis=0)).tolist():
+                    last_mapped[f.placed.ids[j]] = f.t
 
         s = run_scenario(dump_toml(data), source=data["scenario"]["name"], observers=[watch])
     except Exception as exc:  # a failed run is a row with its error, the study goes on
         return {"layout": layout, "bend": bend, "seed": seed, "error": repr(exc)}
     clear = s.min_clearance
+    stops = {ob["id"]: ob["motion"]["stop_time"] for ob in data["obstacles"]}
+    rates = end_approach(s.samples["t"], s.samples["clearance"], stops)
+    triage = {
+        o: {"last_seen": last_seen.get(o), "stopped": stops[o],
+            "last_mapped": last_mapped.get(o), "end_approach": rates.get(o)}
+        for o in clear if o in seen
+    }  # fmt: skip
     return {
         "layout": layout, "bend": bend, "seed": seed, "error": None,
         # touched: a sampled clearance <= 0 (every 10 fast cycles) or a contact fault (the
@@ -117,11 +145,35 @@ def run_one(job: tuple[str, float, int, float]) -> dict:
         "min_clearance": min(clear.values()),
         "closer": [gaps[o] - clear[o] for o in clear if o in seen],
         "closer_ids": [o for o in clear if o in seen],
+        "triage": triage,
         "unseen_obstacles": sum(o not in seen for o in clear),
         "max_end_error": s.max_end_error, "hold_end_error": hold[0],
         "max_stroke_usage": s.max_stroke_usage,
         "faults": list(s.faults), "wall": s.wall_time,
     }  # fmt: skip
+
+
+def end_approach(
+    t: list[float], clearance: list[dict[str, float]], stops: dict[str, float]
+) -> dict[str, float]:
+    """How fast the arm approached each obstacle over the run's last ``END_WINDOW_S``.
+
+    ``t`` (k,) s and ``clearance`` (k dicts: obstacle id -> least clearance, m) are the
+    runner's samples; ``stops`` each obstacle's stop time (s). Returns id -> m/s (> 0:
+    the clearance shrank) for the obstacles that had stopped by the window's start.
+    """
+    if len(t) < 2:
+        return {}
+    t_end = t[-1]
+    first = next(i for i, x in enumerate(t) if x >= t_end - END_WINDOW_S)
+    span = t_end - t[first]
+    if span <= 0.0:
+        return {}
+    return {
+        o: (clearance[first][o] - clearance[-1][o]) / span
+        for o in clearance[-1]
+        if stops.get(o, math.inf) <= t[first]
+    }
 
 
 def _q(values: list[float], q: float) -> float:
@@ -143,6 +195,8 @@ def report(layout: str, rows: list[dict]) -> list[list[str]]:
     err_all = [1e3 * r["max_end_error"] for r in ok]
     usage = [r["max_stroke_usage"] for r in ok]
     faults = [f for r in ok for f in r["faults"]]
+    rates = [1e3 * v["end_approach"] for r in ok for v in r["triage"].values()
+             if v["end_approach"] is not None]  # fmt: skip
     rate = never / max(len(ok), 1)
     beyond = sum(c > 10.0 for c in closer)
     touch_target = 1.0 if layout == "skin" else 0.99
@@ -161,6 +215,10 @@ def report(layout: str, rows: list[dict]) -> list[list[str]]:
         ["sensed obstacles approached > 10 mm beyond gap", f"{beyond} of {len(closer)}",
          "0 ✓" if beyond == 0 else ("0 ✗" if layout == "testbed" else "")],
         ["obstacles no sensor saw", str(sum(r["unseen_obstacles"] for r in ok)), ""],
+        [f"sensed, stopped obstacles still approached over the last {END_WINDOW_S:g} s "
+         "(> 1 mm/s)", f"{sum(v > 1.0 for v in rates)} of {len(rates)}", ""],
+        ["  their approach mm/s at the end: p95 / max", _spread(rates, (0.95, 1.0), "{:.2f}"),
+         ""],
         ["end max error mm while holding: median / max", _spread(err, (0.5, 1.0), "{:.2f}"),
          f"≤ 1 / ≤ 5 {mark(ok_err)}"],
         ["end max error mm incl. the move to the rest shape: median / max",
@@ -170,6 +228,18 @@ def report(layout: str, rows: list[dict]) -> list[list[str]]:
         ["faults", f"{len(faults)} {sorted(set(faults))[:3] if faults else ''}", ""],
     ]  # fmt: skip
     return [[layout, *line] for line in lines]
+
+
+def _triage(v: dict) -> str:
+    """One beyond-gap obstacle's sighting, stop, map and end approach, as text."""
+    seen = v["last_seen"]
+    text = f"last seen {seen[0]:.2f} s ({seen[1]})" if seen else "never seen"
+    text += f", stopped {v['stopped']:.2f} s"
+    mapped = v["last_mapped"]
+    text += f", mapped until {mapped:.2f} s" if mapped is not None else ", never mapped"
+    if v["end_approach"] is not None:
+        text += f", approached at {1e3 * v['end_approach']:.1f} mm/s at the end"
+    return text
 
 
 def main() -> None:
@@ -198,8 +268,9 @@ def main() -> None:
     for r in rows:
         for oid, c in zip(r.get("closer_ids", []), r.get("closer", []), strict=True):
             if c > 0.010:
+                why = _triage(r["triage"][oid])
                 print(f"beyond gap: {r['layout']} bend {r['bend']:g} seed {r['seed']} {oid}: "
-                      f"{1e3 * c:.1f} mm closer than its gap")  # fmt: skip
+                      f"{1e3 * c:.1f} mm closer than its gap; {why}")  # fmt: skip
     for r in rows:
         if r["error"] is None and not r["never_touched"]:
             print(f"touched: {r['layout']} bend {r['bend']:g} seed {r['seed']}: "
