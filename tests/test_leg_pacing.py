@@ -27,8 +27,9 @@ from planner.world import Circle, World
 
 # the via point bends the arm's end 0.25 m to the right (the sweep scenes' bent rest shape)
 VIA = (0.25, 4.871450836972896, 0.10254886316418932)
-# 0.23 m from the straight arm's surface near its tip, on the left: inside the 0.3 m
-# safety distance of the side sonar there, far from anything the arm will touch
+# 0.23 m from the straight arm's surface near its tip, on the left: inside a 0.3 m
+# safety distance of the side sonar there (the scenario's; the testbed's is 0.10 m), far
+# from anything the arm will touch
 OBSTACLE = ((-0.499, 4.59), 0.127)
 
 SCENARIO = f"""
@@ -36,6 +37,9 @@ SCENARIO = f"""
 name = "via-past-a-sensed-obstacle"
 duration = 10.0
 seed = 35
+
+[planner]
+safety_distance = 0.30
 
 [[via_points]]
 x = {VIA[0]!r}
@@ -65,8 +69,11 @@ def _service(world: World) -> LiveService:
 
 
 def test_one_slow_cycle_asks_no_more_leg_change_than_the_fsms_share():
-    # an obstacle 0.1 m from the arm at a side sonar: the FSM pushes hard
-    svc = _service(World.static(Circle("c", (0.33, 1.71), 0.1)))
+    # an obstacle 0.1 m from the arm at a side sonar, well inside a 0.3 m safety distance
+    # (the testbed's is 0.10 m): the FSM pushes hard
+    world = World.static(Circle("c", (0.33, 1.71), 0.1))
+    fsm = replace(ControllerConfig.testbed().fsm, safe_distance=0.30)
+    svc = LiveService(ControllerConfig.testbed(world, fsm=fsm), VirtualClock())
     svc.advance(0.2)
     ctl = svc.controller
     planner, spec = ctl.planner, ctl.spec

@@ -128,7 +128,7 @@ def test_frames_follow_settings_and_target_changes_and_hold_every_field():
     f0 = svc.controller.frame
     assert set(vars(f0)) == {f.name for f in fields(Frame)}
     assert f0.settings == {"fsm": True, "psm": True, "lsrf": "triangle",
-                           "fsm_push_gain": 0.05, "safety_distance": 0.30,
+                           "fsm_push_gain": 0.05, "safety_distance": 0.10,
                            "psm_push_rate": 0.005, "obstacle_map": True,
                            "obstacle_map_decay_s": 2.0}  # ControllerConfig's defaults  # fmt: skip
     np.testing.assert_array_equal(f0.target, (0.0, 4.88, 0.0))  # the straight arm's end

@@ -69,7 +69,7 @@ OUTSIDE = [(f, v, b) for f in DOCUMENTED for v, b in _outside(f)]
 
 def _world() -> World:
     # A circle beside bay 5: IR sensor 10 (ir-5R) detects it and sonar 24 (us-5R) reads it
-    # inside the default 0.3 m safety distance, so the PSM push and the FSM both act.
+    # inside the testbed's safety distance, so the PSM push and the FSM both act.
     return World((MovingObstacle(Circle("c", (0.3, 2.684), 0.1), Static()),))
 
 

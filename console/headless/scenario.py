@@ -123,7 +123,7 @@ class Planner(_Model):
     lsrf: Literal["triangle", "cosine"] = "triangle"
     fsm_modes: Annotated[int, Field(ge=3, le=40)] = 9
     fsm_stretch_modes: Annotated[int, Field(ge=0, le=20)] = 1
-    safety_distance: SafetyDistance = 0.30  # the planner settings' range
+    safety_distance: SafetyDistance = 0.10  # the testbed's; the planner settings' range
     #: FSM push gain g (1/cycle); None keeps the testbed's (ControllerConfig.testbed()).
     push_gain: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=10.0)] | None = None
     #: The short-term obstacle map (ControllerConfig.obstacle_map) and its decay time (s).

@@ -140,7 +140,10 @@ class ControllerConfig:
     grid: int = 100
     fsm: FSMConfig = FSMConfig(
         push_gain=0.05,
-        safe_distance=0.30,
+        # 0.10 m, about the IR's 4-in reach: a stopped obstacle further out does not keep
+        # a push on that, with the end held, bulges the rest of the arm toward obstacles
+        # no sensor sees any more (benchmarks/bench_avoidance.py; 0.30 m before).
+        safe_distance=0.10,
         spring=0.02,
         metric="backbone",
         hold_release=0.1,

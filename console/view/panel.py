@@ -256,7 +256,7 @@ class Panel:
             self.safety = self._ctl(
                 gui.add_number(
                     "Safety distance (m)",
-                    initial_value=0.3,
+                    initial_value=0.1,
                     **_input_range("safety_distance", 0.01),
                 )
             )
