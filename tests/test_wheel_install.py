@@ -1,9 +1,10 @@
 """The package as a new user gets it: the wheel, installed non-editable, run from elsewhere.
 
-The wheel is built from the checkout, installed with ``--no-deps`` into a fresh virtual
-environment that sees this interpreter's packages (the dependencies are already there),
-and then run from a folder outside the checkout with no ``PYTHONPATH``: a shipped scenario
-runs by name, and the server serves the landing page, its stylesheet and the scenario list.
+The wheel is built from the checkout, installed with ``--no-deps`` (by this interpreter's
+pip) into a fresh virtual environment that sees this interpreter's packages (the
+dependencies are already there), and then run from a folder outside the checkout with no
+``PYTHONPATH``: a shipped scenario runs by name, and the server serves the landing page,
+its stylesheet and the scenario list.
 """
 
 from __future__ import annotations
@@ -55,13 +56,16 @@ def installed(tmp_path_factory):
     )  # fmt: skip
     (wheel,) = (base / "dist").glob("snakebed-*.whl")
     venv = base / "venv"
+    # Without a pip of its own (ensurepip costs seconds): this interpreter's pip installs
+    # the wheel into it (``pip --python``).
     subprocess.run(
-        [sys.executable, "-m", "venv", "--system-site-packages", str(venv)],
+        [sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(venv)],
         check=True, timeout=120,
     )  # fmt: skip
     python = venv / "bin" / "python"
     subprocess.run(
-        [str(python), "-m", "pip", "install", "-q", "--no-deps", "--force-reinstall", str(wheel)],
+        [sys.executable, "-m", "pip", "--python", str(python), "install", "-q", "--no-deps",
+         "--force-reinstall", str(wheel)],
         check=True, capture_output=True, timeout=300,
     )  # fmt: skip
     elsewhere = base / "elsewhere"
