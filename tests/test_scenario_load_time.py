@@ -42,6 +42,11 @@ def test_a_world_delayed_places_its_obstacles_later():
         world.delayed(float("nan"))
 
 
+#: Seconds after the load at which both services' obstacles are compared: section5's
+#: motions run from 2.0-13.4 s and 6.0-17.4 s (console/scenarios/section5.toml).
+AFTER_LAST_STOP_S = 18.0
+
+
 def obstacles(svc) -> dict:
     return {o.id: np.array(o.points) for o in svc.snapshot().obstacles}
 
@@ -55,8 +60,9 @@ def test_section5_loaded_late_plays_as_if_loaded_at_zero():
     at_load = obstacles(late)
     for oid, points in obstacles(early).items():  # at the load: where the scenario starts
         np.testing.assert_allclose(at_load[oid], points, atol=1e-9)
-    early.advance(20.0)
-    late.advance(20.0)
+    # past the last stop of section5's obstacles (17.4 s), so the stop times are checked too
+    early.advance(AFTER_LAST_STOP_S)
+    late.advance(AFTER_LAST_STOP_S)
     moved = obstacles(late)
     for oid, points in obstacles(early).items():
         np.testing.assert_allclose(moved[oid], points, atol=1e-9)
