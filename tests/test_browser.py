@@ -195,6 +195,21 @@ def console():
     yield from browser_session(Console, "console-browser-")
 
 
+@pytest.fixture
+def operator_page_frozen(console):
+    """The module's operator page frozen (no frames, no timers: Page lifecycle "frozen") for
+    a test that works in pages of its own: the operator page's redraw of the §5 scene
+    otherwise takes part of a core the software renderer of the new pages needs. Made
+    active again after the test."""
+    cdp = console.context.new_cdp_session(console.page)
+    cdp.send("Page.setWebLifecycleState", {"state": "frozen"})
+    try:
+        yield console
+    finally:
+        cdp.send("Page.setWebLifecycleState", {"state": "active"})
+        cdp.detach()
+
+
 def _frames_drawn(c: Console, n: int = 3) -> None:
     """Let the software renderer paint a few frames after the last scene change."""
     c.view.redraw(force_status=True)
@@ -343,7 +358,7 @@ def test_a_viewer_without_the_lease_cannot_command(console):
         viewer_page.close()
 
 
-def test_the_console_behind_the_api_needs_the_token(console):
+def test_the_console_behind_the_api_needs_the_token(console, operator_page_frozen):
     """The served console (``/console`` behind the API, viser on loopback): the printed URL
     carries the token once and the page drops it from the address bar; a page opened
     without the cookie is read-only (E-STOP and Take control refused) until the token is
@@ -397,7 +412,7 @@ def test_the_console_behind_the_api_needs_the_token(console):
         srv.close()
 
 
-def test_buttons_pressed_in_the_view_leave_audit_records(console, tmp_path):
+def test_buttons_pressed_in_the_view_leave_audit_records(console, operator_page_frozen, tmp_path):
     """Through the served console (the path an operator's browser takes: the ``/console``
     proxy, viser, the view's command path): a read-only page's E-STOP and Take control
     are refused, the operator's Take control, E-STOP, Re-arm and a via point placed on the
