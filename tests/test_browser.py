@@ -10,6 +10,7 @@ view. Screenshots land in ``artifacts/``.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -125,6 +126,19 @@ class Console:
         self.service.stop()
 
     # -- helpers --------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def frozen(self):
+        """The operator page frozen (no frames, no timers: Page lifecycle "frozen") while
+        the block works in other pages: its redraw of the §5 scene otherwise takes part of
+        a core the software renderer of a new page needs. Made active again after it."""
+        cdp = self.context.new_cdp_session(self.page)
+        cdp.send("Page.setWebLifecycleState", {"state": "frozen"})
+        try:
+            yield
+        finally:
+            cdp.send("Page.setWebLifecycleState", {"state": "active"})
+            cdp.detach()
+
     def state(self) -> dict:
         r = self.api.get("/api/state")
         assert r.status_code == 200
@@ -197,17 +211,10 @@ def console():
 
 @pytest.fixture
 def operator_page_frozen(console):
-    """The module's operator page frozen (no frames, no timers: Page lifecycle "frozen") for
-    a test that works in pages of its own: the operator page's redraw of the §5 scene
-    otherwise takes part of a core the software renderer of the new pages needs. Made
-    active again after the test."""
-    cdp = console.context.new_cdp_session(console.page)
-    cdp.send("Page.setWebLifecycleState", {"state": "frozen"})
-    try:
+    """The module's operator page frozen for a test that works in pages of its own
+    (:meth:`Console.frozen`)."""
+    with console.frozen():
         yield console
-    finally:
-        cdp.send("Page.setWebLifecycleState", {"state": "active"})
-        cdp.detach()
 
 
 def _frames_drawn(c: Console, n: int = 3) -> None:
@@ -325,37 +332,40 @@ def test_a_viewer_without_the_lease_cannot_command(console):
     c = console
     c.service.submit(ClearViaPoints())
     c.advance(0.01)
-    viewer_page, viewer = c.open_page()
-    try:
-        assert viewer.client_id != c.operator.client_id
-        assert viewer_page.get_by_role("button", name="Execute").is_disabled()
-        assert viewer_page.get_by_role("button", name="Clear via points").is_disabled()
-        assert not viewer_page.get_by_role("button", name="E-STOP").is_disabled()
-        # taking control is refused while the operator's browser holds the lease
-        viewer_page.get_by_role("button", name="Take control").click()
-        viewer_page.get_by_text("Control refused").wait_for(timeout=WAIT_S * 1000)
-        assert c.view.holds_lease(c.operator.client_id)
-        # a click on the viewer's canvas places nothing
-        sx, sy = c.to_screen(viewer, viewer_page, 0.5, 4.5)
-        viewer_page.mouse.click(sx, sy)
-        viewer_page.get_by_text("via_points refused").wait_for(timeout=WAIT_S * 1000)
-        c.advance(0.02)
-        assert c.state()["via_points"] == []
-        # nor does the REST API get the lease while the browser holds it
-        r = c.api.post("/api/lease", headers={"Authorization": f"Bearer {TOKEN}"})
-        assert r.status_code == 409
-        c.screenshot(viewer_page, "console_viewer.png")
-        # once the operator releases, the viewer can take control
-        c.page.get_by_role("button", name="Release control").click()
-        wait_until(lambda: not c.view.holds_lease(c.operator.client_id), "the release")
-        viewer_page.get_by_role("button", name="Take control").click()
-        wait_until(lambda: c.view.holds_lease(viewer.client_id), "the viewer's lease")
-        wait_until(
-            lambda: not viewer_page.get_by_role("button", name="Execute").is_disabled(),
-            "the viewer's controls",
-        )
-    finally:
-        viewer_page.close()
+    with contextlib.ExitStack() as frozen:
+        frozen.enter_context(c.frozen())  # the operator's page is idle until its release
+        viewer_page, viewer = c.open_page()
+        try:
+            assert viewer.client_id != c.operator.client_id
+            assert viewer_page.get_by_role("button", name="Execute").is_disabled()
+            assert viewer_page.get_by_role("button", name="Clear via points").is_disabled()
+            assert not viewer_page.get_by_role("button", name="E-STOP").is_disabled()
+            # taking control is refused while the operator's browser holds the lease
+            viewer_page.get_by_role("button", name="Take control").click()
+            viewer_page.get_by_text("Control refused").wait_for(timeout=WAIT_S * 1000)
+            assert c.view.holds_lease(c.operator.client_id)
+            # a click on the viewer's canvas places nothing
+            sx, sy = c.to_screen(viewer, viewer_page, 0.5, 4.5)
+            viewer_page.mouse.click(sx, sy)
+            viewer_page.get_by_text("via_points refused").wait_for(timeout=WAIT_S * 1000)
+            c.advance(0.02)
+            assert c.state()["via_points"] == []
+            # nor does the REST API get the lease while the browser holds it
+            r = c.api.post("/api/lease", headers={"Authorization": f"Bearer {TOKEN}"})
+            assert r.status_code == 409
+            c.screenshot(viewer_page, "console_viewer.png")
+            # once the operator releases, the viewer can take control
+            frozen.close()  # the operator's page, active again
+            c.page.get_by_role("button", name="Release control").click()
+            wait_until(lambda: not c.view.holds_lease(c.operator.client_id), "the release")
+            viewer_page.get_by_role("button", name="Take control").click()
+            wait_until(lambda: c.view.holds_lease(viewer.client_id), "the viewer's lease")
+            wait_until(
+                lambda: not viewer_page.get_by_role("button", name="Execute").is_disabled(),
+                "the viewer's controls",
+            )
+        finally:
+            viewer_page.close()
 
 
 def test_the_console_behind_the_api_needs_the_token(console, operator_page_frozen):
