@@ -25,6 +25,10 @@ legs beyond their strokes.
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
+
 import pytest
 
 from console.headless.runner import run_scenario
@@ -56,19 +60,40 @@ stop_time = 13.0
 """
 
 
-@pytest.fixture(scope="module")
-def summary():
-    return run_scenario(SHORT_STROKES)
+#: The module's three 30-s runs: PSM alone, FSM without the map, FSM with the map.
+RUNS = {
+    "whole_arm": SHORT_STROKES.replace("fsm = false", "fsm = true"),
+    "summary": SHORT_STROKES,
+    "redistributed": SHORT_STROKES.replace("fsm = false", "fsm = true\nobstacle_map = false"),
+}
 
 
 @pytest.fixture(scope="module")
-def redistributed():
-    return run_scenario(SHORT_STROKES.replace("fsm = false", "fsm = true\nobstacle_map = false"))
+def runs() -> dict:
+    """The summaries of :data:`RUNS`, run at once in worker processes (each run keeps one
+    core busy; one after another they took the module ~45 s). The runs are the same as in
+    this process: virtual clock, seeded noise, single-threaded BLAS (the workers inherit
+    ``OPENBLAS_NUM_THREADS``)."""
+    workers = max(1, min(len(RUNS), os.cpu_count() or 1))
+    spawn = multiprocessing.get_context("spawn")  # no fork of a process with threads
+    with ProcessPoolExecutor(max_workers=workers, mp_context=spawn) as pool:
+        futures = {name: pool.submit(run_scenario, text) for name, text in RUNS.items()}
+        return {name: f.result() for name, f in futures.items()}
 
 
 @pytest.fixture(scope="module")
-def whole_arm():
-    return run_scenario(SHORT_STROKES.replace("fsm = false", "fsm = true"))
+def summary(runs):
+    return runs["summary"]
+
+
+@pytest.fixture(scope="module")
+def redistributed(runs):
+    return runs["redistributed"]
+
+
+@pytest.fixture(scope="module")
+def whole_arm(runs):
+    return runs["whole_arm"]
 
 
 def test_escalation_is_flagged(summary):
