@@ -154,6 +154,9 @@ def whole_arm_times():
     kin = ModalKinematics(ModeSet.fourier(9, 1), LENGTH, GRID, us.s[side])
     sides = us.side[side]
     cfg = next(f.default for f in dataclasses.fields(ControllerConfig) if f.name == "fsm")
+    # the testbed's FSM at the safety distance this scene was built for (0.30 m, the default
+    # before 0.10 m): three sonars and all 50 map points inside it
+    cfg = dataclasses.replace(cfg, safe_distance=0.30)
     arm = ArmSamples.of(kin)
     a = np.zeros(kin.size)
     xd = kin.end_pose(a)
