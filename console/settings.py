@@ -61,10 +61,10 @@ class ConsoleSettings(BaseSettings):
         default configuration's: ``testbed``). Scenarios loaded later bring their own.
     realtime : bool
         Ask the OS for real-time scheduling of the control loops' thread (``SCHED_FIFO``,
-        else a lower niceness and a 1 ns timer slack; garbage collection between cycles):
-        what is granted is printed at start. False: a normal thread (late wake-ups under
-        load). Either way each wait spins before its due time about as long as the thread's
-        sleeps are seen to wake late, at most 0.3 ms (``console.runtime.clock.AdaptiveSpin``).
+        else a lower niceness; garbage collection between cycles): what is granted is
+        printed at start. False: a normal thread (late wake-ups under load). Either way
+        each wait spins before its due time about as long as the thread's sleeps are seen
+        to wake late, at most 0.3 ms (``console.runtime.clock.AdaptiveSpin``).
     servo_process : bool
         Run the emulated actuator servo in a process of its own
         (``CONSOLE_SERVO_PROCESS``; :mod:`console.runtime.servo_process`). Its 1 kHz
@@ -155,8 +155,7 @@ class ConsoleSettings(BaseSettings):
     realtime: bool = Field(
         True,
         description="ask the OS for real-time scheduling of the control loops "
-        "(SCHED_FIFO, else a lower niceness and a 1 ns timer slack); what is granted is "
-        "printed at start",
+        "(SCHED_FIFO, else a lower niceness); what is granted is printed at start",
     )
     servo_process: bool = Field(
         False,
