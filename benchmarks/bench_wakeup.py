@@ -81,7 +81,7 @@ def main() -> None:
         ["timer slack", "p50", "p90", "p99"],
         [[f"{default_ns} ns (kernel default)", *map(format_time, base)],
          ["1 ns", *map(format_time, new)],
-         ["ratio 1 ns / default", *(format_ratio(b / a) for a, b in zip(base, new, strict=True))]],
+         ["ratio 1 ns / default", *(format_ratio(b / a) for a, b in zip(base, new))]],
         title=f"(a) lateness of {SLEEP_S * 1e3:g}-ms sleeps in a normal thread, "
         f"{args.blocks} x {args.sleeps} per slack, alternating",
     )  # fmt: skip

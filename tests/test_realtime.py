@@ -64,7 +64,5 @@ def test_set_timer_slack_round_trips():
 
 @pytest.mark.parametrize("bad", [0, -1, 10**9 + 1, 1.0, "1", True])
 def test_a_bad_timer_slack_is_refused_with_what_is_expected(bad):
-    with pytest.raises(
-        ValueError, match=r"`timer_slack_ns` to be an integer in 1\.\.1e9 ns or None"
-    ):
+    with pytest.raises(ValueError, match="`timer_slack_ns` to be an integer in 1..1e9 ns or None"):
         RealtimeSettings(timer_slack_ns=bad)
