@@ -10,7 +10,6 @@ cycles. Every setting is tried and reported; one the OS refuses is skipped.
 
 from __future__ import annotations
 
-import ctypes
 import gc
 import os
 import sys
@@ -37,13 +36,6 @@ class RealtimeSettings:
         the rest of the machine some time if the loops ever spin away.
     nice : int or None
         Niceness tried for the loop thread when ``SCHED_FIFO`` is refused (or unset).
-    timer_slack_ns : int or None
-        Linux timer slack (ns, >= 1) of the loop thread: how late the kernel may wake its
-        sleeps to group timers, 50 µs by default for a normal thread, none for a
-        ``SCHED_FIFO`` one. Without ``SCHED_FIFO`` (e.g. a container without
-        ``CAP_SYS_NICE``) 1 ns brings a 0.7 ms sleep's median wake-up lateness from ~98 to
-        ~37 µs here (``benchmarks/bench_wakeup.py``); it needs no privilege. None keeps the
-        kernel's.
     cpu : int or None
         Pin the loop thread to this CPU; None lets the OS choose.
     spin_s : float or AdaptiveSpin
@@ -68,7 +60,6 @@ class RealtimeSettings:
 
     priority: int | None = 10
     nice: int | None = -10
-    timer_slack_ns: int | None = 1
     cpu: int | None = None
     spin_s: float | AdaptiveSpin = DEFAULT_SPIN
     servo_spin_s: float | None = 0.0
@@ -82,12 +73,6 @@ class RealtimeSettings:
         if self.priority is not None and not 1 <= self.priority <= 99:
             raise ValueError(f"Expected `priority` in 1..99 or None, got {self.priority!r}")
         check_spin(self.spin_s)
-        slack = self.timer_slack_ns
-        if slack is not None and (isinstance(slack, bool) or not isinstance(slack, int)
-                                  or not 1 <= slack <= 10**9):  # fmt: skip
-            raise ValueError(
-                f"Expected `timer_slack_ns` to be an integer in 1..1e9 ns or None, got {slack!r}"
-            )
         if self.servo_spin_s is not None:
             check_spin(self.servo_spin_s)
 
@@ -118,12 +103,6 @@ class RealtimeSettings:
                 got.append(f"nice {self.nice}")
             except (AttributeError, OSError) as exc:
                 got.append(f"nice {self.nice} refused ({exc})")
-        if not fifo and self.timer_slack_ns is not None:  # a SCHED_FIFO thread has none
-            try:
-                set_timer_slack(self.timer_slack_ns)
-                got.append(f"timer slack {self.timer_slack_ns} ns")
-            except OSError as exc:
-                got.append(f"timer slack refused ({exc})")
         spin = self.spin_s
         got.append(spin.describe() if isinstance(spin, AdaptiveSpin) else f"spin {spin * 1e6:g} µs")
         return ", ".join(got)
@@ -141,31 +120,3 @@ class RealtimeSettings:
             (lambda: gc.collect(1), self.gc_middle_every_s),
             (lambda: gc.collect(2), self.gc_full_every_s),
         ]
-
-
-_PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30  # <linux/prctl.h>
-
-
-def _prctl(option: int, value: int) -> int:
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        prctl = libc.prctl
-    except (AttributeError, OSError) as exc:  # not Linux
-        raise OSError(f"prctl is not available here: {exc}") from None
-    prctl.restype = ctypes.c_int
-    got = prctl(option, ctypes.c_ulong(value), ctypes.c_ulong(0), ctypes.c_ulong(0),
-                ctypes.c_ulong(0))  # fmt: skip
-    if got == -1:
-        err = ctypes.get_errno()
-        raise OSError(err, os.strerror(err))
-    return got
-
-
-def set_timer_slack(ns: int) -> None:
-    """Set the calling thread's Linux timer slack (ns); OSError where refused or not Linux."""
-    _prctl(_PR_SET_TIMERSLACK, ns)
-
-
-def timer_slack() -> int:
-    """The calling thread's Linux timer slack (ns); OSError where not available."""
-    return _prctl(_PR_GET_TIMERSLACK, 0)
