@@ -54,7 +54,13 @@ from _timing import print_table
 
 from console.headless import scenario as sc
 from console.headless.runner import run_scenario
-from console.headless.sweep_scenes import SceneSpec, dump_toml, generate_scene, rest_shape
+from console.headless.sweep_scenes import (
+    SceneSpec,
+    dump_toml,
+    generate_scene,
+    rest_shape,
+    stopping_gaps,
+)
 from planner.mechanism import chain_forward
 
 BENDS = (0.0, 0.25)  # the straight arm, and the arm bent 0.25 m to the right
@@ -71,23 +77,6 @@ def scene_data(layout: str, bend: float, seed: int, duration: float) -> dict:
     data["scenario"].update(name=f"avoid-{layout}-{bend:g}-{seed}", seed=seed)
     data.update(tables)
     return data
-
-
-def stopping_gaps(data: dict, bend: float) -> dict[str, float]:
-    """Each obstacle's gap (m) at its final position to the rest shape's surface."""
-    mech = sc.Mechanism.model_validate(data.get("mechanism", {}))
-    planner = sc.Planner.model_validate(data.get("planner", {}))
-    length = mech.n_bays * mech.bay_height
-    backbone = rest_shape(length, bend, planner)[0]
-    pts = backbone.at(np.linspace(0.0, length, 4001)).points  # (4001, 2) m
-    gaps = {}
-    for ob in data["obstacles"]:
-        m = ob["motion"]
-        end = np.add(ob["center"], np.multiply(m["velocity"], m["stop_time"] - m["start_time"]))
-        gaps[ob["id"]] = (
-            float(np.hypot(*(pts - end).T).min()) - ob["radius"] - 0.5 * (mech.plate_width)
-        )
-    return gaps
 
 
 def run_one(job: tuple[str, float, int, float]) -> dict:

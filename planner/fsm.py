@@ -953,17 +953,29 @@ class _Deferred:
         return self.value()[item]
 
 
+def _constant(make, n: int) -> np.ndarray:
+    """A read-only ``make(n)`` (``np.eye``: (n, n); ``np.zeros``: (n,)), built once per size
+    and shared."""
+    key = (make, n)
+    c = _CONSTANTS.get(key)
+    if c is None:
+        c = make(n)
+        c.setflags(write=False)
+        _CONSTANTS[key] = c
+    return c
+
+
+_CONSTANTS: dict[tuple, np.ndarray] = {}
+
+
 def _eye(n: int) -> np.ndarray:
     """A read-only identity of size n (shared)."""
-    e = _EYES.get(n)
-    if e is None:
-        e = np.eye(n)
-        e.setflags(write=False)
-        _EYES[n] = e
-    return e
+    return _constant(np.eye, n)
 
 
-_EYES: dict[int, np.ndarray] = {}
+def _zeros(n: int) -> np.ndarray:
+    """A read-only zero vector of length n (shared)."""
+    return _constant(np.zeros, n)
 
 
 def _solve(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -1167,19 +1179,6 @@ def _null_space_coefficients(gm, nr, o, inv, dx, o_dot, mu2):
     coef = [-sum(y[i] * wr[i][c] for i in range(o)) for c in range(3)] + list(y)
     zz = sum(y[i] * s_mat[i][j] * y[j] for i in range(o) for j in range(o))
     return coef, s_mat, zz
-
-
-def _zeros(n: int) -> np.ndarray:
-    """A read-only zero vector of length n (shared)."""
-    z = _ZEROS.get(n)
-    if z is None:
-        z = np.zeros(n)
-        z.setflags(write=False)
-        _ZEROS[n] = z
-    return z
-
-
-_ZEROS: dict[int, np.ndarray] = {}
 
 
 def _pose_err(target: list[float], pose: list[float]) -> list[float]:

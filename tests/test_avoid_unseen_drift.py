@@ -12,11 +12,8 @@ alone.
 
 from __future__ import annotations
 
-import numpy as np
-
-from console.headless import scenario as sc
 from console.headless.runner import run_scenario
-from console.headless.sweep_scenes import SceneSpec, dump_toml, generate_scene, rest_shape
+from console.headless.sweep_scenes import SceneSpec, dump_toml, generate_scene, stopping_gaps
 
 BEYOND_GAP_M = 0.010  # issue target: never more than 10 mm closer than its stopping gap
 
@@ -30,26 +27,9 @@ def _scene(seed: int) -> dict:
     return data
 
 
-def _stopping_gaps(data: dict) -> dict[str, float]:
-    """Each obstacle's gap (m) at its final position to the straight rest arm's surface,
-    from the scene's geometry alone (dense samples of the backbone)."""
-    mech = sc.Mechanism.model_validate(data.get("mechanism", {}))
-    planner = sc.Planner.model_validate(data.get("planner", {}))
-    length = mech.n_bays * mech.bay_height
-    pts = rest_shape(length, 0.0, planner)[0].at(np.linspace(0.0, length, 4001)).points
-    gaps = {}
-    for ob in data["obstacles"]:
-        m = ob["motion"]
-        end = np.add(ob["center"], np.multiply(m["velocity"], m["stop_time"] - m["start_time"]))
-        gaps[ob["id"]] = (
-            float(np.hypot(*(pts - end).T).min()) - ob["radius"] - 0.5 * (mech.plate_width)
-        )
-    return gaps
-
-
 def test_a_lost_obstacle_is_not_approached_beyond_its_gap_while_another_is_held_off():
     data = _scene(88)
-    gaps = _stopping_gaps(data)
+    gaps = stopping_gaps(data, 0.0)  # the scene's geometry alone
     s = run_scenario(dump_toml(data), source="scene 88")
     assert s.faults == [] and s.contacts == 0
     for oid, gap in gaps.items():

@@ -120,6 +120,26 @@ def rest_shape(length: float, bend: float, planner: sc.Planner):
     return kin.backbone(sol.a), [float(v) for v in target], settle
 
 
+def stopping_gaps(data: dict, bend: float) -> dict[str, float]:
+    """Each obstacle's gap (m) at its final position (where its motion stops) to the
+    surface of the rest shape for ``bend`` (m): the distance to the nearest of 4,001
+    backbone samples, less the obstacle's radius and half the plate width. ``data`` is a
+    generated scene (parsed TOML, as :func:`generate_scene` returns)."""
+    mech = sc.Mechanism.model_validate(data.get("mechanism", {}))
+    planner = sc.Planner.model_validate(data.get("planner", {}))
+    length = mech.n_bays * mech.bay_height
+    backbone = rest_shape(length, bend, planner)[0]
+    pts = backbone.at(np.linspace(0.0, length, 4001)).points  # (4001, 2) m
+    gaps = {}
+    for ob in data["obstacles"]:
+        m = ob["motion"]
+        end = np.add(ob["center"], np.multiply(m["velocity"], m["stop_time"] - m["start_time"]))
+        gaps[ob["id"]] = (
+            float(np.hypot(*(pts - end).T).min()) - ob["radius"] - 0.5 * mech.plate_width
+        )
+    return gaps
+
+
 def generate_scene(scene: SceneSpec, seed: int, tables: dict[str, dict]) -> dict:
     """The scenario data (as parsed from TOML; ``[scenario]`` has only the duration, the
     scene's after the settle time of a bent rest shape) of a random scene.
