@@ -32,8 +32,9 @@ from planner.world import Circle, PlacedWorld
 ref_step = fsm_reference.reference_fsm_step
 
 TESTBED = next(f.default for f in dataclasses.fields(ControllerConfig) if f.name == "fsm")
-#: The testbed's FSM at the 0.30 m safety distance these scenes were built for (the
-#: testbed's own is 0.10 m, about the IR's reach: fewer of the scenes' points engage it).
+#: The testbed's FSM at the 0.30 m safety distance these scenes were built for: their
+#: obstacles stop 0.2-0.3 m from the sonars (on the backbone here), so at the testbed's own
+#: 0.10 m the FSM would never act on them and the trials would test nothing.
 DEFAULT = dataclasses.replace(TESTBED, safe_distance=0.30)
 MODAL = dataclasses.replace(DEFAULT, metric="modal", hold_release=1.0)  # the paper's form
 KIN9 = fs.kinematics(9)
@@ -239,13 +240,6 @@ SETTLE_SEEDS = {5: range(12), 9: [*range(8), 39, 64, 75, 81]}
 @pytest.mark.parametrize("n_modes", [5, 9])
 def test_default_fsm_settles_within_two_seconds_on_random_scenes(n_modes):
     for seed, da, err in _settle_trials(n_modes, DEFAULT, SETTLE_SEEDS[n_modes]):
-        assert da < SETTLE_THRESHOLD, (seed, da)
-        assert err < 1e-5 * fs.L, (seed, err)
-
-
-@pytest.mark.parametrize("n_modes", [5, 9])
-def test_the_testbeds_own_fsm_settles_on_the_same_scenes(n_modes):
-    for seed, da, err in _settle_trials(n_modes, TESTBED, SETTLE_SEEDS[n_modes]):
         assert da < SETTLE_THRESHOLD, (seed, da)
         assert err < 1e-5 * fs.L, (seed, err)
 
